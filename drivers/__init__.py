@@ -1,0 +1,51 @@
+"""Device drivers for NOVICE: the abstract interface of each device kind, the one
+exception root every driver raises from, the serial link helpers shared by the
+serial drivers, and one subpackage per device (``labmate``, ``crsplus``,
+``camera``). Devices are opened from configuration by pyserial URL or path, so a
+real port, a PTY of the rig or ``spy://`` for a wire trace all work unchanged.
+"""
+
+from __future__ import annotations
+
+
+class DriverError(Exception):
+    """Root of every error a driver raises. Its message names the device and what failed."""
+
+
+class ProtocolError(DriverError):
+    """Bytes from the device could not be understood (bad frame, bad checksum, bad reply)."""
+
+
+class DriverTimeout(DriverError):
+    """The device did not answer within the allowed time."""
+
+
+class DeviceError(DriverError):
+    """The device answered with an error of its own.
+
+    ``code`` is the device's numeric error code and ``text`` its message.
+    """
+
+    def __init__(self, device: str, code: int, text: str) -> None:
+        super().__init__(f"{device}: device error {code:03d}: {text}")
+        self.device = device
+        self.code = code
+        self.text = text
+
+
+class LimitViolation(DriverError):
+    """A command was refused before reaching the wire because it exceeds a configured limit."""
+
+
+class Disconnected(DriverError):
+    """The device's link is gone (unplugged, port closed, stream ended)."""
+
+
+__all__ = [
+    "DriverError",
+    "ProtocolError",
+    "DriverTimeout",
+    "DeviceError",
+    "LimitViolation",
+    "Disconnected",
+]

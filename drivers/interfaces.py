@@ -1,0 +1,339 @@
+"""One abstract interface per device kind: mobile base, arm, frame grabber, stereo pair.
+
+Each public method validates its arguments, then calls a private backend hook
+(``_move``, ``_read_odometry`` ...) that a concrete driver implements, in the
+style of python-can's ``BusABC``: limits are checked here, once, for every
+backend, so an out-of-limit command never reaches any wire.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from drivers import LimitViolation
+
+JOINT_NAMES = ("waist", "shoulder", "elbow", "wrist_pitch", "wrist_roll")
+
+
+@dataclass(frozen=True)
+class LinkStats:
+    """Counters of one serial link, kept by its driver."""
+
+    frames_sent: int = 0
+    frames_received: int = 0
+    retransmits: int = 0
+    crc_errors: int = 0
+    timeouts: int = 0
+    echo_errors: int = 0
+    duplicates: int = 0
+    reconnects: int = 0
+    rtt_last_s: float = 0.0
+    rtt_mean_s: float = 0.0
+    rtt_max_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """Platform pose from its wheel encoders: millimetres, radians (CCW positive), device seconds."""
+
+    x_mm: float
+    y_mm: float
+    heading_rad: float
+    timestamp_s: float
+
+
+@dataclass(frozen=True)
+class BaseStatus:
+    moving: bool
+    faults: tuple[str, ...]
+    battery_v: float
+    watchdog_tripped: bool = False
+
+
+@dataclass(frozen=True)
+class BaseLimits:
+    max_linear_mm_s: float = 500.0
+    max_angular_deg_s: float = 90.0
+    max_distance_mm: float = 5000.0
+    max_turn_deg: float = 360.0
+
+
+@dataclass(frozen=True)
+class ArmStatus:
+    last_error: int
+    speed_pct: int
+    homed: bool
+    done: tuple[bool, ...]
+    limp: tuple[bool, ...]
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint (min, max) in degrees, joints 1..5 in RAPL-II order."""
+
+    bounds_deg: tuple[tuple[float, float], ...] = (
+        (-175.0, 175.0),
+        (-90.0, 110.0),
+        (-110.0, 110.0),
+        (-110.0, 110.0),
+        (-180.0, 180.0),
+    )
+    gripper_mm: tuple[float, float] = (0.0, 75.0)
+
+    def check(self, joints_deg: Sequence[float]) -> None:
+        if len(joints_deg) != len(self.bounds_deg):
+            raise LimitViolation(f"expected {len(self.bounds_deg)} joint angles, got {len(joints_deg)}")
+        for index, (angle, (low, high)) in enumerate(zip(joints_deg, self.bounds_deg)):
+            if not math.isfinite(angle) or not low <= angle <= high:
+                raise LimitViolation(
+                    f"joint {index + 1} ({JOINT_NAMES[index]}) {angle!r} deg outside [{low}, {high}]"
+                )
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One image (H x W x 3, BGR uint8) and the host monotonic time it was captured."""
+
+    image: np.ndarray
+    capture_time: float
+    sequence: int
+
+
+@dataclass(frozen=True)
+class StereoFrame:
+    left: Frame
+    right: Frame
+
+    @property
+    def skew_s(self) -> float:
+        return abs(self.left.capture_time - self.right.capture_time)
+
+
+class MobileBase(abc.ABC):
+    """A differential-drive platform."""
+
+    def __init__(self, limits: BaseLimits | None = None) -> None:
+        self.limits = limits or BaseLimits()
+
+    def move(self, distance_mm: float, speed_mm_s: float | None = None, wait: bool = True) -> None:
+        """Drive straight ``distance_mm`` (negative is backwards)."""
+        _check_magnitude("distance", distance_mm, self.limits.max_distance_mm, "mm")
+        if speed_mm_s is not None:
+            _check_magnitude("speed", speed_mm_s, self.limits.max_linear_mm_s, "mm/s")
+        self._move(distance_mm, speed_mm_s, wait)
+
+    def turn(self, angle_deg: float, speed_deg_s: float | None = None, wait: bool = True) -> None:
+        """Turn in place by ``angle_deg`` (counter-clockwise positive)."""
+        _check_magnitude("turn angle", angle_deg, self.limits.max_turn_deg, "deg")
+        if speed_deg_s is not None:
+            _check_magnitude("turn speed", speed_deg_s, self.limits.max_angular_deg_s, "deg/s")
+        self._turn(angle_deg, speed_deg_s, wait)
+
+    def set_velocity(self, linear_mm_s: float, angular_deg_s: float) -> None:
+        _check_magnitude("linear velocity", linear_mm_s, self.limits.max_linear_mm_s, "mm/s")
+        _check_magnitude("angular velocity", angular_deg_s, self.limits.max_angular_deg_s, "deg/s")
+        self._set_velocity(linear_mm_s, angular_deg_s)
+
+    def stop(self) -> None:
+        self._stop()
+
+    def odometry(self) -> Odometry:
+        return self._read_odometry()
+
+    def status(self) -> BaseStatus:
+        return self._read_status()
+
+    @abc.abstractmethod
+    def _move(self, distance_mm: float, speed_mm_s: float | None, wait: bool) -> None: ...
+
+    @abc.abstractmethod
+    def _turn(self, angle_deg: float, speed_deg_s: float | None, wait: bool) -> None: ...
+
+    @abc.abstractmethod
+    def _set_velocity(self, linear_mm_s: float, angular_deg_s: float) -> None: ...
+
+    @abc.abstractmethod
+    def _stop(self) -> None: ...
+
+    @abc.abstractmethod
+    def _read_odometry(self) -> Odometry: ...
+
+    @abc.abstractmethod
+    def _read_status(self) -> BaseStatus: ...
+
+    @abc.abstractmethod
+    def link_stats(self) -> LinkStats: ...
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+    def __enter__(self) -> "MobileBase":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Arm(abc.ABC):
+    """A five-joint arm with a parallel gripper; angles in degrees, RAPL-II joint order."""
+
+    def __init__(self, limits: JointLimits | None = None) -> None:
+        self.limits = limits or JointLimits()
+
+    def move_to(self, joints_deg: Sequence[float]) -> None:
+        """Absolute move of all joints; returns once motion has stopped."""
+        target = [float(a) for a in joints_deg]
+        self.limits.check(target)
+        self._move_absolute(target)
+
+    def move_by(self, deltas_deg: Sequence[float]) -> None:
+        """Incremental move of all joints; the resulting posture is checked against the limits."""
+        deltas = [float(a) for a in deltas_deg]
+        current = self.commanded()
+        if len(deltas) != len(current):
+            raise LimitViolation(f"expected {len(current)} joint increments, got {len(deltas)}")
+        self.limits.check([c + d for c, d in zip(current, deltas)])
+        self._move_incremental(deltas)
+
+    def move_joint(self, joint: int, delta_deg: float) -> None:
+        """Relative move of one joint (1..5)."""
+        if not 1 <= joint <= len(self.limits.bounds_deg):
+            raise LimitViolation(f"joint number {joint} outside 1..{len(self.limits.bounds_deg)}")
+        target = self.commanded()
+        target[joint - 1] += float(delta_deg)
+        self.limits.check(target)
+        self._move_joint(joint, float(delta_deg))
+
+    def grip(self, width_mm: float) -> None:
+        low, high = self.limits.gripper_mm
+        if not math.isfinite(width_mm) or not low <= width_mm <= high:
+            raise LimitViolation(f"gripper width {width_mm!r} mm outside [{low}, {high}]")
+        self._grip(float(width_mm))
+
+    def set_speed(self, percent: int) -> None:
+        if not isinstance(percent, int) or not 1 <= percent <= 100:
+            raise LimitViolation(f"speed {percent!r} % outside 1..100")
+        self._set_speed(percent)
+
+    def commanded(self) -> list[float]:
+        """Commanded joint angles (RAPL-II ``W0``)."""
+        return self._read_commanded()
+
+    def actual(self) -> list[float]:
+        """Actual joint angles from the encoders (RAPL-II ``W2``)."""
+        return self._read_actual()
+
+    def open_gripper(self) -> None:
+        self._open()
+
+    def close_gripper(self) -> None:
+        self._close()
+
+    def ready(self) -> None:
+        self._ready()
+
+    def halt(self) -> None:
+        """Stop all motion now; safe to call from another thread while a move is in progress."""
+        self._halt()
+
+    def status(self) -> ArmStatus:
+        return self._read_status()
+
+    @abc.abstractmethod
+    def _move_absolute(self, joints_deg: list[float]) -> None: ...
+
+    @abc.abstractmethod
+    def _move_incremental(self, deltas_deg: list[float]) -> None: ...
+
+    @abc.abstractmethod
+    def _move_joint(self, joint: int, delta_deg: float) -> None: ...
+
+    @abc.abstractmethod
+    def _grip(self, width_mm: float) -> None: ...
+
+    @abc.abstractmethod
+    def _set_speed(self, percent: int) -> None: ...
+
+    @abc.abstractmethod
+    def _read_commanded(self) -> list[float]: ...
+
+    @abc.abstractmethod
+    def _read_actual(self) -> list[float]: ...
+
+    @abc.abstractmethod
+    def _open(self) -> None: ...
+
+    @abc.abstractmethod
+    def _close(self) -> None: ...
+
+    @abc.abstractmethod
+    def _ready(self) -> None: ...
+
+    @abc.abstractmethod
+    def _halt(self) -> None: ...
+
+    @abc.abstractmethod
+    def _read_status(self) -> ArmStatus: ...
+
+    @abc.abstractmethod
+    def link_stats(self) -> LinkStats: ...
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+    def __enter__(self) -> "Arm":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class FrameGrabber(abc.ABC):
+    """One camera. A background reader keeps only the newest frame."""
+
+    @abc.abstractmethod
+    def grab(self, after: float | None = None, timeout: float = 2.0) -> Frame:
+        """The newest frame, or, with ``after``, the first frame captured after that host time."""
+
+    @property
+    @abc.abstractmethod
+    def size(self) -> tuple[int, int]:
+        """(width, height) as read back from the device."""
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+
+class StereoPair(abc.ABC):
+    @abc.abstractmethod
+    def grab(self, after: float | None = None, timeout: float = 2.0) -> StereoFrame: ...
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+
+def _check_magnitude(what: str, value: float, limit: float, unit: str) -> None:
+    if not math.isfinite(value) or abs(value) > limit:
+        raise LimitViolation(f"{what} {value!r} {unit} exceeds the configured limit of {limit} {unit}")
+
+
+__all__ = [
+    "JOINT_NAMES",
+    "LinkStats",
+    "Odometry",
+    "BaseStatus",
+    "BaseLimits",
+    "ArmStatus",
+    "JointLimits",
+    "Frame",
+    "StereoFrame",
+    "MobileBase",
+    "Arm",
+    "FrameGrabber",
+    "StereoPair",
+]
