@@ -259,6 +259,15 @@ class BaseModel:
         self._seg = _Segment(now, state.true_pose, state.odom_pose, state.ticks, wheel_mm_s,
                              None if duration is None else now + duration, velocity_mode)
 
+    def configure(self, ticks_per_mm: float, wheelbase_mm: float) -> None:
+        """The host sets the firmware's geometry (odometry is computed with it from now on)."""
+        if not (ticks_per_mm > 0 and wheelbase_mm > 0):
+            raise ValueError("ticks_per_mm and wheelbase_mm must be positive")
+        with self._lock:
+            self._begin(self._seg.wheel_mm_s, None if self._seg.t_end is None else max(0.0, self._seg.t_end - self.clock.now()), self._seg.velocity_mode)
+            self.params.ticks_per_mm = float(ticks_per_mm)
+            self.params.nominal_wheelbase_mm = float(wheelbase_mm)
+
     def set_velocity(self, linear_mm_s: float, angular_rad_s: float) -> None:
         with self._lock:
             half = angular_rad_s * self.params.nominal_wheelbase_mm / 2.0
