@@ -187,7 +187,8 @@ class BaseParams:
     nominal_wheelbase_mm: float = 340.0
     effective_wheelbase_mm: float = 337.2
     wheel_diameter_ratio: float = 1.00121  # right / left
-    ticks_per_mm: float = 20.0
+    ticks_per_mm: float = 20.0  # as configured by the host (the firmware converts mm to ticks with it)
+    true_ticks_per_mm: float = 20.0  # what the wheels really do per mm of travel
     max_linear_mm_s: float = 600.0
     max_angular_deg_s: float = 120.0
     battery_full_v: float = 25.2
@@ -237,7 +238,9 @@ class BaseModel:
     # Wheel geometry: the mean diameter is nominal, the ratio is UMBmark's E_d.
     def _true_scale(self) -> tuple[float, float]:
         ed = self.params.wheel_diameter_ratio
-        return 2.0 / (1.0 + ed), 2.0 * ed / (1.0 + ed)
+        # A wrongly configured ticks/mm scales every true distance.
+        k = self.params.ticks_per_mm / self.params.true_ticks_per_mm
+        return k * 2.0 / (1.0 + ed), k * 2.0 * ed / (1.0 + ed)
 
     def _state_at(self, t: float) -> _Segment:
         seg = self._seg
