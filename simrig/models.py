@@ -128,9 +128,9 @@ class ArmModel:
         with self._lock:
             return max(0.0, self._t0 + self._duration + self.params.settle_s - self.clock.now())
 
-    def joint_velocity_deg_s(self) -> list[float]:
+    def joint_velocity_deg_s(self, at: float | None = None) -> list[float]:
         with self._lock:
-            now = self.clock.now()
+            now = self.clock.now() if at is None else at
             if self._duration <= 0 or not self._t0 <= now <= self._t0 + self._duration:
                 return [0.0] * ARM_JOINTS
             tau = (now - self._t0) / self._duration
@@ -152,11 +152,11 @@ class ArmModel:
         with self._lock:
             return [m + self._rng.gauss(0.0, noise) if noise else m for m in self._motor_at(self.clock.now())]
 
-    def link_deg(self) -> list[float]:
-        """Ground truth: where the links really are."""
+    def link_deg(self, at: float | None = None) -> list[float]:
+        """Ground truth: where the links really are (now, or at robot time ``at``)."""
         half = self.params.backlash_deg / 2.0
         with self._lock:
-            motor = self._motor_at(self.clock.now())
+            motor = self._motor_at(self.clock.now() if at is None else at)
             return [m - d * half + o for m, d, o in zip(motor, self._direction, self.link_offset_deg)]
 
     # -- gripper -----------------------------------------------------------
@@ -166,10 +166,10 @@ class ArmModel:
             self._grip_cmd_mm = min(self.params.gripper_max_mm, max(0.0, float(width_mm)))
             self._grip_t0 = self.clock.now()
 
-    def gripper_command_mm(self) -> float:
+    def gripper_command_mm(self, at: float | None = None) -> float:
         """The commanded opening, ramped at the gripper's speed."""
         with self._lock:
-            elapsed = self.clock.now() - self._grip_t0
+            elapsed = max(0.0, (self.clock.now() if at is None else at) - self._grip_t0)
             span = self._grip_cmd_mm - self._grip_from_mm
             step = self.params.gripper_speed_mm_s * elapsed
             if abs(span) <= step:
@@ -333,9 +333,10 @@ class BaseModel:
                 return math.inf
             return max(0.0, seg.t_end - self.clock.now())
 
-    def true_pose(self) -> tuple[float, float, float]:
+    def true_pose(self, at: float | None = None) -> tuple[float, float, float]:
+        """Ground truth pose now, or at robot time ``at`` within the current motion."""
         with self._lock:
-            return self._state_at(self.clock.now()).true_pose
+            return self._state_at(self.clock.now() if at is None else at).true_pose
 
     def odometry(self) -> tuple[float, float, float, float]:
         """(x mm, y mm, heading rad, robot time s) as the firmware computes it."""

@@ -1,0 +1,192 @@
+"""Scenes and the robot's physical build: table pose, target position, robot start pose,
+realism knobs, and the dimensions of the platform, arm and cameras.
+
+A scene comes from a seed (``Scene.from_seed``) or a TOML file
+(``Scene.from_file``); every key of the file is optional and an unknown key
+is an error naming it. Units: millimetres and degrees in files, world frame
+with x/y on the floor and z up.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+
+class SceneError(ValueError):
+    """A scene file or value is invalid; the message names the key."""
+
+
+@dataclass
+class CameraBuild:
+    """Both cameras, in the platform frame (x forward, y left, z up, mm / deg).
+
+    Defaults are the paper's: 600 mm baseline, optical axes at 73.6 deg to the
+    baseline (converging 1019 mm ahead), ~30 deg horizontal field of view, 256
+    columns. The baseline sits 400 mm behind the arm's waist axis.
+    """
+
+    baseline_mm: float = 600.0
+    vergence_deg: float = 73.6
+    baseline_x_mm: float = -200.0
+    height_mm: float = 950.0
+    tilt_down_deg: float = 18.0
+    hfov_deg: float = 30.0
+    width: int = 256
+    height: int = 240
+    distortion_k1: float = -0.15  # radial, in normalised image coordinates
+    pixel_noise_sigma: float = 2.0  # grey levels, Gaussian
+
+
+@dataclass
+class ArmBuild:
+    """CRS Plus on the platform (paper Figure 1)."""
+
+    waist_x_mm: float = 200.0
+    shoulder_height_mm: float = 600.0  # above the floor
+    upper_arm_mm: float = 254.0
+    forearm_mm: float = 254.0
+    wrist_to_tip_mm: float = 160.0
+    finger_length_mm: float = 45.0
+
+
+@dataclass
+class PlatformBuild:
+    length_mm: float = 760.0
+    width_mm: float = 640.0
+    height_mm: float = 300.0
+
+
+@dataclass
+class TableBuild:
+    x_mm: float = 1700.0  # centre of the table top
+    y_mm: float = 0.0
+    yaw_deg: float = 0.0
+    length_mm: float = 1000.0  # along its local y: the near edge's length
+    depth_mm: float = 700.0  # along its local x, away from the robot when yaw=0
+    height_mm: float = 620.0
+    highlighted_edges: list[str] = field(default_factory=lambda: ["near", "far", "left", "right"])
+
+
+@dataclass
+class TargetBuild:
+    x_mm: float = 1480.0
+    y_mm: float = 0.0
+    radius_mm: float = 20.0
+    height_mm: float = 40.0
+    mass_kg: float = 0.08
+
+
+@dataclass
+class RobotStart:
+    x_mm: float = 0.0
+    y_mm: float = 0.0
+    heading_deg: float = 0.0
+
+
+@dataclass
+class Realism:
+    """Each realism knob; defaults on."""
+
+    odometry_errors: bool = True  # UMBmark systematic errors
+    lens_distortion: bool = True
+    pixel_noise: bool = True
+    encoder_noise_deg: float = 0.02
+    backlash_deg: float = 0.2
+
+
+@dataclass
+class Scene:
+    seed: int = 0
+    table: TableBuild = field(default_factory=TableBuild)
+    target: TargetBuild = field(default_factory=TargetBuild)
+    robot: RobotStart = field(default_factory=RobotStart)
+    cameras: CameraBuild = field(default_factory=CameraBuild)
+    arm: ArmBuild = field(default_factory=ArmBuild)
+    platform: PlatformBuild = field(default_factory=PlatformBuild)
+    realism: Realism = field(default_factory=Realism)
+
+    @classmethod
+    def from_seed(cls, seed: int) -> "Scene":
+        """A table 1.3-2.1 m ahead, turned up to +-20 deg, a target on its top, and the robot
+        roughly facing the target (within +-8 deg) so both cameras see it.
+
+        The arm reaches about 60-230 mm past a table edge. Two seeds in three
+        put the target in that band behind the near edge; the others put it
+        that close to a side edge but deep behind the near edge, so the robot
+        must navigate round the table (paper Figure 10) to reach it.
+        """
+        rng = random.Random(seed)
+        scene = cls(seed=seed)
+        table = scene.table
+        table.x_mm = rng.uniform(1300.0, 2100.0)
+        table.y_mm = rng.uniform(-300.0, 300.0)
+        table.yaw_deg = rng.uniform(-20.0, 20.0)
+        # Target in the table's local frame: u across the depth (+ away from the near edge), v along it.
+        if rng.random() < 2.0 / 3.0:
+            u = -table.depth_mm / 2 + rng.uniform(70.0, 200.0)
+            v = rng.uniform(-table.length_mm / 2 + 150.0, table.length_mm / 2 - 150.0)
+        else:
+            u = -table.depth_mm / 2 + rng.uniform(320.0, table.depth_mm - 80.0)
+            v = rng.choice((-1.0, 1.0)) * (table.length_mm / 2 - rng.uniform(70.0, 200.0))
+        yaw = math.radians(table.yaw_deg)
+        scene.target.x_mm = table.x_mm + u * math.cos(yaw) - v * math.sin(yaw)
+        scene.target.y_mm = table.y_mm + u * math.sin(yaw) + v * math.cos(yaw)
+        bearing = math.degrees(math.atan2(scene.target.y_mm, scene.target.x_mm))
+        scene.robot.heading_deg = bearing + rng.uniform(-8.0, 8.0)
+        return scene
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "Scene":
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise SceneError(f"cannot read scene file {path}: {exc}") from exc
+        seed = data.pop("seed", None)
+        scene = cls.from_seed(int(seed)) if seed is not None else cls()
+        _apply(scene, data, prefix="")
+        scene.validate()
+        return scene
+
+    def validate(self) -> None:
+        checks = [
+            ("cameras.width", 16 <= self.cameras.width <= 2048),
+            ("cameras.height", 16 <= self.cameras.height <= 2048),
+            ("cameras.hfov_deg", 1.0 <= self.cameras.hfov_deg <= 120.0),
+            ("table.height_mm", 200.0 <= self.table.height_mm <= 1200.0),
+            ("target.radius_mm", 5.0 <= self.target.radius_mm <= 40.0),
+            ("target.height_mm", 10.0 <= self.target.height_mm <= 300.0),
+        ]
+        for key, ok in checks:
+            if not ok:
+                raise SceneError(f"scene value {key} out of range")
+        for edge in self.table.highlighted_edges:
+            if edge not in ("near", "far", "left", "right"):
+                raise SceneError(f"table.highlighted_edges: unknown edge {edge!r} (near, far, left, right)")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _apply(obj: Any, data: dict[str, Any], prefix: str) -> None:
+    known = {f.name: f for f in fields(obj)}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if key not in known:
+            raise SceneError(f"unknown scene key {name!r} (known: {', '.join(sorted(known))})")
+        current = getattr(obj, key)
+        if is_dataclass(current):
+            if not isinstance(value, dict):
+                raise SceneError(f"scene key {name!r} must be a table")
+            _apply(current, value, prefix=f"{name}.")
+            continue
+        expected = type(current)
+        if expected is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
+            raise SceneError(f"scene key {name!r} must be {expected.__name__}, got {type(value).__name__}")
+        setattr(obj, key, value)

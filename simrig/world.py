@@ -1,0 +1,551 @@
+"""The PyBullet world: floor, table with highlighted edges, target, the Labmate with the CRS
+Plus arm and its two cameras, physics for the gripper and target, and rendering.
+
+The device models (``simrig.models``) decide where the platform and joints are;
+this world mirrors them kinematically every physics step, lets the gripper's
+fingers close under force on the target (a real contact grasp), renders both
+cameras when the scene changes and hands the images to the camera server. All
+PyBullet calls happen on the world's own thread; other threads ask it for work
+through ``call``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pybullet as p
+
+from simrig.camera_model import CameraModel
+from simrig.clock import SimClock
+from simrig.models import ArmModel, BaseModel
+from simrig.scene import Scene
+
+log = logging.getLogger(__name__)
+
+PHYSICS_DT = 1.0 / 240.0
+PAD_LENGTH_MM = 20.0
+ARM_JOINT_NAMES = ("waist", "shoulder", "elbow", "wrist_pitch", "wrist_roll")
+EDGES = ("near", "far", "left", "right")
+
+# Colours the vision cues rely on: nothing else in the scene uses them.
+TARGET_RGBA = (0.90, 0.05, 0.05, 1.0)
+MARKER_RGBA = (0.05, 0.85, 0.10, 1.0)
+EDGE_RGBA = (1.00, 0.90, 0.05, 1.0)
+
+
+@dataclass
+class Publication:
+    """What the world last handed to the cameras."""
+
+    state_time: float = -math.inf  # robot time of the state the frame shows
+    wall_time: float = -math.inf  # host monotonic time it was published
+    frames: int = 0
+
+
+def _box(name: str, size: tuple[float, float, float], xyz: tuple[float, float, float], rgba: tuple) -> str:
+    sx, sy, sz = size
+    x, y, z = xyz
+    return (
+        f'<visual><origin xyz="{x} {y} {z}"/><geometry><box size="{sx} {sy} {sz}"/></geometry>'
+        f'<material name="{name}"><color rgba="{" ".join(map(str, rgba))}"/></material></visual>'
+    )
+
+
+def _collision_box(size: tuple[float, float, float], xyz: tuple[float, float, float]) -> str:
+    sx, sy, sz = size
+    x, y, z = xyz
+    return f'<collision><origin xyz="{x} {y} {z}"/><geometry><box size="{sx} {sy} {sz}"/></geometry></collision>'
+
+
+def _inertial(mass: float = 0.5) -> str:
+    return f'<inertial><mass value="{mass}"/><inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>'
+
+
+def robot_urdf(scene: Scene) -> str:
+    """The platform, mast, cameras and arm as one URDF (metres)."""
+    plat, arm, cams = scene.platform, scene.arm, scene.cameras
+    L, W, H = plat.length_mm / 1000, plat.width_mm / 1000, plat.height_mm / 1000
+    bx, hc, half_b = cams.baseline_x_mm / 1000, cams.height_mm / 1000, cams.baseline_mm / 2000
+    wx, sh = arm.waist_x_mm / 1000, arm.shoulder_height_mm / 1000
+    ua, fa = arm.upper_arm_mm / 1000, arm.forearm_mm / 1000
+    finger = arm.finger_length_mm / 1000
+    palm = arm.wrist_to_tip_mm / 1000 - finger
+    pad = PAD_LENGTH_MM / 1000
+    body = (0.25, 0.28, 0.35, 1.0)
+    metal = (0.70, 0.70, 0.72, 1.0)
+    white = (0.88, 0.88, 0.90, 1.0)
+    dark = (0.20, 0.20, 0.22, 1.0)
+    base_visuals = "".join([
+        _box("body", (L, W, H), (0, 0, H / 2), body),
+        _box("mast", (0.05, 0.05, hc - H), (bx - 0.08, 0, H + (hc - H) / 2), metal),
+        _box("bar", (0.04, 2 * half_b + 0.12, 0.03), (bx - 0.08, 0, hc + 0.05), metal),
+        _box("camL", (0.09, 0.06, 0.06), (bx - 0.07, half_b, hc), dark),
+        _box("camR", (0.09, 0.06, 0.06), (bx - 0.07, -half_b, hc), dark),
+    ])
+
+    def link(name: str, visuals: str, collision: str = "", mass: float = 0.5) -> str:
+        return f'<link name="{name}">{_inertial(mass)}{visuals}{collision}</link>'
+
+    def joint(name: str, kind: str, parent: str, child: str, xyz: tuple, axis: tuple, limit: tuple = (-6.3, 6.3)) -> str:
+        return (
+            f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}"/><axis xyz="{axis[0]} {axis[1]} {axis[2]}"/>'
+            f'<limit lower="{limit[0]}" upper="{limit[1]}" effort="100" velocity="10"/></joint>'
+        )
+
+    finger_visual = lambda side: (  # noqa: E731 - two mirrored fingers
+        _box("finger", (finger, 0.008, 0.025), (finger / 2, side * 0.004, 0), dark)
+        + _box("pad", (pad, 0.009, 0.026), (finger - pad / 2, side * 0.0045, 0), MARKER_RGBA)
+    )
+    parts = [
+        '<?xml version="1.0"?><robot name="novice">',
+        link("platform", base_visuals, _collision_box((L, W, H), (0, 0, H / 2)), 50.0),
+        link("waist_link", _box("col", (0.10, 0.10, sh - H), (0, 0, (sh - H) / 2), metal)),
+        link("upper_arm", _box("ua", (ua, 0.06, 0.06), (ua / 2, 0, 0), white)),
+        link("forearm", _box("fa", (fa, 0.05, 0.05), (fa / 2, 0, 0), white)),
+        link("wrist", _box("wr", (0.04, 0.05, 0.05), (0.0, 0, 0), metal), mass=0.2),
+        link("gripper", _box("palm", (palm, 0.09, 0.03), (palm / 2, 0, 0), metal),
+             _collision_box((palm, 0.09, 0.03), (palm / 2, 0, 0)), mass=0.3),
+        link("finger_left", finger_visual(1), _collision_box((finger, 0.008, 0.025), (finger / 2, 0.004, 0)), 0.05),
+        link("finger_right", finger_visual(-1), _collision_box((finger, 0.008, 0.025), (finger / 2, -0.004, 0)), 0.05),
+        joint("waist", "revolute", "platform", "waist_link", (wx, 0, H), (0, 0, 1)),
+        joint("shoulder", "revolute", "waist_link", "upper_arm", (0, 0, sh - H), (0, -1, 0)),
+        joint("elbow", "revolute", "upper_arm", "forearm", (ua, 0, 0), (0, -1, 0)),
+        joint("wrist_pitch", "revolute", "forearm", "wrist", (fa, 0, 0), (0, -1, 0)),
+        joint("wrist_roll", "revolute", "wrist", "gripper", (0, 0, 0), (1, 0, 0)),
+        joint("finger_left_joint", "prismatic", "gripper", "finger_left", (palm, 0, 0), (0, 1, 0), (0.0, 0.04)),
+        joint("finger_right_joint", "prismatic", "gripper", "finger_right", (palm, 0, 0), (0, -1, 0), (0.0, 0.04)),
+        "</robot>",
+    ]
+    return "".join(parts)
+
+
+class World:
+    """Owns the PyBullet client and its thread."""
+
+    def __init__(self, scene: Scene, clock: SimClock, arm: ArmModel, base: BaseModel, workdir: Path,
+                 publish: Callable[[str, np.ndarray], Any] | None = None, max_render_fps: float = 20.0,
+                 seed: int = 0) -> None:
+        self.scene = scene
+        self.clock = clock
+        self.arm = arm
+        self.base = base
+        self.workdir = Path(workdir)
+        self.publish = publish
+        self.max_render_fps = max_render_fps
+        self.cameras = {
+            side: CameraModel(scene.cameras, side, distortion=scene.realism.lens_distortion)
+            for side in ("left", "right")
+        }
+        self.publication = Publication()
+        self._noise_rng = np.random.default_rng(seed)
+        self._requests: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._client = p.connect(p.DIRECT)
+        self._version = 0  # bumped by perturbations so the next loop re-renders
+        self._last_signature: tuple | None = None
+        self._last_render_wall = 0.0
+        self._physics_time = clock.now()
+        self._pub_lock = threading.Condition()
+        self._build()
+
+    # -- construction ---------------------------------------------------------
+    def _build(self) -> None:
+        c = self._client
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setTimeStep(PHYSICS_DT, physicsClientId=c)
+        plane_col = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+        plane_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[20, 20, 0.001], rgbaColor=[0.45, 0.45, 0.47, 1],
+                                        visualFramePosition=[0, 0, -0.001], physicsClientId=c)
+        self.floor = p.createMultiBody(0, plane_col, plane_vis, physicsClientId=c)
+        self._build_table()
+        self._build_target()
+        self._build_robot()
+
+    def _table_frame(self) -> tuple[np.ndarray, float]:
+        t = self.scene.table
+        return np.array([t.x_mm, t.y_mm]) / 1000.0, math.radians(t.yaw_deg)
+
+    def _build_table(self) -> None:
+        c, t = self._client, self.scene.table
+        centre, yaw = self._table_frame()
+        depth, length, height = t.depth_mm / 1000, t.length_mm / 1000, t.height_mm / 1000
+        half = [depth / 2, length / 2, height / 2]
+        orn = p.getQuaternionFromEuler([0, 0, yaw])
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.55, 0.45, 0.36, 1], physicsClientId=c)
+        self.table = p.createMultiBody(0, col, vis, [centre[0], centre[1], height / 2], orn, physicsClientId=c)
+        p.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=c)
+        band, proud = 0.025, 0.004
+        self.edge_bodies = []
+        for edge in t.highlighted_edges:
+            local, size = self._edge_local(edge, depth, length, band, proud)
+            world_xy = centre + _rot2(yaw) @ np.array(local[:2])
+            evis = p.createVisualShape(p.GEOM_BOX, halfExtents=[s / 2 for s in size], rgbaColor=list(EDGE_RGBA),
+                                       physicsClientId=c)
+            self.edge_bodies.append(
+                p.createMultiBody(0, -1, evis, [world_xy[0], world_xy[1], height - band / 2 + 0.001], orn,
+                                  physicsClientId=c)
+            )
+
+    @staticmethod
+    def _edge_local(edge: str, depth: float, length: float, band: float, proud: float) -> tuple[tuple, tuple]:
+        """Centre (table frame) and size of an edge's highlight, an L-shaped band over the
+        edge (its front face and a strip of the top), so it shows from either side.
+        The near edge faces -x."""
+        width = band + proud  # the strip on the top reaches ``band`` in from the edge
+        if edge == "near":
+            return (-depth / 2 + band / 2 - proud / 2, 0.0, 0.0), (width, length + 2 * proud, band)
+        if edge == "far":
+            return (depth / 2 - band / 2 + proud / 2, 0.0, 0.0), (width, length + 2 * proud, band)
+        if edge == "left":
+            return (0.0, length / 2 - band / 2 + proud / 2, 0.0), (depth + 2 * proud, width, band)
+        return (0.0, -length / 2 + band / 2 - proud / 2, 0.0), (depth + 2 * proud, width, band)
+
+    def _build_target(self) -> None:
+        c, tg = self._client, self.scene.target
+        r, h = tg.radius_mm / 1000, tg.height_mm / 1000
+        col = p.createCollisionShape(p.GEOM_CYLINDER, radius=r, height=h, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_CYLINDER, radius=r, length=h, rgbaColor=list(TARGET_RGBA), physicsClientId=c)
+        z = self.scene.table.height_mm / 1000 + h / 2
+        self.target = p.createMultiBody(tg.mass_kg, col, vis, [tg.x_mm / 1000, tg.y_mm / 1000, z], physicsClientId=c)
+        p.changeDynamics(self.target, -1, lateralFriction=1.0, spinningFriction=0.01, rollingFriction=0.001,
+                         physicsClientId=c)
+
+    def _build_robot(self) -> None:
+        c = self._client
+        urdf = self.workdir / "novice-robot.urdf"
+        urdf.write_text(robot_urdf(self.scene))
+        pose = self.base.true_pose()
+        self.robot = p.loadURDF(str(urdf), [pose[0] / 1000, pose[1] / 1000, 0],
+                                p.getQuaternionFromEuler([0, 0, pose[2]]), useFixedBase=True, physicsClientId=c)
+        names = {p.getJointInfo(self.robot, j, physicsClientId=c)[1].decode(): j
+                 for j in range(p.getNumJoints(self.robot, physicsClientId=c))}
+        self.arm_joints = [names[n] for n in ARM_JOINT_NAMES]
+        self.finger_joints = [names["finger_left_joint"], names["finger_right_joint"]]
+        for j in self.finger_joints:
+            p.changeDynamics(self.robot, j, lateralFriction=1.5, physicsClientId=c)
+        self._apply_kinematics(self.clock.now(), reset_fingers=True)
+
+    # -- thread --------------------------------------------------------------
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="simrig-world", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+            self._thread = None
+        self._drain_requests(RuntimeError("world closed"))
+        if self._client is not None:
+            p.disconnect(physicsClientId=self._client)
+            self._client = None
+
+    def call(self, fn: Callable[[], Any], timeout: float = 10.0) -> Any:
+        """Run ``fn`` on the world thread (PyBullet is not thread-safe) and return its result."""
+        if self._thread is None or threading.current_thread() is self._thread:
+            return fn()
+        done = threading.Event()
+        box: dict[str, Any] = {}
+        self._requests.put((fn, done, box))
+        if not done.wait(timeout):
+            raise TimeoutError("the world thread did not answer")
+        if "error" in box:
+            raise box["error"]
+        return box.get("result")
+
+    def _drain_requests(self, error: Exception | None = None) -> None:
+        while True:
+            try:
+                fn, done, box = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            if error is not None:
+                box["error"] = error
+            else:
+                try:
+                    box["result"] = fn()
+                except Exception as exc:  # handed back to the caller
+                    box["error"] = exc
+            done.set()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self._drain_requests()
+                busy = self._advance()
+                self._check_bumper()
+                self._maybe_render()
+                time.sleep(0.001 if busy else 0.004)
+        except Exception:
+            log.exception("world thread failed")
+            raise
+
+    # -- physics ---------------------------------------------------------------
+    def _active(self, now: float) -> bool:
+        if self.arm.moving() or self.arm.gripper_time_to_settle() > 0 or self.base.moving():
+            return True
+        lin, ang = p.getBaseVelocity(self.target, physicsClientId=self._client)
+        if max(map(abs, lin)) > 1e-3 or max(map(abs, ang)) > 1e-2:
+            return True
+        for j in self.finger_joints:
+            if abs(p.getJointState(self.robot, j, physicsClientId=self._client)[1]) > 1e-4:
+                return True
+        return now - self._physics_time < 0.5
+
+    def _advance(self) -> bool:
+        now = self.clock.now()
+        if not self._active(now) and now - self._physics_time > 0.5:
+            self._physics_time = now
+            self._apply_kinematics(now)
+            return False
+        behind = now - self._physics_time
+        max_steps = 120
+        if behind > max_steps * PHYSICS_DT:
+            self._physics_time = now - max_steps * PHYSICS_DT
+        while self._physics_time + PHYSICS_DT <= now:
+            self._physics_time += PHYSICS_DT
+            self._apply_kinematics(self._physics_time)
+            p.stepSimulation(physicsClientId=self._client)
+        return True
+
+    def _apply_kinematics(self, t: float, reset_fingers: bool = False) -> None:
+        c = self._client
+        x, y, heading = self.base.true_pose(at=t)
+        p.resetBasePositionAndOrientation(self.robot, [x / 1000, y / 1000, 0], p.getQuaternionFromEuler([0, 0, heading]),
+                                          physicsClientId=c)
+        angles = self.arm.link_deg(at=t)
+        velocities = self.arm.joint_velocity_deg_s(at=t)
+        # Stiff motors track the model's trajectory, so the links carry real
+        # velocities into the contact solver (a held target moves with them);
+        # a large error (a perturbation, a rebuild) is closed by a reset.
+        for j, angle, vel in zip(self.arm_joints, angles, velocities):
+            target, speed = math.radians(angle), math.radians(vel)
+            if abs(p.getJointState(self.robot, j, physicsClientId=c)[0] - target) > math.radians(1.0):
+                p.resetJointState(self.robot, j, target, speed, physicsClientId=c)
+            p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=target, targetVelocity=speed,
+                                    force=2000.0, positionGain=0.5, velocityGain=1.0, physicsClientId=c)
+        half_width = self.arm.gripper_command_mm(at=t) / 2000.0
+        for j in self.finger_joints:
+            if reset_fingers:
+                p.resetJointState(self.robot, j, half_width, physicsClientId=c)
+            p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=half_width, force=20.0,
+                                    maxVelocity=0.08, physicsClientId=c)
+
+    def _check_bumper(self) -> None:
+        if not self.base.moving():
+            return
+        contacts = p.getClosestPoints(self.robot, self.table, 0.0, linkIndexA=-1, physicsClientId=self._client)
+        if contacts:
+            log.info("platform bumped into the table")
+            self.base.fault_stop("bumper")
+
+    # -- rendering ------------------------------------------------------------------
+    def _signature(self) -> tuple:
+        c = self._client
+        x, y, h = self.base.true_pose()
+        joints = tuple(round(a, 3) for a in self.arm.link_deg())
+        fingers = tuple(round(p.getJointState(self.robot, j, physicsClientId=c)[0] * 1e4) for j in self.finger_joints)
+        pos, orn = p.getBasePositionAndOrientation(self.target, physicsClientId=c)
+        target = tuple(round(v * 1e4) for v in pos) + tuple(round(v, 4) for v in orn)
+        return (round(x, 1), round(y, 1), round(h, 4), joints, fingers, target, self._version)
+
+    def _maybe_render(self) -> None:
+        if self.publish is None:
+            return
+        now_wall = time.monotonic()
+        if now_wall - self._last_render_wall < 1.0 / self.max_render_fps:
+            return
+        state_time = self.clock.now()
+        self._apply_kinematics(state_time)
+        signature = self._signature()
+        if signature == self._last_signature:
+            return
+        self._last_signature = signature
+        self._last_render_wall = now_wall
+        for side in ("left", "right"):
+            self.publish(side, self._render(side))
+        with self._pub_lock:
+            self.publication = Publication(state_time, time.monotonic(), self.publication.frames + 1)
+            self._pub_lock.notify_all()
+
+    def _render(self, side: str) -> np.ndarray:
+        cam = self.cameras[side]
+        position, rotation = cam.pose_world(self.base.true_pose())
+        eye = position / 1000.0
+        forward, down = rotation[:, 2], rotation[:, 1]
+        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist(), physicsClientId=self._client)
+        proj = p.computeProjectionMatrixFOV(cam.vertical_fov_deg(), cam.width / cam.height, 0.02, 30.0,
+                                            physicsClientId=self._client)
+        _, _, rgba, _, _ = p.getCameraImage(cam.width, cam.height, view, proj, shadow=0,
+                                            renderer=p.ER_TINY_RENDERER, physicsClientId=self._client)
+        image = np.ascontiguousarray(np.reshape(rgba, (cam.height, cam.width, 4))[:, :, 2::-1])
+        if cam.k1:
+            image = cam.apply_distortion(image)
+        if self.scene.realism.pixel_noise and self.scene.cameras.pixel_noise_sigma > 0:
+            noise = self._noise_rng.normal(0.0, self.scene.cameras.pixel_noise_sigma, image.shape)
+            image = np.clip(image.astype(np.float32) + noise, 0, 255).astype(np.uint8)
+        return image
+
+    def render(self, side: str) -> np.ndarray:
+        """Render one camera now (for tests and tools; the loop publishes on its own)."""
+        return self.call(lambda: self._render(side))
+
+    def wait_published(self, state_time: float, timeout: float = 5.0) -> bool:
+        """Block until a frame showing the state at or after robot time ``state_time`` was published."""
+        deadline = time.monotonic() + timeout
+        with self._pub_lock:
+            while self.publication.state_time < state_time:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._pub_lock.wait(remaining)
+        return True
+
+    def invalidate(self) -> None:
+        """Something the signature cannot see changed (a camera was moved): render again."""
+        self._version += 1
+
+    # -- ground truth --------------------------------------------------------------
+    def gripper_point_mm(self) -> np.ndarray:
+        """The grasp point: midway between the two finger pads."""
+        def compute() -> np.ndarray:
+            pads = []
+            for j in self.finger_joints:
+                state = p.getLinkState(self.robot, j, computeForwardKinematics=True, physicsClientId=self._client)
+                pos, orn = np.array(state[4]), state[5]
+                rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+                finger = self.scene.arm.finger_length_mm / 1000
+                pads.append(pos + rot @ np.array([finger - PAD_LENGTH_MM / 2000, 0, 0]))
+            return (pads[0] + pads[1]) / 2 * 1000.0
+        return self.call(compute)
+
+    def target_state(self) -> dict[str, Any]:
+        def compute() -> dict[str, Any]:
+            c = self._client
+            pos, orn = p.getBasePositionAndOrientation(self.target, physicsClientId=c)
+            touching = [bool(p.getContactPoints(self.robot, self.target, linkIndexA=j, physicsClientId=c))
+                        for j in self.finger_joints]
+            on_table = bool(p.getContactPoints(self.table, self.target, physicsClientId=c))
+            lift = pos[2] * 1000 - (self.scene.table.height_mm + self.scene.target.height_mm / 2)
+            return {
+                "position_mm": [v * 1000 for v in pos],
+                "orientation_xyzw": list(orn),
+                "touching_fingers": touching,
+                "on_table": on_table,
+                "lift_mm": lift,
+                "held": all(touching) and not on_table,
+                "held_and_lifted": all(touching) and not on_table and lift > 20.0,
+            }
+        return self.call(compute)
+
+    def finger_opening_mm(self) -> float:
+        return self.call(lambda: sum(p.getJointState(self.robot, j, physicsClientId=self._client)[0]
+                                     for j in self.finger_joints) * 1000.0)
+
+    def image_points(self) -> dict[str, dict[str, Any]]:
+        """True image positions of the target centre and the grasp point in each camera."""
+        pose = self.base.true_pose()
+        target = np.array(self.target_state()["position_mm"])
+        grip = self.gripper_point_mm()
+        result = {}
+        for side, cam in self.cameras.items():
+            t_uv, g_uv = cam.project(target, pose), cam.project(grip, pose)
+            result[side] = {
+                "target": None if t_uv is None else list(t_uv),
+                "target_visible": cam.in_image(t_uv),
+                "gripper": None if g_uv is None else list(g_uv),
+                "gripper_visible": cam.in_image(g_uv),
+            }
+        return result
+
+    def edge_line(self, side: str, edge: str | None = None) -> dict[str, Any] | None:
+        """True image of a highlighted edge (its top line): E_Y at the image's centre column and slope.
+
+        ``edge`` defaults to the highlighted edge facing the robot.
+        """
+        cam = self.cameras[side]
+        pose = self.base.true_pose()
+        t = self.scene.table
+        edge = edge or self.facing_edge()
+        if edge not in t.highlighted_edges:
+            return None
+        centre, yaw = self._table_frame()
+        depth, length = t.depth_mm / 1000, t.length_mm / 1000
+        if edge in ("near", "far"):
+            sx = -depth / 2 if edge == "near" else depth / 2
+            local = [(sx, s, 0) for s in np.linspace(-length / 2, length / 2, 400)]
+        else:
+            sy = length / 2 if edge == "left" else -length / 2
+            local = [(s, sy, 0) for s in np.linspace(-depth / 2, depth / 2, 400)]
+        points = []
+        for lx, ly, _ in local:
+            wx, wy = centre + _rot2(yaw) @ np.array([lx, ly])
+            uv = cam.project(np.array([wx * 1000, wy * 1000, t.height_mm]), pose)
+            if cam.in_image(uv):
+                points.append(uv)
+        if len(points) < 2:
+            return {"edge": edge, "visible": False}
+        points.sort()
+        us = np.array([q[0] for q in points])
+        vs = np.array([q[1] for q in points])
+        mx = cam.principal_point[0]
+        result: dict[str, Any] = {"edge": edge, "visible": True,
+                                  "slope": float(np.polyfit(us, vs, 1)[0]) if np.ptp(us) > 1 else None}
+        if us[0] <= mx <= us[-1]:
+            result["e_y"] = float(np.interp(mx, us, vs))
+        else:
+            result["e_y"] = None
+        return result
+
+    def facing_edge(self) -> str:
+        """The highlighted edge whose midpoint is nearest to the platform."""
+        x, y, _ = self.base.true_pose()
+        centre, yaw = self._table_frame()
+        t = self.scene.table
+        mids = {"near": (-t.depth_mm / 2, 0.0), "far": (t.depth_mm / 2, 0.0),
+                "left": (0.0, t.length_mm / 2), "right": (0.0, -t.length_mm / 2)}
+        best, best_d = "near", math.inf
+        for name in t.highlighted_edges:
+            mid = centre * 1000 + _rot2(yaw) @ np.array(mids[name])
+            d = math.hypot(mid[0] - x, mid[1] - y)
+            if d < best_d:
+                best, best_d = name, d
+        return best
+
+    def edge_distance_mm(self) -> float:
+        """Gap between the platform's front and the table (ground truth for approaching)."""
+        def compute() -> float:
+            points = p.getClosestPoints(self.robot, self.table, 10.0, linkIndexA=-1, physicsClientId=self._client)
+            return min(pt[8] for pt in points) * 1000.0 if points else math.inf
+        return self.call(compute)
+
+    # -- perturbations -------------------------------------------------------------
+    def move_target(self, x_mm: float, y_mm: float) -> None:
+        z = (self.scene.table.height_mm + self.scene.target.height_mm / 2) / 1000
+        self.scene.target.x_mm, self.scene.target.y_mm = x_mm, y_mm
+        self.call(lambda: p.resetBasePositionAndOrientation(self.target, [x_mm / 1000, y_mm / 1000, z], [0, 0, 0, 1],
+                                                            physicsClientId=self._client))
+
+    def rebuild(self) -> None:
+        """Rebuild every body from ``self.scene`` (after an arm-segment change or a scene reset)."""
+        def do() -> None:
+            self._build()
+            self._version += 1
+        self.call(do)
+
+
+def _rot2(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s], [s, c]])
