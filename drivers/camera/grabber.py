@@ -1,0 +1,396 @@
+"""One camera read through OpenCV's VideoCapture: a V4L2 frame grabber or a stream URL.
+
+``/dev/videoN`` opens with the V4L2 backend, ``http://...`` (and other stream
+URLs) with the FFmpeg backend; it is the same VideoCapture code path either way,
+which is how the rig's cameras are reached. A background reader thread keeps only
+the newest frame, stamped with the host monotonic time ``read()`` returned it,
+so :meth:`VideoCaptureGrabber.grab` never hands out a queued, stale image; with
+``after=t`` it waits for a frame delivered at least ``latency_s`` after ``t``,
+because a frame that arrives sooner may have left the camera before ``t``. When
+the source goes away the reader reopens it with backoff; meanwhile ``grab``
+raises :class:`drivers.Disconnected`, and a camera that is connected but sends
+nothing makes it raise :class:`drivers.DriverTimeout`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from typing import Any
+
+import cv2
+import numpy as np
+
+from drivers import Disconnected, DriverTimeout
+from drivers.interfaces import Frame, FrameGrabber
+
+log = logging.getLogger(__name__)
+
+# FFmpeg keeps the packets it read while probing a stream and returns them first;
+# 'nobuffer' drops them, so the first frame after (re)opening is current, not one
+# a keep-alive period old (measured: see bench/camera_fps.py). 'low_delay' made no
+# measurable difference for MJPEG (no frame reordering) and is left out.
+FFMPEG_CAPTURE_OPTIONS_ENV = "OPENCV_FFMPEG_CAPTURE_OPTIONS"
+FFMPEG_LOW_LATENCY_OPTIONS = "fflags;nobuffer"
+STREAM_SCHEMES = ("http://", "https://", "rtsp://", "rtsps://", "tcp://", "udp://")
+# V4L2 buffers queued in the driver: 2 lets the device fill one while we decode the
+# other; more only adds frames that can go stale in the queue.
+V4L2_BUFFER_COUNT = 2
+# A failure that took at least this fraction of its timeout was a timeout (silence),
+# anything quicker was a refusal or an end of stream.
+_TIMEOUT_FRACTION = 0.8
+
+LINK_UP = "up"
+LINK_STALLED = "stalled"  # connected, but nothing arrives
+LINK_DOWN = "down"  # refused, ended or absent
+
+_env_lock = threading.Lock()
+
+
+class VideoCaptureGrabber(FrameGrabber):
+    """A camera behind ``cv2.VideoCapture`` with a newest-frame background reader.
+
+    ``source`` is a V4L2 device path (``/dev/videoN``) or a stream URL. ``width``
+    and ``height`` are requested from a V4L2 device (``height=None``: 3/4 of the
+    width) and compared with what a stream delivers; ``size`` is what actually
+    arrives. The first open happens here and raises :class:`drivers.Disconnected`
+    if it fails; later losses are retried in the background. ``read_timeout_s``
+    bounds a silent read (and so how long :meth:`close` may wait), ``latency_s`` is
+    the time from the scene to ``read()`` returning, ``max_frame_age_s`` the oldest
+    frame a plain ``grab()`` hands out.
+    """
+
+    def __init__(
+        self,
+        source: str,
+        width: int = 256,
+        height: int | None = None,
+        name: str = "camera",
+        open_timeout_s: float = 5.0,
+        *,
+        read_timeout_s: float = 1.0,
+        latency_s: float = 0.02,
+        max_frame_age_s: float = 1.0,
+        retry_backoff_s: tuple[float, float] = (0.05, 1.0),
+    ) -> None:
+        if not isinstance(source, str) or not source:
+            raise ValueError(f"camera {name!r}: source must be a device path or URL, got {source!r}")
+        if source.startswith("/dev/"):
+            self.backend = "v4l2"
+        elif source.lower().startswith(STREAM_SCHEMES):
+            self.backend = "ffmpeg"
+        else:
+            raise ValueError(
+                f"camera {name!r}: source {source!r} is neither a V4L2 device (/dev/videoN) "
+                f"nor a stream URL ({', '.join(STREAM_SCHEMES)})"
+            )
+        if not (isinstance(width, int) and width > 0):
+            raise ValueError(f"camera {name!r}: width must be a positive integer, got {width!r}")
+        if height is not None and not (isinstance(height, int) and height > 0):
+            raise ValueError(f"camera {name!r}: height must be a positive integer or None, got {height!r}")
+        for label, value in (
+            ("open_timeout_s", open_timeout_s),
+            ("read_timeout_s", read_timeout_s),
+            ("max_frame_age_s", max_frame_age_s),
+        ):
+            if not value > 0:
+                raise ValueError(f"camera {name!r}: {label} must be > 0, got {value!r}")
+        if not latency_s >= 0:
+            raise ValueError(f"camera {name!r}: latency_s must be >= 0, got {latency_s!r}")
+        backoff_min, backoff_max = retry_backoff_s
+        if not 0 < backoff_min <= backoff_max:
+            raise ValueError(f"camera {name!r}: retry_backoff_s must be (min, max) with 0 < min <= max")
+        self.source = source
+        self.name = name
+        self.requested_size = (width, height)
+        self.open_timeout_s = float(open_timeout_s)
+        self.read_timeout_s = float(read_timeout_s)
+        self.latency_s = float(latency_s)
+        self.max_frame_age_s = float(max_frame_age_s)
+        self._backoff = (float(backoff_min), float(backoff_max))
+        self._label = f"camera {name!r} ({source})"
+
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._closed = False
+        self._latest: Frame | None = None
+        self._latest_taken = True
+        self._size: tuple[int, int] | None = None
+        self._link = LINK_DOWN
+        self._link_reason = "not opened yet"
+        self._frames_read = 0
+        self._frames_overwritten = 0
+        self._frames_grabbed = 0
+        self._reconnects = 0
+        self._open_failures = 0
+        self._read_failures = 0
+
+        opened_at = time.monotonic()
+        # Raises: a camera that cannot be opened at start-up is a configuration error, reported now.
+        capture = self._open()
+        self._link = LINK_UP
+        self._link_reason = "open"
+        self._reader = threading.Thread(
+            target=self._run, args=(capture, opened_at), name=f"camera-grabber-{name}", daemon=True
+        )
+        self._reader.start()
+
+    # -- public API ------------------------------------------------------
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the frames actually delivered (read back while opening)."""
+        with self._cond:
+            # Some backends report the size only once a frame has been decoded.
+            if not self._cond.wait_for(lambda: self._size is not None or self._closed, self.open_timeout_s):
+                raise DriverTimeout(f"{self._label}: frame size unknown: no frame within {self.open_timeout_s:.1f} s")
+            if self._size is None:
+                raise Disconnected(f"{self._label}: grabber is closed")
+            return self._size
+
+    @property
+    def connected(self) -> bool:
+        with self._cond:
+            return self._link != LINK_DOWN
+
+    def grab(self, after: float | None = None, timeout: float = 2.0) -> Frame:
+        """The newest frame, or with ``after`` the first frame captured after that monotonic time.
+
+        Without ``after`` a frame older than ``max_frame_age_s`` is not handed out:
+        the call waits for a fresh one. With ``after`` a frame counts as captured
+        after ``after`` only once it was delivered ``latency_s`` later, so a frame
+        that was already on its way at ``after`` is never taken for a new one.
+        Raises DriverTimeout when no such frame arrives within ``timeout`` and
+        Disconnected while the source is down.
+        """
+        if not timeout >= 0:
+            raise ValueError(f"{self._label}: timeout must be >= 0, got {timeout!r}")
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                if self._closed:
+                    raise Disconnected(f"{self._label}: grabber is closed")
+                now = time.monotonic()
+                frame = self._latest
+                if frame is not None:
+                    if after is None:
+                        usable = self._link != LINK_DOWN and now - frame.capture_time <= self.max_frame_age_s
+                    else:
+                        usable = frame.capture_time > after + self.latency_s
+                    if usable:
+                        self._latest_taken = True
+                        self._frames_grabbed += 1
+                        return frame
+                if self._link == LINK_DOWN:
+                    raise Disconnected(
+                        f"{self._label}: source is down ({self._link_reason}); "
+                        f"reconnecting in the background ({self._reconnects} reconnects so far)"
+                    )
+                remaining = deadline - now
+                if remaining <= 0:
+                    age = "no frame yet" if frame is None else f"last frame {now - frame.capture_time:.2f} s ago"
+                    wanted = "fresh frame" if after is None else f"frame captured after t={after:.3f}"
+                    raise DriverTimeout(
+                        f"{self._label}: no {wanted} within {timeout:.2f} s "
+                        f"({age}; link {self._link}: {self._link_reason})"
+                    )
+                self._cond.wait(remaining)
+
+    def stats(self) -> dict[str, Any]:
+        """Reader counters: frames read, overwritten unread and grabbed, reconnects, last frame age."""
+        with self._cond:
+            latest = self._latest
+            return {
+                "name": self.name,
+                "source": self.source,
+                "backend": self.backend,
+                "link": self._link,
+                "link_reason": self._link_reason,
+                "size": self._size,
+                "frames_read": self._frames_read,
+                "frames_overwritten": self._frames_overwritten,
+                "frames_grabbed": self._frames_grabbed,
+                "reconnects": self._reconnects,
+                "open_failures": self._open_failures,
+                "read_failures": self._read_failures,
+                "last_frame_age_s": None if latest is None else time.monotonic() - latest.capture_time,
+                "last_sequence": None if latest is None else latest.sequence,
+            }
+
+    def close(self) -> None:
+        """Stop and join the reader (at most one read or open timeout) and release the capture."""
+        with self._cond:
+            if self._closed:
+                return
+            self._closed = True
+            self._cond.notify_all()
+        self._stop.set()
+        # The reader may be inside read() or open(); VideoCapture cannot be interrupted
+        # from another thread, so wait for its own timeout to expire.
+        self._reader.join(self.read_timeout_s + self.open_timeout_s + 5.0)
+        if self._reader.is_alive():
+            log.error("%s: reader thread did not stop", self._label)
+        else:
+            log.debug("%s: closed", self._label)
+
+    def __enter__(self) -> "VideoCaptureGrabber":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- opening ---------------------------------------------------------
+    def _open(self) -> cv2.VideoCapture:
+        """Open the source and read back its size.
+
+        Raises Disconnected (absent, refused, ended) or DriverTimeout (connected but
+        silent until the open timeout), naming the camera.
+        """
+        width, height = self.requested_size
+        if self.backend == "v4l2":
+            capture = self._open_v4l2(width, height)
+        else:
+            capture = self._open_stream()
+        delivered = (int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+        self._note_size(delivered)
+        return capture
+
+    def _open_v4l2(self, width: int, height: int | None) -> cv2.VideoCapture:
+        if not os.path.exists(self.source):
+            raise Disconnected(f"{self._label}: V4L2 device {self.source} does not exist")
+        if not os.access(self.source, os.R_OK | os.W_OK):
+            raise Disconnected(f"{self._label}: no read/write permission on V4L2 device {self.source} (video group?)")
+        capture = cv2.VideoCapture(self.source, cv2.CAP_V4L2)
+        if not capture.isOpened():
+            capture.release()
+            raise Disconnected(f"{self._label}: V4L2 device {self.source} exists but cannot be opened (busy? not a capture device?)")
+        capture.set(cv2.CAP_PROP_BUFFERSIZE, V4L2_BUFFER_COUNT)
+        capture.set(cv2.CAP_PROP_FRAME_WIDTH, width)
+        # Frame grabbers of the paper's era are 4:3; the driver rounds to what it supports.
+        capture.set(cv2.CAP_PROP_FRAME_HEIGHT, height if height is not None else width * 3 // 4)
+        if not capture.set(cv2.CAP_PROP_READ_TIMEOUT_MSEC, self.read_timeout_s * 1000.0):
+            log.debug("%s: backend has no read timeout property; its own select timeout applies", self._label)
+        return capture
+
+    def _open_stream(self) -> cv2.VideoCapture:
+        with _env_lock:
+            if FFMPEG_CAPTURE_OPTIONS_ENV not in os.environ:
+                # A user's own setting wins; OpenCV reads the variable at every open.
+                os.environ[FFMPEG_CAPTURE_OPTIONS_ENV] = FFMPEG_LOW_LATENCY_OPTIONS
+                log.info("%s=%s (low-latency stream reading)", FFMPEG_CAPTURE_OPTIONS_ENV, FFMPEG_LOW_LATENCY_OPTIONS)
+        params = [
+            cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(self.open_timeout_s * 1000),
+            cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(self.read_timeout_s * 1000),
+        ]  # fmt: skip
+        started = time.monotonic()
+        try:
+            capture = cv2.VideoCapture(self.source, cv2.CAP_FFMPEG, params)
+        except cv2.error as exc:
+            raise Disconnected(f"{self._label}: cannot open stream: {exc}") from exc
+        if not capture.isOpened():
+            capture.release()
+            elapsed = time.monotonic() - started
+            if elapsed >= _TIMEOUT_FRACTION * self.open_timeout_s:
+                raise _OpenTimedOut(f"{self._label}: stream sent no frame within the {self.open_timeout_s:.1f} s open timeout")
+            raise Disconnected(f"{self._label}: cannot open stream (refused, not found or not a video stream)")
+        # FFmpeg has no use for a buffer-size hint (the call returns False); kept for backends that do.
+        capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+        return capture
+
+    def _note_size(self, delivered: tuple[int, int]) -> None:
+        width, height = self.requested_size
+        if delivered[0] <= 0 or delivered[1] <= 0:
+            return  # not known before the first frame
+        with self._cond:
+            changed = self._size is not None and self._size != delivered
+            self._size = delivered
+        wrong_width = delivered[0] != width
+        wrong_height = height is not None and delivered[1] != height
+        if changed or (wrong_width or wrong_height):
+            asked = f"{width}x{height}" if height is not None else f"width {width}"
+            log.warning("%s: asked for %s, frames are %dx%d", self._label, asked, *delivered)
+
+    # -- the reader thread -----------------------------------------------
+    def _run(self, capture: cv2.VideoCapture | None, opened_at: float) -> None:
+        backoff = self._backoff[0]
+        first_after_open = True
+        try:
+            while not self._stop.is_set():
+                if capture is None:
+                    opened_at = time.monotonic()
+                    try:
+                        capture = self._open()
+                    except (Disconnected, DriverTimeout) as exc:
+                        with self._cond:
+                            self._open_failures += 1
+                        silent = isinstance(exc, DriverTimeout)
+                        self._set_link(LINK_STALLED if silent else LINK_DOWN, str(exc))
+                        self._stop.wait(backoff)
+                        backoff = min(backoff * 2, self._backoff[1])
+                        continue
+                    with self._cond:
+                        self._reconnects += 1
+                    self._set_link(LINK_UP, "reopened")
+                    log.info("%s: reopened (reconnect %d)", self._label, self._reconnects)
+                    first_after_open = True
+                read_started = time.monotonic()
+                try:
+                    ok, image = capture.read()
+                except cv2.error as exc:
+                    log.warning("%s: read raised %s", self._label, exc)
+                    ok, image = False, None
+                returned = time.monotonic()
+                if not ok or image is None:
+                    capture.release()
+                    capture = None
+                    with self._cond:
+                        self._read_failures += 1
+                    if returned - read_started >= _TIMEOUT_FRACTION * self.read_timeout_s:
+                        # A timed-out FFmpeg capture is unusable afterwards (every later read fails): reopen.
+                        self._set_link(LINK_STALLED, f"no frame for {self.read_timeout_s:.1f} s")
+                    else:
+                        self._set_link(LINK_DOWN, "stream ended or device gone")
+                    continue
+                backoff = self._backoff[0]
+                # The first frame after an open may have arrived at any time during the open.
+                capture_time = opened_at if first_after_open else returned
+                first_after_open = False
+                self._store(image, capture_time)
+        except Exception:  # never let the reader die silently: grab must report it
+            log.exception("%s: reader failed", self._label)
+            self._set_link(LINK_DOWN, "reader thread failed (see log)")
+        finally:
+            if capture is not None:
+                capture.release()
+
+    def _store(self, image: np.ndarray, capture_time: float) -> None:
+        height, width = image.shape[:2]
+        if self._size != (width, height):
+            self._note_size((width, height))
+        image.flags.writeable = False  # one frame object may be handed to several consumers
+        with self._cond:
+            self._frames_read += 1
+            if not self._latest_taken:
+                self._frames_overwritten += 1
+            self._latest = Frame(image=image, capture_time=capture_time, sequence=self._frames_read)
+            self._latest_taken = False
+            if self._link != LINK_UP:
+                self._link, self._link_reason = LINK_UP, "frames arriving"
+            self._cond.notify_all()
+
+    def _set_link(self, state: str, reason: str) -> None:
+        with self._cond:
+            previous = self._link
+            self._link, self._link_reason = state, reason
+            self._cond.notify_all()
+        if state != previous:
+            level = logging.INFO if state == LINK_UP else logging.WARNING
+            log.log(level, "%s: link %s -> %s (%s)", self._label, previous, state, reason)
+
+
+class _OpenTimedOut(DriverTimeout):
+    """The stream accepted the connection but sent no frame before the open timeout."""
+
+
+__all__ = ["VideoCaptureGrabber", "LINK_UP", "LINK_STALLED", "LINK_DOWN", "FFMPEG_LOW_LATENCY_OPTIONS"]
