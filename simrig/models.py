@@ -123,6 +123,11 @@ class ArmModel:
         with self._lock:
             return self.clock.now() >= self._t0 + self._duration + self.params.settle_s
 
+    def settle_time(self) -> float:
+        """Robot time at which the current (or last) motion has settled."""
+        with self._lock:
+            return self._t0 + self._duration + self.params.settle_s
+
     def time_to_settle(self) -> float:
         """Robot seconds until the joints have settled (0 if they have)."""
         with self._lock:
@@ -322,6 +327,14 @@ class BaseModel:
         with self._lock:
             state = self._state_at(self.clock.now())
             return state.velocity_mode and state.wheel_mm_s != (0.0, 0.0)
+
+    def motion_end_time(self) -> float:
+        """Robot time the current motion ends (or ended); inf under a velocity command."""
+        with self._lock:
+            seg = self._seg
+            if seg.wheel_mm_s == (0.0, 0.0):
+                return seg.t0
+            return math.inf if seg.t_end is None else seg.t_end
 
     def time_to_complete(self) -> float:
         """Robot seconds until the current move/turn ends (0 if idle, inf in velocity mode)."""

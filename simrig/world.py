@@ -155,6 +155,7 @@ class World:
         self._last_signature: tuple | None = None
         self._last_render_wall = 0.0
         self._physics_time = clock.now()
+        self._frame_wanted_at = -math.inf  # a device asked for a frame showing this robot time
         self._pub_lock = threading.Condition()
         self._build()
 
@@ -370,7 +371,8 @@ class World:
         state_time = self.clock.now()
         self._apply_kinematics(state_time)
         signature = self._signature()
-        if signature == self._last_signature:
+        wanted = self.publication.state_time < self._frame_wanted_at <= state_time
+        if signature == self._last_signature and not wanted:
             return
         self._last_signature = signature
         self._last_render_wall = now_wall
@@ -412,6 +414,11 @@ class World:
                     return False
                 self._pub_lock.wait(remaining)
         return True
+
+    def request_frame(self, state_time: float) -> None:
+        """Publish a frame showing robot time ``state_time`` even if nothing changed since the last one."""
+        if state_time > self._frame_wanted_at:
+            self._frame_wanted_at = state_time
 
     def invalidate(self) -> None:
         """Something the signature cannot see changed (a camera was moved): render again."""

@@ -1,0 +1,143 @@
+"""The rig's control interface over HTTP/JSON on 127.0.0.1, and a small client for it.
+
+Tests and benchmarks in another process use it to read ground truth and to
+inject faults and perturbations; the daemon never does. Every endpoint is
+listed in docs/simrig.md. Requests are JSON objects; replies are
+``{"ok": true, "result": ...}`` or ``{"ok": false, "error": "..."}`` with a 4xx
+status naming what was wrong.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import urllib.error
+import urllib.request
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any, Callable
+
+from simrig.rig import Rig, RigError
+from simrig.scene import Scene, SceneError
+
+log = logging.getLogger(__name__)
+
+
+def _routes(rig: Rig) -> dict[str, Callable[..., Any]]:
+    def scene(seed: int | None = None) -> dict[str, Any]:
+        new = Scene.from_seed(int(seed)) if seed is not None else Scene()
+        rig.reset_scene(new)
+        return new.to_dict()
+
+    return {
+        "GET /info": rig.info,
+        "GET /truth": rig.truth,
+        "GET /scene": lambda: rig.scene.to_dict(),
+        "POST /scene": scene,
+        "POST /fault/line": rig.set_line_faults,
+        "POST /fault/unplug": rig.unplug,
+        "POST /fault/replug": rig.replug,
+        "POST /fault/camera/freeze": rig.freeze_camera,
+        "POST /fault/camera/disconnect": rig.disconnect_camera,
+        "POST /fault/camera/reconnect": rig.reconnect_camera,
+        "POST /perturb/camera/rotate": rig.rotate_camera,
+        "POST /perturb/camera/fov": rig.set_camera_fov,
+        "POST /perturb/camera/reset": rig.reset_cameras,
+        "POST /perturb/arm-segment": rig.set_arm_segment,
+        "POST /perturb/target": rig.move_target,
+        "POST /perturb/robot": rig.move_robot,
+    }
+
+
+class ControlServer:
+    """Serves one rig's control surface on 127.0.0.1."""
+
+    def __init__(self, rig: Rig, port: int = 0) -> None:
+        self.rig = rig
+        routes = _routes(rig)
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, fmt: str, *args: Any) -> None:
+                log.debug("control: " + fmt, *args)
+
+            def _reply(self, status: int, body: dict[str, Any]) -> None:
+                data = json.dumps(body, default=float).encode()
+                self.send_response(status)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+            def _handle(self, method: str) -> None:
+                route = routes.get(f"{method} {self.path.split('?')[0]}")
+                if route is None:
+                    self._reply(404, {"ok": False, "error": f"no endpoint {method} {self.path}"})
+                    return
+                try:
+                    length = int(self.headers.get("Content-Length") or 0)
+                    raw = self.rfile.read(length) if length else b""
+                    args = json.loads(raw) if raw.strip() else {}
+                    if not isinstance(args, dict):
+                        raise ValueError("the request body must be a JSON object")
+                except (ValueError, UnicodeDecodeError) as exc:
+                    self._reply(400, {"ok": False, "error": f"bad request body: {exc}"})
+                    return
+                try:
+                    result = route(**args)
+                except TypeError as exc:
+                    self._reply(400, {"ok": False, "error": f"bad arguments: {exc}"})
+                except (RigError, SceneError, ValueError) as exc:
+                    self._reply(400, {"ok": False, "error": str(exc)})
+                except Exception as exc:  # reported to the caller, logged here
+                    log.exception("control request %s failed", self.path)
+                    self._reply(500, {"ok": False, "error": f"{type(exc).__name__}: {exc}"})
+                else:
+                    self._reply(200, {"ok": True, "result": result})
+
+            def do_GET(self) -> None:  # noqa: N802 - http.server's naming
+                self._handle("GET")
+
+            def do_POST(self) -> None:  # noqa: N802
+                self._handle("POST")
+
+        self._server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
+        self._server.daemon_threads = True
+        self._thread = threading.Thread(target=self._server.serve_forever, name="simrig-control", daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self._server.server_address[1]}"
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._server.shutdown()
+        self._server.server_close()
+        self._thread.join(timeout=5)
+
+
+class ControlClient:
+    """Talks to a ControlServer (e.g. one started by ``novice-rig``)."""
+
+    def __init__(self, url: str, timeout: float = 10.0) -> None:
+        self.url = url.rstrip("/")
+        self.timeout = timeout
+
+    def request(self, method: str, path: str, **args: Any) -> Any:
+        data = json.dumps(args).encode() if method == "POST" else None
+        req = urllib.request.Request(f"{self.url}{path}", data=data, method=method,
+                                     headers={"Content-Type": "application/json"})
+        try:
+            with urllib.request.urlopen(req, timeout=self.timeout) as resp:
+                body = json.loads(resp.read())
+        except urllib.error.HTTPError as exc:
+            body = json.loads(exc.read() or b"{}")
+            raise RigError(body.get("error", str(exc))) from None
+        return body["result"]
+
+    def truth(self) -> dict[str, Any]:
+        return self.request("GET", "/truth")
+
+    def post(self, path: str, **args: Any) -> Any:
+        return self.request("POST", path, **args)
