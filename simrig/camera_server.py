@@ -4,11 +4,12 @@ The PyBullet world renders an image only when its scene changes and hands it to
 :meth:`CameraServer.publish`, which encodes it to JPEG once. Each client of
 ``/NAME.mjpg`` gets a ``multipart/x-mixed-replace`` stream (every part with
 ``Content-Type``, ``Content-Length`` and ``X-Frame-Sequence``) of the newest
-frame at up to ``max_fps``; while nothing new is published the last frame is
-repeated at ``max_fps`` for ``full_rate_hold_s`` and then at a lower keep-alive
-rate, the way a real camera keeps streaming a static scene (the full-rate
-repeats let a grabber that skips frames delivered too soon after a motion get a
-fresh one a frame period later, not a keep-alive period later). ``/NAME.jpg`` is one snapshot, ``/`` a tiny HTML page showing every
+frame, at most ``max_fps`` new pictures a second. While nothing new is
+published the last frame is repeated at ``max_fps`` for ``full_rate_hold_s``,
+then at a lower keep-alive rate, the way a real camera keeps streaming a static
+scene; the full-rate repeats let a grabber that skips frames delivered too soon
+after a motion get a fresh one a frame period later, not a keep-alive period
+later. ``/NAME.jpg`` is one snapshot, ``/`` a tiny HTML page showing every
 stream and ``/stats`` the counters as JSON. Faults for tests: ``freeze`` (a
 'stall'ed camera sends nothing, a 'stale' one repeats an old image) and
 ``disconnect``/``reconnect`` (streams closed, new ones refused with 503). The
@@ -334,8 +335,15 @@ class CameraServer:
         except KeyError:
             raise KeyError(f"no camera named {name!r}; cameras are {self.names}") from None
 
-    def _next_frame(self, camera: _Camera, last_sequence: int | None, last_sent: float) -> _EncodedFrame | None:
-        """Block until a part is due on one stream; None when the stream must end."""
+    def _next_frame(
+        self, camera: _Camera, last_sequence: int | None, last_sent: float, last_new_sent: float
+    ) -> _EncodedFrame | None:
+        """Block until a part is due on one stream; None when the stream must end.
+
+        ``max_fps`` caps new pictures (timed from the last new one sent); a repeat
+        never delays a new picture, so a publish goes out at once unless the
+        previous new picture left less than a frame period ago.
+        """
         min_interval = 1.0 / self.max_fps
         keepalive_interval = 1.0 / self.keepalive_fps
         with camera.cond:
@@ -347,17 +355,18 @@ class CameraServer:
                 source = camera.frozen if mode == "stale" else camera.latest
                 if mode != "stall" and source is not None:
                     now = time.monotonic()
-                    since = now - last_sent
                     if mode == "stale":
                         # A stale camera looks alive: it streams at full rate, always the same picture.
-                        interval = min_interval
-                    elif source.sequence != last_sequence or now - source.publish_time < self.full_rate_hold_s:
-                        interval = min_interval
+                        due_at = last_sent + min_interval
+                    elif source.sequence != last_sequence:
+                        due_at = last_new_sent + min_interval
+                    elif now - source.publish_time < self.full_rate_hold_s:
+                        due_at = last_sent + min_interval
                     else:
-                        interval = keepalive_interval
-                    if since >= interval:
+                        due_at = last_sent + keepalive_interval
+                    if now >= due_at:
                         return source
-                    wait_s = interval - since
+                    wait_s = due_at - now
                 camera.cond.wait(wait_s)
 
     def _stream(self, handler: _Handler, camera: _Camera) -> None:
@@ -377,9 +386,9 @@ class CameraServer:
             handler.end_headers()
             handler.wfile.flush()
             last_sequence: int | None = None
-            last_sent = float("-inf")
+            last_sent = last_new_sent = float("-inf")
             while True:
-                frame = self._next_frame(camera, last_sequence, last_sent)
+                frame = self._next_frame(camera, last_sequence, last_sent, last_new_sent)
                 if frame is None:
                     return
                 part = (
@@ -391,7 +400,10 @@ class CameraServer:
                 ).encode("ascii")
                 # One write per part: the demuxer returns a frame as soon as Content-Length bytes are in.
                 handler.wfile.write(part + frame.jpeg + b"\r\n")
-                last_sequence, last_sent = frame.sequence, time.monotonic()
+                last_sent = time.monotonic()
+                if frame.sequence != last_sequence:
+                    last_new_sent = last_sent
+                last_sequence = frame.sequence
                 with camera.cond:
                     camera.served += 1
         except OSError as exc:  # client went away, or we shut the socket
@@ -410,7 +422,8 @@ class CameraServer:
         elif mode == "stall":
             handler._send_body(503, "text/plain", f"camera {camera.name} stalled\n".encode())
         elif frame is None:
-            handler._send_body(503, "text/plain", f"camera {camera.name} has no frame yet\n".encode(), {"Retry-After": "1"})
+            body = f"camera {camera.name} has no frame yet\n".encode()
+            handler._send_body(503, "text/plain", body, {"Retry-After": "1"})
         else:
             handler._send_body(200, "image/jpeg", frame.jpeg, {"X-Frame-Sequence": str(frame.sequence)})
             with camera.cond:

@@ -56,7 +56,9 @@ class VideoCaptureGrabber(FrameGrabber):
     and ``height`` are requested from a V4L2 device (``height=None``: 3/4 of the
     width) and compared with what a stream delivers; ``size`` is what actually
     arrives. The first open happens here and raises :class:`drivers.Disconnected`
-    if it fails; later losses are retried in the background. ``read_timeout_s``
+    if it fails (or :class:`drivers.DriverTimeout` if a stream connects but sends
+    no frame within ``open_timeout_s``); later losses are retried in the
+    background. ``read_timeout_s``
     bounds a silent read (and so how long :meth:`close` may wait), ``latency_s`` is
     the time from the scene to ``read()`` returning, ``max_frame_age_s`` the oldest
     frame a plain ``grab()`` hands out.
@@ -264,7 +266,9 @@ class VideoCaptureGrabber(FrameGrabber):
         capture = cv2.VideoCapture(self.source, cv2.CAP_V4L2)
         if not capture.isOpened():
             capture.release()
-            raise Disconnected(f"{self._label}: V4L2 device {self.source} exists but cannot be opened (busy? not a capture device?)")
+            raise Disconnected(
+                f"{self._label}: V4L2 device {self.source} exists but cannot be opened (busy? not a capture device?)"
+            )
         capture.set(cv2.CAP_PROP_BUFFERSIZE, V4L2_BUFFER_COUNT)
         capture.set(cv2.CAP_PROP_FRAME_WIDTH, width)
         # Frame grabbers of the paper's era are 4:3; the driver rounds to what it supports.
@@ -292,10 +296,12 @@ class VideoCaptureGrabber(FrameGrabber):
             capture.release()
             elapsed = time.monotonic() - started
             if elapsed >= _TIMEOUT_FRACTION * self.open_timeout_s:
-                raise _OpenTimedOut(f"{self._label}: stream sent no frame within the {self.open_timeout_s:.1f} s open timeout")
+                raise _OpenTimedOut(
+                    f"{self._label}: stream sent no frame within the {self.open_timeout_s:.1f} s open timeout"
+                )
             raise Disconnected(f"{self._label}: cannot open stream (refused, not found or not a video stream)")
-        # FFmpeg has no use for a buffer-size hint (the call returns False); kept for backends that do.
-        capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+        # No CAP_PROP_BUFFERSIZE here: the FFmpeg backend rejects it (set() returns False); the
+        # reader thread draining the socket is what keeps stream frames from queueing.
         return capture
 
     def _note_size(self, delivered: tuple[int, int]) -> None:
