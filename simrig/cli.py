@@ -40,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workdir", type=Path, help="where the PTY symlinks go (default: a new temporary folder)")
     parser.add_argument("--control-port", type=int, default=0, help="control interface port on 127.0.0.1 (0: any)")
     parser.add_argument("--camera-port", type=int, default=0, help="camera server port on 127.0.0.1 (0: any)")
-    parser.add_argument("--render-fps", type=float, default=20.0, help="most frames rendered per wall second")
+    parser.add_argument("--render-fps", type=float, default=10.0,
+                        help="most stereo pairs rendered per wall second (each costs ~50 ms of CPU)")
     parser.add_argument("--log-level", default="WARNING")
     return parser
 

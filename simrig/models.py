@@ -261,8 +261,9 @@ class BaseModel:
         speeds = (0.0, 0.0) if done else seg.wheel_mm_s
         return _Segment(t, true_pose, odom_pose, ticks, speeds, None if done else seg.t_end, seg.velocity_mode and not done)
 
-    def _begin(self, wheel_mm_s: tuple[float, float], duration: float | None, velocity_mode: bool) -> None:
-        now = self.clock.now()
+    def _begin(self, wheel_mm_s: tuple[float, float], duration: float | None, velocity_mode: bool,
+               at: float | None = None) -> None:
+        now = self.clock.now() if at is None else at
         state = self._state_at(now)
         self._seg = _Segment(now, state.true_pose, state.odom_pose, state.ticks, wheel_mm_s,
                              None if duration is None else now + duration, velocity_mode)
@@ -309,10 +310,13 @@ class BaseModel:
         with self._lock:
             self._begin((0.0, 0.0), None, False)
 
-    def fault_stop(self, fault: str) -> None:
+    def fault_stop(self, fault: str, at: float | None = None) -> None:
+        """Stop on a fault, now or (for a collision found by a physics step) at robot time ``at``."""
         with self._lock:
             self.faults.add(fault)
-            self._begin((0.0, 0.0), None, False)
+            if at is not None:
+                at = max(at, self._seg.t0)
+            self._begin((0.0, 0.0), None, False, at=at)
 
     def clear_faults(self) -> None:
         with self._lock:

@@ -89,7 +89,7 @@ class Rig:
     """Everything the emulated robot consists of, started and stopped together."""
 
     def __init__(self, scene: Scene | None = None, time_scale: float = 1.0, workdir: str | Path | None = None,
-                 seed: int | None = None, baud: int = 9600, max_render_fps: float = 20.0,
+                 seed: int | None = None, baud: int = 9600, max_render_fps: float = 10.0,
                  camera_port: int = 0, frame_sync: bool = True) -> None:
         if scene is None:
             scene = Scene.from_seed(seed) if seed is not None else Scene()

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import cv2
 import numpy as np
 import pybullet as p
 
@@ -31,6 +32,8 @@ from simrig.scene import Scene
 log = logging.getLogger(__name__)
 
 PHYSICS_DT = 1.0 / 240.0
+PHYSICS_RADIUS_M = 0.15  # contact dynamics run while a finger is this close to the target
+MAX_PHYSICS_LAG_S = 2.0  # robot seconds
 PAD_LENGTH_MM = 20.0
 ARM_JOINT_NAMES = ("waist", "shoulder", "elbow", "wrist_pitch", "wrist_roll")
 EDGES = ("near", "far", "left", "right")
@@ -132,7 +135,7 @@ class World:
     """Owns the PyBullet client and its thread."""
 
     def __init__(self, scene: Scene, clock: SimClock, arm: ArmModel, base: BaseModel, workdir: Path,
-                 publish: Callable[[str, np.ndarray], Any] | None = None, max_render_fps: float = 20.0,
+                 publish: Callable[[str, np.ndarray], Any] | None = None, max_render_fps: float = 10.0,
                  seed: int = 0) -> None:
         self.scene = scene
         self.clock = clock
@@ -156,6 +159,8 @@ class World:
         self._last_render_wall = 0.0
         self._physics_time = clock.now()
         self._frame_wanted_at = -math.inf  # a device asked for a frame showing this robot time
+        self._physics_until = -math.inf
+        self._bumper_checked = clock.now()
         self._pub_lock = threading.Condition()
         self._build()
 
@@ -165,10 +170,10 @@ class World:
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setTimeStep(PHYSICS_DT, physicsClientId=c)
+        # The floor collides but is not drawn: the software renderer's cost grows with the
+        # pixels each triangle covers, and a floor covering half of every image doubled it.
         plane_col = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
-        plane_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[20, 20, 0.001], rgbaColor=[0.45, 0.45, 0.47, 1],
-                                        visualFramePosition=[0, 0, -0.001], physicsClientId=c)
-        self.floor = p.createMultiBody(0, plane_col, plane_vis, physicsClientId=c)
+        self.floor = p.createMultiBody(0, plane_col, -1, physicsClientId=c)
         self._build_table()
         self._build_target()
         self._build_robot()
@@ -195,23 +200,21 @@ class World:
             evis = p.createVisualShape(p.GEOM_BOX, halfExtents=[s / 2 for s in size], rgbaColor=list(EDGE_RGBA),
                                        physicsClientId=c)
             self.edge_bodies.append(
-                p.createMultiBody(0, -1, evis, [world_xy[0], world_xy[1], height - band / 2 + 0.001], orn,
+                p.createMultiBody(0, -1, evis, [world_xy[0], world_xy[1], height - band / 2], orn,
                                   physicsClientId=c)
             )
 
     @staticmethod
     def _edge_local(edge: str, depth: float, length: float, band: float, proud: float) -> tuple[tuple, tuple]:
-        """Centre (table frame) and size of an edge's highlight, an L-shaped band over the
-        edge (its front face and a strip of the top), so it shows from either side.
-        The near edge faces -x."""
-        width = band + proud  # the strip on the top reaches ``band`` in from the edge
+        """Centre (table frame) and size of an edge's highlight: a band on the edge's outer face,
+        its top flush with the table top, seen by a robot outside the table. The near edge faces -x."""
         if edge == "near":
-            return (-depth / 2 + band / 2 - proud / 2, 0.0, 0.0), (width, length + 2 * proud, band)
+            return (-depth / 2 - proud / 2, 0.0, 0.0), (proud, length + 2 * proud, band)
         if edge == "far":
-            return (depth / 2 - band / 2 + proud / 2, 0.0, 0.0), (width, length + 2 * proud, band)
+            return (depth / 2 + proud / 2, 0.0, 0.0), (proud, length + 2 * proud, band)
         if edge == "left":
-            return (0.0, length / 2 - band / 2 + proud / 2, 0.0), (depth + 2 * proud, width, band)
-        return (0.0, -length / 2 + band / 2 - proud / 2, 0.0), (depth + 2 * proud, width, band)
+            return (0.0, length / 2 + proud / 2, 0.0), (depth + 2 * proud, proud, band)
+        return (0.0, -length / 2 - proud / 2, 0.0), (depth + 2 * proud, proud, band)
 
     def _build_target(self) -> None:
         c, tg = self._client, self.scene.target
@@ -225,7 +228,9 @@ class World:
 
     def _build_robot(self) -> None:
         c = self._client
-        urdf = self.workdir / "novice-robot.urdf"
+        # A new name per build: PyBullet caches files it has loaded by path.
+        self._builds = getattr(self, "_builds", 0) + 1
+        urdf = self.workdir / f"novice-robot-{self._builds}.urdf"
         urdf.write_text(robot_urdf(self.scene))
         pose = self.base.true_pose()
         self.robot = p.loadURDF(str(urdf), [pose[0] / 1000, pose[1] / 1000, 0],
@@ -286,7 +291,6 @@ class World:
             while not self._stop.is_set():
                 self._drain_requests()
                 busy = self._advance()
-                self._check_bumper()
                 self._maybe_render()
                 time.sleep(0.001 if busy else 0.004)
         except Exception:
@@ -294,34 +298,42 @@ class World:
             raise
 
     # -- physics ---------------------------------------------------------------
-    def _active(self, now: float) -> bool:
-        if self.arm.moving() or self.arm.gripper_time_to_settle() > 0 or self.base.moving():
-            return True
-        lin, ang = p.getBaseVelocity(self.target, physicsClientId=self._client)
+    def _needs_physics(self) -> bool:
+        """Contact dynamics matter only around the target: a free arm and platform are kinematic."""
+        c = self._client
+        lin, ang = p.getBaseVelocity(self.target, physicsClientId=c)
         if max(map(abs, lin)) > 1e-3 or max(map(abs, ang)) > 1e-2:
             return True
+        target = np.array(p.getBasePositionAndOrientation(self.target, physicsClientId=c)[0])
         for j in self.finger_joints:
-            if abs(p.getJointState(self.robot, j, physicsClientId=self._client)[1]) > 1e-4:
+            finger = np.array(p.getLinkState(self.robot, j, physicsClientId=c)[4])
+            if np.linalg.norm(finger - target) < PHYSICS_RADIUS_M:
                 return True
-        return now - self._physics_time < 0.5
+        return False
 
     def _advance(self) -> bool:
+        """Bring the world up to the sim clock; True while anything moves."""
         now = self.clock.now()
-        if not self._active(now) and now - self._physics_time > 0.5:
+        moving = self.arm.moving() or self.arm.gripper_time_to_settle() > 0 or BaseModel.moving(self.base)
+        self._check_bumper(now)
+        if self._needs_physics():
+            self._physics_until = now + 0.5
+        if now >= self._physics_until:
             self._physics_time = now
-            self._apply_kinematics(now)
-            return False
+            self._apply_kinematics(now, teleport=True)
+            return moving
         behind = now - self._physics_time
-        max_steps = 120
-        if behind > max_steps * PHYSICS_DT:
-            self._physics_time = now - max_steps * PHYSICS_DT
+        if behind > MAX_PHYSICS_LAG_S:
+            # Too far behind to catch up (the host is overloaded): jump, and say so.
+            log.warning("physics %.2f s behind the sim clock: skipping ahead", behind)
+            self._physics_time = now - MAX_PHYSICS_LAG_S
         while self._physics_time + PHYSICS_DT <= now:
             self._physics_time += PHYSICS_DT
             self._apply_kinematics(self._physics_time)
             p.stepSimulation(physicsClientId=self._client)
         return True
 
-    def _apply_kinematics(self, t: float, reset_fingers: bool = False) -> None:
+    def _apply_kinematics(self, t: float, reset_fingers: bool = False, teleport: bool = False) -> None:
         c = self._client
         x, y, heading = self.base.true_pose(at=t)
         p.resetBasePositionAndOrientation(self.robot, [x / 1000, y / 1000, 0], p.getQuaternionFromEuler([0, 0, heading]),
@@ -333,34 +345,53 @@ class World:
         # a large error (a perturbation, a rebuild) is closed by a reset.
         for j, angle, vel in zip(self.arm_joints, angles, velocities):
             target, speed = math.radians(angle), math.radians(vel)
-            if abs(p.getJointState(self.robot, j, physicsClientId=c)[0] - target) > math.radians(1.0):
+            if teleport or abs(p.getJointState(self.robot, j, physicsClientId=c)[0] - target) > math.radians(1.0):
                 p.resetJointState(self.robot, j, target, speed, physicsClientId=c)
             p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=target, targetVelocity=speed,
                                     force=2000.0, positionGain=0.5, velocityGain=1.0, physicsClientId=c)
         half_width = self.arm.gripper_command_mm(at=t) / 2000.0
         for j in self.finger_joints:
-            if reset_fingers:
+            if reset_fingers or teleport:
                 p.resetJointState(self.robot, j, half_width, physicsClientId=c)
             p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=half_width, force=20.0,
                                     maxVelocity=0.08, physicsClientId=c)
 
-    def _check_bumper(self) -> None:
-        if not self.base.moving():
+    def _check_bumper(self, now: float) -> None:
+        """The platform's bumper: touching the table stops it where it touched.
+
+        Checked on the models' own trajectory in 5 ms steps of robot time since
+        the last check, so a slow loop cannot let the platform pass through.
+        """
+        since, self._bumper_checked = self._bumper_checked, now
+        if not BaseModel.moving(self.base) and self.base.motion_end_time() < since:
             return
-        contacts = p.getClosestPoints(self.robot, self.table, 0.0, linkIndexA=-1, physicsClientId=self._client)
-        if contacts:
-            log.info("platform bumped into the table")
-            self.base.fault_stop("bumper")
+        steps = max(1, int(math.ceil((now - since) / 0.005)))
+        for k in range(1, steps + 1):
+            t = since + (now - since) * k / steps
+            if _rectangles_overlap(self._platform_rect(t), self._table_rect()):
+                log.info("platform bumped into the table")
+                self.base.fault_stop("bumper", at=t)
+                return
+
+    def _platform_rect(self, t: float) -> tuple:
+        x, y, heading = self.base.true_pose(at=t)
+        return (x, y), heading, self.scene.platform.length_mm / 2, self.scene.platform.width_mm / 2
+
+    def _table_rect(self) -> tuple:
+        t = self.scene.table
+        return (t.x_mm, t.y_mm), math.radians(t.yaw_deg), t.depth_mm / 2, t.length_mm / 2
 
     # -- rendering ------------------------------------------------------------------
     def _signature(self) -> tuple:
+        """What the cameras would show, rounded below a pixel's worth: unchanged means no new frame."""
         c = self._client
-        x, y, h = self.base.true_pose()
-        joints = tuple(round(a, 3) for a in self.arm.link_deg())
-        fingers = tuple(round(p.getJointState(self.robot, j, physicsClientId=c)[0] * 1e4) for j in self.finger_joints)
+        pos, orn = p.getBasePositionAndOrientation(self.robot, physicsClientId=c)
+        robot = tuple(round(v * 1e4) for v in pos) + tuple(round(v, 5) for v in orn)
+        joints = tuple(round(p.getJointState(self.robot, j, physicsClientId=c)[0], 5)
+                       for j in self.arm_joints + self.finger_joints)
         pos, orn = p.getBasePositionAndOrientation(self.target, physicsClientId=c)
         target = tuple(round(v * 1e4) for v in pos) + tuple(round(v, 4) for v in orn)
-        return (round(x, 1), round(y, 1), round(h, 4), joints, fingers, target, self._version)
+        return robot, joints, target, self._version
 
     def _maybe_render(self) -> None:
         if self.publish is None:
@@ -368,8 +399,10 @@ class World:
         now_wall = time.monotonic()
         if now_wall - self._last_render_wall < 1.0 / self.max_render_fps:
             return
-        state_time = self.clock.now()
-        self._apply_kinematics(state_time)
+        if self.clock.now() - self._physics_time > 4 * PHYSICS_DT:
+            return  # physics first: a frame must show a state the physics has reached
+        # The frame shows the physics state, which the loop has just brought up to (nearly) now.
+        state_time = self._physics_time
         signature = self._signature()
         wanted = self.publication.state_time < self._frame_wanted_at <= state_time
         if signature == self._last_signature and not wanted:
@@ -384,21 +417,30 @@ class World:
 
     def _render(self, side: str) -> np.ndarray:
         cam = self.cameras[side]
-        position, rotation = cam.pose_world(self.base.true_pose())
+        position, rotation = cam.pose_world(self.base.true_pose(at=self._physics_time))
         eye = position / 1000.0
         forward, down = rotation[:, 2], rotation[:, 1]
         view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist(), physicsClientId=self._client)
         proj = p.computeProjectionMatrixFOV(cam.vertical_fov_deg(), cam.width / cam.height, 0.02, 30.0,
                                             physicsClientId=self._client)
         _, _, rgba, _, _ = p.getCameraImage(cam.width, cam.height, view, proj, shadow=0,
-                                            renderer=p.ER_TINY_RENDERER, physicsClientId=self._client)
+                                            renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK,
+                                            physicsClientId=self._client)
         image = np.ascontiguousarray(np.reshape(rgba, (cam.height, cam.width, 4))[:, :, 2::-1])
         if cam.k1:
             image = cam.apply_distortion(image)
         if self.scene.realism.pixel_noise and self.scene.cameras.pixel_noise_sigma > 0:
-            noise = self._noise_rng.normal(0.0, self.scene.cameras.pixel_noise_sigma, image.shape)
-            image = np.clip(image.astype(np.float32) + noise, 0, 255).astype(np.uint8)
+            image = cv2.add(image, self._noise(image.shape), dtype=cv2.CV_8U)
         return image
+
+    def _noise(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Zero-mean Gaussian pixel noise, drawn from a precomputed bank at a random offset (cheap)."""
+        size = int(np.prod(shape))
+        if getattr(self, "_noise_bank", None) is None or self._noise_bank.size < 2 * size:
+            sigma = self.scene.cameras.pixel_noise_sigma
+            self._noise_bank = np.clip(np.rint(self._noise_rng.normal(0.0, sigma, 4 * size)), -127, 127).astype(np.int16)
+        start = int(self._noise_rng.integers(0, self._noise_bank.size - size))
+        return self._noise_bank[start:start + size].reshape(shape)
 
     def render(self, side: str) -> np.ndarray:
         """Render one camera now (for tests and tools; the loop publishes on its own)."""
@@ -414,6 +456,19 @@ class World:
                     return False
                 self._pub_lock.wait(remaining)
         return True
+
+    def wait_physics(self, state_time: float, timeout: float = 10.0) -> bool:
+        """Block until the physics has reached robot time ``state_time`` (it may lag the clock)."""
+        deadline = time.monotonic() + timeout
+        while self._physics_time < state_time:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.002)
+        return True
+
+    @property
+    def physics_time(self) -> float:
+        return self._physics_time
 
     def request_frame(self, state_time: float) -> None:
         """Publish a frame showing robot time ``state_time`` even if nothing changed since the last one."""
@@ -556,3 +611,20 @@ class World:
 def _rot2(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s], [s, c]])
+
+
+def _rectangles_overlap(a: tuple, b: tuple) -> bool:
+    """Separating-axis test for two oriented rectangles ((cx, cy), yaw, half_x, half_y)."""
+    def corners(rect: tuple) -> np.ndarray:
+        (cx, cy), yaw, hx, hy = rect
+        r = _rot2(yaw)
+        return np.array([cx, cy]) + np.array([[hx, hy], [hx, -hy], [-hx, -hy], [-hx, hy]]) @ r.T
+
+    ca, cb = corners(a), corners(b)
+    for rect in (a, b):
+        r = _rot2(rect[1])
+        for axis in (r[:, 0], r[:, 1]):
+            pa, pb = ca @ axis, cb @ axis
+            if pa.max() < pb.min() or pb.max() < pa.min():
+                return False
+    return True
