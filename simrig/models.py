@@ -181,6 +181,12 @@ class ArmModel:
                 return self._grip_cmd_mm
             return self._grip_from_mm + math.copysign(step, span)
 
+    def gripper_settle_time(self) -> float:
+        """Robot time at which the gripper reaches its commanded opening and settles."""
+        with self._lock:
+            travel = abs(self._grip_cmd_mm - self._grip_from_mm) / self.params.gripper_speed_mm_s
+            return self._grip_t0 + travel + self.params.settle_s
+
     def gripper_time_to_settle(self) -> float:
         with self._lock:
             remaining = abs(self._grip_cmd_mm - self.gripper_command_mm())

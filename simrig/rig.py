@@ -55,6 +55,13 @@ class FrameSyncedArm(ArmModel):
             return remaining
         return _frame_wait(self.world, self.settle_time(), self.frame_latency_s, self.frame_wait_limit_s, self.clock)
 
+    def gripper_time_to_settle(self) -> float:
+        remaining = super().gripper_time_to_settle()
+        if remaining > 0 or self.world is None:
+            return remaining
+        return _frame_wait(self.world, self.gripper_settle_time(), self.frame_latency_s, self.frame_wait_limit_s,
+                           self.clock)
+
 
 class FrameSyncedBase(BaseModel):
     """A platform that reports itself moving until the cameras have shown where it stopped."""

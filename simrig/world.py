@@ -314,7 +314,7 @@ class World:
     def _advance(self) -> bool:
         """Bring the world up to the sim clock; True while anything moves."""
         now = self.clock.now()
-        moving = self.arm.moving() or self.arm.gripper_time_to_settle() > 0 or BaseModel.moving(self.base)
+        moving = self.arm.moving() or ArmModel.gripper_time_to_settle(self.arm) > 0 or BaseModel.moving(self.base)
         self._check_bumper(now)
         if self._needs_physics():
             self._physics_until = now + 0.5
