@@ -32,7 +32,7 @@ from drivers.labmate import LabmateBase
 log = logging.getLogger(__name__)
 
 # A posture that brings the gripper into both cameras' view above the table.
-SHOW_POSTURE_DEG = (0.0, 60.0, -75.0, -75.0, 0.0)
+SHOW_POSTURE_DEG = (0.0, 70.0, -60.0, -100.0, 0.0)  # gripper pointing down
 
 
 class RigProcess:

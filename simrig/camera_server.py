@@ -23,6 +23,7 @@ import ipaddress
 import itertools
 import json
 import logging
+import math
 import re
 import socket
 import threading
@@ -195,6 +196,7 @@ class CameraServer:
         self._requested_port = port
         self._cameras = {name: _Camera(name) for name in names}
         self._closing = threading.Event()
+        self._epoch = time.monotonic()  # origin of the repeat grid
         self._httpd: _HttpServer | None = None
         self._serve_thread: threading.Thread | None = None
         self._lifecycle_lock = threading.Lock()
@@ -342,7 +344,8 @@ class CameraServer:
 
         ``max_fps`` caps new pictures (timed from the last new one sent); a repeat
         never delays a new picture, so a publish goes out at once unless the
-        previous new picture left less than a frame period ago.
+        previous new picture left less than a frame period ago. Repeats follow
+        the shared grid of :meth:`_next_tick`.
         """
         min_interval = 1.0 / self.max_fps
         keepalive_interval = 1.0 / self.keepalive_fps
@@ -355,19 +358,29 @@ class CameraServer:
                 source = camera.frozen if mode == "stale" else camera.latest
                 if mode != "stall" and source is not None:
                     now = time.monotonic()
-                    if mode == "stale":
-                        # A stale camera looks alive: it streams at full rate, always the same picture.
-                        due_at = last_sent + min_interval
-                    elif source.sequence != last_sequence:
+                    if mode != "stale" and source.sequence != last_sequence:
                         due_at = last_new_sent + min_interval
-                    elif now - source.publish_time < self.full_rate_hold_s:
-                        due_at = last_sent + min_interval
+                    elif mode != "stale" and now - source.publish_time >= self.full_rate_hold_s:
+                        due_at = self._next_tick(last_sent, keepalive_interval)
                     else:
-                        due_at = last_sent + keepalive_interval
+                        # A stale camera looks alive: it streams at full rate, always the same picture.
+                        due_at = self._next_tick(last_sent, min_interval)
                     if now >= due_at:
                         return source
                     wait_s = due_at - now
                 camera.cond.wait(wait_s)
+
+    def _next_tick(self, last_sent: float, interval: float) -> float:
+        """The first repeat time after ``last_sent`` on a grid shared by every camera and client.
+
+        Repeats on one grid go out together on all streams, like genlocked cameras,
+        so a stereo pair of a static scene has no skew. At least half an interval
+        after the previous part, so a new picture is not followed at once by a copy.
+        """
+        if not math.isfinite(last_sent):
+            return last_sent  # nothing sent yet on this stream: due now
+        earliest = last_sent + interval / 2
+        return self._epoch + (math.floor((earliest - self._epoch) / interval) + 1) * interval
 
     def _stream(self, handler: _Handler, camera: _Camera) -> None:
         with camera.cond:

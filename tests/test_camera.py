@@ -152,6 +152,13 @@ def test_stereo_pair_both_after_t_with_small_skew(server):
             assert decode(pair.right.image) >= right_number
             # Both streams repeat their frame every 1/30 s: a pair is found within a few periods.
             assert pair.skew_s < 0.25
+        time.sleep(0.7)  # static scene: past the full-rate hold, only 5 fps keep-alives now
+        for _ in range(2):
+            t = time.monotonic()
+            pair = stereo.grab(after=t, timeout=3.0)
+            assert pair.left.capture_time > t and pair.right.capture_time > t
+            # Keep-alives of all cameras share one time grid, so they are not up to 200 ms apart.
+            assert pair.skew_s < 0.1
     finally:
         stereo.close()
 

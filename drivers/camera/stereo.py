@@ -75,8 +75,10 @@ class StereoCamera(StereoPair):
             else:
                 right = newer
             candidate = StereoFrame(left, right)
-            if candidate.skew_s < best.skew_s:
-                best = candidate
+            if candidate.skew_s >= best.skew_s:
+                # Cameras at one frame rate keep their phase offset: more reads cannot help.
+                break
+            best = candidate
         if best.skew_s > self.frame_period_s:
             log.debug("stereo pair skew %.1f ms exceeds one frame period", best.skew_s * 1e3)
         return best
