@@ -79,9 +79,9 @@ def run(count: int, lossy_count: int, time_scale: float) -> None:
                 print(f"Labmate round trips over the emulated 9600 8N1 line (time scale {time_scale:g}, "
                       f"{count} calls each; open + handshake {open_s * 1000:.1f} ms)")
                 report(calls, count, base)
-                print("(PtyLink hands each 8-byte chunk to the host when its first byte would start on the wire,\n"
-                      " so a reply can complete up to ~8 ms before a real line's floor: ratios just under 1 mean\n"
-                      " driver + emulator overhead is lost in the line time.)")
+                print("(PtyLink hands the host each 8-byte chunk as it starts on the wire, then holds the\n"
+                      " emulator until the line is free: back-to-back exchanges run at the line rate, and a\n"
+                      " ratio of ~1.0 means the driver and emulator add nothing measurable to the line time.)")
                 if lossy_count:
                     base.reply_timeout_s = 0.03
                     link.set_faults(corrupt=0.01, drop=0.01, direction="both")

@@ -218,6 +218,10 @@ class LabmateEmulator:
             CLEAR_FAULTS: self._clear_faults, GET_ODOMETRY: self._odometry, GET_STATUS: self._status,
         }
 
+    @property
+    def crc_errors(self) -> int:
+        return self.receiver.crc_errors
+
     # -- lifecycle -------------------------------------------------------------
     def start(self) -> None:
         if self._thread is not None:

@@ -22,10 +22,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import serial
 
 from drivers import DeviceError, Disconnected, DriverError, DriverTimeout, LimitViolation
 from drivers.interfaces import BaseLimits
-from drivers.labmate import LabmateBase
+from drivers.labmate import LabmateBase, codec
 from simrig.clock import SimClock
 from simrig.labmate_emu import LabmateEmulator
 from simrig.models import BaseModel, BaseParams
@@ -349,6 +350,53 @@ def test_stop_from_another_thread_ends_a_waiting_move(lab: Lab, rig: Rig) -> Non
     thread.join(10.0)
     assert not thread.is_alive() and errors == []
     assert not rig.base.moving() and 0.0 < rig.base.true_pose()[0] < 1900.0
+
+
+def test_wire_level_duplicates_hello_and_naks(lab: Lab, rig: Rig) -> None:
+    """Raw frames on the line (no driver): what the device answers, executes and ignores."""
+    port = serial.serial_for_url(rig.path, baudrate=9600, timeout=0.01)
+    decoder = codec.FrameDecoder()
+
+    def send(frame: bytes, replies: int = 1) -> list[codec.Frame]:
+        port.write(frame)
+        received: list[codec.Frame] = []
+        deadline = time.monotonic() + (0.5 if replies else 0.15)
+        while time.monotonic() < deadline and len(received) < max(replies, 1):
+            received += decoder.feed(port.read(64))
+        return received
+
+    try:
+        move = codec.encode_request(5, codec.Move.from_units(10.0, 100.0))
+        [first] = send(move)
+        assert first.seq == 5 and first.command == codec.Command.MOVE | codec.REPLY_FLAG
+        [repeat] = send(move)
+        assert repeat == first  # the remembered reply, byte for byte
+        assert rig.emulator.counters().commands_executed["MOVE"] == 1
+        assert rig.emulator.counters().duplicates_suppressed == 1
+        [hello] = send(codec.encode_request(6, codec.Hello()))
+        assert codec.decode_reply(codec.Command.HELLO, hello).protocol_version == 1
+        send(move)  # after HELLO the same frame is a new request
+        assert rig.emulator.counters().commands_executed["MOVE"] == 2
+
+        [unknown] = send(codec.encode_frame(7, 0x55))
+        assert codec.decode_reply(0x55, unknown) == codec.Nak(0x55, codec.ErrorCode.UNKNOWN_COMMAND, 0)
+        [short] = send(codec.encode_frame(8, codec.Command.MOVE, b"\x01\x02\x03"))
+        assert codec.decode_reply(codec.Command.MOVE, short).code == codec.ErrorCode.BAD_LENGTH
+        [too_fast] = send(codec.encode_request(9, codec.Turn(100, 20000)))  # 200 deg/s > 120 deg/s firmware max
+        assert codec.decode_reply(codec.Command.TURN, too_fast) == codec.Nak(
+            codec.Command.TURN, codec.ErrorCode.OUT_OF_RANGE, 2
+        )
+        damaged = bytearray(codec.encode_request(10, codec.GetStatus()))
+        damaged[4] ^= 0x40
+        assert send(bytes(damaged), replies=0) == []  # a bad CRC is never answered
+        assert rig.emulator.counters().crc_errors == 1
+        # A LEN promising more than was sent, then silence: the gap rule frees the receiver.
+        port.write(b"\xfa\xfb\x22\x0b\x21")
+        time.sleep(0.05)
+        [status] = send(codec.encode_request(11, codec.GetStatus()))
+        assert status.seq == 11 and rig.emulator.counters().framing_errors >= 1
+    finally:
+        port.close()
 
 
 # -- lossy line ---------------------------------------------------------------------------------

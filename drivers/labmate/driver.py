@@ -48,6 +48,12 @@ class LabmateBase(MobileBase):
     ``(max_retries + 1) * (line time + reply_timeout_s)``, about 1.6 s with the
     defaults). The device's watchdog is the backstop for a host that goes silent
     in velocity mode; this driver deliberately sends no heartbeat of its own.
+
+    ``move``/``turn`` with ``wait=True`` return once GET_STATUS reports the
+    platform stopped; if it stopped with a motion-blocking fault latched
+    (bumper, estop, ...) they raise :class:`drivers.DeviceError` with code
+    FAULT_ACTIVE naming the fault. A ``stop()`` from another thread ends the
+    wait normally.
     """
 
     def __init__(
