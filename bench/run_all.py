@@ -1,0 +1,34 @@
+"""``make bench``: run every benchmark in ``bench/`` in turn and print its figures.
+
+Each benchmark is a module run as ``python -m NAME`` in its own process (so one
+that crashes or leaks cannot skew the next); they measure, they assert nothing. The experiments and the report of the experiments issue will extend
+this runner.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt")
+
+
+def main(argv: list[str] | None = None) -> int:
+    names = (argv if argv is not None else sys.argv[1:]) or list(BENCHES)
+    failed = []
+    for name in names:
+        sys.stdout.write(f"\n=== {name} ===\n")
+        sys.stdout.flush()
+        started = time.monotonic()
+        code = subprocess.run([sys.executable, "-m", name], check=False).returncode
+        if code:
+            failed.append(name)
+        sys.stdout.write(f"({name}: {time.monotonic() - started:.0f} s)\n")
+    if failed:
+        sys.stdout.write(f"\nfailed: {', '.join(failed)}\n")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
