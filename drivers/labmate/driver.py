@@ -45,8 +45,9 @@ class LabmateBase(MobileBase):
     release the lock between their status polls, so ``stop()`` from another
     thread goes out after at most the transaction in flight (normally one
     round trip, < 60 ms at 9600 baud; on a line that loses every frame,
-    ``(max_retries + 1) * (line time + reply_timeout_s)``, about 1.6 s with the
-    defaults). The device's watchdog is the backstop for a host that goes silent
+    ``(max_retries + 1) * (line time + reply_timeout_s)``, about 2 s with the
+    defaults, which keep a transaction's failure odds on a line losing 2 % of its
+    bytes near 1e-7). The device's watchdog is the backstop for a host that goes silent
     in velocity mode; this driver deliberately sends no heartbeat of its own.
 
     ``move``/``turn`` with ``wait=True`` return once GET_STATUS reports the
@@ -118,8 +119,8 @@ class LabmateBase(MobileBase):
         wheelbase_mm: float = 340.0,
         limits: BaseLimits | None = None,
         watchdog_s: float = 0.5,
-        reply_timeout_s: float = 0.15,
-        max_retries: int = 8,
+        reply_timeout_s: float = 0.08,
+        max_retries: int = 16,
         default_speed_mm_s: float = 200,
         default_turn_deg_s: float = 45,
     ) -> "LabmateBase":
