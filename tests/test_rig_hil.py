@@ -1,0 +1,239 @@
+"""The whole rig through the real drivers: what a host sees matches the rig's ground truth.
+
+Hardware-in-the-loop: the drivers talk over the rig's PTYs and read its MJPEG
+streams exactly as they would talk to the robot.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+
+import cv2
+import numpy as np
+import pytest
+
+from drivers.camera import StereoCamera
+from drivers.crsplus import CrsPlusArm
+from drivers.labmate import LabmateBase
+from simrig.rig import Rig
+from simrig.scene import Scene
+
+pytestmark = pytest.mark.hil
+
+IN_VIEW = [0.0, 70.0, -60.0, -100.0, 0.0]  # gripper down, above the table, in both cameras' view
+
+
+def blob(image: np.ndarray, colour: str) -> tuple[float, float] | None:
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    hue, sat, val = hsv[..., 0].astype(int), hsv[..., 1], hsv[..., 2]
+    if colour == "red":
+        mask = ((hue < 8) | (hue > 172)) & (sat > 120) & (val > 60)
+    else:
+        mask = (abs(hue - 60) < 15) & (sat > 120) & (val > 60)
+    ys, xs = np.nonzero(mask)
+    return (float(xs.mean()), float(ys.mean())) if len(xs) > 20 else None
+
+
+@pytest.fixture
+def docked_rig(tmp_path):
+    scene = Scene()
+    scene.robot.x_mm = 950.0  # the platform's front 20 mm from the table's near edge
+    rig = Rig(scene, time_scale=5.0, workdir=tmp_path / "rig")
+    yield rig
+    rig.close()
+
+
+@pytest.fixture
+def devices(docked_rig):
+    info = docked_rig.info()
+    opened = []
+    try:
+        base = LabmateBase.open(info["labmate"])
+        opened.append(base)
+        arm = CrsPlusArm.open(info["crsplus"])
+        opened.append(arm)
+        cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
+        opened.append(cameras)
+        yield base, arm, cameras
+    finally:
+        for device in reversed(opened):
+            device.close()
+
+
+def test_frames_after_an_arm_motion_show_the_arm_where_it_stopped(docked_rig, devices):
+    _, arm, cameras = devices
+    arm.set_speed(100)
+    arm.move_to(IN_VIEW)
+    first = cameras.grab(after=time.monotonic())
+    truth = docked_rig.truth()["image"]
+    seen_before = {}
+    for side, frame in (("left", first.left), ("right", first.right)):
+        seen = blob(frame.image, "green")
+        assert seen is not None, f"gripper marker not visible in the {side} image"
+        # The finger pads' centroid sits within a few pixels of the true grasp point.
+        assert math.dist(seen, truth[side]["gripper"]) < 5.0, (side, seen, truth[side]["gripper"])
+        seen_before[side] = seen
+    arm.move_joint(1, 6.0)
+    second = cameras.grab(after=time.monotonic())
+    truth = docked_rig.truth()["image"]
+    for side, frame in (("left", second.left), ("right", second.right)):
+        seen = blob(frame.image, "green")
+        assert seen is not None
+        assert math.dist(seen, truth[side]["gripper"]) < 5.0
+        assert math.dist(seen, seen_before[side]) > 15.0  # the new pose, not the old frame
+
+
+def test_frames_after_a_platform_turn_show_the_new_heading(docked_rig, devices):
+    base, _, cameras = devices
+    base.move(-300.0)  # back off the table before turning
+    before = cameras.grab(after=time.monotonic())
+    u_before = blob(before.left.image, "red")[0]
+    state_before = docked_rig.truth()
+    truth_before = state_before["image"]["left"]["target"]
+    base.turn(4.0)
+    after = cameras.grab(after=time.monotonic())
+    truth = docked_rig.truth()
+    u_after, v_after = blob(after.left.image, "red")
+    assert math.dist((u_after, v_after), truth["image"]["left"]["target"]) < 2.5
+    # Turning left moves the scene right in the image (less than 4 deg's worth: the cameras
+    # sit behind the turning centre, so they also slide sideways).
+    true_shift = truth["image"]["left"]["target"][0] - truth_before[0]
+    assert 15.0 < true_shift
+    assert u_after - u_before == pytest.approx(true_shift, abs=1.5)
+    # The real platform turns a little more than commanded: its effective wheelbase is 337.2 mm, not 340.
+    turned = truth["platform"]["pose"]["heading_deg"] - state_before["platform"]["pose"]["heading_deg"]
+    assert turned == pytest.approx(4.0 * 340 / 337.2, abs=0.01)
+
+
+def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
+    """1 % of bytes corrupted and 1 % dropped, both directions, both lines: 500 commands."""
+    rig = Rig(Scene(), time_scale=20.0, workdir=tmp_path / "rig", frame_sync=False)
+    try:
+        info = rig.info()
+        base = LabmateBase.open(info["labmate"])
+        arm = CrsPlusArm.open(info["crsplus"])
+        try:
+            arm.set_speed(100)
+            for device in ("labmate", "crsplus"):
+                rig.set_line_faults(device, corrupt=0.01, drop=0.01)
+            results: dict[str, object] = {}
+
+            def drive_arm() -> None:
+                rng = random.Random(1)
+                expected = arm.commanded()
+                for i in range(250):
+                    kind = i % 5
+                    if kind == 0:
+                        expected = [rng.uniform(-20, 20), rng.uniform(60, 100), rng.uniform(-40, 0), 0.0, 0.0]
+                        arm.move_to(expected)
+                    elif kind == 1:
+                        deltas = [rng.uniform(-2, 2) for _ in range(5)]
+                        arm.move_by(deltas)
+                        expected = [e + d for e, d in zip(expected, deltas)]
+                    elif kind == 2:
+                        joint, delta = rng.randint(1, 5), rng.uniform(-3, 3)
+                        arm.move_joint(joint, delta)
+                        expected[joint - 1] += delta
+                    elif kind == 3:
+                        assert arm.commanded() == pytest.approx(expected, abs=0.011)
+                    else:
+                        arm.status()
+                    # The controller's own record of what it was told: never a corrupted number, never twice.
+                    assert rig.arm.commanded_deg() == pytest.approx(expected, abs=0.011), i
+                results["arm"] = arm.link_stats()
+
+            def drive_base() -> None:
+                rng = random.Random(2)
+                distance = turned = 0.0
+                for i in range(250):
+                    kind = i % 4
+                    if kind == 0:
+                        step = rng.choice((-1, 1)) * rng.uniform(5, 20)
+                        base.move(step)
+                        distance += step
+                    elif kind == 1:
+                        angle = rng.choice((-1, 1)) * rng.uniform(0.5, 3)
+                        base.turn(angle)
+                        turned += angle
+                    elif kind == 2:
+                        base.odometry()
+                    else:
+                        base.status()
+                results["base"] = (base.link_stats(), distance, turned)
+
+            threads = [threading.Thread(target=drive_arm), threading.Thread(target=drive_base)]
+            errors: list[BaseException] = []
+            for t in threads:
+                t.run = _capturing(t.run, errors)  # type: ignore[method-assign]
+                t.start()
+            for t in threads:
+                t.join(timeout=400)
+            assert not errors, errors
+            assert not any(t.is_alive() for t in threads)
+
+            emulator = rig.emulators["labmate"]
+            moves, turns = emulator.commands_executed["MOVE"], emulator.commands_executed["TURN"]
+            assert (moves, turns) == (63, 63)  # each executed exactly once despite retransmissions
+            base_stats, distance, turned = results["base"]
+            odo = base.odometry()
+            assert math.degrees(odo.heading_rad) == pytest.approx(turned, abs=0.05)
+            faults = {name: rig.links[name].faults for name in ("labmate", "crsplus")}
+            for name, stats in (("labmate", base_stats), ("crsplus", results["arm"])):
+                injected = faults[name]
+                assert injected.rx_corrupted + injected.rx_dropped + injected.tx_corrupted + injected.tx_dropped > 50
+                assert stats.retransmits > 0, name
+            assert base_stats.crc_errors > 0 or base_stats.timeouts > 0
+            assert results["arm"].echo_errors > 0
+        finally:
+            arm.close()
+            base.close()
+    finally:
+        rig.close()
+
+
+def _capturing(run, errors):
+    def wrapped() -> None:
+        try:
+            run()
+        except BaseException as exc:  # reported by the test
+            errors.append(exc)
+    return wrapped
+
+
+def test_novice_rig_prints_its_devices_serves_and_cleans_up(tmp_path):
+    workdir = tmp_path / "rig"
+    proc = subprocess.Popen([sys.executable, "-m", "simrig.cli", "--time-scale", "5", "--workdir", str(workdir)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], 60)
+        assert ready, "no JSON line from novice-rig"
+        info = json.loads(proc.stdout.readline())
+        assert set(info) >= {"labmate", "crsplus", "cameras", "control"}
+        assert set(info["cameras"]) == {"left", "right"}
+        for device in ("labmate", "crsplus"):
+            assert os.path.realpath(info[device]).startswith("/dev/pts/")
+        with urllib.request.urlopen(info["control"] + "/truth", timeout=10) as resp:
+            truth = json.loads(resp.read())["result"]
+        assert truth["platform"]["pose"]["x_mm"] == 0.0
+        with urllib.request.urlopen(info["cameras"]["left"].rsplit("/", 1)[0] + "/", timeout=10) as resp:
+            assert resp.status == 200
+        with CrsPlusArm.open(info["crsplus"]) as arm:
+            assert arm.status().homed
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+        assert not os.path.lexists(info["labmate"]) and not os.path.lexists(info["crsplus"])
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
