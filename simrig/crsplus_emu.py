@@ -34,7 +34,7 @@ CTRL_C, CTRL_U = 0x03, 0x15
 PROMPT = b">>"
 MAX_LINE = 72
 JOINTS = 5
-PULSES_PER_DEGREE = (200, 200, 200, 100, 100)
+PULSES_PER_DEGREE = (364, 364, 364, 254, 227)
 UPPER_ARM_MM, FOREARM_MM, WRIST_TO_TIP_MM = 254.0, 254.0, 160.0
 HELP_HINT = "TYPE HELP FOR A LIST OF COMMANDS."
 CONTINUOUS_PERIOD_S = 0.2  # wall seconds between rows of W1/W3/W5: meant for a person
@@ -168,11 +168,8 @@ class CrsPlusEmulator:
             self._busy_until = 0.0
             log.debug("crsplus emulator: link replugged, line state reset")
 
-    def _next_char(self, timeout: float) -> int | None:
-        """The next character the receiver accepted, or None after ``timeout``."""
-        self._check_generation()
-        if self._pending:
-            return self._pending.popleft()
+    def _receive(self, timeout: float) -> None:
+        """Move what the link delivered into the receive queue, dropping overrun characters."""
         for byte, arrival in self.link.read(timeout):
             self.chars_received += 1
             if arrival < self._busy_until:
@@ -180,13 +177,25 @@ class CrsPlusEmulator:
                 continue
             self._busy_until = arrival + self.char_service_s
             self._pending.append(byte)
+
+    def _next_char(self, timeout: float) -> int | None:
+        """The next character the receiver accepted, or None after ``timeout``."""
+        self._check_generation()
+        if not self._pending:
+            self._receive(timeout)
         if self._pending:
             return self._pending.popleft()
         return None
 
     # -- output --------------------------------------------------------------
     def _send(self, data: bytes) -> None:
-        self.link.write(data)
+        # One character at a time, looking at the receiver in between: a real
+        # UART receives while it transmits, and PtyLink stamps a byte with the
+        # time it is read, so reading only after a long reply would make keys
+        # typed during it look like a burst.
+        for index in range(len(data)):
+            self.link.write(data[index : index + 1])
+            self._receive(0.0)
 
     def _echo(self, data: bytes) -> None:
         # PtyLink hands bytes to the host at once and only then waits out their
