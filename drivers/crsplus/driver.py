@@ -139,10 +139,17 @@ class CrsPlusArm(Arm):
         self._lock = threading.RLock()  # one transaction at a time
         self._write_lock = threading.Lock()  # halt() writes Ctrl-C without the transaction lock
         self._motion_active = False
+        self._maybe_moving = True  # until the controller has shown it is idle
         self._halt_requested = threading.Event()
         self._needs_resync = True
+        # Re-sends after a damaged or ambiguous outcome are limited by max_retries;
+        # retyping before the CR is harmless (nothing ran), so it gets more room:
+        # at 2 % of bytes lost each way a 30-character line types cleanly only
+        # about one time in four.
+        self._typing_attempts = 5 * self.max_retries + 1
         # What the driver knows of the controller's state (None: unknown, read it).
         self._commanded: list[float] | None = None
+        self._requested: list[float] | None = None  # the caller's exact target (see _requested_from)
         self._known_speed: int | None = None
         self._known_homed: bool | None = None
         self._known_limp: tuple[bool, ...] | None = None
@@ -251,6 +258,7 @@ class CrsPlusArm(Arm):
 
     def _forget_state(self) -> None:
         self._needs_resync = True
+        self._maybe_moving = True
         self._commanded = None
         self._known_speed = self._known_homed = self._known_limp = self._known_last_error = None
 
@@ -341,6 +349,7 @@ class CrsPlusArm(Arm):
                     more = self._read_some(_QUIET_S)
                     if not more:
                         self._needs_resync = False
+                        self._maybe_moving = False  # it answered Ctrl-U: idle
                         return bytes(stream)
                     stream += more
             if time.monotonic() >= deadline:
@@ -351,11 +360,18 @@ class CrsPlusArm(Arm):
     # ======================================================================================
     # One command line
     # ======================================================================================
-    def _attempt(self, line: str, kind: _Kind) -> _Attempt:
-        """Type ``line`` paced on the echo, send the CR, collect the reply."""
-        if self._needs_resync or self._live_port().in_waiting:
-            self._resync(time.monotonic() + self.motion_timeout_s)
-        started = time.monotonic()
+    def _resync_deadline(self) -> float:
+        # A moving controller ignores Ctrl-U until the motion ends; an idle one
+        # answers within milliseconds, so a silent one is gone: do not wait a minute.
+        wait = self.motion_timeout_s if self._maybe_moving else max(2.0, 10.0 * self.echo_timeout_s)
+        return time.monotonic() + wait
+
+    def _type(self, line: str, kind: _Kind) -> bytes | None:
+        """Type ``line`` one character at a time, each checked against its echo.
+
+        None when every echo matched (the CR is not sent). Otherwise the line
+        is killed (resync) and what came back is returned, as evidence.
+        """
         for char in line.encode("ascii"):
             self._write(bytes([char]))
             echo = self._read_some(self.echo_timeout_s)
@@ -365,11 +381,37 @@ class CrsPlusArm(Arm):
             if not echo:
                 self._timeouts += 1
             log.debug("crsplus: echo of %r was %r while typing %r", chr(char), echo, line)
-            evidence = echo + self._resync(time.monotonic() + self.motion_timeout_s)
-            ran = _may_have_run(evidence)
-            if ran:
-                self._known_last_error = None  # some piece of a line ran
-            return _Attempt(sent=False, maybe_ran=ran, reply=None, data=b"")
+            if kind in (_Kind.MOTION, _Kind.GRIPPER):
+                # A damaged character may have become a CR and started a piece of
+                # this move; Ctrl-U is ignored until it ends.
+                self._maybe_moving = True
+            return echo + self._resync(self._resync_deadline())
+        return None
+
+    def _attempt(self, line: str, kind: _Kind) -> _Attempt:
+        """Type ``line`` paced on the echo (retyping it as often as the echo check
+        fails: nothing runs before the CR), send the CR, collect the reply."""
+        started = time.monotonic()
+        for typing in range(self._typing_attempts):
+            if self._needs_resync or self._live_port().in_waiting:
+                self._resync(self._resync_deadline())
+            if typing:
+                self._retransmits += 1
+                started = time.monotonic()
+            if kind is _Kind.MOTION and self._halt_requested.is_set():
+                return _Attempt(sent=False, maybe_ran=False, reply=None, data=b"")
+            evidence = self._type(line, kind)
+            if evidence is None:
+                break
+            if _may_have_run(evidence):
+                # A damaged character became a CR (or a recovery byte did): a piece
+                # of the line may have run. The caller finds out what happened.
+                self._known_last_error = None
+                return _Attempt(sent=False, maybe_ran=True, reply=None, data=b"")
+        else:
+            raise ProtocolError(
+                f"crsplus: could not type {line!r}: the echo check failed {self._typing_attempts} times"
+            )
         is_status = line == rapl.STATUS
         if not is_status:
             self._known_last_error = None
@@ -378,6 +420,7 @@ class CrsPlusArm(Arm):
             self._bytes_sent += 1
             if kind in (_Kind.MOTION, _Kind.GRIPPER):
                 self._motion_active = True
+                self._maybe_moving = True
         self._frames_sent += 1
         data = bytearray()
         while len(data) < len(rapl.CR_ECHO):
@@ -395,12 +438,13 @@ class CrsPlusArm(Arm):
             if data:  # something came back: the line ran and a read's rows may be intact
                 self._collect(data, kind, search_from=0)
             self._needs_resync = True
-            self._resync(time.monotonic() + self.motion_timeout_s)
+            self._resync(self._resync_deadline())
             return _Attempt(sent=True, maybe_ran=True, reply=None, data=bytes(data))
         if not self._collect(data, kind, search_from=len(rapl.CR_ECHO)):
             self._needs_resync = True
             return _Attempt(sent=True, maybe_ran=True, reply=None, data=bytes(data))
         self._frames_received += 1
+        self._maybe_moving = False  # the prompt came: nothing is moving
         try:
             reply = rapl.parse_reply(bytes(data))
         except ProtocolError as exc:
@@ -706,30 +750,52 @@ class CrsPlusArm(Arm):
     def _move_absolute(self, joints_deg: list[float]) -> None:
         line = rapl.move_absolute(joints_deg)
         expected = [rapl.quantize(j) for j in joints_deg]
-        self._call(lambda: self._motion(line, expected, None))
+
+        def run() -> None:
+            self._motion(line, expected, None)
+            self._requested = list(joints_deg)
+
+        self._call(run)
+
+    def _requested_from(self, before: list[float]) -> list[float]:
+        """Where the caller meant the arm to be, to better than the wire's 0.01 deg.
+
+        Relative moves are sent as the step from the commanded position to the
+        nearest 0.01 deg of the caller's cumulative target, so the rounding of
+        many small increments does not add up.
+        """
+        requested = self._requested
+        if requested is not None and [_hundredths(r) for r in requested] == [_hundredths(b) for b in before]:
+            return list(requested)
+        return list(before)
 
     def _move_incremental(self, deltas_deg: list[float]) -> None:
-        line = rapl.move_incremental(deltas_deg)
-        deltas = [rapl.quantize(d) for d in deltas_deg]
+        for delta in deltas_deg:
+            rapl.format_number(delta, "MI increment")  # refused before anything is sent
 
         def run() -> None:
             before = self._commanded_strict()
-            expected = [b + d for b, d in zip(before, deltas)]
+            target = [r + d for r, d in zip(self._requested_from(before), deltas_deg)]
+            expected = [_hundredths(t) / 100.0 for t in target]
             self.limits.check(expected)  # against what the controller will really do
-            self._motion(line, expected, before)
+            steps = [(_hundredths(t) - _hundredths(b)) / 100.0 for t, b in zip(target, before)]
+            self._motion(rapl.move_incremental(steps), expected, before)
+            self._requested = target
 
         self._call(run)
 
     def _move_joint(self, joint: int, delta_deg: float) -> None:
-        line = rapl.move_joint(joint, delta_deg)
-        delta = rapl.quantize(delta_deg)
+        rapl.format_number(delta_deg, "JOINT increment")
 
         def run() -> None:
             before = self._commanded_strict()
-            expected = list(before)
-            expected[joint - 1] += delta
+            target = self._requested_from(before)
+            target[joint - 1] += delta_deg
+            expected = [_hundredths(t) / 100.0 for t in target]
             self.limits.check(expected)
-            self._motion(line, expected, before)
+            step = (_hundredths(target[joint - 1]) - _hundredths(before[joint - 1])) / 100.0
+            self._motion(rapl.move_joint(joint, step), expected, before)
+            self._requested = target
 
         self._call(run)
 
