@@ -96,12 +96,15 @@ class BackgroundTrainer:
             self._cond.notify_all()
 
     def unregister(self, name: str) -> None:
+        """Remove a network; on return the background thread no longer trains it."""
         with self._cond:
-            # Wait for the current chunk so the caller knows the net is no longer being trained.
-            while self._busy:
-                self._cond.wait()
-            self._networks.pop(name, None)
+            network = self._networks.pop(name, None)
             self._rngs.pop(name, None)
+        if network is not None:
+            # The thread checks registration while holding the network's lock, so once we
+            # have held that lock no chunk of it is running or can start.
+            with network.lock:
+                pass
 
     @property
     def networks(self) -> dict[str, Network]:
@@ -267,7 +270,10 @@ class BackgroundTrainer:
                 return False
             chunk = min(self.chunk_steps, self.steps_per_round - done)
             try:
-                trained = net.train(chunk, rng)
+                with net.lock:
+                    if self._networks.get(name) is not net:  # unregistered meanwhile
+                        return True
+                    trained = net.train(chunk, rng)
             except Exception:
                 # A network that fails (a bug, a corrupt sample) must not stop the others.
                 with self._cond:
