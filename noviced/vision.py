@@ -1,0 +1,678 @@
+"""NOVICE's vision: the per-image features the learned controller sees, and nothing more.
+
+This module owns the mapping from one BGR camera image to the paper's image
+symbols (section 3.1): the gripper position G, the target position T, the table
+edge's height E_Y at the image's horizontal centre M_X and its slope S. It
+knows nothing of the cameras' or the arm's geometry: everything it reports is
+a pixel position in OpenCV's convention (the centre of pixel (0, 0) is (0, 0),
+u to the right, v down).
+
+The scene provides three low-level cues in colours nothing else uses:
+
+* the target is a red object: T is the centroid (image moments) of its red pixels;
+* the gripper carries a green pad on each finger tip and the grasp point lies
+  midway between them: G is the midpoint of the two pads' centroids;
+* each highlighted table edge carries a yellow band on its outer face whose top
+  boundary is the edge line: E_Y is that boundary's row at M_X = (width - 1) / 2
+  and S = dv/du its slope. Of several bands, E_Y and S are the lowest one's
+  that crosses the centre column (the nearest edge).
+
+A feature that is not seen, is cut by the image border (its centroid would be
+biased) or is ambiguous is reported absent, with the reason in
+``ImageFeatures.absent``; it is never guessed. In particular a single green blob
+is not taken for G by default: a closed gripper's merged pads and a lone pad
+whose twin is hidden look alike.
+
+Speed: a coarse pass (HSV of every ``coarse_step``-th pixel in each direction,
+thresholded per cue) finds where each cue may be; full-resolution HSV,
+thresholds, a median clean-up, connected components and moments then run only
+inside those regions. Any blob at least ``coarse_step`` pixels wide and tall is
+found by the coarse pass; a region whose blob reaches its side is grown until it
+holds the whole blob.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Iterable
+
+import cv2
+import numpy as np
+
+from drivers.interfaces import StereoFrame
+
+log = logging.getLogger(__name__)
+
+# Feature names used as keys of ImageFeatures.absent.
+GRIPPER = "gripper"
+TARGET = "target"
+EDGE_Y = "edge_y"
+EDGE_SLOPE = "edge_slope"
+FEATURE_NAMES = (GRIPPER, TARGET, EDGE_Y, EDGE_SLOPE)
+
+# Reasons for an absent feature (ambiguity: see ambiguous()).
+NOT_SEEN = "not seen"
+CUT_BY_BORDER = "cut by the border"
+ONE_PAD = "one pad blob: the other pad hidden, or both together"
+NO_BAND_AT_CENTRE = "no edge band crosses the centre column"
+OCCLUDED_AT_CENTRE = "edge band occluded at the centre column"
+
+
+def ambiguous(blobs: int, detail: str = "") -> str:
+    """The reason given for an ambiguous feature: 'ambiguous: 2 blobs' (plus a detail)."""
+    return f"ambiguous: {blobs} blobs" + (f" ({detail})" if detail else "")
+
+
+@dataclass(frozen=True)
+class HsvRange:
+    """An OpenCV HSV box (H 0..179, S and V 0..255). A hue range whose lower bound exceeds its
+    upper bound wraps through 180 (red: 172..6 means 172..179 or 0..6)."""
+
+    lower: tuple[int, int, int]
+    upper: tuple[int, int, int]
+
+    def mask(self, hsv: np.ndarray) -> np.ndarray:
+        """255 where a pixel of ``hsv`` lies in the box, else 0."""
+        (h0, s0, v0), (h1, s1, v1) = self.lower, self.upper
+        if h0 <= h1:
+            return cv2.inRange(hsv, (h0, s0, v0), (h1, s1, v1))
+        return cv2.bitwise_or(cv2.inRange(hsv, (h0, s0, v0), (179, s1, v1)),
+                              cv2.inRange(hsv, (0, s0, v0), (h1, s1, v1)))
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    """Thresholds of the vision, with defaults tuned on the rig's rendered images.
+
+    The rig's cue colours (simrig.world TARGET_RGBA, MARKER_RGBA, EDGE_RGBA) measure, with
+    flat/diffuse shading and 2 grey levels of noise: target H 0..2 / 178..179, S >= 214,
+    V >= 133; pads H 56..67, S >= 120, V >= 49; band H 22..28, S >= 138 (mixed boundary
+    pixels), V >= 128. The nearest other colour is the table top's: H 8..25, S <= 140.
+    """
+
+    target_hsv: HsvRange = HsvRange((172, 150, 50), (6, 255, 255))
+    gripper_hsv: HsvRange = HsvRange((45, 100, 40), (80, 255, 255))
+    edge_hsv: HsvRange = HsvRange((20, 150, 60), (34, 255, 255))
+    # A median (majority) filter of this aperture on each mask removes isolated noise pixels
+    # and fills pinholes without shifting a blob's centroid; 1 disables it.
+    cleanup_aperture_px: int = 3
+    # Coarse pass sampling step; 1 skips the coarse pass and examines every pixel.
+    coarse_step: int = 4
+    # How far beyond a coarse hit's sampling cell the full-resolution search extends.
+    search_margin_px: int = 3
+    # A blob whose bounding box comes this close to the image border is cut by it.
+    border_margin_px: int = 1
+    # Target. Red blobs smaller than min_target_area_px are noise; blobs within
+    # target_merge_gap_px of each other (bounding boxes) are one target split by an occluder
+    # (a finger in front of it); a second cluster at least ambiguity_area_ratio of the
+    # largest one's area makes the target ambiguous (a smaller one is ignored).
+    min_target_area_px: int = 12
+    target_merge_gap_px: int = 6
+    ambiguity_area_ratio: float = 0.3
+    # Gripper. Green blobs smaller than min_pad_area_px are noise. The rig's pads show dark
+    # speckle where the finger's face shows through them, splitting a pad: a closing of
+    # pad_closing_px (ellipse) and merging blobs within pad_merge_gap_px join the fragments.
+    # Two pads are plausible when their areas are within max_pad_area_ratio and their
+    # centroids lie between min_ and max_pad_separation times the square root of the larger
+    # pad's area apart (both scale alike with distance; the fragments of one pad lie closer,
+    # two unrelated green things farther). More than two clusters are ambiguous.
+    min_pad_area_px: int = 4
+    pad_closing_px: int = 5
+    pad_merge_gap_px: int = 2
+    max_pad_area_ratio: float = 8.0
+    min_pad_separation: float = 1.0
+    max_pad_separation: float = 12.0
+    # One green blob is both pads together (a closed gripper) or a lone pad whose twin is
+    # hidden behind the forearm or the near finger; the two look alike (measured on the rig:
+    # a lone pad taken for G is 13-28 px off), so by default a lone blob is reported absent.
+    # True accepts it as G (the blob's centroid): for a gripper known to be closed.
+    single_pad_blob: bool = False
+    # G from two pads: "midpoint" of the pads' centroids (the grasp point lies midway between
+    # them; the pads' visible areas differ with the view, which pulls the union's centroid
+    # towards the bigger one: up to 9 px on the rig) or "union", the centroid of all their pixels.
+    gripper_point: str = "midpoint"
+    # Edge. A band piece needs min_edge_columns columns. A column whose top boundary lies more
+    # than edge_outlier_px below the band's line is occluded there (something in front hides
+    # the band's top); more than that above it, it belongs to another edge meeting this one at
+    # a corner. Pieces whose lines agree within edge_merge_px are one band cut by an occluder.
+    # E_Y is fitted over the band's columns within edge_window_px of M_X and needs
+    # min_edge_side_columns of them on each side of it (else it would be extrapolated).
+    min_edge_columns: int = 12
+    # The band's line (S, and which band is where) is fitted to every edge_column_step-th
+    # column at full vertical resolution; E_Y uses every column near M_X.
+    edge_column_step: int = 4
+    edge_outlier_px: float = 2.0
+    edge_merge_px: float = 2.5
+    edge_window_px: int = 20
+    min_edge_side_columns: int = 4
+
+    def __post_init__(self) -> None:
+        if self.coarse_step < 1 or self.edge_column_step < 1:
+            raise ValueError("coarse_step and edge_column_step must be >= 1")
+        for name in ("cleanup_aperture_px", "pad_closing_px"):
+            value = getattr(self, name)
+            if value < 1 or value % 2 == 0:
+                raise ValueError(f"{name} must be an odd number >= 1, got {value}")
+        if self.min_edge_side_columns < 1 or self.min_edge_columns < 2:
+            raise ValueError("min_edge_columns must be >= 2 and min_edge_side_columns >= 1")
+        if self.gripper_point not in ("midpoint", "union"):
+            raise ValueError(f"gripper_point must be 'midpoint' or 'union', got {self.gripper_point!r}")
+
+
+@dataclass(frozen=True)
+class ImageFeatures:
+    """What one image shows. A feature is None when absent, and ``absent`` says why."""
+
+    gripper: tuple[float, float] | None  # G (u, v) sub-pixel, OpenCV convention
+    target: tuple[float, float] | None  # T (u, v)
+    edge_y: float | None  # E_Y: row of the edge line at M_X
+    edge_slope: float | None  # S = dv/du
+    width: int
+    height: int
+    absent: dict[str, str] = field(default_factory=dict)  # feature name -> why it is absent
+
+    @property
+    def centre_x(self) -> float:
+        """M_X, the image's horizontal centre in OpenCV pixel-centre coordinates."""
+        return (self.width - 1) / 2.0
+
+
+@dataclass(frozen=True)
+class StereoFeatures:
+    left: ImageFeatures
+    right: ImageFeatures
+    capture_time: float  # the later of the two frames' capture times
+
+
+# -- internals -----------------------------------------------------------------------------------
+Rect = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive ends), image coordinates
+# 16-bit labels are several times faster than 32-bit ones; with 8-connectivity at most a
+# quarter of a region's pixels can be separate components, so they suffice up to this size.
+_MAX_16BIT_LABEL_PIXELS = 4 * 65535
+
+
+@dataclass
+class _Blob:
+    """A set of pixels: area, centroid and inclusive bounding box, in image coordinates."""
+
+    area: float
+    u: float
+    v: float
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+
+    def gap(self, other: "_Blob") -> int:
+        """Pixels between the two bounding boxes (Chebyshev; 0 when they touch or overlap)."""
+        return max(other.x0 - self.x1 - 1, self.x0 - other.x1 - 1, other.y0 - self.y1 - 1, self.y0 - other.y1 - 1, 0)
+
+    def absorb(self, other: "_Blob") -> None:
+        total = self.area + other.area
+        self.u = (self.u * self.area + other.u * other.area) / total
+        self.v = (self.v * self.area + other.v * other.area) / total
+        self.area = total
+        self.x0, self.y0 = min(self.x0, other.x0), min(self.y0, other.y0)
+        self.x1, self.y1 = max(self.x1, other.x1), max(self.y1, other.y1)
+
+    def touches_border(self, width: int, height: int, margin: int) -> bool:
+        return self.x0 < margin or self.y0 < margin or self.x1 > width - 1 - margin or self.y1 > height - 1 - margin
+
+
+@dataclass
+class _Region:
+    """Connected components of one cue inside one rectangle."""
+
+    rect: Rect
+    labels: np.ndarray
+    stats: np.ndarray
+    centroids: np.ndarray
+
+
+@dataclass
+class _Band:
+    """One yellow edge band: the samples of its top boundary that lie on its line (one per
+    column, sorted by column; v is the pixel edge above the first band row) and that line."""
+
+    u: np.ndarray
+    v: np.ndarray
+    area: float  # pixels
+    intercept: float
+    slope: float
+
+    def at(self, u: float) -> float:
+        return self.intercept + self.slope * u
+
+
+def _cluster(blobs: list[_Blob], gap_px: int) -> list[_Blob]:
+    """Merge blobs whose bounding boxes are within ``gap_px`` of each other; largest first."""
+    clusters = [_Blob(b.area, b.u, b.v, b.x0, b.y0, b.x1, b.y1) for b in blobs]
+    merged = True
+    while merged and len(clusters) > 1:
+        merged = False
+        for i in range(len(clusters)):
+            for j in range(i + 1, len(clusters)):
+                if clusters[i].gap(clusters[j]) <= gap_px:
+                    clusters[i].absorb(clusters.pop(j))
+                    merged = True
+                    break
+            if merged:
+                break
+    return sorted(clusters, key=lambda b: -b.area)
+
+
+def _overlap(a: Rect, b: Rect) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def _merge_rects(rects: Iterable[Rect]) -> list[Rect]:
+    """Unite overlapping rectangles until the remaining ones are pairwise disjoint."""
+    out = list(rects)
+    merged = True
+    while merged and len(out) > 1:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                a, b = out[i], out[j]
+                if _overlap(a, b):
+                    out[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                    out.pop(j)
+                    merged = True
+                    break
+            if merged:
+                break
+    return out
+
+
+def _least_squares(u: np.ndarray, v: np.ndarray) -> tuple[float, float] | None:
+    """Line v = a + b u through the samples, or None if their columns do not spread."""
+    n = len(u)
+    su, sv = float(u.sum()), float(v.sum())
+    suu, suv = float(u @ u), float(u @ v)
+    spread = n * suu - su * su
+    if n < 2 or spread <= 1e-9 * max(1.0, n * suu):
+        return None
+    b = (n * suv - su * sv) / spread
+    return (sv - b * su) / n, b
+
+
+def _robust_line(u: np.ndarray, v: np.ndarray, tolerance: float) -> tuple[float, float, np.ndarray]:
+    """Line through most samples (u sorted): the median slope of pairs half the samples apart
+    and the median intercept (robust to a large minority of outliers, such as another edge
+    meeting this one at a table corner), then least squares on the samples within
+    ``tolerance`` of it, twice. Returns (intercept, slope, inlier mask)."""
+    n = len(u)
+    half = n // 2
+    du = u[half:2 * half] - u[:half]
+    usable = du > 0  # pieces joined by _join may share a column
+    slopes = (v[half:2 * half] - v[:half])[usable] / du[usable]
+    b = float(np.partition(slopes, len(slopes) // 2)[len(slopes) // 2]) if len(slopes) else 0.0
+    offsets = v - b * u
+    a = float(np.partition(offsets, n // 2)[n // 2])
+    inliers = np.abs(offsets - a) <= tolerance
+    for _ in range(2):
+        line = _least_squares(u[inliers], v[inliers])
+        if line is None:
+            break
+        a, b = line
+        inliers = np.abs(v - (a + b * u)) <= tolerance
+    return a, b, inliers
+
+
+class Vision:
+    """Extracts G, T, E_Y and S from BGR images. Keeps no state between images: thread-safe."""
+
+    def __init__(self, config: VisionConfig | None = None) -> None:
+        self.config = config or VisionConfig()
+
+    # -- public API ---------------------------------------------------------------------------
+    def features(self, image: np.ndarray) -> ImageFeatures:
+        """Features of one BGR uint8 image (height x width x 3, any size)."""
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError("vision needs a BGR uint8 image of shape (height, width, 3), got "
+                             f"{getattr(image, 'dtype', type(image).__name__)} {getattr(image, 'shape', '')}")
+        height, width = image.shape[:2]
+        if height == 0 or width == 0:
+            return ImageFeatures(None, None, None, None, width, height, {name: NOT_SEEN for name in FEATURE_NAMES})
+        absent: dict[str, str] = {}
+        regions = self._coarse_regions(image)
+        target = self._target(image, regions[TARGET], absent)
+        gripper = self._gripper(image, regions[GRIPPER], absent)
+        edge_y, edge_slope = self._edge(image, regions[EDGE_Y], absent)
+        return ImageFeatures(gripper, target, edge_y, edge_slope, width, height, absent)
+
+    def stereo(self, pair: StereoFrame) -> StereoFeatures:
+        """Features of both images of a stereo pair."""
+        return StereoFeatures(self.features(pair.left.image), self.features(pair.right.image),
+                              max(pair.left.capture_time, pair.right.capture_time))
+
+    def annotate(self, image: np.ndarray, features: ImageFeatures) -> np.ndarray:
+        """A copy of ``image`` with G (magenta cross), T (cyan circle) and the edge line (blue,
+        through (M_X, E_Y) with slope S) drawn at sub-pixel precision, and M_X ticked at the top."""
+        out = image.copy()
+        shift = 4  # cv2 draws sub-pixel positions given in fixed point, 1/16 pixel here
+        scale = 1 << shift
+
+        def fixed(u: float, v: float) -> tuple[int, int]:
+            return int(round(u * scale)), int(round(v * scale))
+
+        width = out.shape[1]
+        mx = features.centre_x
+        cv2.line(out, fixed(mx, 0), fixed(mx, 3), (255, 255, 255), 1, cv2.LINE_AA, shift)
+        if features.edge_y is not None and features.edge_slope is not None:
+            s = features.edge_slope
+            ends = fixed(0.0, features.edge_y - s * mx), fixed(width - 1.0, features.edge_y + s * (width - 1 - mx))
+            cv2.line(out, ends[0], ends[1], (255, 64, 0), 1, cv2.LINE_AA, shift)
+        elif features.edge_y is not None:
+            cv2.circle(out, fixed(mx, features.edge_y), 3 * scale, (255, 64, 0), 1, cv2.LINE_AA, shift)
+        if features.target is not None:
+            cv2.circle(out, fixed(*features.target), 5 * scale, (255, 255, 0), 1, cv2.LINE_AA, shift)
+        if features.gripper is not None:
+            u, v = features.gripper
+            for du, dv in ((5, 0), (0, 5)):
+                cv2.line(out, fixed(u - du, v - dv), fixed(u + du, v + dv), (255, 0, 255), 1, cv2.LINE_AA, shift)
+        return out
+
+    # -- coarse pass ---------------------------------------------------------------------------
+    def _coarse_regions(self, image: np.ndarray) -> dict[str, list[Rect]]:
+        """Full-resolution rectangles where each cue may be, from a subsampled image."""
+        cfg = self.config
+        height, width = image.shape[:2]
+        cues = {TARGET: cfg.target_hsv, GRIPPER: cfg.gripper_hsv, EDGE_Y: cfg.edge_hsv}
+        step = cfg.coarse_step
+        small_w, small_h = width // step, height // step
+        if step == 1 or small_w < 2 or small_h < 2:
+            return {name: [(0, 0, width, height)] for name in cues}
+        # Nearest-neighbour sampling: a cue pixel keeps its colour (averaging would dilute it).
+        small = cv2.resize(image, (small_w, small_h), interpolation=cv2.INTER_NEAREST)
+        hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+        fx, fy = width / small_w, height / small_h
+        pad = step + cfg.search_margin_px
+        regions: dict[str, list[Rect]] = {}
+        for name, colour in cues.items():
+            mask = colour.mask(hsv)
+            rects = []
+            if cv2.countNonZero(mask):
+                contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+                for contour in contours:
+                    x, y, w, h = cv2.boundingRect(contour)
+                    # A band min_edge_columns wide spans at least that many // step samples:
+                    # narrower hits (a far edge's broken hairline) are not worth a region.
+                    if name == EDGE_Y and w < max(1, cfg.min_edge_columns // step - 1):
+                        continue
+                    rects.append((max(0, int(x * fx) - pad), max(0, int(y * fy) - pad),
+                                  min(width, int(math.ceil((x + w) * fx)) + pad),
+                                  min(height, int(math.ceil((y + h) * fy)) + pad)))
+            regions[name] = _merge_rects(rects)
+        return regions
+
+    # -- full-resolution components --------------------------------------------------------------
+    def _mask(self, image: np.ndarray, rect: Rect, colour: HsvRange, closing_px: int = 1,
+              column_step: int = 1) -> np.ndarray:
+        x0, y0, x1, y1 = rect
+        pixels = image[y0:y1, x0:x1] if column_step == 1 else np.ascontiguousarray(image[y0:y1, x0:x1:column_step])
+        mask = colour.mask(cv2.cvtColor(pixels, cv2.COLOR_BGR2HSV))
+        aperture = self.config.cleanup_aperture_px
+        if aperture > 1:
+            # The median of a binary mask is a majority vote: a box average above half. Computed
+            # so it is several times faster than cv2.medianBlur on small regions, same result.
+            votes = cv2.blur(mask, (aperture, aperture), borderType=cv2.BORDER_REPLICATE)
+            mask = cv2.threshold(votes, 127, 255, cv2.THRESH_BINARY)[1]
+        if closing_px > 1:
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (closing_px, closing_px))
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
+        return mask
+
+    def _regions(self, image: np.ndarray, rects: list[Rect], colour: HsvRange, closing_px: int = 1,
+                 column_step: int = 1) -> list[_Region]:
+        """Connected components of a cue in each rectangle (of every column_step-th column: the
+        labels and stats are then in those columns' units). A rectangle whose mask reaches one of
+        its sides (other than the image's border) is grown on that side and united with any
+        rectangle it then overlaps, until none does: its blob may continue beyond it."""
+        height, width = image.shape[:2]
+        grow = 4 * max(self.config.coarse_step, column_step)
+        pending = list(rects)
+        done: list[_Region] = []
+        while pending:
+            rect = pending.pop()
+            x0, y0, x1, y1 = rect
+            mask = self._mask(image, rect, colour, closing_px, column_step)
+            last = (x1 - 1 - x0) // column_step  # the last sampled column
+            reach = (x0 > 0 and cv2.countNonZero(mask[:, 0]) > 0,
+                     y0 > 0 and cv2.countNonZero(mask[0]) > 0,
+                     x0 + last * column_step + column_step < width and cv2.countNonZero(mask[:, last]) > 0,
+                     y1 < height and cv2.countNonZero(mask[-1]) > 0)
+            if not any(reach):
+                ltype = cv2.CV_16U if mask.size <= _MAX_16BIT_LABEL_PIXELS else cv2.CV_32S
+                _, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
+                    mask, 8, ltype, cv2.CCL_DEFAULT)
+                done.append(_Region(rect, labels, stats, centroids))
+                continue
+            grown = (max(0, x0 - grow) if reach[0] else x0, max(0, y0 - grow) if reach[1] else y0,
+                     min(width, x1 + grow) if reach[2] else x1, min(height, y1 + grow) if reach[3] else y1)
+            # Rectangles the grown one now overlaps are redone as one.
+            swallowed = [r for r in pending if _overlap(r, grown)] + [d.rect for d in done if _overlap(d.rect, grown)]
+            pending = [r for r in pending if not _overlap(r, grown)]
+            done = [d for d in done if not _overlap(d.rect, grown)]
+            pending.append(_merge_rects([grown, *swallowed])[0] if swallowed else grown)
+        return done
+
+    @staticmethod
+    def _blobs(regions: list[_Region], min_area: int) -> list[_Blob]:
+        blobs = []
+        for region in regions:
+            x0, y0 = region.rect[:2]
+            for k in range(1, len(region.stats)):
+                bx, by, bw, bh, area = (int(s) for s in region.stats[k])
+                if area >= min_area:
+                    cu, cv = region.centroids[k]
+                    blobs.append(_Blob(float(area), float(cu) + x0, float(cv) + y0,
+                                       bx + x0, by + y0, bx + bw - 1 + x0, by + bh - 1 + y0))
+        return blobs
+
+    # -- target -------------------------------------------------------------------------------
+    def _target(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]) -> tuple[float, float] | None:
+        cfg = self.config
+        height, width = image.shape[:2]
+        blobs = self._blobs(self._regions(image, rects, cfg.target_hsv), cfg.min_target_area_px)
+        clusters = _cluster(blobs, cfg.target_merge_gap_px)
+        if not clusters:
+            absent[TARGET] = NOT_SEEN
+            return None
+        largest = clusters[0]
+        rivals = [c for c in clusters[1:] if c.area >= cfg.ambiguity_area_ratio * largest.area]
+        if rivals:
+            absent[TARGET] = ambiguous(1 + len(rivals))
+            return None
+        if largest.touches_border(width, height, cfg.border_margin_px):
+            absent[TARGET] = CUT_BY_BORDER
+            return None
+        return largest.u, largest.v
+
+    # -- gripper ------------------------------------------------------------------------------
+    def _gripper(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]) -> tuple[float, float] | None:
+        cfg = self.config
+        height, width = image.shape[:2]
+        blobs = self._blobs(self._regions(image, rects, cfg.gripper_hsv, cfg.pad_closing_px), cfg.min_pad_area_px)
+        pads = _cluster(blobs, cfg.pad_merge_gap_px)
+        if not pads:
+            absent[GRIPPER] = NOT_SEEN
+            return None
+        if len(pads) > 2:
+            absent[GRIPPER] = ambiguous(len(pads))
+            return None
+        if any(p.touches_border(width, height, cfg.border_margin_px) for p in pads):
+            absent[GRIPPER] = CUT_BY_BORDER
+            return None
+        if len(pads) == 1:
+            if not cfg.single_pad_blob:
+                absent[GRIPPER] = ONE_PAD
+                return None
+            return pads[0].u, pads[0].v
+        big, small = pads
+        if big.area > cfg.max_pad_area_ratio * small.area:
+            absent[GRIPPER] = ambiguous(2, "pad sizes differ too much")
+            return None
+        separation = math.hypot(big.u - small.u, big.v - small.v) / math.sqrt(big.area)
+        if separation > cfg.max_pad_separation:
+            absent[GRIPPER] = ambiguous(2, "too far apart for one gripper")
+            return None
+        if separation < cfg.min_pad_separation:
+            absent[GRIPPER] = ambiguous(2, "too close for two pads")
+            return None
+        if cfg.gripper_point == "union":
+            big.absorb(small)
+            return big.u, big.v
+        return (big.u + small.u) / 2.0, (big.v + small.v) / 2.0
+
+    # -- table edge ---------------------------------------------------------------------------
+    def _edge(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]) -> tuple[float | None, float | None]:
+        bands = self._bands(image, rects)
+        if not bands:
+            absent[EDGE_Y] = absent[EDGE_SLOPE] = NOT_SEEN
+            return None, None
+        mx = (image.shape[1] - 1) / 2.0
+        crossing = [b for b in bands if b.u[0] <= mx <= b.u[-1]]
+        if not crossing:
+            # The biggest band's slope (most pixels: usually the nearest edge, seen face on) is
+            # still a fair measure for paralleling; its E_Y would be an extrapolation.
+            absent[EDGE_Y] = NO_BAND_AT_CENTRE
+            return None, max(bands, key=lambda b: b.area).slope
+        band = max(crossing, key=lambda b: b.at(mx))  # lowest in the image: nearest the robot
+        edge_y = self._edge_at_centre(image, band)
+        if edge_y is None:
+            absent[EDGE_Y] = OCCLUDED_AT_CENTRE
+        return edge_y, band.slope
+
+    def _bands(self, image: np.ndarray, rects: list[Rect]) -> list[_Band]:
+        """Yellow band pieces with their top boundaries in every edge_column_step-th column,
+        split where two edges meet and joined where an occluder cut one band in two."""
+        cfg = self.config
+        step = cfg.edge_column_step
+        min_samples = max(3, -(-cfg.min_edge_columns // step))
+        pieces: list[_Band] = []
+        for region in self._regions(image, rects, cfg.edge_hsv, column_step=step):
+            x0, y0 = region.rect[:2]
+            for k in range(1, len(region.stats)):
+                bx, by, bw, bh, area = (int(s) for s in region.stats[k])
+                if bw < min_samples:
+                    continue
+                # A connected component holds a pixel in every column of its bounding box.
+                top = (region.labels[by:by + bh, bx:bx + bw] == k).argmax(axis=0)
+                rows = top + (by + y0)
+                # A column whose band reaches the image's top row has its boundary above the image.
+                cols = np.nonzero(rows >= cfg.border_margin_px)[0]
+                if len(cols) < min_samples:
+                    continue
+                u = ((cols + bx) * step + x0).astype(float)
+                # The pixel edge above the first band row (_edge_at_centre does better near M_X).
+                pieces.extend(self._split(u, rows[cols] - 0.5, float(area * step), min_samples))
+        return self._join(pieces)
+
+    def _split(self, u: np.ndarray, v: np.ndarray, area: float, min_samples: int, depth: int = 0) -> list[_Band]:
+        """Fit a line to a piece's top boundary. Something in front of a band can only hide its
+        top, pushing the seen boundary down: columns well below the line are occluded there and
+        dropped. Columns well above it belong to another edge meeting this one at a table corner
+        (that edge recedes from the corner, so it rises in the image): they become their own
+        piece if there are enough of them."""
+        cfg = self.config
+        a, b, inliers = _robust_line(u, v, cfg.edge_outlier_px)
+        if inliers.sum() < min_samples:
+            return []
+        pieces = [_Band(u[inliers], v[inliers], area * float(inliers.mean()), a, b)]
+        above = v < a + b * u - cfg.edge_outlier_px
+        if depth < 2 and above.sum() >= min_samples:
+            pieces.extend(self._split(u[above], v[above], area * float(above.mean()), min_samples, depth + 1))
+        return pieces
+
+    def _join(self, pieces: list[_Band]) -> list[_Band]:
+        """Unite pieces of one straight band cut in two by an occluder: each line runs within
+        edge_merge_px of the other's samples (median). Joined samples are refitted."""
+        cfg = self.config
+        bands = list(pieces)
+        joined = True
+        while joined and len(bands) > 1:
+            joined = False
+            for i in range(len(bands)):
+                for j in range(i + 1, len(bands)):
+                    p, q = bands[i], bands[j]
+                    if (np.median(np.abs(q.v - p.at(q.u))) > cfg.edge_merge_px
+                            or np.median(np.abs(p.v - q.at(p.u))) > cfg.edge_merge_px):
+                        continue
+                    u, v = np.concatenate([p.u, q.u]), np.concatenate([p.v, q.v])
+                    order = np.argsort(u, kind="stable")
+                    u, v = u[order], v[order]
+                    a, b, inliers = _robust_line(u, v, cfg.edge_outlier_px)
+                    bands[i] = _Band(u[inliers], v[inliers], p.area + q.area, a, b)
+                    bands.pop(j)
+                    joined = True
+                    break
+                if joined:
+                    break
+        return bands
+
+    def _edge_at_centre(self, image: np.ndarray, band: _Band) -> float | None:
+        """E_Y: the band's top boundary in every column within edge_window_px of M_X, found near
+        the band's line and refined to sub-pixel, fitted with a line evaluated at M_X. None when
+        too few columns on either side of M_X show the boundary (something hides it there)."""
+        cfg = self.config
+        height, width = image.shape[:2]
+        mx = (width - 1) / 2.0
+        c0, c1 = max(0, math.ceil(mx - cfg.edge_window_px)), min(width, math.floor(mx + cfg.edge_window_px) + 1)
+        columns = np.arange(c0, c1)
+        expected = band.intercept + band.slope * columns + 0.5  # the first band row, per column
+        reach = cfg.edge_outlier_px + 1.0
+        y0 = max(0, math.floor(float(expected.min()) - reach) - 1)
+        y1 = min(height, math.ceil(float(expected.max()) + reach) + 1)
+        if y1 - y0 < 2:
+            return None
+        mask = self._mask(image, (c0, y0, c1, y1), cfg.edge_hsv) > 0
+        # A boundary is a band row whose row above is not band (a row at the top of the search
+        # window may continue upwards, so it does not count).
+        starts = mask.copy()
+        starts[1:] &= ~mask[:-1]
+        starts[0] = False
+        distance = np.abs(np.arange(y0, y1)[:, None] - expected[None, :])
+        distance[~starts] = np.inf
+        best = distance.argmin(axis=0)
+        found = distance[best, np.arange(len(columns))] <= reach
+        u, rows = columns[found], best[found] + y0
+        if min(int((u < mx).sum()), int((u > mx).sum())) < cfg.min_edge_side_columns:
+            return None
+        line = _least_squares(u.astype(float), self._refine_boundary(image, u, rows))
+        return None if line is None else line[0] + line[1] * mx
+
+    @staticmethod
+    def _refine_boundary(image: np.ndarray, columns: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Sub-pixel row of a band's top boundary in each column, given its first band row.
+
+        The pixels around the boundary mix the colour above it (two rows up) and the band's
+        colour (one row below the first band row) in proportion to how much of each pixel the
+        band covers, also after the camera's interpolating distortion remap. Measured along
+        the difference of those two colours, the band's share of the two transitional pixels
+        is the length of band they hold: the boundary lies that far above their bottom.
+        Columns where the two colours cannot be told apart keep the pixel edge above the first
+        band row.
+        """
+        refined = rows.astype(float) - 0.5
+        usable = (rows >= 2) & (rows + 1 < image.shape[0])
+        if not usable.any():
+            return refined
+        r, c = rows[usable], columns[usable]
+        # Rows r-2 (above), r-1 and r (transitional), r+1 (band) of each column, at once.
+        above, first, second, band = image[r[None, :] + np.arange(-2, 2)[:, None], c[None, :]].astype(np.float32)
+        contrast = band - above
+        power = (contrast * contrast).sum(axis=1)
+        # The two pixels' shares, summed: clipped as a pair (each lies in 0..1 for a clean edge).
+        share = np.clip(((first + second - 2.0 * above) * contrast).sum(axis=1) / np.maximum(power, 1.0), 0.0, 2.0)
+        good = power > 30.0 ** 2  # a colour difference well above the pixel noise
+        refined[np.nonzero(usable)[0][good]] = (r + 0.5 - share)[good]
+        return refined
+
+__all__ = [
+    "HsvRange", "ImageFeatures", "StereoFeatures", "Vision", "VisionConfig", "ambiguous", "FEATURE_NAMES",
+    "GRIPPER", "TARGET", "EDGE_Y", "EDGE_SLOPE", "NOT_SEEN", "CUT_BY_BORDER", "ONE_PAD", "NO_BAND_AT_CENTRE",
+    "OCCLUDED_AT_CENTRE",
+]
