@@ -115,6 +115,11 @@ def test_frames_after_a_platform_turn_show_the_new_heading(docked_rig, devices):
     assert turned == pytest.approx(4.0 * 340 / 337.2, abs=0.01)
 
 
+# Echo pacing makes a RAPL-II line slower than the Labmate's frames (0.6 s a command on
+# this noisy line against 0.2 s): split the 500 so both finish together.
+ARM_COMMANDS, BASE_COMMANDS = 150, 350
+
+
 def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
     """1 % of bytes corrupted and 1 % dropped, both directions, both lines: 500 commands."""
     rig = Rig(Scene(), time_scale=20.0, workdir=tmp_path / "rig", frame_sync=False)
@@ -131,19 +136,21 @@ def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
             def drive_arm() -> None:
                 rng = random.Random(1)
                 expected = arm.commanded()
-                for i in range(250):
+                for i in range(ARM_COMMANDS):
                     kind = i % 5
+                    # RAPL-II carries two decimals: the expected posture is what the wire can say.
                     if kind == 0:
-                        expected = [rng.uniform(-20, 20), rng.uniform(60, 100), rng.uniform(-40, 0), 0.0, 0.0]
+                        expected = [round(v, 2) for v in
+                                    (rng.uniform(-20, 20), rng.uniform(60, 100), rng.uniform(-40, 0), 0.0, 0.0)]
                         arm.move_to(expected)
                     elif kind == 1:
-                        deltas = [rng.uniform(-2, 2) for _ in range(5)]
+                        deltas = [round(rng.uniform(-2, 2), 2) for _ in range(5)]
                         arm.move_by(deltas)
-                        expected = [e + d for e, d in zip(expected, deltas)]
+                        expected = [round(e + d, 2) for e, d in zip(expected, deltas)]
                     elif kind == 2:
-                        joint, delta = rng.randint(1, 5), rng.uniform(-3, 3)
+                        joint, delta = rng.randint(1, 5), round(rng.uniform(-3, 3), 2)
                         arm.move_joint(joint, delta)
-                        expected[joint - 1] += delta
+                        expected[joint - 1] = round(expected[joint - 1] + delta, 2)
                     elif kind == 3:
                         assert arm.commanded() == pytest.approx(expected, abs=0.011)
                     else:
@@ -155,7 +162,7 @@ def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
             def drive_base() -> None:
                 rng = random.Random(2)
                 distance = turned = 0.0
-                for i in range(250):
+                for i in range(BASE_COMMANDS):
                     kind = i % 4
                     if kind == 0:
                         step = rng.choice((-1, 1)) * rng.uniform(5, 20)
@@ -183,7 +190,8 @@ def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
 
             emulator = rig.emulators["labmate"]
             moves, turns = emulator.commands_executed["MOVE"], emulator.commands_executed["TURN"]
-            assert (moves, turns) == (63, 63)  # each executed exactly once despite retransmissions
+            # Each executed exactly once despite retransmissions.
+            assert (moves, turns) == (len(range(0, BASE_COMMANDS, 4)), len(range(1, BASE_COMMANDS, 4)))
             base_stats, distance, turned = results["base"]
             odo = base.odometry()
             assert math.degrees(odo.heading_rad) == pytest.approx(turned, abs=0.05)
