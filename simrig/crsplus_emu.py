@@ -38,6 +38,7 @@ PULSES_PER_DEGREE = (364, 364, 364, 254, 227)
 UPPER_ARM_MM, FOREARM_MM, WRIST_TO_TIP_MM = 254.0, 254.0, 160.0
 HELP_HINT = "TYPE HELP FOR A LIST OF COMMANDS."
 CONTINUOUS_PERIOD_S = 0.2  # wall seconds between rows of W1/W3/W5: meant for a person
+_SEND_PIECE = 8  # bytes written between looks at the receiver
 
 ERROR_TEXT = {
     12: "COMMAND ERROR",
@@ -189,12 +190,13 @@ class CrsPlusEmulator:
 
     # -- output --------------------------------------------------------------
     def _send(self, data: bytes) -> None:
-        # One character at a time, looking at the receiver in between: a real
+        # A few characters at a time, looking at the receiver in between: a real
         # UART receives while it transmits, and PtyLink stamps a byte with the
         # time it is read, so reading only after a long reply would make keys
-        # typed during it look like a burst.
-        for index in range(len(data)):
-            self.link.write(data[index : index + 1])
+        # typed during it look like a burst. (Eight at a time: PtyLink's own
+        # pacing step; smaller pieces stretch the line with sleep overshoot.)
+        for index in range(0, len(data), _SEND_PIECE):
+            self.link.write(data[index : index + _SEND_PIECE])
             self._receive(0.0)
 
     def _echo(self, data: bytes) -> None:

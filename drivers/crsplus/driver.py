@@ -7,11 +7,14 @@ when every echo matched), framing of replies up to the ``>>`` prompt, and
 recovery when a line's outcome is ambiguous (the CR or its echo lost or
 damaged): reads and settings are idempotent and simply repeated, motions are
 settled by reading the commanded position back (W0) and comparing it with the
-position before and after, so a motion is never executed twice. Corrupted
-replies are caught by cross-checks (PULSES against JOINTS) or by agreement of
-two readings. ``halt()`` works from another thread during a move by writing
-Ctrl-C directly. Serial errors close the port and raise Disconnected; the
-next call reopens the same URL once and redoes the connect handshake.
+position before and after, so a motion is never executed twice. Damaged
+replies are used field by field: an angle is trusted with its PULSES field
+or when it equals the value the driver expects, a fixed-width STATUS/SPEED
+field when it is expected or read twice. Relative moves are sent so that
+0.01-degree rounding does not accumulate. ``halt()`` works from another
+thread during a move by writing Ctrl-C directly. Serial errors close the port
+and raise Disconnected; the next call reopens the same URL once and redoes
+the connect handshake.
 """
 
 from __future__ import annotations
@@ -37,7 +40,6 @@ _POLL_S = 0.005  # port read granularity: a read returns as soon as a byte is th
 _QUIET_S = 0.02  # silence after a ^U answer that says the controller has nothing more to say
 _HALT_REPEAT_S = 0.1  # Ctrl-C is re-sent this often while a halted move has not answered
 _PROBE_MAX_S = 1.0  # longest pause between Ctrl-U probes while waiting for a prompt
-_SAME_DEG = 0.005  # two commanded angles printed with 2 decimals are the same below this
 _RAW_REPEATABLE = frozenset({"W0", "W2", "STATUS", "SPEED", "HELP", "NOHELP", "HALT", "LIMP", "NOLIMP"})
 
 
@@ -45,7 +47,7 @@ class _Unconfirmed:
     """An ``accept`` function saw a well-formed reading that still needs a second opinion."""
 
 
-UNCONFIRMED = _Unconfirmed()
+_UNCONFIRMED = _Unconfirmed()
 
 
 def _hundredths(degrees: float) -> int:
@@ -107,10 +109,6 @@ def _may_have_run(data: bytes) -> bool:
     that is not the answer to our own Ctrl-U means some line was executed.)"""
     rest = data.replace(rapl.KILL_ANSWER, b"")
     return b"\r" in rest or rapl.PROMPT in rest
-
-
-def _same(a: Sequence[float], b: Sequence[float]) -> bool:
-    return len(a) == len(b) and all(abs(x - y) < _SAME_DEG for x, y in zip(a, b))
 
 
 class CrsPlusArm(Arm):
@@ -183,7 +181,11 @@ class CrsPlusArm(Arm):
         home: bool = True,
         motion_timeout_s: float = 60.0,
     ) -> "CrsPlusArm":
-        """Open the port, get a prompt, send NOHELP, HOME if the controller is not homed."""
+        """Open the port, get a prompt, send NOHELP, HOME if the controller is not homed.
+
+        The first prompt is waited for up to ``motion_timeout_s``: the arm may be
+        finishing a move, and a moving controller does not answer.
+        """
         arm = cls(url, limits, echo_timeout_s, max_retries, home, motion_timeout_s)
         try:
             with arm._lock:
@@ -398,7 +400,7 @@ class CrsPlusArm(Arm):
             if typing:
                 self._retransmits += 1
                 started = time.monotonic()
-            if kind is _Kind.MOTION and self._halt_requested.is_set():
+            if kind in (_Kind.MOTION, _Kind.GRIPPER) and self._halt_requested.is_set():
                 return _Attempt(sent=False, maybe_ran=False, reply=None, data=b"")
             evidence = self._type(line, kind)
             if evidence is None:
@@ -544,7 +546,7 @@ class CrsPlusArm(Arm):
     def _read(self, line: str, accept: Callable[[list[str]], T | _Unconfirmed | None]) -> T:
         """An idempotent query: repeated until ``accept`` finds a trustworthy answer in the lines.
 
-        ``accept`` returns the value, UNCONFIRMED (a good reading that needs a
+        ``accept`` returns the value, _UNCONFIRMED (a good reading that needs a
         second one to agree) or None (nothing usable in the lines).
         """
         failed = False
@@ -561,7 +563,7 @@ class CrsPlusArm(Arm):
             value = accept(lines) if result.sent else None
             if value is not None and line != rapl.STATUS:
                 self._known_last_error = 0  # the query ran (W0, W2 and SPEED cannot fail)
-            if value is UNCONFIRMED:
+            if value is _UNCONFIRMED:
                 failed = False
                 continue
             if value is not None:
@@ -610,7 +612,7 @@ class CrsPlusArm(Arm):
                 intact = None not in joints and pulses is not None and None not in pulses
                 break
             if None in confirmed:
-                return UNCONFIRMED if intact else None
+                return _UNCONFIRMED if intact else None
             result = [int(h) for h in confirmed]  # type: ignore[arg-type]
             which = next((k for k, e in enumerate(expected) if e == result), None)
             return [h / 100.0 for h in result], which
@@ -670,7 +672,7 @@ class CrsPlusArm(Arm):
                 break
             result = vote.result()
             if result is None:
-                return UNCONFIRMED if intact else None
+                return _UNCONFIRMED if intact else None
             return ArmStatus(*result)  # type: ignore[arg-type]
 
         status = self._read(rapl.STATUS, accept)
@@ -901,7 +903,7 @@ class CrsPlusArm(Arm):
                     except ProtocolError:
                         continue
                     result = vote.result()
-                    return UNCONFIRMED if result is None else int(result[0])  # type: ignore[arg-type]
+                    return _UNCONFIRMED if result is None else int(result[0])  # type: ignore[arg-type]
                 return None
 
             value = self._read(rapl.SPEED_QUERY, accept)
