@@ -229,6 +229,7 @@ class _Region:
     labels: np.ndarray
     stats: np.ndarray
     centroids: np.ndarray
+    first_column: int  # the image column of label column 0 (columns step column_step apart)
 
 
 @dataclass
@@ -412,7 +413,10 @@ class Vision:
     def _mask(self, image: np.ndarray, rect: Rect, colour: HsvRange, closing_px: int = 1,
               column_step: int = 1) -> np.ndarray:
         x0, y0, x1, y1 = rect
-        pixels = image[y0:y1, x0:x1] if column_step == 1 else np.ascontiguousarray(image[y0:y1, x0:x1:column_step])
+        if column_step == 1:
+            pixels = image[y0:y1, x0:x1]
+        else:  # the image's columns that are multiples of the step: the same ones in every region
+            pixels = np.ascontiguousarray(image[y0:y1, x0 + (-x0) % column_step:x1:column_step])
         mask = colour.mask(cv2.cvtColor(pixels, cv2.COLOR_BGR2HSV))
         aperture = self.config.cleanup_aperture_px
         if aperture > 1:
@@ -439,16 +443,19 @@ class Vision:
             rect = pending.pop()
             x0, y0, x1, y1 = rect
             mask = self._mask(image, rect, colour, closing_px, column_step)
-            last = (x1 - 1 - x0) // column_step  # the last sampled column
-            reach = (x0 > 0 and cv2.countNonZero(mask[:, 0]) > 0,
+            if mask.size == 0:
+                continue
+            first = x0 + (-x0) % column_step
+            last = first + (mask.shape[1] - 1) * column_step
+            reach = (first - column_step >= 0 and cv2.countNonZero(mask[:, 0]) > 0,
                      y0 > 0 and cv2.countNonZero(mask[0]) > 0,
-                     x0 + last * column_step + column_step < width and cv2.countNonZero(mask[:, last]) > 0,
+                     last + column_step < width and cv2.countNonZero(mask[:, -1]) > 0,
                      y1 < height and cv2.countNonZero(mask[-1]) > 0)
             if not any(reach):
                 ltype = cv2.CV_16U if mask.size <= _MAX_16BIT_LABEL_PIXELS else cv2.CV_32S
                 _, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
                     mask, 8, ltype, cv2.CCL_DEFAULT)
-                done.append(_Region(rect, labels, stats, centroids))
+                done.append(_Region(rect, labels, stats, centroids, first))
                 continue
             grown = (max(0, x0 - grow) if reach[0] else x0, max(0, y0 - grow) if reach[1] else y0,
                      min(width, x1 + grow) if reach[2] else x1, min(height, y1 + grow) if reach[3] else y1)
@@ -554,7 +561,7 @@ class Vision:
         min_samples = max(3, -(-cfg.min_edge_columns // step))
         pieces: list[_Band] = []
         for region in self._regions(image, rects, cfg.edge_hsv, column_step=step):
-            x0, y0 = region.rect[:2]
+            y0 = region.rect[1]
             for k in range(1, len(region.stats)):
                 bx, by, bw, bh, area = (int(s) for s in region.stats[k])
                 if bw < min_samples:
@@ -566,7 +573,7 @@ class Vision:
                 cols = np.nonzero(rows >= cfg.border_margin_px)[0]
                 if len(cols) < min_samples:
                     continue
-                u = ((cols + bx) * step + x0).astype(float)
+                u = ((cols + bx) * step + region.first_column).astype(float)
                 # The pixel edge above the first band row (_edge_at_centre does better near M_X).
                 pieces.extend(self._split(u, rows[cols] - 0.5, float(area * step), min_samples))
         return self._join(pieces)
@@ -646,29 +653,32 @@ class Vision:
 
     @staticmethod
     def _refine_boundary(image: np.ndarray, columns: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Sub-pixel row of a band's top boundary in each column, given its first band row.
+        """Sub-pixel row of a band's top boundary in each column, given its first band row r.
 
-        The pixels around the boundary mix the colour above it (two rows up) and the band's
-        colour (one row below the first band row) in proportion to how much of each pixel the
-        band covers, also after the camera's interpolating distortion remap. Measured along
-        the difference of those two colours, the band's share of the two transitional pixels
-        is the length of band they hold: the boundary lies that far above their bottom.
-        Columns where the two colours cannot be told apart keep the pixel edge above the first
-        band row.
+        The pixels around the boundary mix the colour above it and the band's colour in
+        proportion to how much of each pixel the band covers (the camera's interpolating
+        distortion remap, or a steep edge crossing a pixel diagonally, spreads that over more
+        than one row). Measured along the difference between the colour three rows above r and
+        the band's colour two rows below it, the band's share of the four pixels between is
+        the length of band they hold: the boundary lies that far above their bottom. Columns
+        where the two colours cannot be told apart keep the pixel edge above row r.
         """
         refined = rows.astype(float) - 0.5
-        usable = (rows >= 2) & (rows + 1 < image.shape[0])
+        usable = (rows >= 3) & (rows + 2 < image.shape[0])
         if not usable.any():
             return refined
         r, c = rows[usable], columns[usable]
-        # Rows r-2 (above), r-1 and r (transitional), r+1 (band) of each column, at once.
-        above, first, second, band = image[r[None, :] + np.arange(-2, 2)[:, None], c[None, :]].astype(np.float32)
+        # Rows r-3 (above), r-2 .. r+1 (transitional) and r+2 (band) of each column, at once.
+        pixels = image[r[None, :] + np.arange(-3, 3)[:, None], c[None, :]].astype(np.float32)
+        above, band = pixels[0], pixels[5]
         contrast = band - above
         power = (contrast * contrast).sum(axis=1)
-        # The two pixels' shares, summed: clipped as a pair (each lies in 0..1 for a clean edge).
-        share = np.clip(((first + second - 2.0 * above) * contrast).sum(axis=1) / np.maximum(power, 1.0), 0.0, 2.0)
+        # Each pixel's share, clipped to 0..1: a band pixel brighter than the reference (the
+        # band's lit top face above its front face) is all band, not more.
+        shares = ((pixels[1:5] - above) * contrast).sum(axis=2) / np.maximum(power, 1.0)
+        share = np.clip(shares, 0.0, 1.0).sum(axis=0)
         good = power > 30.0 ** 2  # a colour difference well above the pixel noise
-        refined[np.nonzero(usable)[0][good]] = (r + 0.5 - share)[good]
+        refined[np.nonzero(usable)[0][good]] = (r + 1.5 - share)[good]
         return refined
 
 __all__ = [

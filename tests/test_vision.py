@@ -1,0 +1,606 @@
+"""Vision (noviced.vision) against the rig's rendered images and its ground truth, plus synthetic
+images for the cases a rendered scene cannot stage exactly.
+
+The rig's world is used directly (no serial emulators), as in tests/test_world.py, with
+its default realism: lens distortion and Gaussian pixel noise of 2 grey levels.
+Ground truth comes from ``World.image_points`` (true projections of the target centre and
+the grasp point) and ``World.edge_line`` (true E_Y and slope of the facing edge).
+
+Tolerances, and what the measured errors consist of (medians over these tests):
+
+* T: |du| < 1.0 px, |dv| < 1.5 px. The rig's renderer draws the scene about half a pixel
+  right of and above where its camera model projects it (du ~ +0.5, dv ~ -0.5 on every
+  feature); the visible centroid also includes the cylinder's top face (dv slightly
+  negative).
+* G in free space, both pads seen: |G - truth| < 2.5 px (median ~0.8 px); near the target
+  with the gripper open around it: < 2.5 px; with the fingers closed on it the target hides
+  part of a pad and a finger part of the target: < 8 px.
+* E_Y: |dE| < 1.5 px (about -0.5 of it is the renderer's offset); S: |dS| < 0.01 + 3 % of |S|.
+
+No assertion is on speed (bench/vision.py measures it).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.interfaces import Frame, StereoFrame
+from noviced.vision import (
+    CUT_BY_BORDER,
+    EDGE_SLOPE,
+    EDGE_Y,
+    FEATURE_NAMES,
+    GRIPPER,
+    NO_BAND_AT_CENTRE,
+    NOT_SEEN,
+    OCCLUDED_AT_CENTRE,
+    ONE_PAD,
+    TARGET,
+    ImageFeatures,
+    Vision,
+    VisionConfig,
+    ambiguous,
+)
+from simrig.clock import SimClock
+from simrig.kinematics import grasp_posture, world_to_arm
+from simrig.models import ArmModel, BaseModel
+from simrig.scene import Scene
+from simrig.world import EDGE_RGBA, MARKER_RGBA, TARGET_RGBA, World
+
+READY = [0.0, 90.0, 0.0, 0.0, 0.0]
+DOCKED = (950.0, 0.0, 0.0)  # platform centre 20 mm short of the standard table's near edge (mm, mm, deg)
+SIDES = ("left", "right")
+
+T_DU, T_DV = 1.0, 1.5
+G_FREE, G_NEAR_OPEN, G_NEAR_CLOSED = 2.5, 2.5, 8.0
+E_DY = 1.5
+
+
+def slope_tolerance(slope: float) -> float:
+    return 0.01 + 0.03 * abs(slope)
+
+
+# -- the rig ------------------------------------------------------------------------------------
+class Rig:
+    """The PyBullet world with its device models, posed directly (no serial emulators)."""
+
+    def __init__(self, workdir: Path, scene: Scene | None = None) -> None:
+        self.scene = scene or Scene()
+        self.clock = SimClock(10.0)
+        self.arm = ArmModel(self.clock, seed=1)
+        self.arm.speed_pct = 100
+        self.base = BaseModel(self.clock, start_pose=(DOCKED[0], DOCKED[1], math.radians(DOCKED[2])))
+        self.world = World(self.scene, self.clock, self.arm, self.base, workdir, publish=None)
+        self.world.start()
+
+    def settle(self, until: float) -> None:
+        """Wait until the clock and the physics (which may lag it) have both passed ``until``."""
+        time.sleep(self.clock.to_wall(max(0.0, until - self.clock.now())))
+        assert self.world.wait_physics(until)
+
+    def move_arm(self, joints: list[float]) -> None:
+        self.arm.move_to(joints)
+        self.settle(self.arm.settle_time())
+
+    def grip(self, width_mm: float) -> None:
+        self.arm.grip(width_mm)
+        self.settle(self.clock.now() + self.arm.gripper_time_to_settle() + 0.2)
+
+    def place(self, robot: tuple[float, float, float] = DOCKED, target: tuple[float, float] | None = (1480.0, 0.0)) -> None:
+        """Arm to READY with the gripper open, then the robot (x mm, y mm, heading deg) and the
+        target (x mm, y mm on the table) where asked."""
+        if self.arm.commanded_deg() != READY or self.arm.gripper_command_mm() < 75.0:
+            self.grip(75.0)
+            self.move_arm(READY)
+        x, y, heading = robot
+        self.base.teleport((x, y, math.radians(heading)))
+        if target is not None:
+            self.world.move_target(*target)
+        self.settle(self.clock.now() + 0.3)  # the world mirrors the new poses on its next loops
+
+    def target_in_arm_frame(self) -> np.ndarray:
+        position = np.array(self.world.target_state()["position_mm"])
+        return world_to_arm(position, self.base.true_pose(), self.scene.arm)
+
+    def render(self) -> dict[str, np.ndarray]:
+        return {side: self.world.render(side) for side in SIDES}
+
+    def close(self) -> None:
+        self.world.close()
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    r = Rig(tmp_path_factory.mktemp("vision-rig"))
+    yield r
+    r.close()
+
+
+@pytest.fixture(scope="module")
+def vision() -> Vision:
+    return Vision()
+
+
+def inside(uv: list[float] | None, margin: float, width: int = 256, height: int = 240) -> bool:
+    return uv is not None and margin <= uv[0] <= width - 1 - margin and margin <= uv[1] <= height - 1 - margin
+
+
+def assert_consistent(features: ImageFeatures) -> None:
+    """Every feature is either reported or absent with a reason, never both."""
+    values = {GRIPPER: features.gripper, TARGET: features.target, EDGE_Y: features.edge_y,
+              EDGE_SLOPE: features.edge_slope}
+    for name, value in values.items():
+        assert (value is None) == (name in features.absent), (name, value, features.absent)
+    assert set(features.absent) <= set(FEATURE_NAMES)
+
+
+# -- rendered rig images: accuracy ---------------------------------------------------------------
+ROBOT_POSES = [DOCKED, (700.0, 0.0, 0.0), (900.0, 80.0, 6.0), (800.0, -60.0, -8.0)]
+TARGET_PLACES = [(1480.0, 0.0), (1420.0, -120.0), (1560.0, 130.0), (1500.0, 60.0)]
+
+
+def test_target_matches_the_true_projection(rig, vision):
+    measured = 0
+    for robot in ROBOT_POSES:
+        for place in TARGET_PLACES:
+            rig.place(robot, place)
+            truth = rig.world.image_points()
+            for side, image in rig.render().items():
+                features = vision.features(image)
+                assert_consistent(features)
+                true_uv = truth[side]["target"]
+                if not inside(true_uv, 14.0):  # well clear of the border (target radius ~10 px)
+                    continue
+                assert features.target is not None, (robot, place, side, features.absent)
+                du, dv = features.target[0] - true_uv[0], features.target[1] - true_uv[1]
+                assert abs(du) < T_DU and abs(dv) < T_DV, (robot, place, side, du, dv)
+                measured += 1
+    assert measured >= 20
+
+
+FREE_POINTS = [(260.0, 0.0, 120.0), (300.0, 40.0, 160.0), (340.0, 0.0, 90.0), (340.0, -40.0, 180.0),
+               (380.0, 30.0, 110.0), (300.0, -60.0, 120.0), (420.0, 0.0, 90.0)]  # arm frame, mm
+
+
+def test_gripper_in_free_space_matches_the_grasp_point(rig, vision):
+    rig.place(DOCKED, (1900.0, 400.0))  # target far off, out of the way
+    errors = []
+    for point in FREE_POINTS:
+        rig.move_arm(grasp_posture(np.array(point), rig.scene.arm))
+        truth = rig.world.image_points()
+        for side, image in rig.render().items():
+            features = vision.features(image)
+            assert_consistent(features)
+            assert features.gripper is not None, (point, side, features.absent)
+            error = math.dist(features.gripper, truth[side]["gripper"])
+            assert error < G_FREE, (point, side, features.gripper, truth[side]["gripper"])
+            errors.append(error)
+    assert np.median(errors) < 1.2
+
+
+def test_gripper_and_target_near_each_other(rig, vision):
+    for place in [(1480.0, 0.0), (1450.0, 60.0), (1520.0, 40.0)]:
+        rig.place(DOCKED, place)
+        local = rig.target_in_arm_frame()
+        for height_mm in (60.0, 0.0):  # above the target, then straddling it at grasp height
+            rig.move_arm(grasp_posture(local + [0.0, 0.0, height_mm], rig.scene.arm))
+            truth = rig.world.image_points()
+            for side, image in rig.render().items():
+                features = vision.features(image)
+                assert_consistent(features)
+                assert features.gripper is not None and features.target is not None, (place, side, features.absent)
+                assert math.dist(features.gripper, truth[side]["gripper"]) < G_NEAR_OPEN, (place, height_mm, side)
+                du, dv = (features.target[0] - truth[side]["target"][0], features.target[1] - truth[side]["target"][1])
+                assert abs(du) < T_DU and abs(dv) < T_DV, (place, height_mm, side, du, dv)
+        # Closed on the target: the pads and the target partly hide each other.
+        rig.grip(0.0)
+        truth = rig.world.image_points()
+        for side, image in rig.render().items():
+            features = vision.features(image)
+            assert_consistent(features)
+            if features.gripper is not None:
+                assert math.dist(features.gripper, truth[side]["gripper"]) < G_NEAR_CLOSED, (place, side)
+            if features.target is not None:
+                assert math.dist(features.target, truth[side]["target"]) < G_NEAR_CLOSED, (place, side)
+        rig.grip(75.0)
+        rig.move_arm(grasp_posture(local + [0.0, 0.0, 80.0], rig.scene.arm))
+
+
+EDGE_POSES = [DOCKED, (800.0, 0.0, 0.0), (600.0, 0.0, 0.0), (300.0, 0.0, 0.0), (950.0, 0.0, 10.0),
+              (900.0, 0.0, -20.0), (700.0, 150.0, 15.0), (950.0, -350.0, 30.0), (950.0, 0.0, 45.0),
+              (1700.0, -900.0, 90.0)]  # the last one beside the table, facing its right edge
+
+
+def test_edge_height_and_slope_match_the_true_edge_line(rig, vision):
+    for robot in EDGE_POSES:
+        rig.place(robot, None)
+        for side, image in rig.render().items():
+            features = vision.features(image)
+            assert_consistent(features)
+            truth = rig.world.edge_line(side)
+            assert truth is not None and truth["visible"] and truth["e_y"] is not None
+            assert features.edge_y is not None and features.edge_slope is not None, (robot, side, features.absent)
+            assert abs(features.edge_y - truth["e_y"]) < E_DY, (robot, side, features.edge_y, truth)
+            assert abs(features.edge_slope - truth["slope"]) < slope_tolerance(truth["slope"]), (robot, side)
+
+
+def test_edge_off_the_centre_column_keeps_its_slope_only(rig, vision):
+    rig.place((600.0, -200.0, -25.0), None)  # a table corner: the near edge ends before M_X
+    for side, image in rig.render().items():
+        features = vision.features(image)
+        assert_consistent(features)
+        truth = rig.world.edge_line(side)
+        assert truth["e_y"] is None
+        assert features.absent.get(EDGE_Y) == NO_BAND_AT_CENTRE
+        assert features.edge_slope is not None
+        assert abs(features.edge_slope - truth["slope"]) < slope_tolerance(truth["slope"]), side
+
+
+# -- rendered rig images: absent features ------------------------------------------------------
+def test_turned_away_from_the_table_nothing_is_seen(rig, vision):
+    rig.place((950.0, 0.0, 180.0), (1480.0, 0.0))
+    for image in rig.render().values():
+        features = vision.features(image)
+        assert_consistent(features)
+        assert features.absent == {name: NOT_SEEN for name in FEATURE_NAMES}
+
+
+def test_arm_at_ready_is_out_of_view(rig, vision):
+    rig.place(DOCKED, (1480.0, 0.0))
+    for image in rig.render().values():
+        features = vision.features(image)
+        assert features.absent[GRIPPER] == NOT_SEEN
+        assert features.target is not None and features.edge_y is not None
+
+
+def test_target_cut_by_the_image_border_is_absent(rig, vision):
+    rig.place(DOCKED, None)
+    cam = rig.world.cameras["left"]
+    z = rig.scene.table.height_mm + rig.scene.target.height_mm / 2
+    # The place on the table where the left camera sees the target's centre 2 px inside its
+    # right border: the target (~10 px in radius) crosses the border.
+    for y in np.arange(0.0, -480.0, -2.0):
+        uv = cam.project(np.array([1480.0, y, z]), rig.base.true_pose())
+        if uv is not None and uv[0] >= cam.width - 3.0:
+            break
+    else:
+        pytest.fail("no place on the table puts the target at the left camera's border")
+    rig.place(DOCKED, (1480.0, float(y)))
+    features = vision.features(rig.world.render("left"))
+    assert features.target is None and features.absent[TARGET] == CUT_BY_BORDER
+
+
+def test_features_are_the_same_with_or_without_the_coarse_pass(rig, vision):
+    exhaustive = Vision(VisionConfig(coarse_step=1))
+    rig.place(DOCKED, (1450.0, 60.0))
+    rig.move_arm(grasp_posture(rig.target_in_arm_frame() + [0.0, 0.0, 50.0], rig.scene.arm))
+    for image in rig.render().values():
+        fast, slow = vision.features(image), exhaustive.features(image)
+        assert fast.absent == slow.absent
+        for a, b in [(fast.gripper, slow.gripper), (fast.target, slow.target)]:
+            assert a is not None and b is not None and a == pytest.approx(b, abs=1e-6)
+        assert fast.edge_y == pytest.approx(slow.edge_y, abs=1e-6)
+        assert fast.edge_slope == pytest.approx(slow.edge_slope, abs=1e-6)
+
+
+def test_heavy_extra_noise_on_a_rendered_image_keeps_target_and_edge(rig, vision):
+    rig.place(DOCKED, (1480.0, 0.0))
+    truth = rig.world.image_points()
+    rng = np.random.default_rng(5)
+    for side, image in rig.render().items():
+        noisy = cv2.add(image, rng.normal(0.0, 8.0, image.shape).round().astype(np.int16), dtype=cv2.CV_8U)
+        features = vision.features(noisy)
+        assert_consistent(features)
+        assert features.absent == {GRIPPER: NOT_SEEN}
+        assert math.dist(features.target, truth[side]["target"]) < 2.0
+        assert abs(features.edge_y - rig.world.edge_line(side)["e_y"]) < E_DY
+
+
+def test_stereo_pairs_the_two_images_and_keeps_the_later_capture_time(rig, vision):
+    rig.place(DOCKED, (1480.0, 0.0))
+    images = rig.render()
+    pair = StereoFrame(Frame(images["left"], 10.25, 7), Frame(images["right"], 10.5, 7))
+    features = vision.stereo(pair)
+    assert features.capture_time == 10.5
+    assert features.left == vision.features(images["left"])
+    assert features.right == vision.features(images["right"])
+    assert features.left.target[0] > features.right.target[0]  # the target lies between the verged cameras
+
+
+# -- synthetic images ------------------------------------------------------------------------------
+WIDTH, HEIGHT = 256, 240
+BROWN = (92, 115, 140)  # the rig's table top, BGR
+
+
+def bgr(rgba: tuple[float, float, float, float], shade: float = 0.85) -> tuple[int, int, int]:
+    r, g, b, _ = rgba
+    return int(b * 255 * shade), int(g * 255 * shade), int(r * 255 * shade)
+
+
+RED, GREEN, YELLOW = bgr(TARGET_RGBA), bgr(MARKER_RGBA), bgr(EDGE_RGBA)
+
+
+def canvas(width: int = WIDTH, height: int = HEIGHT, colour: tuple[int, int, int] = BROWN) -> np.ndarray:
+    image = np.empty((height, width, 3), np.uint8)
+    image[:] = colour
+    return image
+
+
+SUPERSAMPLE = 8
+
+
+def blend(image: np.ndarray, colour: tuple[int, int, int], inside) -> None:
+    """Blend a shape into the image by its coverage of each pixel, as an ideal camera sees it.
+    ``inside(u, v)`` tells for arrays of sample points (image coordinates) which lie in the
+    shape; each pixel is sampled 8 x 8 times."""
+    height, width = image.shape[:2]
+    offsets = (np.arange(SUPERSAMPLE) + 0.5) / SUPERSAMPLE - 0.5
+    v = (np.arange(height)[:, None] + offsets[None, :]).reshape(-1)
+    u = (np.arange(width)[:, None] + offsets[None, :]).reshape(-1)
+    hits = inside(u[None, :], v[:, None]).reshape(height, SUPERSAMPLE, width, SUPERSAMPLE)
+    cover = hits.mean(axis=(1, 3), dtype=np.float32)[..., None]
+    image[:] = np.round(image * (1.0 - cover) + np.array(colour, np.float32) * cover).astype(np.uint8)
+
+
+def disc(image: np.ndarray, centre: tuple[float, float], radius: float, colour: tuple[int, int, int]) -> None:
+    blend(image, colour, lambda u, v: (u - centre[0]) ** 2 + (v - centre[1]) ** 2 <= radius ** 2)
+
+
+def convex(image: np.ndarray, colour: tuple[int, int, int], polygon: list[tuple[float, float]]) -> None:
+    """A convex polygon, vertices clockwise on screen (v down)."""
+    def inside(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        result = np.ones(np.broadcast_shapes(u.shape, v.shape), bool)
+        for (ua, va), (ub, vb) in zip(polygon, polygon[1:] + polygon[:1]):
+            result &= (ub - ua) * (v - va) - (vb - va) * (u - ua) >= 0
+        return result
+    blend(image, colour, inside)
+
+
+def band(image: np.ndarray, intercept: float, slope: float, thickness: float, u0: float = -0.5,
+         u1: float | None = None) -> None:
+    """A yellow band whose top boundary is v = intercept + slope * u, between columns u0 and u1."""
+    u1 = image.shape[1] - 0.5 if u1 is None else u1
+    a, b = (u0, intercept + slope * u0), (u1, intercept + slope * u1)
+    convex(image, YELLOW, [a, b, (b[0], b[1] + thickness), (a[0], a[1] + thickness)])
+
+
+def test_synthetic_target_centroid_is_sub_pixel(vision):
+    for centre in [(100.3, 80.7), (57.5, 190.25), (200.0, 33.9)]:
+        image = canvas()
+        disc(image, centre, 9.0, RED)
+        features = vision.features(image)
+        assert features.target == pytest.approx(centre, abs=0.1)
+        assert features.absent == {GRIPPER: NOT_SEEN, EDGE_Y: NOT_SEEN, EDGE_SLOPE: NOT_SEEN}
+
+
+def test_two_similar_red_blobs_are_ambiguous(vision):
+    image = canvas()
+    disc(image, (80.0, 100.0), 9.0, RED)
+    disc(image, (170.0, 110.0), 7.0, RED)
+    features = vision.features(image)
+    assert features.target is None and features.absent[TARGET] == ambiguous(2)
+
+
+def test_a_small_red_speck_beside_the_target_is_ignored(vision):
+    image = canvas()
+    disc(image, (80.0, 100.0), 10.0, RED)
+    disc(image, (170.0, 110.0), 3.0, RED)  # ~28 px against ~314: below the ambiguity ratio
+    assert vision.features(image).target == pytest.approx((80.0, 100.0), abs=0.1)
+
+
+def test_a_target_split_by_a_finger_in_front_is_one_target(vision):
+    image = canvas()
+    disc(image, (120.0, 100.0), 10.0, RED)
+    image[85:116, 119:122] = (50, 50, 55)  # a dark finger, 3 px wide, across the target
+    features = vision.features(image)
+    assert features.target is not None and features.target[0] == pytest.approx(120.0, abs=0.3)
+
+
+def test_synthetic_target_touching_the_border_is_cut(vision):
+    for centre in [(3.0, 120.0), (252.5, 60.0), (128.0, 2.0), (40.0, 237.0)]:
+        image = canvas()
+        disc(image, centre, 8.0, RED)
+        features = vision.features(image)
+        assert features.target is None and features.absent[TARGET] == CUT_BY_BORDER, centre
+
+
+def pads(image: np.ndarray, left: tuple[int, int], right: tuple[int, int], size: tuple[int, int] = (7, 12)) -> None:
+    """Two green rectangles with their top-left corners at ``left`` and ``right``."""
+    for x0, y0 in (left, right):
+        image[y0:y0 + size[1], x0:x0 + size[0]] = GREEN
+
+
+def test_gripper_is_the_midpoint_of_two_pads(vision):
+    image = canvas()
+    image[85:97, 97:104] = GREEN  # 7 x 12 px, centre (100, 90.5)
+    image[89:101, 137:144] = GREEN  # centre (140, 94.5)
+    assert vision.features(image).gripper == pytest.approx((120.0, 92.5), abs=1e-6)
+
+
+def test_pads_of_unequal_size_still_give_their_midpoint(vision):
+    image = canvas()
+    image[84:96, 97:104] = GREEN  # 7 x 12, centre (100, 89.5)
+    image[84:96, 137:150] = GREEN  # 13 x 12, centre (143, 89.5)
+    assert vision.features(image).gripper == pytest.approx((121.5, 89.5), abs=1e-6)
+    # The union's centroid is pulled towards the bigger pad.
+    union = Vision(VisionConfig(gripper_point="union")).features(image).gripper
+    assert union[0] > 127.0 and union[1] == pytest.approx(89.5, abs=1e-6)
+
+
+def test_one_green_blob_is_not_taken_for_the_gripper(vision):
+    image = canvas()
+    image[80:96, 100:118] = GREEN
+    features = vision.features(image)
+    assert features.gripper is None and features.absent[GRIPPER] == ONE_PAD
+    closed = Vision(VisionConfig(single_pad_blob=True)).features(image)
+    assert closed.gripper == pytest.approx((108.5, 87.5), abs=1e-6)
+
+
+def test_implausible_green_blobs_are_ambiguous(vision):
+    three = canvas()
+    pads(three, (60, 90), (100, 90))
+    three[88:100, 180:187] = GREEN
+    assert vision.features(three).absent[GRIPPER] == ambiguous(3)
+    far_apart = canvas()
+    pads(far_apart, (20, 40), (230, 200))
+    assert vision.features(far_apart).absent[GRIPPER].startswith(ambiguous(2))
+    unequal = canvas()
+    unequal[80:84, 60:63] = GREEN  # 12 px (8 after the clean-up rounds its corners)
+    unequal[80:110, 90:115] = GREEN  # 750 px
+    assert vision.features(unequal).absent[GRIPPER].startswith(ambiguous(2))
+
+
+def test_gripper_pad_at_the_border_is_cut(vision):
+    image = canvas()
+    pads(image, (0, 120), (40, 120))
+    assert vision.features(image).absent[GRIPPER] == CUT_BY_BORDER
+
+
+@pytest.mark.parametrize("intercept,slope", [(180.0, 0.0), (180.3, 0.0), (150.3, 0.138), (210.7, -0.21), (60.4, 1.2)])
+def test_synthetic_edge_line_is_recovered(vision, intercept, slope):
+    image = canvas()
+    band(image, intercept, slope, 10.0)
+    features = vision.features(image)
+    mx = (WIDTH - 1) / 2
+    assert features.edge_y == pytest.approx(intercept + slope * mx, abs=0.15)
+    assert features.edge_slope == pytest.approx(slope, abs=0.005)
+
+
+def test_the_lowest_band_at_the_centre_column_is_reported(vision):
+    image = canvas()
+    band(image, 90.0, 0.05, 5.0)  # a far edge, higher in the image
+    band(image, 180.0, -0.1, 10.0)  # the near edge
+    features = vision.features(image)
+    assert features.edge_y == pytest.approx(180.0 - 0.1 * 127.5, abs=0.3)
+    assert features.edge_slope == pytest.approx(-0.1, abs=0.01)
+
+
+def test_a_side_edge_meeting_the_near_edge_at_a_corner_does_not_bend_it(vision):
+    image = canvas()
+    band(image, 170.0, 0.08, 10.0, u0=60.0)  # the near edge from the corner at u = 60 rightwards
+    # The side edge recedes from the corner, rising to the left, joined to the near edge's band.
+    convex(image, YELLOW, [(-0.5, 120.0), (60.5, 174.8), (60.5, 184.8), (-0.5, 130.0)])
+    features = vision.features(image)
+    assert features.edge_y == pytest.approx(170.0 + 0.08 * 127.5, abs=0.3)
+    assert features.edge_slope == pytest.approx(0.08, abs=0.01)
+
+
+def test_an_edge_hidden_at_the_centre_column_has_no_height(vision):
+    image = canvas()
+    band(image, 170.0, 0.1, 10.0)
+    image[120:230, 100:156] = (170, 170, 175)  # the arm in front of the band around M_X
+    features = vision.features(image)
+    assert features.edge_y is None and features.absent[EDGE_Y] == OCCLUDED_AT_CENTRE
+    assert features.edge_slope == pytest.approx(0.1, abs=0.01)
+
+
+def test_an_edge_partly_hidden_from_above_keeps_its_line(vision):
+    image = canvas()
+    band(image, 170.0, 0.1, 10.0)
+    image[150:184, 170:200] = (40, 40, 45)  # fingers hiding the band's top off the centre
+    features = vision.features(image)
+    assert features.edge_y == pytest.approx(170.0 + 0.1 * 127.5, abs=0.3)
+    assert features.edge_slope == pytest.approx(0.1, abs=0.01)
+
+
+def test_an_edge_ending_before_the_centre_column_gives_a_slope_only(vision):
+    image = canvas()
+    band(image, 150.0, 0.2, 10.0, u1=100.0)
+    features = vision.features(image)
+    assert features.absent[EDGE_Y] == NO_BAND_AT_CENTRE
+    assert features.edge_slope == pytest.approx(0.2, abs=0.01)
+
+
+def test_heavy_noise_alone_gives_no_phantom_features(vision):
+    rng = np.random.default_rng(11)
+    scenes = [canvas()]
+    mixed = canvas()
+    mixed[:80] = (245, 235, 230)  # white sky
+    mixed[:80:2, ::2] = (240, 170, 150)  # light blue checks
+    mixed[80:150, 60:200] = (180, 180, 185)  # grey arm
+    mixed[150:200, 100:140] = (50, 50, 55)  # dark fingers
+    scenes.append(mixed)
+    for scene in scenes:
+        for _ in range(3):
+            noisy = cv2.add(scene, rng.normal(0.0, 8.0, scene.shape).round().astype(np.int16), dtype=cv2.CV_8U)
+            features = vision.features(noisy)
+            assert features.absent == {name: NOT_SEEN for name in FEATURE_NAMES}
+
+
+def test_any_image_size_is_handled(vision):
+    for width, height in [(640, 480), (160, 120), (8, 6), (1, 1)]:
+        image = canvas(width, height)
+        if width >= 64:
+            disc(image, (width * 0.3, height * 0.4), width / 25, RED)
+        features = vision.features(image)
+        assert (features.width, features.height) == (width, height)
+        assert features.centre_x == (width - 1) / 2
+        assert_consistent(features)
+        if width >= 64:
+            assert features.target == pytest.approx((width * 0.3, height * 0.4), abs=0.15)
+
+
+def test_only_bgr_uint8_images_are_accepted(vision):
+    for bad in [np.zeros((10, 10), np.uint8), np.zeros((10, 10, 4), np.uint8), np.zeros((10, 10, 3), np.float32)]:
+        with pytest.raises(ValueError, match="BGR uint8"):
+            vision.features(bad)
+
+
+def test_annotate_draws_on_a_copy(vision):
+    image = canvas()
+    disc(image, (80.0, 100.0), 9.0, RED)
+    pads(image, (150, 60), (180, 60))
+    band(image, 180.0, 0.1, 10.0)
+    features = vision.features(image)
+    before = image.copy()
+    drawn = vision.annotate(image, features)
+    assert np.array_equal(image, before)
+    assert drawn.shape == image.shape and drawn.dtype == image.dtype
+    changed = np.any(drawn != image, axis=2)
+    for u, v in (features.target, features.gripper, (127.5, features.edge_y)):
+        assert changed[round(v) - 6:round(v) + 7, round(u) - 6:round(u) + 7].any()
+
+
+def test_config_is_checked():
+    for bad in [dict(coarse_step=0), dict(cleanup_aperture_px=4), dict(pad_closing_px=0),
+                dict(gripper_point="centroid"), dict(min_edge_columns=1)]:
+        with pytest.raises(ValueError):
+            VisionConfig(**bad)
+
+
+@st.composite
+def small_images(draw: st.DrawFn) -> np.ndarray:
+    """Random small images: noise, or shapes of the cue colours on a plain ground."""
+    height, width = draw(st.integers(1, 48)), draw(st.integers(1, 48))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    if draw(st.booleans()):
+        return rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    image = canvas(width, height, tuple(int(c) for c in rng.integers(0, 256, 3)))
+    for _ in range(draw(st.integers(0, 6))):
+        colour = (RED, GREEN, YELLOW)[draw(st.integers(0, 2))]
+        x0, y0 = int(rng.integers(0, width)), int(rng.integers(0, height))
+        image[y0:y0 + int(rng.integers(1, 30)), x0:x0 + int(rng.integers(1, 60))] = colour
+    return image
+
+
+@settings(max_examples=300, deadline=None)
+@given(small_images())
+def test_any_image_gives_image_features_and_never_raises(image):
+    features = Vision().features(image)
+    assert isinstance(features, ImageFeatures)
+    assert (features.height, features.width) == image.shape[:2]
+    assert_consistent(features)
+    for point in (features.gripper, features.target):
+        if point is not None:
+            assert all(math.isfinite(c) for c in point)
+    for value in (features.edge_y, features.edge_slope):
+        assert value is None or math.isfinite(value)
