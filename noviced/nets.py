@@ -82,6 +82,7 @@ APPROACH_THRESHOLD = 0.5  # approaching net output (physical 0 = illegal, 1 = le
 GAUSSIAN_UNITS = 15
 GAUSSIAN_SPREAD = 10.0  # x_i = exp(-d_i^2 / 10), paper equation (6)
 
+MAX_TRAINING_SET = 1_000_000  # far beyond any use; bounds what a damaged stored state can allocate
 _TARGET_SLACK = 1e-9
 _NEIGHBOUR_REACH = 2.0  # eviction considers neighbours up to this multiple of the nearest distance
 
@@ -531,8 +532,9 @@ class TrainingSet:
     def __init__(self, n_inputs: int, n_outputs: int, max_size: int = 500,
                  input_scale: Sequence[float] | None = None, supersede_radius: float = 0.0,
                  eviction_neighbours: int = 3) -> None:
-        if n_inputs < 1 or n_outputs < 1 or max_size < 1:
-            raise ValueError(f"TrainingSet needs n_inputs, n_outputs, max_size >= 1, got {n_inputs}, {n_outputs}, {max_size}")
+        if n_inputs < 1 or n_outputs < 1 or not 1 <= max_size <= MAX_TRAINING_SET:
+            raise ValueError(f"TrainingSet needs n_inputs, n_outputs >= 1 and 1 <= max_size <= {MAX_TRAINING_SET}, "
+                             f"got {n_inputs}, {n_outputs}, {max_size}")
         scale = np.ones(n_inputs) if input_scale is None else np.asarray(input_scale, dtype=np.float64)
         if scale.shape != (n_inputs,) or not np.all(scale > 0):
             raise ValueError(f"input_scale must be {n_inputs} positive spans, got {scale.tolist()}")
@@ -560,7 +562,10 @@ class TrainingSet:
         return self._count
 
     def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "") -> str:
-        """Store one sample; returns what happened: "added", "superseded" or "evicted" (a neighbour)."""
+        """Store one sample; returns what happened: "added", "superseded" or "evicted" (a neighbour).
+
+        ``source`` says where the sample came from (e.g. "sweep", "online"); up to 32 characters are kept.
+        """
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         if x.shape != (self.n_inputs,) or y.shape != (self.n_outputs,):

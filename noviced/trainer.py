@@ -13,9 +13,12 @@ Not stalling the control path: ``Network.train`` works on private weights and pu
 snapshot at the end of each chunk, so ``predict`` never waits for a lock. What remains is
 Python's GIL: a thread doing small numpy operations holds it until the interpreter's
 switch interval (5 ms) forces a hand-over, which would delay a control-path ``predict`` by
-up to 5 ms. So after every chunk (about 0.5 ms of work) the trainer sleeps ``yield_s``,
-which releases the GIL and lets a waiting thread run at once; ``bench/nets.py`` measures
-the resulting predict latency.
+up to 5 ms. So after every chunk (10 steps, about 0.2 ms of work) the trainer sleeps
+``yield_s`` (50 us), which releases the GIL and lets a waiting thread run at once.
+``bench/nets.py`` measures it: a thread predicting once per millisecond finishes a median
+0.1 ms and a 99th percentile 0.6-0.8 ms later than with no trainer (chunks of 25: 0.3 and
+1.2-1.3 ms; no yields: 2.3 and 8 ms), at about 25,000 training steps per second on one core
+(chunks of 25: 34,000).
 
 CPU limit: ``duty`` (0 < duty <= 1) is the fraction of wall time spent training; after each
 round the thread sleeps so that training time / total time ~= duty.
@@ -52,7 +55,7 @@ class BackgroundTrainer:
         networks: Iterable[Network] = (),
         *,
         steps_per_round: int = 200,
-        chunk_steps: int = 25,
+        chunk_steps: int = 10,
         yield_s: float = 5e-5,
         duty: float = 1.0,
         seed: int = 0,
