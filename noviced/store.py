@@ -244,7 +244,9 @@ class Store:
         if len(set(names)) != len(names):
             raise StoreError(f"two networks share a name: {names}")
         try:
-            self.data_dir.mkdir(parents=True, exist_ok=True)
+            if not self.data_dir.is_dir():
+                self.data_dir.mkdir(parents=True, exist_ok=True)
+                _fsync_dir(self.data_dir.parent)  # the new directory's own entry must survive a crash too
             with open(self.data_dir / ".lock", "a+b") as lock:
                 fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
                 try:
@@ -364,9 +366,12 @@ class Store:
         unless ``adopt=True``.
         """
         fp = fingerprint if fingerprint is not None else self.fingerprint
+        if fp is None and not adopt:
+            raise StoreError("load needs the configuration fingerprint (Store(..., fingerprint=) or load(fingerprint)), "
+                             "or adopt=True to take whatever is stored")
         body = self.manifest()
         stored_fp = body["fingerprint"]
-        if fp is not None and stored_fp != fp:
+        if stored_fp != fp:
             if not adopt:
                 raise FingerprintMismatch(
                     f"{self.manifest_path}: the stored networks were trained for configuration {stored_fp[:12]} "
@@ -374,7 +379,7 @@ class Store:
                     "or adapt from the stored state with adopt=True",
                     stored_fp, fp)
             log.warning("adopting networks stored for configuration %s under configuration %s; online training "
-                        "will adapt them", stored_fp[:12], fp[:12])
+                        "will adapt them", stored_fp[:12], (fp or "unknown")[:12])
         entries = body["networks"]
         wanted = list(entries) if names is None else list(names)
         missing = [n for n in wanted if n not in entries]

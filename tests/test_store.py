@@ -179,9 +179,13 @@ def test_a_failing_save_leaves_the_previous_state(saved, monkeypatch):
     assert not list(directory.glob(".tmp-*"))
 
 
-def test_save_needs_a_fingerprint(tmp_path):
+def test_save_and_load_need_a_fingerprint(tmp_path):
     with pytest.raises(StoreError, match="fingerprint"):
         Store(tmp_path).save([centering_net()])
+    Store(tmp_path).save([centering_net()], FP)
+    with pytest.raises(StoreError, match="fingerprint"):
+        Store(tmp_path).load()
+    assert set(Store(tmp_path).load(adopt=True)) == {"centering"}
 
 
 # --------------------------------------------------------------------------------------
