@@ -18,6 +18,11 @@ Run ``python -m bench.nets`` (``--quick`` for a shorter run). Sections:
    training pixels): first-attempt reaching error in pixels (paper eq. 1 per image,
    mean of both images) on 300 held-out targets, after N steps, for 8/22/63/143
    training samples, mean over seeds. Paper Table 1: 21.7/16.3/12.6/11.7 px.
+5. Centering, pre-processed 2-4-1 against the 15-unit Gaussian 2-8-15, on a made-up
+   turning model (a target seen at some bearing by two verged cameras; the platform turns
+   by a known amount and the center errors before and after are recorded, as in the
+   paper's procedure): RMS rotation error on held-out turns that bring the target to the
+   image centre. The paper found the Gaussian variant "did not perform noticeably better".
 
 Figures are printed; nothing is asserted.
 """
@@ -38,7 +43,15 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 import numpy as np  # noqa: E402
 
-from noviced.nets import GaussianCode, NetOptions, Network, paper_networks, reaching_net  # noqa: E402
+from noviced.nets import (  # noqa: E402
+    GaussianCode,
+    NetOptions,
+    Network,
+    centering_gaussian_net,
+    centering_net,
+    paper_networks,
+    reaching_net,
+)
 from noviced.trainer import BackgroundTrainer  # noqa: E402
 
 JOINT_RANGES = ((-25.0, 25.0), (20.0, 80.0), (-110.0, -40.0))
@@ -257,6 +270,47 @@ def bench_reaching(checkpoints: list[int], seeds: int, noise_px: float) -> None:
             print(f"   {label:28s} {n_samples:7d} {cells} {per_100k:7.2f}   {PAPER_TABLE_1[n_samples]}")
 
 
+def _centering_samples(n: int, rng: np.random.Generator, focal: float, to_centre: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(dT_LX, dT_RX) pixels -> rotation (deg): the target's bearing in each camera before and after a turn."""
+    bearing = rng.uniform(-14.0, 14.0, n)  # deg from the image centre of a notional middle camera
+    parallax = rng.uniform(1.0, 4.0, n)  # half the angle between the two cameras' views of it (depth)
+    # training turns end anywhere in view; held-out turns end with the target centred
+    end_bearing = np.zeros(n) if to_centre else rng.uniform(-14.0, 14.0, n)
+    rotation = np.clip(bearing - end_bearing, -20.0, 20.0)
+    columns = []
+    for side in (1.0, -1.0):
+        before = np.radians(bearing + side * parallax)
+        after = np.radians(bearing - rotation + side * parallax)
+        x_before = focal * np.tan(before) * (1 - 0.15 * np.tan(before) ** 2)
+        x_after = focal * np.tan(after) * (1 - 0.15 * np.tan(after) ** 2)
+        columns.append(x_before - x_after)  # C(T_X) - D(T_X)
+    return np.column_stack(columns), rotation[:, None]
+
+
+def bench_centering(checkpoints: list[int], seeds: int) -> None:
+    print(f"\n5. centering: RMS rotation error (deg) on 300 held-out centering turns, mean of {seeds} seeds")
+    focal = 128.0 / math.tan(math.radians(15.0))
+    header = "   " + f"{'network':28s} {'samples':>7s} " + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints)
+    print(header)
+    for label, factory in (("pre-processed 2-4-1", centering_net), ("Gaussian 2-8-15", centering_gaussian_net)):
+        for n_samples in (10, 30, 100):
+            errors = np.zeros(len(checkpoints))
+            for seed in range(seeds):
+                rng = np.random.default_rng(500 + 100 * seed + n_samples)
+                net = factory(seed=20 + seed)
+                x, y = _centering_samples(n_samples, rng, focal, to_centre=False)
+                for xi, yi in zip(x, y):
+                    net.add(xi, yi, "turn")
+                test_x, test_y = _centering_samples(300, np.random.default_rng(77 + seed), focal, to_centre=True)
+                done = 0
+                for k, target_steps in enumerate(checkpoints):
+                    net.train(target_steps - done, rng)
+                    done = target_steps
+                    errors[k] += net.error(test_x, test_y)
+            cells = " ".join(f"{e / seeds:10.2f}" for e in errors)
+            print(f"   {label:28s} {n_samples:7d} {cells}")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter run (fewer repeats, seeds and steps)")
@@ -271,6 +325,7 @@ def main(argv: list[str] | None = None) -> None:
     bench_trainer_rate(1.0 if quick else 3.0)
     bench_latency(1.0 if quick else 3.0)
     bench_reaching(checkpoints, seeds, args.noise_px)
+    bench_centering(checkpoints, seeds)
     print(f"\n(bench.nets: {time.monotonic() - started:.0f} s)")
 
 
