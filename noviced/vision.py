@@ -133,20 +133,20 @@ class VisionConfig:
     # them; the pads' visible areas differ with the view, which pulls the union's centroid
     # towards the bigger one: up to 9 px on the rig) or "union", the centroid of all their pixels.
     gripper_point: str = "midpoint"
-    # Edge. A band piece needs min_edge_columns columns. A column whose top boundary lies more
-    # than edge_outlier_px below the band's line is occluded there (something in front hides
-    # the band's top); more than that above it, it belongs to another edge meeting this one at
-    # a corner. Pieces whose lines agree within edge_merge_px are one band cut by an occluder.
-    # E_Y is fitted over the band's columns within edge_window_px of M_X and needs
+    # Edge. The band's top boundary is measured, at full vertical resolution, in the image's
+    # columns that are multiples of edge_column_step. A band piece spans min_edge_columns
+    # columns at least. A column whose top boundary lies more than edge_outlier_px below the
+    # band's line is occluded there (something in front hides the band's top); more than that
+    # above it, it belongs to another edge meeting this one at a corner. Pieces whose lines
+    # agree within edge_merge_px are one band cut by an occluder. E_Y is fitted, refined to
+    # sub-pixel, over the measured columns within edge_window_px of M_X and needs
     # min_edge_side_columns of them on each side of it (else it would be extrapolated).
-    min_edge_columns: int = 12
-    # The band's line (S, and which band is where) is fitted to every edge_column_step-th
-    # column at full vertical resolution; E_Y uses every column near M_X.
     edge_column_step: int = 4
+    min_edge_columns: int = 12
     edge_outlier_px: float = 2.0
     edge_merge_px: float = 2.5
     edge_window_px: int = 20
-    min_edge_side_columns: int = 4
+    min_edge_side_columns: int = 2
 
     def __post_init__(self) -> None:
         if self.coarse_step < 1 or self.edge_column_step < 1:
@@ -300,10 +300,17 @@ def _least_squares(u: np.ndarray, v: np.ndarray) -> tuple[float, float] | None:
 
 
 def _robust_line(u: np.ndarray, v: np.ndarray, tolerance: float) -> tuple[float, float, np.ndarray]:
-    """Line through most samples (u sorted): the median slope of pairs half the samples apart
-    and the median intercept (robust to a large minority of outliers, such as another edge
-    meeting this one at a table corner), then least squares on the samples within
-    ``tolerance`` of it, twice. Returns (intercept, slope, inlier mask)."""
+    """Line through most samples (u sorted), with the mask of those within ``tolerance`` of it.
+
+    When least squares through all samples leaves none farther than ``tolerance`` (the usual
+    case) that is the line. Otherwise: the median slope of pairs half the samples apart and
+    the median intercept (robust to a large minority of outliers, such as another edge meeting
+    this one at a table corner), refined by least squares on the samples near it."""
+    line = _least_squares(u, v)
+    if line is not None:
+        inliers = np.abs(v - (line[0] + line[1] * u)) <= tolerance
+        if inliers.all():
+            return line[0], line[1], inliers
     n = len(u)
     half = n // 2
     du = u[half:2 * half] - u[:half]
@@ -313,10 +320,8 @@ def _robust_line(u: np.ndarray, v: np.ndarray, tolerance: float) -> tuple[float,
     offsets = v - b * u
     a = float(np.partition(offsets, n // 2)[n // 2])
     inliers = np.abs(offsets - a) <= tolerance
-    for _ in range(2):
-        line = _least_squares(u[inliers], v[inliers])
-        if line is None:
-            break
+    line = _least_squares(u[inliers], v[inliers])
+    if line is not None:
         a, b = line
         inliers = np.abs(v - (a + b * u)) <= tolerance
     return a, b, inliers
@@ -410,13 +415,8 @@ class Vision:
         return regions
 
     # -- full-resolution components --------------------------------------------------------------
-    def _mask(self, image: np.ndarray, rect: Rect, colour: HsvRange, closing_px: int = 1,
-              column_step: int = 1) -> np.ndarray:
-        x0, y0, x1, y1 = rect
-        if column_step == 1:
-            pixels = image[y0:y1, x0:x1]
-        else:  # the image's columns that are multiples of the step: the same ones in every region
-            pixels = np.ascontiguousarray(image[y0:y1, x0 + (-x0) % column_step:x1:column_step])
+    def _mask(self, pixels: np.ndarray, colour: HsvRange, closing_px: int = 1) -> np.ndarray:
+        """The cue's pixels (255) among these, cleaned up."""
         mask = colour.mask(cv2.cvtColor(pixels, cv2.COLOR_BGR2HSV))
         aperture = self.config.cleanup_aperture_px
         if aperture > 1:
@@ -431,9 +431,10 @@ class Vision:
 
     def _regions(self, image: np.ndarray, rects: list[Rect], colour: HsvRange, closing_px: int = 1,
                  column_step: int = 1) -> list[_Region]:
-        """Connected components of a cue in each rectangle (of every column_step-th column: the
-        labels and stats are then in those columns' units). A rectangle whose mask reaches one of
-        its sides (other than the image's border) is grown on that side and united with any
+        """Connected components of a cue in each rectangle. With a column_step, of the image's
+        columns that are multiples of it only (the same columns in every rectangle): the labels
+        and stats are then in those columns' units. A rectangle whose mask reaches one of its
+        sides (other than the image's border) is grown on that side and united with any
         rectangle it then overlaps, until none does: its blob may continue beyond it."""
         height, width = image.shape[:2]
         grow = 4 * max(self.config.coarse_step, column_step)
@@ -442,19 +443,20 @@ class Vision:
         while pending:
             rect = pending.pop()
             x0, y0, x1, y1 = rect
-            mask = self._mask(image, rect, colour, closing_px, column_step)
-            if mask.size == 0:
-                continue
-            first = x0 + (-x0) % column_step
-            last = first + (mask.shape[1] - 1) * column_step
-            reach = (first - column_step >= 0 and cv2.countNonZero(mask[:, 0]) > 0,
+            mask = self._mask(image[y0:y1, x0:x1], colour, closing_px)
+            reach = (x0 > 0 and cv2.countNonZero(mask[:, 0]) > 0,
                      y0 > 0 and cv2.countNonZero(mask[0]) > 0,
-                     last + column_step < width and cv2.countNonZero(mask[:, -1]) > 0,
+                     x1 < width and cv2.countNonZero(mask[:, -1]) > 0,
                      y1 < height and cv2.countNonZero(mask[-1]) > 0)
             if not any(reach):
-                ltype = cv2.CV_16U if mask.size <= _MAX_16BIT_LABEL_PIXELS else cv2.CV_32S
+                first = x0 + (-x0) % column_step
+                # Cheaper to threshold every column and keep some than to gather some first.
+                sampled = mask if column_step == 1 else np.ascontiguousarray(mask[:, first - x0::column_step])
+                if sampled.size == 0:
+                    continue
+                ltype = cv2.CV_16U if sampled.size <= _MAX_16BIT_LABEL_PIXELS else cv2.CV_32S
                 _, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
-                    mask, 8, ltype, cv2.CCL_DEFAULT)
+                    sampled, 8, ltype, cv2.CCL_DEFAULT)
                 done.append(_Region(rect, labels, stats, centroids, first))
                 continue
             grown = (max(0, x0 - grow) if reach[0] else x0, max(0, y0 - grow) if reach[1] else y0,
@@ -536,7 +538,7 @@ class Vision:
 
     # -- table edge ---------------------------------------------------------------------------
     def _edge(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]) -> tuple[float | None, float | None]:
-        bands = self._bands(image, rects)
+        bands = self._bands(self._regions(image, rects, self.config.edge_hsv, column_step=self.config.edge_column_step))
         if not bands:
             absent[EDGE_Y] = absent[EDGE_SLOPE] = NOT_SEEN
             return None, None
@@ -553,14 +555,14 @@ class Vision:
             absent[EDGE_Y] = OCCLUDED_AT_CENTRE
         return edge_y, band.slope
 
-    def _bands(self, image: np.ndarray, rects: list[Rect]) -> list[_Band]:
+    def _bands(self, regions: list[_Region]) -> list[_Band]:
         """Yellow band pieces with their top boundaries in every edge_column_step-th column,
         split where two edges meet and joined where an occluder cut one band in two."""
         cfg = self.config
         step = cfg.edge_column_step
         min_samples = max(3, -(-cfg.min_edge_columns // step))
         pieces: list[_Band] = []
-        for region in self._regions(image, rects, cfg.edge_hsv, column_step=step):
+        for region in regions:
             y0 = region.rect[1]
             for k in range(1, len(region.stats)):
                 bx, by, bw, bh, area = (int(s) for s in region.stats[k])
@@ -621,34 +623,17 @@ class Vision:
         return bands
 
     def _edge_at_centre(self, image: np.ndarray, band: _Band) -> float | None:
-        """E_Y: the band's top boundary in every column within edge_window_px of M_X, found near
-        the band's line and refined to sub-pixel, fitted with a line evaluated at M_X. None when
-        too few columns on either side of M_X show the boundary (something hides it there)."""
+        """E_Y: the band's top boundary in its sampled columns within edge_window_px of M_X,
+        refined to sub-pixel and fitted with a line evaluated at M_X. None when too few of them
+        lie on either side of M_X (something hides the band there)."""
         cfg = self.config
-        height, width = image.shape[:2]
-        mx = (width - 1) / 2.0
-        c0, c1 = max(0, math.ceil(mx - cfg.edge_window_px)), min(width, math.floor(mx + cfg.edge_window_px) + 1)
-        columns = np.arange(c0, c1)
-        expected = band.intercept + band.slope * columns + 0.5  # the first band row, per column
-        reach = cfg.edge_outlier_px + 1.0
-        y0 = max(0, math.floor(float(expected.min()) - reach) - 1)
-        y1 = min(height, math.ceil(float(expected.max()) + reach) + 1)
-        if y1 - y0 < 2:
-            return None
-        mask = self._mask(image, (c0, y0, c1, y1), cfg.edge_hsv) > 0
-        # A boundary is a band row whose row above is not band (a row at the top of the search
-        # window may continue upwards, so it does not count).
-        starts = mask.copy()
-        starts[1:] &= ~mask[:-1]
-        starts[0] = False
-        distance = np.abs(np.arange(y0, y1)[:, None] - expected[None, :])
-        distance[~starts] = np.inf
-        best = distance.argmin(axis=0)
-        found = distance[best, np.arange(len(columns))] <= reach
-        u, rows = columns[found], best[found] + y0
+        mx = (image.shape[1] - 1) / 2.0
+        near = np.abs(band.u - mx) <= cfg.edge_window_px
+        u = band.u[near]
         if min(int((u < mx).sum()), int((u > mx).sum())) < cfg.min_edge_side_columns:
             return None
-        line = _least_squares(u.astype(float), self._refine_boundary(image, u, rows))
+        rows = (band.v[near] + 0.5).astype(np.intp)  # the first band row in each column
+        line = _least_squares(u, self._refine_boundary(image, u.astype(np.intp), rows))
         return None if line is None else line[0] + line[1] * mx
 
     @staticmethod
