@@ -34,7 +34,6 @@ import math
 import os
 import statistics
 import sys
-import threading
 import time
 from typing import Callable
 
@@ -219,7 +218,7 @@ def bench_latency(seconds: float) -> None:
     print(f"   idle           call {_quantiles_ms(calls)}   late {_quantiles_ms([v - overshoot for v in late])}")
     settings = (
         ("trainer default", {}),
-        ("trainer, chunks of 10", {"chunk_steps": 10}),
+        ("trainer, chunks of 25", {"chunk_steps": 25}),
         ("trainer, no GIL yields", {"yield_s": 0.0, "chunk_steps": 200}),
         ("trainer, 30% duty", {"duty": 0.3}),
     )

@@ -15,6 +15,15 @@ This module owns:
 * Factories with the paper's shapes: approaching 2-3-1, centering and paralleling 2-4-1
   (and their 15-unit Gaussian-output variants), reaching 4-16-3, adjusting 8-16-3.
 
+Shapes (paper sections 5.1-5.4; hidden sizes the paper leaves open are choices)
+-------------------------------------------------------------------------------
+approaching 2-3-1 (E_LY, E_RY -> 1 legal / 0 illegal, threshold 0.5); centering and
+paralleling 2-4-1 (the paper's Figure 4 draws a small hidden layer; 4 units fit these
+near-linear maps to a fraction of a degree, bench section 5); their Gaussian variants
+2-8-15 (more hidden units, because 15 output units share them); reaching 4-16-3;
+adjusting 8-16-3 (as wide as reaching: the inverse differential kinematics is about as
+hard as the reaching map, over a small region).
+
 Scaling (documented choice)
 ---------------------------
 Inputs are mapped linearly from a fixed physical range to -1..1 (centred inputs: with the

@@ -18,7 +18,10 @@ up to 5 ms. So after every chunk (10 steps, about 0.2 ms of work) the trainer sl
 ``bench/nets.py`` measures it: a thread predicting once per millisecond finishes a median
 0.1 ms and a 99th percentile 0.6-0.8 ms later than with no trainer (chunks of 25: 0.3 and
 1.2-1.3 ms; no yields: 2.3 and 8 ms), at about 25,000 training steps per second on one core
-(chunks of 25: 34,000).
+(chunks of 25: 34,000). Those figures are for a machine with a spare core; with other
+CPU-bound processes competing for the cores the 99th percentile grew to 1.6-1.9 ms (the OS,
+not the GIL, then decides when the waiting thread runs). ``duty`` < 1 leaves gaps in
+which the control path never waits (30%: p99 0.3-0.5 ms).
 
 CPU limit: ``duty`` (0 < duty <= 1) is the fraction of wall time spent training; after each
 round the thread sleeps so that training time / total time ~= duty.
