@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.interfaces import Frame, StereoFrame
-from noviced.vision import Vision, VisionConfig
+from noviced.vision import ImageFeatures, StereoFeatures, Vision, VisionConfig
 from simrig.clock import SimClock
 from simrig.kinematics import grasp_posture, world_to_arm
 from simrig.models import ArmModel, BaseModel
@@ -61,13 +61,13 @@ def render_pairs() -> dict[str, list[StereoFrame]]:
             def shoot(name: str, count: int = 3) -> None:
                 # Each render draws fresh pixel noise: several pairs per scene.
                 for k in range(count):
-                    pair = StereoFrame(Frame(world.render("left"), float(k), k), Frame(world.render("right"), float(k), k))
-                    pairs.setdefault(name, []).append(pair)
+                    left, right = world.render("left"), world.render("right")
+                    pairs.setdefault(name, []).append(StereoFrame(Frame(left, float(k), k), Frame(right, float(k), k)))
 
             target = np.array(world.target_state()["position_mm"])
             local = world_to_arm(target, base.true_pose(), scene.arm)
             shoot("docked, arm out of view")
-            for k, point in enumerate([(300.0, 40.0, 160.0), (340.0, -40.0, 120.0), (380.0, 0.0, 100.0)]):
+            for point in [(300.0, 40.0, 160.0), (340.0, -40.0, 120.0), (380.0, 0.0, 100.0)]:
                 move(grasp_posture(np.array(point), scene.arm))
                 shoot("docked, arm in view above the table", 1)
             move(grasp_posture(local, scene.arm))
@@ -75,7 +75,7 @@ def render_pairs() -> dict[str, list[StereoFrame]]:
             move(READY)
             base.teleport((300.0, 0.0, 0.0))
             settle(clock.now() + 0.3)
-            shoot("1 m from the table")
+            shoot("670 mm back from the table")
             base.teleport((950.0, 0.0, math.pi))
             settle(clock.now() + 0.3)
             shoot("turned away (nothing to see)")
@@ -84,7 +84,16 @@ def render_pairs() -> dict[str, list[StereoFrame]]:
     return pairs
 
 
-def measure(pairs: dict[str, list[StereoFrame]], config: VisionConfig, passes: int, fresh: bool) -> dict[str, list[float]]:
+def _seen(features: StereoFeatures) -> str:
+    """Which features each image of a pair shows: T, G, E (E_Y) and S."""
+    def letters(image: ImageFeatures) -> str:
+        values = (image.target, image.gripper, image.edge_y, image.edge_slope)
+        return "".join(letter if value is not None else "-" for letter, value in zip("TGES", values))
+    return f"{letters(features.left)}|{letters(features.right)}"
+
+
+def measure(pairs: dict[str, list[StereoFrame]], config: VisionConfig, passes: int,
+            fresh: bool) -> dict[str, list[float]]:
     """Per scene, the times (ms) of Vision.stereo over ``passes`` runs through all pairs. With
     ``fresh`` each pair is copied just before it is timed, so its pixels are in the CPU's caches
     as a frame the grabber has just decoded would be; without, they come from memory."""
@@ -119,16 +128,17 @@ def main(argv: list[str] | None = None) -> int:
         "no coarse pass, fresh": (VisionConfig(coarse_step=1), True),
     }
     results = {label: measure(pairs, config, args.passes, fresh) for label, (config, fresh) in runs.items()}
+    seen = {name: _seen(Vision().stereo(group[0])) for name, group in pairs.items()}
     width = max(len(name) for name in [*pairs, "all pairs"])
-    print(f"{'Vision.stereo per pair, ms':<{width}}" + "".join(f"  {label:>23}" for label in runs))
-    print(f"{'':<{width}}" + "".join(f"  {'median':>14} {'p90':>8}" for _ in runs))
+    print(f"{'Vision.stereo per pair, ms':<{width}}  {'seen (L|R)':<15}" + "".join(f"  {label:>23}" for label in runs))
+    print(f"{'':<{width}}  {'':<15}" + "".join(f"  {'median':>14} {'p90':>8}" for _ in runs))
     for name in [*pairs, "all pairs"]:
         row = ""
         for label in runs:
             samples = sum(results[label].values(), []) if name == "all pairs" else results[label][name]
             median, p90 = _quantiles(samples)
             row += f"  {median:14.3f} {p90:8.3f}"
-        print(f"{name:<{width}}{row}")
+        print(f"{name:<{width}}  {seen.get(name, ''):<15}{row}")
     first = next(iter(pairs.values()))[0].left.image
     print(f"({first.shape[1]}x{first.shape[0]} BGR frames rendered by the rig, noise and distortion on; "
           f"{sum(map(len, pairs.values()))} pairs x {args.passes} passes, one thread)")

@@ -15,13 +15,18 @@ The scene provides three low-level cues in colours nothing else uses:
 * each highlighted table edge carries a yellow band on its outer face whose top
   boundary is the edge line: E_Y is that boundary's row at M_X = (width - 1) / 2
   and S = dv/du its slope. Of several bands, E_Y and S are the lowest one's
-  that crosses the centre column (the nearest edge).
+  that crosses the centre column (the nearest edge). When no band crosses it,
+  E_Y is absent but S is the biggest band's (most pixels: usually the nearest
+  edge, seen face on), still a fair measure for paralleling. A band running out
+  of the image is not "cut": a line fit over the columns seen is not biased.
 
 A feature that is not seen, is cut by the image border (its centroid would be
 biased) or is ambiguous is reported absent, with the reason in
 ``ImageFeatures.absent``; it is never guessed. In particular a single green blob
 is not taken for G by default: a closed gripper's merged pads and a lone pad
-whose twin is hidden look alike.
+whose twin is hidden look alike. What cannot be told from the image is not
+flagged: a target partly hidden by a finger closing on it has its visible
+centroid reported (a few pixels off); take T before the fingers close.
 
 Speed: a coarse pass (HSV of every ``coarse_step``-th pixel in each direction,
 thresholded per cue) finds where each cue may be; full-resolution HSV,
@@ -332,6 +337,8 @@ class Vision:
 
     def __init__(self, config: VisionConfig | None = None) -> None:
         self.config = config or VisionConfig()
+        size = self.config.pad_closing_px
+        self._pad_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
 
     # -- public API ---------------------------------------------------------------------------
     def features(self, image: np.ndarray) -> ImageFeatures:
@@ -347,6 +354,8 @@ class Vision:
         target = self._target(image, regions[TARGET], absent)
         gripper = self._gripper(image, regions[GRIPPER], absent)
         edge_y, edge_slope = self._edge(image, regions[EDGE_Y], absent)
+        if absent and log.isEnabledFor(logging.DEBUG):
+            log.debug("%dx%d image: absent %s", width, height, absent)
         return ImageFeatures(gripper, target, edge_y, edge_slope, width, height, absent)
 
     def stereo(self, pair: StereoFrame) -> StereoFeatures:
@@ -415,8 +424,8 @@ class Vision:
         return regions
 
     # -- full-resolution components --------------------------------------------------------------
-    def _mask(self, pixels: np.ndarray, colour: HsvRange, closing_px: int = 1) -> np.ndarray:
-        """The cue's pixels (255) among these, cleaned up."""
+    def _mask(self, pixels: np.ndarray, colour: HsvRange, closing: np.ndarray | None = None) -> np.ndarray:
+        """The cue's pixels (255) among these, cleaned up (and closed with that kernel)."""
         mask = colour.mask(cv2.cvtColor(pixels, cv2.COLOR_BGR2HSV))
         aperture = self.config.cleanup_aperture_px
         if aperture > 1:
@@ -424,12 +433,11 @@ class Vision:
             # so it is several times faster than cv2.medianBlur on small regions, same result.
             votes = cv2.blur(mask, (aperture, aperture), borderType=cv2.BORDER_REPLICATE)
             mask = cv2.threshold(votes, 127, 255, cv2.THRESH_BINARY)[1]
-        if closing_px > 1:
-            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (closing_px, closing_px))
-            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
+        if closing is not None:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, closing)
         return mask
 
-    def _regions(self, image: np.ndarray, rects: list[Rect], colour: HsvRange, closing_px: int = 1,
+    def _regions(self, image: np.ndarray, rects: list[Rect], colour: HsvRange, closing: np.ndarray | None = None,
                  column_step: int = 1) -> list[_Region]:
         """Connected components of a cue in each rectangle. With a column_step, of the image's
         columns that are multiples of it only (the same columns in every rectangle): the labels
@@ -443,7 +451,7 @@ class Vision:
         while pending:
             rect = pending.pop()
             x0, y0, x1, y1 = rect
-            mask = self._mask(image[y0:y1, x0:x1], colour, closing_px)
+            mask = self._mask(image[y0:y1, x0:x1], colour, closing)
             reach = (x0 > 0 and cv2.countNonZero(mask[:, 0]) > 0,
                      y0 > 0 and cv2.countNonZero(mask[0]) > 0,
                      x1 < width and cv2.countNonZero(mask[:, -1]) > 0,
@@ -504,7 +512,8 @@ class Vision:
     def _gripper(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]) -> tuple[float, float] | None:
         cfg = self.config
         height, width = image.shape[:2]
-        blobs = self._blobs(self._regions(image, rects, cfg.gripper_hsv, cfg.pad_closing_px), cfg.min_pad_area_px)
+        closing = self._pad_kernel if cfg.pad_closing_px > 1 else None
+        blobs = self._blobs(self._regions(image, rects, cfg.gripper_hsv, closing), cfg.min_pad_area_px)
         pads = _cluster(blobs, cfg.pad_merge_gap_px)
         if not pads:
             absent[GRIPPER] = NOT_SEEN

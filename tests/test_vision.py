@@ -95,7 +95,8 @@ class Rig:
         self.arm.grip(width_mm)
         self.settle(self.clock.now() + self.arm.gripper_time_to_settle() + 0.2)
 
-    def place(self, robot: tuple[float, float, float] = DOCKED, target: tuple[float, float] | None = (1480.0, 0.0)) -> None:
+    def place(self, robot: tuple[float, float, float] = DOCKED,
+              target: tuple[float, float] | None = (1480.0, 0.0)) -> None:
         """Arm to READY with the gripper open, then the robot (x mm, y mm, heading deg) and the
         target (x mm, y mm on the table) where asked."""
         if self.arm.commanded_deg() != READY or self.arm.gripper_command_mm() < 75.0:
@@ -547,6 +548,15 @@ def test_any_image_size_is_handled(vision):
         assert_consistent(features)
         if width >= 64:
             assert features.target == pytest.approx((width * 0.3, height * 0.4), abs=0.15)
+
+
+def test_views_of_an_image_are_handled(vision):
+    image = canvas()
+    disc(image, (81.0, 100.0), 9.0, RED)
+    full = vision.features(image)
+    assert vision.features(np.asfortranarray(image)) == full
+    assert vision.features(image[:, ::-1]).target == pytest.approx((WIDTH - 1 - 81.0, 100.0), abs=0.1)
+    assert vision.features(image[:, ::2]).target == pytest.approx((40.5, 100.0), abs=0.3)
 
 
 def test_only_bgr_uint8_images_are_accepted(vision):
