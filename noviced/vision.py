@@ -119,10 +119,11 @@ class VisionConfig:
     # Gripper. Green blobs smaller than min_pad_area_px are noise. The rig's pads show dark
     # speckle where the finger's face shows through them, splitting a pad: a closing of
     # pad_closing_px (ellipse) and merging blobs within pad_merge_gap_px join the fragments.
-    # Two pads are plausible when their areas are within max_pad_area_ratio and their
-    # centroids lie between min_ and max_pad_separation times the square root of the larger
-    # pad's area apart (both scale alike with distance; the fragments of one pad lie closer,
-    # two unrelated green things farther). More than two clusters are ambiguous.
+    # A cluster smaller than the biggest one by more than max_pad_area_ratio is no pad (a
+    # leftover fragment) and is not counted; more than two pads are ambiguous. Two pads are
+    # plausible when their centroids lie between min_ and max_pad_separation times the square
+    # root of the larger pad's area apart (both scale alike with distance; the fragments of
+    # one pad lie closer, two unrelated green things farther).
     min_pad_area_px: int = 4
     pad_closing_px: int = 5
     pad_merge_gap_px: int = 2
@@ -514,10 +515,13 @@ class Vision:
         height, width = image.shape[:2]
         closing = self._pad_kernel if cfg.pad_closing_px > 1 else None
         blobs = self._blobs(self._regions(image, rects, cfg.gripper_hsv, closing), cfg.min_pad_area_px)
-        pads = _cluster(blobs, cfg.pad_merge_gap_px)
-        if not pads:
+        clusters = _cluster(blobs, cfg.pad_merge_gap_px)
+        if not clusters:
             absent[GRIPPER] = NOT_SEEN
             return None
+        # Far smaller than the biggest, a cluster is no pad of the same gripper: a leftover
+        # fragment of speckle (or a lone pad's), not counted.
+        pads = [c for c in clusters if c.area * cfg.max_pad_area_ratio >= clusters[0].area]
         if len(pads) > 2:
             absent[GRIPPER] = ambiguous(len(pads))
             return None
@@ -530,9 +534,6 @@ class Vision:
                 return None
             return pads[0].u, pads[0].v
         big, small = pads
-        if big.area > cfg.max_pad_area_ratio * small.area:
-            absent[GRIPPER] = ambiguous(2, "pad sizes differ too much")
-            return None
         separation = math.hypot(big.u - small.u, big.v - small.v) / math.sqrt(big.area)
         if separation > cfg.max_pad_separation:
             absent[GRIPPER] = ambiguous(2, "too far apart for one gripper")

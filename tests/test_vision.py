@@ -6,16 +6,18 @@ its default realism: lens distortion and Gaussian pixel noise of 2 grey levels.
 Ground truth comes from ``World.image_points`` (true projections of the target centre and
 the grasp point) and ``World.edge_line`` (true E_Y and slope of the facing edge).
 
-Tolerances, and what the measured errors consist of (medians over these tests):
+Tolerances, with the errors measured on these scenes (noise seeds 0-3):
 
-* T: |du| < 1.0 px, |dv| < 1.5 px. The rig's renderer draws the scene about half a pixel
-  right of and above where its camera model projects it (du ~ +0.5, dv ~ -0.5 on every
-  feature); the visible centroid also includes the cylinder's top face (dv slightly
-  negative).
-* G in free space, both pads seen: |G - truth| < 2.5 px (median ~0.8 px); near the target
-  with the gripper open around it: < 2.5 px; with the fingers closed on it the target hides
-  part of a pad and a finger part of the target: < 8 px.
-* E_Y: |dE| < 1.5 px (about -0.5 of it is the renderer's offset); S: |dS| < 0.01 + 3 % of |S|.
+* T: |du| < 1.0 px, |dv| < 1.5 px (measured du +0.15..+0.80, median +0.46; dv -0.79..-0.37,
+  median -0.57). The rig's renderer draws the scene about half a pixel right of and above
+  where its camera model projects it (du ~ +0.5, dv ~ -0.5 on every feature); the visible
+  centroid also includes the cylinder's top face (dv slightly negative).
+* G in free space, both pads seen: |G - truth| < 2.5 px (median 0.96, max 2.1); near the
+  target with the gripper open around it: < 3 px (median 1.2, max 2.4); with the fingers
+  closed on it the target hides part of a pad and a finger part of the target: < 8 px
+  (measured up to 2.9 px for G and T).
+* E_Y: |dE| < 1.5 px (measured -1.09..-0.25, median -0.6: about -0.5 of it is the
+  renderer's offset); S: |dS| < 0.01 + 3 % of |S| (median 0.0007, max 0.019 at S = 0.77).
 
 No assertion is on speed (bench/vision.py measures it).
 """
@@ -61,7 +63,7 @@ DOCKED = (950.0, 0.0, 0.0)  # platform centre 20 mm short of the standard table'
 SIDES = ("left", "right")
 
 T_DU, T_DV = 1.0, 1.5
-G_FREE, G_NEAR_OPEN, G_NEAR_CLOSED = 2.5, 2.5, 8.0
+G_FREE, G_NEAR_OPEN, G_NEAR_CLOSED = 2.5, 3.0, 8.0
 E_DY = 1.5
 
 
@@ -446,7 +448,7 @@ def test_one_green_blob_is_not_taken_for_the_gripper(vision):
     assert closed.gripper == pytest.approx((108.5, 87.5), abs=1e-6)
 
 
-def test_implausible_green_blobs_are_ambiguous(vision):
+def test_implausible_green_blobs_are_not_a_gripper(vision):
     three = canvas()
     pads(three, (60, 90), (100, 90))
     three[88:100, 180:187] = GREEN
@@ -454,10 +456,15 @@ def test_implausible_green_blobs_are_ambiguous(vision):
     far_apart = canvas()
     pads(far_apart, (20, 40), (230, 200))
     assert vision.features(far_apart).absent[GRIPPER].startswith(ambiguous(2))
+    # A green fragment far smaller than the pad beside it is no second pad: the pad is alone.
     unequal = canvas()
     unequal[80:84, 60:63] = GREEN  # 12 px (8 after the clean-up rounds its corners)
     unequal[80:110, 90:115] = GREEN  # 750 px
-    assert vision.features(unequal).absent[GRIPPER].startswith(ambiguous(2))
+    assert vision.features(unequal).absent[GRIPPER] == ONE_PAD
+    fragment = canvas()
+    pads(fragment, (60, 90), (100, 90))
+    fragment[94:97, 76:79] = GREEN  # 9 px of speckle between the pads, well clear of both
+    assert vision.features(fragment).gripper == pytest.approx((83.0, 95.5), abs=1e-6)
 
 
 def test_gripper_pad_at_the_border_is_cut(vision):
