@@ -11,7 +11,7 @@ import subprocess
 import sys
 import time
 
-BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt")
+BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt", "bench.vision", "bench.nets")
 
 
 def main(argv: list[str] | None = None) -> int:
