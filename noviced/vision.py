@@ -145,8 +145,9 @@ class VisionConfig:
     # band's line is occluded there (something in front hides the band's top); more than that
     # above it, it belongs to another edge meeting this one at a corner. Pieces whose lines
     # agree within edge_merge_px are one band cut by an occluder. E_Y is fitted, refined to
-    # sub-pixel, over the measured columns within edge_window_px of M_X and needs
-    # min_edge_side_columns of them on each side of it (else it would be extrapolated).
+    # sub-pixel, over the measured columns within edge_window_px of M_X; it needs one of them
+    # within a column step of M_X and 2 x min_edge_side_columns in all (else the band is hidden
+    # at the centre column and E_Y would be a guess).
     edge_column_step: int = 4
     min_edge_columns: int = 12
     edge_outlier_px: float = 2.0
@@ -553,7 +554,9 @@ class Vision:
             absent[EDGE_Y] = absent[EDGE_SLOPE] = NOT_SEEN
             return None, None
         mx = (image.shape[1] - 1) / 2.0
-        crossing = [b for b in bands if b.u[0] <= mx <= b.u[-1]]
+        # Measured every edge_column_step columns, a band reaches half a step beyond its samples.
+        reach = self.config.edge_column_step / 2.0
+        crossing = [b for b in bands if b.u[0] - reach <= mx <= b.u[-1] + reach]
         if not crossing:
             # The biggest band's slope (most pixels: usually the nearest edge, seen face on) is
             # still a fair measure for paralleling; its E_Y would be an extrapolation.
@@ -591,20 +594,67 @@ class Vision:
         return self._join(pieces)
 
     def _split(self, u: np.ndarray, v: np.ndarray, area: float, min_samples: int, depth: int = 0) -> list[_Band]:
-        """Fit a line to a piece's top boundary. Something in front of a band can only hide its
-        top, pushing the seen boundary down: columns well below the line are occluded there and
-        dropped. Columns well above it belong to another edge meeting this one at a table corner
-        (that edge recedes from the corner, so it rises in the image): they become their own
-        piece if there are enough of them."""
+        """Straight bands in a piece's top boundary (samples sorted by column).
+
+        A straight band's samples all lie near one line. Two edges meeting at the table corner
+        nearest the robot make a peak: the corner is the lowest point of the boundary and both
+        edges rise away from it. Something in front of a band can only hide its top, pushing
+        the seen boundary down there: those columns are dropped as occluded. Columns well above
+        the fitted line belong to another edge and become their own piece if there are enough.
+        """
         cfg = self.config
+        line = _least_squares(u, v)
+        if line is not None and bool((np.abs(v - (line[0] + line[1] * u)) <= cfg.edge_outlier_px).all()):
+            return [_Band(u, v, area, line[0], line[1])]
+        if depth < 3:
+            k = self._corner(u, v, min_samples)
+            if k is not None:
+                share = k / len(u)
+                return (self._split(u[:k], v[:k], area * share, min_samples, depth + 1)
+                        + self._split(u[k:], v[k:], area * (1.0 - share), min_samples, depth + 1))
         a, b, inliers = _robust_line(u, v, cfg.edge_outlier_px)
         if inliers.sum() < min_samples:
             return []
         pieces = [_Band(u[inliers], v[inliers], area * float(inliers.mean()), a, b)]
         above = v < a + b * u - cfg.edge_outlier_px
-        if depth < 2 and above.sum() >= min_samples:
+        if depth < 3 and above.sum() >= min_samples:
             pieces.extend(self._split(u[above], v[above], area * float(above.mean()), min_samples, depth + 1))
         return pieces
+
+    def _corner(self, u: np.ndarray, v: np.ndarray, min_samples: int) -> int | None:
+        """Where a boundary made of two straight edges meeting at a table corner splits (the
+        index of the first sample of the second edge), or None if it is not such a boundary.
+
+        The best split into two least-squares lines (from running sums, every split at once)
+        is a corner if most samples lie near their line, the lines meet at the split and the
+        boundary peaks there (the left line descends onto the corner more steeply than the
+        right one: a convex corner, nearest the robot; an occluder's kink goes the other way).
+        """
+        cfg = self.config
+        n = len(u)
+        if n < 2 * min_samples:
+            return None
+        zero = np.zeros(1)
+        sums = [np.concatenate([zero, np.cumsum(x)]) for x in (np.ones(n), u, v, u * u, u * v, v * v)]
+
+        def sse(lo: np.ndarray | int, hi: np.ndarray | int) -> np.ndarray:
+            m, su, sv, suu, suv, svv = (s[hi] - s[lo] for s in sums)
+            uu = np.maximum(suu - su * su / m, 1e-9)
+            return np.maximum(svv - sv * sv / m - (suv - su * sv / m) ** 2 / uu, 0.0)
+
+        splits = np.arange(min_samples, n - min_samples + 1)
+        k = int(splits[np.argmin(sse(0, splits) + sse(splits, n))])
+        left, right = _least_squares(u[:k], v[:k]), _least_squares(u[k:], v[k:])
+        if left is None or right is None:
+            return None
+        tolerance = cfg.edge_outlier_px
+        near = (np.abs(v[:k] - (left[0] + left[1] * u[:k])) <= tolerance).sum() + \
+            (np.abs(v[k:] - (right[0] + right[1] * u[k:])) <= tolerance).sum()
+        joint = (u[k - 1] + u[k]) / 2.0
+        gap = abs((left[0] + left[1] * joint) - (right[0] + right[1] * joint))
+        if near >= 0.9 * n and gap <= 2.0 * tolerance and left[1] - right[1] >= 0.05:
+            return k
+        return None
 
     def _join(self, pieces: list[_Band]) -> list[_Band]:
         """Unite pieces of one straight band cut in two by an occluder: each line runs within
@@ -634,14 +684,16 @@ class Vision:
 
     def _edge_at_centre(self, image: np.ndarray, band: _Band) -> float | None:
         """E_Y: the band's top boundary in its sampled columns within edge_window_px of M_X,
-        refined to sub-pixel and fitted with a line evaluated at M_X. None when too few of them
-        lie on either side of M_X (something hides the band there)."""
+        refined to sub-pixel and fitted with a line evaluated at M_X. None unless the band is
+        measured right at M_X (a sample within one column step of it) and in at least
+        2 x min_edge_side_columns columns of the window: else something hides it there."""
         cfg = self.config
         mx = (image.shape[1] - 1) / 2.0
-        near = np.abs(band.u - mx) <= cfg.edge_window_px
-        u = band.u[near]
-        if min(int((u < mx).sum()), int((u > mx).sum())) < cfg.min_edge_side_columns:
+        offset = np.abs(band.u - mx)
+        near = offset <= cfg.edge_window_px
+        if near.sum() < 2 * cfg.min_edge_side_columns or offset.min() > cfg.edge_column_step:
             return None
+        u = band.u[near]
         rows = (band.v[near] + 0.5).astype(np.intp)  # the first band row in each column
         line = _least_squares(u, self._refine_boundary(image, u.astype(np.intp), rows))
         return None if line is None else line[0] + line[1] * mx

@@ -502,6 +502,17 @@ def test_a_side_edge_meeting_the_near_edge_at_a_corner_does_not_bend_it(vision):
     assert features.edge_slope == pytest.approx(0.08, abs=0.01)
 
 
+def test_a_table_corner_next_to_the_centre_column_splits_the_two_edges(vision):
+    image = canvas()
+    corner = (130.5, 168.0)  # the near edge descends onto it from the left, the side edge rises to the right
+    near_start, side_end = (-0.5, 168.0 - 0.24 * 131.0), (255.5, 168.0 - 0.6 * 125.0)
+    convex(image, YELLOW, [near_start, corner, (corner[0], corner[1] + 10.0), (near_start[0], near_start[1] + 10.0)])
+    convex(image, YELLOW, [corner, side_end, (side_end[0], side_end[1] + 6.0), (corner[0], corner[1] + 10.0)])
+    features = vision.features(image)
+    assert features.edge_y == pytest.approx(168.0 - 0.24 * 3.0, abs=0.3)
+    assert features.edge_slope == pytest.approx(0.24, abs=0.01)
+
+
 def test_an_edge_hidden_at_the_centre_column_has_no_height(vision):
     image = canvas()
     band(image, 170.0, 0.1, 10.0)
