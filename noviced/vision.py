@@ -26,7 +26,7 @@ biased) or is ambiguous is reported absent, with the reason in
 is not taken for G by default: a closed gripper's merged pads and a lone pad
 whose twin is hidden look alike. What cannot be told from the image is not
 flagged: a target partly hidden by a finger closing on it has its visible
-centroid reported (a few pixels off); take T before the fingers close.
+centroid reported (up to ~6 px off on the rig); take T before the fingers close.
 
 Speed: a coarse pass (HSV of every ``coarse_step``-th pixel in each direction,
 thresholded per cue) finds where each cue may be; full-resolution HSV,
@@ -311,8 +311,8 @@ def _robust_line(u: np.ndarray, v: np.ndarray, tolerance: float) -> tuple[float,
 
     When least squares through all samples leaves none farther than ``tolerance`` (the usual
     case) that is the line. Otherwise: the median slope of pairs half the samples apart and
-    the median intercept (robust to a large minority of outliers, such as another edge meeting
-    this one at a table corner), refined by least squares on the samples near it."""
+    the median intercept (robust to a large minority of outliers, such as columns where
+    something in front hides the band's top), refined by least squares on the samples near it."""
     line = _least_squares(u, v)
     if line is not None:
         inliers = np.abs(v - (line[0] + line[1] * u)) <= tolerance
