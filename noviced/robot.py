@@ -1,0 +1,101 @@
+"""The robot as the learned controller sees it: the three devices, vision, and the few
+facts an operator configures — joint bounds for reaching, the wrist rule, thresholds.
+
+No geometry is given here. The wrist rule (keep the gripper pointing down) is a
+statement about how RAPL-II joint angles compose — each joint is measured from the
+previous link — not a length or a camera parameter; the networks drive only the
+rotor, shoulder and elbow, as in the paper.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+from drivers import LimitViolation
+from drivers.interfaces import Arm, MobileBase, StereoPair
+from noviced.vision import StereoFeatures, Vision
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ControllerConfig:
+    """What an operator sets; the defaults suit the CRS Plus on the Labmate (and the rig)."""
+
+    # The reaching network's output bounds: a posture is reachable iff every joint is inside.
+    rotor_deg: tuple[float, float] = (-25.0, 25.0)
+    shoulder_deg: tuple[float, float] = (20.0, 115.0)
+    elbow_deg: tuple[float, float] = (-125.0, -5.0)
+    # Posture out of both cameras' view, used while driving and turning.
+    park_deg: tuple[float, ...] = (0.0, 90.0, 0.0, 0.0, 0.0)
+    arm_speed_pct: int = 100
+    gripper_open_mm: float = 75.0
+    gripper_closed_mm: float = 0.0
+    # Operations.
+    approach_step_mm: float = 100.0
+    approach_speed_mm_s: float = 250.0
+    center_threshold_px: float = 6.0
+    reach_threshold_px: float = 2.0
+    max_adjust_steps: int = 8
+    hover_px: float = 14.0  # reach first to this many pixels above the target, then descend
+    raise_deg: float = 12.0  # shoulder increment that lifts a grasped target
+    # Training.
+    training_backoff_mm: float = 500.0
+    adjust_perturbation_deg: float = 4.0
+    turn_training_deg: tuple[float, float] = (-12.0, 12.0)
+
+    def bounds(self) -> list[tuple[float, float]]:
+        return [self.rotor_deg, self.shoulder_deg, self.elbow_deg]
+
+
+def full_posture(joints3: Sequence[float], wrist_roll_deg: float = 0.0) -> list[float]:
+    """Rotor, shoulder, elbow -> all five RAPL-II joints, the gripper pointing straight down."""
+    rotor, shoulder, elbow = (float(v) for v in joints3)
+    return [rotor, shoulder, elbow, -90.0 - shoulder - elbow, wrist_roll_deg]
+
+
+@dataclass
+class Robot:
+    """Devices + vision, with the conveniences every operation needs."""
+
+    base: MobileBase
+    arm: Arm
+    cameras: StereoPair
+    vision: Vision
+    config: ControllerConfig = field(default_factory=ControllerConfig)
+    looks: int = 0
+    _joints3: list[float] | None = None  # what this controller last commanded (saves a W0 round trip)
+
+    def look(self) -> StereoFeatures:
+        """Features from a stereo pair captured after now (never a frame from before a motion)."""
+        pair = self.cameras.grab(after=time.monotonic())
+        self.looks += 1
+        return self.vision.stereo(pair)
+
+    def set_arm(self, joints3: Sequence[float]) -> None:
+        self._joints3 = None
+        self.arm.move_to(full_posture(joints3))
+        self._joints3 = [float(v) for v in joints3]
+
+    def arm_joints3(self) -> list[float]:
+        if self._joints3 is None:
+            self._joints3 = self.arm.commanded()[:3]
+        return list(self._joints3)
+
+    def park(self) -> None:
+        self._joints3 = None
+        self.arm.move_to(list(self.config.park_deg))
+
+    def posture_allowed(self, joints3: Sequence[float]) -> bool:
+        """Whether the whole posture (wrist included) is inside the arm's configured limits."""
+        try:
+            self.arm.limits.check(full_posture(joints3))
+        except LimitViolation:
+            return False
+        return True
+
+    def within_bounds(self, joints3: Sequence[float]) -> bool:
+        return all(lo <= value <= hi for value, (lo, hi) in zip(joints3, self.config.bounds()))

@@ -1,0 +1,220 @@
+"""The robot's operations (paper section 4): approach, center, parallel, reach, adjust, grasp
+and raise — each one call with a clear result — and the networks they consult.
+
+Every observation an operation makes is also a sample of the mapping it used: with
+``learn=True`` (online training, the default) reaching and adjusting attempts join the
+reaching and adjusting sets and turns join the turning sets (Kuperstein-style
+refinement, paper 5 and 7); the background trainer folds them in.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from noviced.nets import Network, may_approach, reachable
+from noviced.robot import Robot
+from noviced.training import gripper_vector, target_vector
+from noviced.vision import StereoFeatures
+
+log = logging.getLogger(__name__)
+
+HEURISTIC = "heuristic"
+NETWORK = "network"
+
+
+@dataclass
+class Result:
+    """What an operation did: ``ok`` and a reason when not, plus its measurements."""
+
+    operation: str
+    ok: bool
+    reason: str = ""
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+def reaching_error(gripper: list[float], desired: list[float]) -> float:
+    """Paper eq. (1) in each image, averaged over the two images (pixels)."""
+    left = math.hypot(gripper[0] - desired[0], gripper[1] - desired[1])
+    right = math.hypot(gripper[2] - desired[2], gripper[3] - desired[3])
+    return (left + right) / 2.0
+
+
+@dataclass
+class Networks:
+    """The controller's networks, by role."""
+
+    approaching: Network
+    centering: Network
+    paralleling: Network
+    reaching: Network
+    adjusting: Network
+    extra: dict[str, Network] = field(default_factory=dict)  # comparison variants (Gaussian outputs)
+
+    def all(self) -> list[Network]:
+        return [self.approaching, self.centering, self.paralleling, self.reaching, self.adjusting,
+                *self.extra.values()]
+
+
+class Skills:
+    """The operations, bound to one robot and its networks."""
+
+    def __init__(self, robot: Robot, nets: Networks, learn: bool = True) -> None:
+        self.robot = robot
+        self.nets = nets
+        self.learn = learn
+
+    # -- turning ---------------------------------------------------------------------
+    def center(self, features: StereoFeatures | None = None) -> Result:
+        """Rotate the platform so the target's horizontal positions move to the image centres."""
+        features = features or self.robot.look()
+        left, right = features.left.target, features.right.target
+        if left is None or right is None:
+            return Result("center", False, "target not seen in both images")
+        errors = [left[0] - features.left.centre_x, right[0] - features.right.centre_x]
+        rotation = float(self.nets.centering.predict(errors)[0])
+        self.robot.base.turn(rotation)
+        after = self.robot.look()
+        data = {"center_error_px": errors, "rotation_deg": rotation}
+        if self.learn and after.left.target is not None and after.right.target is not None:
+            change = [left[0] - after.left.target[0], right[0] - after.right.target[0]]
+            self._learn(self.nets.centering, change, [rotation])
+            data["center_error_after_px"] = [after.left.target[0] - after.left.centre_x,
+                                             after.right.target[0] - after.right.centre_x]
+        return Result("center", True, data=data)
+
+    def center_error(self, features: StereoFeatures) -> float | None:
+        left, right = features.left.target, features.right.target
+        if left is None or right is None:
+            return None
+        return abs((left[0] - features.left.centre_x) + (right[0] - features.right.centre_x)) / 2.0
+
+    def parallel(self, features: StereoFeatures | None = None) -> Result:
+        """Turn the platform square to the table edge (desired slope zero, paper 4.3)."""
+        features = features or self.robot.look()
+        slopes = [features.left.edge_slope, features.right.edge_slope]
+        if None in slopes:
+            return Result("parallel", False, "table edge not seen in both images")
+        rotation = float(self.nets.paralleling.predict(slopes)[0])
+        self.robot.base.turn(rotation)
+        after = self.robot.look()
+        if self.learn and after.left.edge_slope is not None and after.right.edge_slope is not None:
+            change = [slopes[0] - after.left.edge_slope, slopes[1] - after.right.edge_slope]
+            self._learn(self.nets.paralleling, change, [rotation])
+        return Result("parallel", True, data={"slopes": slopes, "rotation_deg": rotation})
+
+    # -- approaching -----------------------------------------------------------------
+    def may_approach(self, features: StereoFeatures) -> bool | None:
+        e_left, e_right = features.left.edge_y, features.right.edge_y
+        if e_left is None or e_right is None:
+            return None
+        return may_approach(self.nets.approaching, e_left, e_right)
+
+    def approach(self, features: StereoFeatures | None = None) -> Result:
+        """One fixed step forward, if the approaching network says it is safe."""
+        features = features or self.robot.look()
+        allowed = self.may_approach(features)
+        if allowed is None:
+            # No edge in view: the table is far, nothing to collide with yet.
+            allowed = True
+        if not allowed:
+            return Result("approach", False, "too close to the table for another step")
+        self.robot.base.move(self.robot.config.approach_step_mm, speed_mm_s=self.robot.config.approach_speed_mm_s)
+        return Result("approach", True, data={"step_mm": self.robot.config.approach_step_mm})
+
+    # -- the arm ------------------------------------------------------------------------
+    def predict_reach(self, target: list[float]) -> tuple[list[float], bool]:
+        joints = [float(v) for v in self.nets.reaching.predict(target)]
+        return joints, reachable(joints, self.robot.config.bounds())
+
+    def reach(self, features: StereoFeatures | None = None) -> Result:
+        """Put the gripper where the reaching network says the target is (paper 4.4)."""
+        features = features or self.robot.look()
+        target = target_vector(features)
+        if target is None:
+            return Result("reach", False, "target not seen in both images")
+        joints, ok = self.predict_reach(target)
+        if not ok:
+            return Result("reach", False, "target out of reach", {"joints_deg": joints, "target_px": target})
+        self.robot.arm.open_gripper()
+        self.robot.set_arm(joints)
+        seen = self._observe_gripper(joints)
+        data = {"joints_deg": joints, "target_px": target, "gripper_px": seen}
+        if seen is None:
+            return Result("reach", False, "gripper not seen after reaching", data)
+        data["error_px"] = reaching_error(seen, target)
+        return Result("reach", True, data=data)
+
+    def adjust(self, target: list[float], method: str = HEURISTIC, threshold_px: float | None = None,
+               max_steps: int | None = None) -> Result:
+        """Correct the gripper towards ``target`` (both images) until the reaching error is
+        under the threshold: the heuristic (paper eq. 8) or the adjusting network."""
+        threshold = self.robot.config.reach_threshold_px if threshold_px is None else threshold_px
+        steps = self.robot.config.max_adjust_steps if max_steps is None else max_steps
+        joints = self.robot.arm_joints3()
+        seen = self._observe_gripper(joints)
+        errors: list[float] = []
+        for step in range(steps + 1):
+            if seen is None:
+                return Result("adjust", False, "gripper not seen", {"errors_px": errors, "steps": step})
+            errors.append(reaching_error(seen, target))
+            if errors[-1] <= threshold:
+                return Result("adjust", True, data={"errors_px": errors, "steps": step, "joints_deg": joints})
+            if step == steps:
+                break
+            if method == HEURISTIC:
+                guess = [float(v) for v in self.nets.reaching.predict(seen)]
+                proposed = [c + (c - g) for c, g in zip(joints, guess)]
+            elif method == NETWORK:
+                change = [d - s for d, s in zip(target, seen)]
+                increment = self.nets.adjusting.predict(seen + change)
+                proposed = [c + float(d) for c, d in zip(joints, increment)]
+            else:
+                raise ValueError(f"adjusting method must be {HEURISTIC!r} or {NETWORK!r}, got {method!r}")
+            if not self.robot.within_bounds(proposed):
+                return Result("adjust", False, "correction leaves the joint bounds",
+                              {"errors_px": errors, "steps": step, "proposed_deg": proposed})
+            before_joints, before_seen = joints, seen
+            self.robot.set_arm(proposed)
+            joints = proposed
+            seen = self._observe_gripper(joints)
+            if self.learn and seen is not None:
+                delta = [a - b for a, b in zip(joints, before_joints)]
+                change = [a - b for a, b in zip(seen, before_seen)]
+                self._learn(self.nets.adjusting, before_seen + change, delta)
+                self._learn(self.nets.adjusting, seen + [-c for c in change], [-d for d in delta])
+        return Result("adjust", False, f"error {errors[-1]:.1f} px after {steps} corrections",
+                      {"errors_px": errors, "steps": steps, "joints_deg": joints})
+
+    def grasp(self) -> Result:
+        self.robot.arm.grip(self.robot.config.gripper_closed_mm)
+        return Result("grasp", True)
+
+    def raise_arm(self) -> Result:
+        rotor, shoulder, elbow = self.robot.arm_joints3()
+        self.robot.set_arm([rotor, shoulder + self.robot.config.raise_deg, elbow])
+        return Result("raise", True)
+
+    # -- learning ---------------------------------------------------------------------------
+    def _observe_gripper(self, joints: list[float]) -> list[float] | None:
+        """Look at the gripper; each sighting is a reaching sample of the posture it is in."""
+        seen = gripper_vector(self.robot.look())
+        if seen is not None and self.learn:
+            self._learn(self.nets.reaching, seen, joints)
+        return seen
+
+    @staticmethod
+    def _learn(net: Network, x: list[float], y: list[float]) -> None:
+        try:
+            net.add(x, y, source="online")
+        except ValueError as exc:  # outside the range the network represents: not a sample for it
+            log.debug("%s: sample not kept: %s", net.name, exc)
+
+
+def mean_error(results: list[Result]) -> float:
+    values = [r.data["error_px"] for r in results if "error_px" in r.data]
+    return float(np.mean(values)) if values else math.nan

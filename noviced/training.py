@@ -1,0 +1,309 @@
+"""The data-collection procedures that teach each network by watching the robot's own
+motions (paper section 5): reaching, adjusting, centering/paralleling, approaching.
+
+No geometry is given: every sample pairs a motor command the procedure chose with
+what the cameras saw before and after it. Each procedure takes the number of samples
+wanted (so the paper's training-set sizes can be reproduced), reports progress
+through an optional callback, and returns a summary with robot-visible costs
+(motions made, images looked at).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from drivers import DeviceError
+from noviced.nets import Network
+from noviced.robot import Robot
+from noviced.vision import StereoFeatures
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, int, int], None]  # (procedure, done, wanted)
+
+
+class TrainingError(RuntimeError):
+    """A procedure could not collect what it was asked for; the message says why."""
+
+
+@dataclass
+class TrainingReport:
+    procedure: str
+    samples: int
+    wanted: int
+    motions: int = 0
+    looks: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+
+    def reject(self, why: str) -> None:
+        self.rejected[why] = self.rejected.get(why, 0) + 1
+
+
+def _quiet(_: str, __: int, ___: int) -> None:
+    pass
+
+
+def halton(index: int, base: int) -> float:
+    """The ``index``-th element (from 1) of the van der Corput sequence in ``base``."""
+    result, fraction = 0.0, 1.0
+    while index > 0:
+        fraction /= base
+        result += fraction * (index % base)
+        index //= base
+    return result
+
+
+def sweep_postures(count: int, bounds: list[tuple[float, float]], rng: np.random.Generator,
+                   start_index: int = 1) -> list[list[float]]:
+    """Shoulder and elbow spread evenly over their whole ranges (a Halton sequence, so any
+    prefix covers the ranges), visited in a serpentine order so consecutive moves are short;
+    the rotor drawn at random between its extremes (paper 5.3.2)."""
+    (r_lo, r_hi), (s_lo, s_hi), (e_lo, e_hi) = bounds
+    points = [(s_lo + (s_hi - s_lo) * halton(i, 2), e_lo + (e_hi - e_lo) * halton(i, 3))
+              for i in range(start_index, start_index + count)]
+    bands = max(1, int(round(math.sqrt(count / 2))))
+    band_of = lambda s: min(bands - 1, int((s - s_lo) / (s_hi - s_lo) * bands))  # noqa: E731
+    points.sort(key=lambda p: (band_of(p[0]), p[1] if band_of(p[0]) % 2 == 0 else -p[1]))
+    return [[float(rng.uniform(r_lo, r_hi)), s, e] for s, e in points]
+
+
+def gripper_vector(features: StereoFeatures) -> list[float] | None:
+    """(G_LX, G_LY, G_RX, G_RY), or None unless the gripper is seen in both images."""
+    left, right = features.left.gripper, features.right.gripper
+    if left is None or right is None:
+        return None
+    return [left[0], left[1], right[0], right[1]]
+
+
+def target_vector(features: StereoFeatures) -> list[float] | None:
+    left, right = features.left.target, features.right.target
+    if left is None or right is None:
+        return None
+    return [left[0], left[1], right[0], right[1]]
+
+
+def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random.Generator,
+                   progress: Progress = _quiet, max_attempts_factor: int = 6) -> TrainingReport:
+    """Sweep the arm and keep each posture whose gripper both cameras see (paper 5.3.2)."""
+    report = TrainingReport("reaching", 0, samples)
+    bounds = robot.config.bounds()
+    offset = 1 + len(reaching.training_set)  # continue the sequence when topping up a set
+    attempts = 0
+    while report.samples < samples and attempts < samples * max_attempts_factor:
+        batch = sweep_postures(max(8, samples - report.samples), bounds, rng, start_index=offset + attempts)
+        for joints in batch:
+            attempts += 1
+            if not robot.posture_allowed(joints):
+                report.reject("posture outside the arm's joint limits")
+                continue
+            robot.set_arm(joints)
+            report.motions += 1
+            features = robot.look()
+            report.looks += 1
+            seen = gripper_vector(features)
+            if seen is None:
+                report.reject("gripper not seen in both images")
+                continue
+            reaching.add(seen, robot.arm_joints3(), source="training")
+            report.samples += 1
+            progress("reaching", report.samples, samples)
+            if report.samples >= samples:
+                break
+    if report.samples < samples:
+        raise TrainingError(f"reaching: only {report.samples} of {samples} postures showed the gripper in both "
+                            f"images after {attempts} tries ({report.rejected})")
+    return report
+
+
+def train_adjusting(robot: Robot, adjusting: Network, perturbations: int, rng: np.random.Generator,
+                    postures: np.ndarray, progress: Progress = _quiet) -> TrainingReport:
+    """Perturb reaching postures at random and watch the gripper move; each perturbation
+    gives two samples, since the mapping is reversible (paper 5.4.2)."""
+    report = TrainingReport("adjusting", 0, 2 * perturbations)
+    if len(postures) == 0:
+        raise TrainingError("adjusting: no reaching postures to perturb (train reaching first)")
+    limit = robot.config.adjust_perturbation_deg
+    bounds = adjusting.output_bounds()
+    tries = 0
+    while report.samples < 2 * perturbations and tries < 4 * perturbations:
+        tries += 1
+        base_joints = [float(v) for v in postures[int(rng.integers(len(postures)))]]
+        delta = [float(rng.uniform(-min(limit, hi), min(limit, hi))) for _, hi in bounds]
+        moved = [j + d for j, d in zip(base_joints, delta)]
+        if not (robot.within_bounds(moved) and robot.posture_allowed(moved)):
+            report.reject("perturbation leaves the joint bounds")
+            continue
+        robot.set_arm(base_joints)
+        first = gripper_vector(robot.look())
+        robot.set_arm(moved)
+        second = gripper_vector(robot.look())
+        report.motions += 2
+        report.looks += 2
+        if first is None or second is None:
+            report.reject("gripper not seen in both images")
+            continue
+        change = [b - a for a, b in zip(first, second)]
+        adjusting.add(first + change, delta, source="training")
+        adjusting.add(second + [-c for c in change], [-d for d in delta], source="training")
+        report.samples += 2
+        progress("adjusting", report.samples, 2 * perturbations)
+    if report.samples < 2 * perturbations:
+        raise TrainingError(f"adjusting: only {report.samples} samples after {tries} perturbations ({report.rejected})")
+    return report
+
+
+def _centre_errors(features: StereoFeatures) -> tuple[float, float] | None:
+    left, right = features.left.target, features.right.target
+    if left is None or right is None:
+        return None
+    return left[0], right[0]
+
+
+def _slopes(features: StereoFeatures) -> tuple[float, float] | None:
+    left, right = features.left.edge_slope, features.right.edge_slope
+    if left is None or right is None:
+        return None
+    return left, right
+
+
+def train_turning(robot: Robot, centering: list[Network], paralleling: list[Network], rotations: int,
+                  rng: np.random.Generator, progress: Progress = _quiet) -> TrainingReport:
+    """Rotate the platform by known amounts and record how the target's horizontal
+    positions and the edge's slopes change (paper 5.2). Each rotation gives a sample and
+    its reverse; the platform ends where it started."""
+    report = TrainingReport("turning", 0, 2 * rotations)
+    lo, hi = robot.config.turn_training_deg
+    robot.park()
+    before = robot.look()
+    report.looks += 1
+    for k in range(rotations):
+        angle = float(rng.uniform(lo, hi))
+        if abs(angle) < 1.0:
+            angle = math.copysign(1.0, angle or 1.0)
+        robot.base.turn(angle)
+        after = robot.look()
+        report.motions += 1
+        report.looks += 1
+        pairs = ((_centre_errors, centering), (_slopes, paralleling))
+        for measure, nets in pairs:
+            a, b = measure(before), measure(after)
+            if a is None or b is None:
+                report.reject(f"{measure.__name__.strip('_')} not seen before and after")
+                continue
+            forward = [a[0] - b[0], a[1] - b[1]]
+            for net in nets:
+                _add_if_in_range(net, forward, [angle], report)
+                _add_if_in_range(net, [-v for v in forward], [-angle], report)
+        report.samples += 2
+        progress("turning", report.samples, 2 * rotations)
+        # Every second rotation turns back, so the robot stays near its start heading.
+        if k % 2 == 1:
+            robot.base.turn(-angle)
+            report.motions += 1
+            before = robot.look()
+            report.looks += 1
+        else:
+            before = after
+    return report
+
+
+def _add_if_in_range(net: Network, x: list[float], y: list[float], report: TrainingReport) -> None:
+    try:
+        net.add(x, y, source="training")
+    except ValueError:
+        report.reject(f"{net.name}: rotation outside its output range")
+
+
+def find_closest_legal_position(robot: Robot, creep_mm: float = 30.0, margin_mm: float = 30.0,
+                                max_travel_mm: float = 4000.0) -> float:
+    """Creep towards the table until the platform's bumper touches it, then back off a
+    margin: the closest legal position (the paper placed the robot there by hand).
+    Returns the distance travelled."""
+    travelled = 0.0
+    while travelled < max_travel_mm:
+        try:
+            robot.base.move(creep_mm, speed_mm_s=robot.config.approach_speed_mm_s / 2)
+        except DeviceError as exc:
+            if "bumper" not in str(exc).lower():
+                raise
+            robot.base.clear_faults()  # type: ignore[attr-defined]
+            robot.base.move(-margin_mm)
+            return travelled
+        travelled += creep_mm
+    raise TrainingError(f"approaching: no table touched within {max_travel_mm:.0f} mm")
+
+
+def train_approaching(robot: Robot, approaching: Network, rng: np.random.Generator, headings: int = 5,
+                      samples_per_heading: int = 8, progress: Progress = _quiet) -> TrainingReport:
+    """Label views of the table edge legal or illegal from odometry relative to the
+    closest legal position (paper 5.1): at several headings, back away from it step by
+    step, recording the edge heights; a view is legal if one more approach step from there
+    stays behind the closest legal position."""
+    report = TrainingReport("approaching", 0, headings * samples_per_heading)
+    robot.park()
+    find_closest_legal_position(robot)
+    home = robot.base.odometry()
+    step = robot.config.approach_step_mm
+    spread = 20.0
+    for h in range(headings):
+        heading = -spread + 2 * spread * h / max(1, headings - 1) + float(rng.uniform(-3, 3))
+        _go_to(robot, home, 0.0, 0.0)
+        robot.base.move(-2.5 * step)
+        robot.base.turn(heading)
+        # Back away in uneven steps so the edge heights are not a fixed grid.
+        for _ in range(samples_per_heading):
+            features = robot.look()
+            report.looks += 1
+            odo = robot.base.odometry()
+            behind = _distance_behind(home, odo)
+            forward_after_step = step * math.cos(odo.heading_rad - home.heading_rad)
+            legal = behind - forward_after_step >= 0.0
+            e_left, e_right = features.left.edge_y, features.right.edge_y
+            if e_left is None or e_right is None:
+                report.reject("edge not seen in both images")
+            else:
+                approaching.add([e_left, e_right], [1.0 if legal else 0.0], source="training")
+                report.samples += 1
+                progress("approaching", report.samples, report.wanted)
+            robot.base.move(-float(rng.uniform(0.3, 1.0)) * step)
+            report.motions += 1
+        robot.base.turn(-heading)
+    _go_to(robot, home, -robot.config.training_backoff_mm, 0.0)
+    return report
+
+
+def _distance_behind(home, odo) -> float:
+    """How far ``odo`` is behind the closest legal position, along its heading (mm)."""
+    hx, hy = math.cos(home.heading_rad), math.sin(home.heading_rad)
+    return -((odo.x_mm - home.x_mm) * hx + (odo.y_mm - home.y_mm) * hy)
+
+
+def _go_to(robot: Robot, home, along_mm: float, heading_deg: float) -> None:
+    """Drive back to ``along_mm`` on the home line and face home's heading (odometry only)."""
+    odo = robot.base.odometry()
+    goal_x = home.x_mm + along_mm * math.cos(home.heading_rad)
+    goal_y = home.y_mm + along_mm * math.sin(home.heading_rad)
+    dx, dy = goal_x - odo.x_mm, goal_y - odo.y_mm
+    distance = math.hypot(dx, dy)
+    if distance > 2.0:
+        bearing = math.atan2(dy, dx)
+        # Drive backwards when the goal is behind: fewer turns, and the cameras keep facing the table.
+        turn = _wrap(bearing - odo.heading_rad)
+        if abs(turn) > math.pi / 2:
+            turn = _wrap(turn + math.pi)
+            distance = -distance
+        robot.base.turn(math.degrees(turn))
+        robot.base.move(distance)
+        odo = robot.base.odometry()
+    final = _wrap(home.heading_rad + math.radians(heading_deg) - odo.heading_rad)
+    if abs(math.degrees(final)) > 0.2:
+        robot.base.turn(math.degrees(final))
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
