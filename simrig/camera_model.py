@@ -105,8 +105,11 @@ class CameraModel:
         if cam[2] <= 1.0:
             return None
         xn, yn = cam[0] / cam[2], cam[1] / cam[2]
+        r2 = xn * xn + yn * yn
+        if self.k1 < 0 and r2 > 1.0 / (-3.0 * self.k1):
+            return None  # beyond the radius where a barrel model folds back: not imaged
         if distorted:
-            scale = 1.0 + self.k1 * (xn * xn + yn * yn)
+            scale = 1.0 + self.k1 * r2
             xn, yn = xn * scale, yn * scale
         cx, cy = self.principal_point
         return cx + self.focal_px * xn, cy + self.focal_px * yn
@@ -122,7 +125,7 @@ class CameraModel:
         return math.degrees(2.0 * math.atan((self.height / 2.0) / self.focal_px))
 
     def distortion_maps(self) -> tuple[np.ndarray, np.ndarray]:
-        """For each output (distorted) pixel, where to sample the undistorted render."""
+        """For each output (distorted) pixel, where to sample PyBullet's undistorted render."""
         key = (self.width, self.height, self.focal_px, self.k1)
         if self._maps is None or self._maps_key != key:
             cx, cy = self.principal_point
@@ -133,10 +136,13 @@ class CameraModel:
             for _ in range(8):  # fixed point of x_u = x_d / (1 + k1 r_u^2)
                 scale = 1.0 + self.k1 * (xu * xu + yu * yu)
                 xu, yu = xd / scale, yd / scale
-            self._maps = ((cx + f * xu).astype(np.float32), (cy + f * yu).astype(np.float32))
+            # PyBullet's software renderer samples pixel corners with GL's upward y: its content sits
+            # half a pixel right of and above the pinhole model, so sample half a pixel over.
+            self._maps = ((cx + f * xu + 0.5).astype(np.float32), (cy + f * yu - 0.5).astype(np.float32))
             self._maps_key = key
         return self._maps
 
-    def apply_distortion(self, image: np.ndarray) -> np.ndarray:
+    def apply_lens(self, image: np.ndarray) -> np.ndarray:
+        """The render as this camera images it: distortion and the renderer's half-pixel offset."""
         map_x, map_y = self.distortion_maps()
         return cv2.remap(image, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -106,7 +106,8 @@ def robot_urdf(scene: Scene) -> str:
 
     finger_visual = lambda side: (  # noqa: E731 - two mirrored fingers
         _box("finger", (finger, 0.008, 0.025), (finger / 2, side * 0.004, 0), dark)
-        + _box("pad", (pad, 0.009, 0.026), (finger - pad / 2, side * 0.0045, 0), MARKER_RGBA)
+        # The pad is a little larger than the finger on every face, or the coplanar faces speckle.
+        + _box("pad", (pad + 0.001, 0.009, 0.026), (finger - pad / 2 + 0.0005, side * 0.004, 0), MARKER_RGBA)
     )
     parts = [
         '<?xml version="1.0"?><robot name="novice">',
@@ -427,8 +428,7 @@ class World:
                                             renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK,
                                             physicsClientId=self._client)
         image = np.ascontiguousarray(np.reshape(rgba, (cam.height, cam.width, 4))[:, :, 2::-1])
-        if cam.k1:
-            image = cam.apply_distortion(image)
+        image = cam.apply_lens(image)
         if self.scene.realism.pixel_noise and self.scene.cameras.pixel_noise_sigma > 0:
             image = cv2.add(image, self._noise(image.shape), dtype=cv2.CV_8U)
         return image
