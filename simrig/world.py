@@ -358,21 +358,25 @@ class World:
                                     maxVelocity=0.08, physicsClientId=c)
 
     def _check_bumper(self, now: float) -> None:
-        """The platform's bumper: touching the table stops it where it touched.
+        """The platform's bumper: pressing into the table stops it where it touched.
 
-        Checked on the models' own trajectory in 5 ms steps of robot time since
-        the last check, so a slow loop cannot let the platform pass through.
+        Checked on the models' own trajectory in 5 ms steps of robot time since the
+        last check, so a slow loop cannot let the platform pass through; a platform
+        in contact may still move away (its penetration shrinking).
         """
         since, self._bumper_checked = self._bumper_checked, now
         if not BaseModel.moving(self.base) and self.base.motion_end_time() < since:
             return
         steps = max(1, int(math.ceil((now - since) / 0.005)))
+        previous = _penetration(self._platform_rect(since), self._table_rect())
         for k in range(1, steps + 1):
             t = since + (now - since) * k / steps
-            if _rectangles_overlap(self._platform_rect(t), self._table_rect()):
+            depth = _penetration(self._platform_rect(t), self._table_rect())
+            if depth > 0.0 and depth > previous + 1e-6:
                 log.info("platform bumped into the table")
                 self.base.fault_stop("bumper", at=t)
                 return
+            previous = depth
 
     def _platform_rect(self, t: float) -> tuple:
         x, y, heading = self.base.true_pose(at=t)
@@ -613,18 +617,21 @@ def _rot2(a: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def _rectangles_overlap(a: tuple, b: tuple) -> bool:
-    """Separating-axis test for two oriented rectangles ((cx, cy), yaw, half_x, half_y)."""
+def _penetration(a: tuple, b: tuple) -> float:
+    """How far two oriented rectangles ((cx, cy), yaw, half_x, half_y) overlap (mm; 0 if apart):
+    the smallest overlap of their projections on the four separating axes."""
     def corners(rect: tuple) -> np.ndarray:
         (cx, cy), yaw, hx, hy = rect
-        r = _rot2(yaw)
-        return np.array([cx, cy]) + np.array([[hx, hy], [hx, -hy], [-hx, -hy], [-hx, hy]]) @ r.T
+        return np.array([cx, cy]) + np.array([[hx, hy], [hx, -hy], [-hx, -hy], [-hx, hy]]) @ _rot2(yaw).T
 
     ca, cb = corners(a), corners(b)
+    depth = math.inf
     for rect in (a, b):
         r = _rot2(rect[1])
         for axis in (r[:, 0], r[:, 1]):
             pa, pb = ca @ axis, cb @ axis
-            if pa.max() < pb.min() or pb.max() < pa.min():
-                return False
-    return True
+            overlap = min(pa.max(), pb.max()) - max(pa.min(), pb.min())
+            if overlap <= 0:
+                return 0.0
+            depth = min(depth, overlap)
+    return float(depth)

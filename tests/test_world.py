@@ -167,6 +167,14 @@ def test_platform_stops_with_a_bumper_fault_at_the_table(tmp_path):
         assert not h.base.moving()
         x, _, _ = h.base.true_pose()
         assert 950.0 < x < 1000.0  # stopped at the edge (front at 1350 mm), not through it
+        h.base.clear_faults()
+        h.base.move(50.0, 300.0)  # pressing on is stopped again at once
+        h.settle(h.clock.now() + 1.0)
+        assert "bumper" in h.base.faults and h.base.true_pose()[0] == pytest.approx(x, abs=2.0)
+        h.base.clear_faults()
+        h.base.move(-100.0, 300.0)  # backing away is allowed
+        h.settle(h.clock.now() + 1.0)
+        assert not h.base.faults and h.base.true_pose()[0] == pytest.approx(x - 100.0, abs=2.0)
     finally:
         h.close()
 
