@@ -35,13 +35,15 @@ class ControllerConfig:
     gripper_open_mm: float = 75.0
     gripper_closed_mm: float = 0.0
     # Operations.
-    approach_step_mm: float = 100.0
+    approach_step_mm: float = 60.0
     approach_speed_mm_s: float = 250.0
     center_threshold_px: float = 6.0
     reach_threshold_px: float = 2.0
     max_adjust_steps: int = 8
     hover_px: float = 14.0  # reach first to this many pixels above the target, then descend
-    raise_deg: float = 12.0  # shoulder increment that lifts a grasped target
+    raise_deg: float = 12.0  # shoulder up (and elbow down as much) to lift a grasped target
+    held_rise_px: float = 5.0  # a held target rises at least this much in both images when raised
+    grasp_tolerance_px: float = 6.0  # grasp anyway if adjusting stops short of the threshold but within this
     # Training.
     training_backoff_mm: float = 500.0
     adjust_perturbation_deg: float = 4.0

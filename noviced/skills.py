@@ -175,8 +175,8 @@ class Skills:
                 proposed = [c + float(d) for c, d in zip(joints, increment)]
             else:
                 raise ValueError(f"adjusting method must be {HEURISTIC!r} or {NETWORK!r}, got {method!r}")
-            if not self.robot.within_bounds(proposed):
-                return Result("adjust", False, "correction leaves the joint bounds",
+            if not self.robot.posture_allowed(proposed):
+                return Result("adjust", False, "correction leaves the arm's joint limits",
                               {"errors_px": errors, "steps": step, "proposed_deg": proposed})
             before_joints, before_seen = joints, seen
             self.robot.set_arm(proposed)
@@ -194,10 +194,24 @@ class Skills:
         self.robot.arm.grip(self.robot.config.gripper_closed_mm)
         return Result("grasp", True)
 
-    def raise_arm(self) -> Result:
+    def raise_arm(self, before: StereoFeatures | None = None) -> Result:
+        """Lift the gripper: the upper arm turns up, the forearm keeps its direction (so the
+        wrist rule keeps the gripper down). With ``before``, checks the target rose with it."""
         rotor, shoulder, elbow = self.robot.arm_joints3()
-        self.robot.set_arm([rotor, shoulder + self.robot.config.raise_deg, elbow])
-        return Result("raise", True)
+        lift = self.robot.config.raise_deg
+        self.robot.set_arm([rotor, shoulder + lift, elbow - lift])
+        if before is None:
+            return Result("raise", True)
+        after = self.robot.look()
+        was, now = target_vector(before), target_vector(after)
+        if was is None:
+            return Result("raise", True, data={"held": None})
+        # Held: the target rose in both images (or vanished behind the fingers with it).
+        rose = now is None or min(was[1] - now[1], was[3] - now[3]) > self.robot.config.held_rise_px
+        if not rose:
+            return Result("raise", False, "the target stayed on the table: grasp missed",
+                          {"target_before_px": was, "target_after_px": now})
+        return Result("raise", True, data={"held": True, "target_before_px": was, "target_after_px": now})
 
     # -- learning ---------------------------------------------------------------------------
     def _observe_gripper(self, joints: list[float]) -> list[float] | None:

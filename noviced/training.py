@@ -181,34 +181,27 @@ def train_turning(robot: Robot, centering: list[Network], paralleling: list[Netw
     robot.park()
     before = robot.look()
     report.looks += 1
-    for k in range(rotations):
+    pairs = ((_centre_errors, centering), (_slopes, paralleling))
+    for _ in range(rotations):
         angle = float(rng.uniform(lo, hi))
         if abs(angle) < 1.0:
             angle = math.copysign(1.0, angle or 1.0)
-        robot.base.turn(angle)
-        after = robot.look()
-        report.motions += 1
-        report.looks += 1
-        pairs = ((_centre_errors, centering), (_slopes, paralleling))
-        for measure, nets in pairs:
-            a, b = measure(before), measure(after)
-            if a is None or b is None:
-                report.reject(f"{measure.__name__.strip('_')} not seen before and after")
-                continue
-            forward = [a[0] - b[0], a[1] - b[1]]
-            for net in nets:
-                _add_if_in_range(net, forward, [angle], report)
-                _add_if_in_range(net, [-v for v in forward], [-angle], report)
-        report.samples += 2
-        progress("turning", report.samples, 2 * rotations)
-        # Every second rotation turns back, so the robot stays near its start heading.
-        if k % 2 == 1:
-            robot.base.turn(-angle)
+        # Out and back: two observed samples, and the platform ends where it started.
+        for turn in (angle, -angle):
+            robot.base.turn(turn)
+            after = robot.look()
             report.motions += 1
-            before = robot.look()
             report.looks += 1
-        else:
+            for measure, nets in pairs:
+                a, b = measure(before), measure(after)
+                if a is None or b is None:
+                    report.reject(f"{measure.__name__.strip('_')} not seen before and after")
+                    continue
+                for net in nets:
+                    _add_if_in_range(net, [a[0] - b[0], a[1] - b[1]], [turn], report)
+            report.samples += 1
             before = after
+        progress("turning", report.samples, 2 * rotations)
     return report
 
 
@@ -219,61 +212,56 @@ def _add_if_in_range(net: Network, x: list[float], y: list[float], report: Train
         report.reject(f"{net.name}: rotation outside its output range")
 
 
-def find_closest_legal_position(robot: Robot, creep_mm: float = 30.0, margin_mm: float = 30.0,
-                                max_travel_mm: float = 4000.0) -> float:
-    """Creep towards the table until the platform's bumper touches it, then back off a
-    margin: the closest legal position (the paper placed the robot there by hand).
-    Returns the distance travelled."""
-    travelled = 0.0
-    while travelled < max_travel_mm:
-        try:
-            robot.base.move(creep_mm, speed_mm_s=robot.config.approach_speed_mm_s / 2)
-        except DeviceError as exc:
-            if "bumper" not in str(exc).lower():
-                raise
-            robot.base.clear_faults()  # type: ignore[attr-defined]
-            robot.base.move(-margin_mm)
-            return travelled
-        travelled += creep_mm
+def find_closest_legal_position(robot: Robot, speed_mm_s: float = 120.0, margin_mm: float = 30.0,
+                                max_travel_mm: float = 3000.0) -> None:
+    """Drive slowly towards the table until the platform's bumper touches it (the move
+    stops there), then back off a margin: the closest legal position, found by touch
+    (the paper placed the robot there by hand)."""
+    try:
+        robot.base.move(max_travel_mm, speed_mm_s=speed_mm_s)
+    except DeviceError as exc:
+        if "bumper" not in str(exc).lower():
+            raise
+        robot.base.clear_faults()  # type: ignore[attr-defined]
+        robot.base.move(-margin_mm)
+        return
     raise TrainingError(f"approaching: no table touched within {max_travel_mm:.0f} mm")
 
 
 def train_approaching(robot: Robot, approaching: Network, rng: np.random.Generator, headings: int = 5,
                       samples_per_heading: int = 8, progress: Progress = _quiet) -> TrainingReport:
     """Label views of the table edge legal or illegal from odometry relative to the
-    closest legal position (paper 5.1): at several headings, back away from it step by
-    step, recording the edge heights; a view is legal if one more approach step from there
-    stays behind the closest legal position."""
+    closest legal position (paper 5.1). At each of several headings the closest legal
+    position is found by touch (``find_closest_legal_position``); the robot then backs
+    away from it in uneven steps, recording the edge heights: a view is legal if one
+    more approach step from there stays behind that position."""
     report = TrainingReport("approaching", 0, headings * samples_per_heading)
     robot.park()
-    find_closest_legal_position(robot)
-    home = robot.base.odometry()
     step = robot.config.approach_step_mm
-    spread = 20.0
+    spread = 15.0
+    start = robot.base.odometry()
     for h in range(headings):
-        heading = -spread + 2 * spread * h / max(1, headings - 1) + float(rng.uniform(-3, 3))
-        _go_to(robot, home, 0.0, 0.0)
-        robot.base.move(-2.5 * step)
-        robot.base.turn(heading)
-        # Back away in uneven steps so the edge heights are not a fixed grid.
-        for _ in range(samples_per_heading):
+        heading = -spread + 2 * spread * h / max(1, headings - 1) + float(rng.uniform(-2, 2))
+        _go_to(robot, start, 0.0, heading)
+        find_closest_legal_position(robot)
+        home = robot.base.odometry()
+        for k in range(samples_per_heading):
+            behind = _distance_behind(home, robot.base.odometry())
             features = robot.look()
             report.looks += 1
-            odo = robot.base.odometry()
-            behind = _distance_behind(home, odo)
-            forward_after_step = step * math.cos(odo.heading_rad - home.heading_rad)
-            legal = behind - forward_after_step >= 0.0
             e_left, e_right = features.left.edge_y, features.right.edge_y
             if e_left is None or e_right is None:
                 report.reject("edge not seen in both images")
             else:
+                legal = behind >= step
                 approaching.add([e_left, e_right], [1.0 if legal else 0.0], source="training")
                 report.samples += 1
                 progress("approaching", report.samples, report.wanted)
-            robot.base.move(-float(rng.uniform(0.3, 1.0)) * step)
+            # Dense near the table, where the decision is made; sparser farther away.
+            back = float(rng.uniform(0.3, 0.7)) * step if k < samples_per_heading // 2 else float(rng.uniform(0.6, 1.4)) * step
+            robot.base.move(-back)
             report.motions += 1
-        robot.base.turn(-heading)
-    _go_to(robot, home, -robot.config.training_backoff_mm, 0.0)
+    _go_to(robot, start, 0.0, 0.0)
     return report
 
 

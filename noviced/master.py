@@ -1,0 +1,312 @@
+"""The master controller: the task-selection loop of the paper's Figure 10, ending with the
+target grasped and the arm raised, or a clear failure reason after a bounded number of
+steps; and ``Controller``, which owns the networks, their training and their storage.
+
+Navigation round the table follows Figure 10: choose the side of the nearer corner
+(the side the target is on), parallel to the edge, turn 90°, drive past the table,
+turn 90°, drive forward, turn 90° to face the table. The two distances are the
+operator's settings (``NavigationConfig``): no table geometry is estimated, as in the
+paper.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from drivers import DeviceError
+from noviced.nets import (
+    Network,
+    adjusting_net,
+    approaching_net,
+    centering_gaussian_net,
+    centering_net,
+    paralleling_gaussian_net,
+    paralleling_net,
+    reaching_net,
+)
+from noviced.robot import Robot
+from noviced.skills import HEURISTIC, Networks, Result, Skills
+from noviced.store import NoStoredState, Store
+from noviced.trainer import BackgroundTrainer
+from noviced.training import (
+    TrainingReport,
+    train_adjusting,
+    train_approaching,
+    train_reaching,
+    train_turning,
+)
+from noviced.vision import StereoFeatures
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, int, int], None]
+SEARCH_TURN_DEG = 6.0  # a look-around turn when only one camera sees the target
+
+
+@dataclass
+class NavigationConfig:
+    backoff_mm: float = 300.0  # room to turn in place before driving along the edge
+    past_table_mm: float = 950.0
+    forward_mm: float = 900.0
+    speed_mm_s: float = 300.0
+
+
+@dataclass
+class TrainingPlan:
+    """How many samples each procedure collects (the paper's sizes for reaching: 8, 22, 63, 143)."""
+
+    reaching: int = 63
+    adjusting_perturbations: int = 20
+    turning_rotations: int = 12
+    approaching_headings: int = 5
+    approaching_per_heading: int = 8
+    train_steps: dict[str, int] = field(default_factory=lambda: {
+        "approaching": 20000, "centering": 20000, "paralleling": 20000, "reaching": 60000, "adjusting": 40000,
+        "centering_gaussian": 20000, "paralleling_gaussian": 20000})
+
+
+@dataclass
+class DockResult:
+    ok: bool
+    reason: str
+    steps: list[dict[str, Any]]
+    corrective_rotations: int = 0
+    adjust_steps: int = 0
+    navigated: bool = False
+    first_reach_error_px: float | None = None
+    final_error_px: float | None = None
+
+
+def build_networks(robot: Robot, seed: int = 0) -> Networks:
+    """Fresh, untrained networks sized for this robot's cameras and joint bounds."""
+    size = (256, 240)
+    bounds = robot.config.bounds()
+    return Networks(
+        approaching=approaching_net(image_height=size[1], seed=seed + 11),
+        centering=centering_net(image_width=size[0], seed=seed + 12),
+        paralleling=paralleling_net(seed=seed + 13),
+        reaching=reaching_net(image_size=size, joint_ranges_deg=bounds, seed=seed + 16),
+        adjusting=adjusting_net(image_size=size, max_increment_deg=(robot.config.adjust_perturbation_deg,) * 3,
+                                seed=seed + 17),
+        extra={"centering_gaussian": centering_gaussian_net(image_width=size[0], seed=seed + 14),
+               "paralleling_gaussian": paralleling_gaussian_net(seed=seed + 15)},
+    )
+
+
+class Controller:
+    """Networks + robot: train from nothing, store and reload, dock and reach."""
+
+    def __init__(self, robot: Robot, data_dir: Path | str | None = None, fingerprint: str | None = None,
+                 seed: int = 0, learn: bool = True, adjust_method: str = HEURISTIC,
+                 navigation: NavigationConfig | None = None) -> None:
+        self.robot = robot
+        self.nets = build_networks(robot, seed)
+        self.rng = np.random.default_rng(seed)
+        self.store = Store(data_dir, fingerprint) if data_dir is not None else None
+        self.fingerprint = fingerprint
+        self.skills = Skills(robot, self.nets, learn=learn)
+        self.adjust_method = adjust_method
+        self.navigation = navigation or NavigationConfig()
+        # Online refinement (paper 5): the trainer keeps fitting every set while the robot works.
+        self.trainer = BackgroundTrainer(self.nets.all(), duty=0.5, seed=seed, start=False) if learn else None
+
+    def close(self) -> None:
+        if self.trainer is not None:
+            self.trainer.close()
+
+    def __enter__(self) -> "Controller":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _refresh_trainer(self) -> None:
+        if self.trainer is None:
+            return
+        for net in self.nets.all():
+            self.trainer.register(net)
+        self.trainer.start()  # idempotent
+
+    # -- training and storage --------------------------------------------------------------
+    def train_all(self, plan: TrainingPlan | None = None, progress: Progress | None = None) -> list[TrainingReport]:
+        """Collect every network's training set from the robot's own motions, then fit them.
+
+        Starts anywhere facing the table with the target in view; ends back off the table.
+        """
+        plan = plan or TrainingPlan()
+        say = progress or (lambda *_: None)
+        robot, nets, rng = self.robot, self.nets, self.rng
+        reports = [
+            train_turning(robot, [nets.centering, nets.extra["centering_gaussian"]],
+                          [nets.paralleling, nets.extra["paralleling_gaussian"]], plan.turning_rotations, rng, say),
+            train_approaching(robot, nets.approaching, rng, plan.approaching_headings, plan.approaching_per_heading,
+                              say),
+        ]
+        reports.append(train_reaching(robot, nets.reaching, plan.reaching, rng, say))
+        reports.append(train_adjusting(robot, nets.adjusting, plan.adjusting_perturbations, rng,
+                                       nets.reaching.training_set.y, say))
+        robot.park()
+        for net in nets.all():
+            net.train(plan.train_steps.get(net.name, 20000), rng)
+        self.save()
+        self._refresh_trainer()
+        return reports
+
+    def save(self) -> None:
+        if self.store is not None:
+            self.store.save(self.nets.all(), self.fingerprint)
+
+    def load(self, adopt: bool = False) -> bool:
+        """Load stored networks; False if there are none. A fingerprint mismatch raises."""
+        if self.store is None:
+            return False
+        try:
+            loaded = self.store.load(self.fingerprint, adopt=adopt)
+        except NoStoredState:
+            return False
+        by_name = {net.name: net for net in loaded}
+        for role in ("approaching", "centering", "paralleling", "reaching", "adjusting"):
+            if role in by_name:
+                setattr(self.nets, role, by_name[role])
+        for name in list(self.nets.extra):
+            if name in by_name:
+                self.nets.extra[name] = by_name[name]
+        self.skills.nets = self.nets
+        self._refresh_trainer()
+        return True
+
+    # -- the task ----------------------------------------------------------------------------
+    def dock(self, max_steps: int = 60) -> DockResult:
+        """Figure 10: center, approach, navigate if needed, reach, adjust, grasp and raise."""
+        robot, skills, cfg = self.robot, self.skills, self.robot.config
+        steps: list[dict[str, Any]] = []
+        result = DockResult(False, "", steps)
+
+        def record(r: Result) -> Result:
+            steps.append({"operation": r.operation, "ok": r.ok, "reason": r.reason, **_plain(r.data)})
+            log.info("%s %s %s", r.operation, "ok" if r.ok else "failed:", r.reason)
+            return r
+
+        robot.park()
+        touched = False  # the bumper met the table: as close as it gets from this side
+        for _ in range(max_steps):
+            features = robot.look()
+            error = skills.center_error(features)
+            if error is None:
+                # Seen by one camera only: turn towards the side of the image it is on, look again.
+                seen = features.left if features.left.target is not None else features.right
+                if seen.target is not None:
+                    towards_right = seen.target[0] > seen.centre_x
+                    robot.base.turn(-SEARCH_TURN_DEG if towards_right else SEARCH_TURN_DEG)
+                    result.corrective_rotations += 1
+                    record(Result("search", True, data={"towards": "right" if towards_right else "left"}))
+                    continue
+                result.reason = "target not seen by either camera"
+                return result
+            if error > cfg.center_threshold_px:
+                record(skills.center(features))
+                result.corrective_rotations += 1
+                features = robot.look()
+            target = _target(features)
+            if target is None:
+                result.reason = "target lost after centering"
+                return result
+            joints, reachable = skills.predict_reach(target)
+            if reachable:
+                return self._reach_and_grasp(features, result, record)
+            allowed = skills.may_approach(features)
+            if touched:
+                allowed = False
+            if allowed is False:
+                if result.navigated:
+                    result.reason = "target out of reach from this side too"
+                    return result
+                self._navigate(features, record)
+                result.navigated = True
+                touched = False
+                continue
+            try:
+                record(skills.approach(features))
+            except DeviceError as exc:
+                if "bumper" not in str(exc).lower():
+                    raise
+                # The approaching network let us touch the table: step back, and learn from it.
+                robot.base.clear_faults()  # type: ignore[attr-defined]
+                robot.base.move(-cfg.approach_step_mm)
+                if features.left.edge_y is not None and features.right.edge_y is not None:
+                    skills._learn(self.nets.approaching, [features.left.edge_y, features.right.edge_y], [0.0])
+                record(Result("approach", False, "bumper touched the table"))
+                touched = True
+        result.reason = f"no grasp after {max_steps} steps"
+        return result
+
+    def _reach_and_grasp(self, features: StereoFeatures, result: DockResult, record: Callable) -> DockResult:
+        reach = record(self.skills.reach(features))
+        if not reach.ok:
+            result.reason = f"reach failed: {reach.reason}"
+            return result
+        result.first_reach_error_px = reach.data["error_px"]
+        result.final_error_px = reach.data["error_px"]
+        cfg = self.robot.config
+        if reach.data["error_px"] > cfg.reach_threshold_px:
+            adjust = record(self.skills.adjust(reach.data["target_px"], self.adjust_method))
+            result.adjust_steps = adjust.data.get("steps", 0)
+            errors = adjust.data.get("errors_px") or [result.final_error_px]
+            result.final_error_px = errors[-1]
+            if not adjust.ok and result.final_error_px > cfg.grasp_tolerance_px:
+                self.robot.park()
+                result.reason = f"adjusting failed: {adjust.reason}"
+                return result
+        record(self.skills.grasp())
+        raised = record(self.skills.raise_arm(before=features))
+        if not raised.ok:
+            result.reason = raised.reason
+            return result
+        result.ok = True
+        result.reason = "grasped and raised"
+        return result
+
+    def _navigate(self, features: StereoFeatures, record: Callable) -> None:
+        """Round the nearer corner to the side edge (Figure 10's navigation branch)."""
+        robot, nav = self.robot, self.navigation
+        target = _target(features)
+        # The corner on the target's side: positive is to the left (counter-clockwise).
+        side = 1.0
+        if target is not None:
+            offset = (target[0] - features.left.centre_x) + (target[2] - features.right.centre_x)
+            side = -1.0 if offset > 0 else 1.0
+        robot.base.move(-nav.backoff_mm, speed_mm_s=nav.speed_mm_s)
+        record(self.skills.parallel())
+        robot.base.turn(90.0 * side)
+        robot.base.move(nav.past_table_mm, speed_mm_s=nav.speed_mm_s)
+        robot.base.turn(-90.0 * side)
+        robot.base.move(nav.forward_mm, speed_mm_s=nav.speed_mm_s)
+        robot.base.turn(-90.0 * side)
+        record(Result("navigate", True, data={"side": "left" if side > 0 else "right"}))
+
+
+def _target(features: StereoFeatures) -> list[float] | None:
+    left, right = features.left.target, features.right.target
+    if left is None or right is None:
+        return None
+    return [left[0], left[1], right[0], right[1]]
+
+
+def _plain(data: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        if isinstance(value, float) and not math.isfinite(value):
+            value = None
+        out[key] = value
+    return out
+
+
+__all__ = ["Controller", "DockResult", "NavigationConfig", "TrainingPlan", "build_networks", "Network"]
