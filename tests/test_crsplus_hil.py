@@ -354,8 +354,10 @@ def test_burst_line_overruns_the_receiver(rig: Rig, arm: CrsPlusArm) -> None:
 # ---------------------------------------------------------------------------------------------
 # Line noise
 # ---------------------------------------------------------------------------------------------
-@pytest.mark.slow
-def test_line_noise_500_commands_no_wrong_motion(fast_rig: Rig) -> None:
+NOISY_COMMANDS = 150  # test_rig_hil runs the issue's 500 over both lines; this covers every verb
+
+
+def test_line_noise_commands_no_wrong_motion(fast_rig: Rig) -> None:
     """1 % corruption and 1 % loss per byte, both ways: 2 % of bytes damaged each way.
 
     The driver runs with its default retry budget (a 30-character MI line
@@ -373,7 +375,7 @@ def test_line_noise_500_commands_no_wrong_motion(fast_rig: Rig) -> None:
     expected = list(start)
     counts: dict[str, int] = {}
     motions_before = rig.emu.motions_started
-    for _ in range(500):
+    for _ in range(NOISY_COMMANDS):
         op = rng.choices(["MI", "JOINT", "MA", "W0", "W2", "STATUS", "SPEED"], [10, 15, 10, 15, 10, 15, 25])[0]
         counts[op] = counts.get(op, 0) + 1
         if op == "MI":
@@ -405,11 +407,11 @@ def test_line_noise_500_commands_no_wrong_motion(fast_rig: Rig) -> None:
     motions = counts["MI"] + counts["JOINT"] + counts["MA"]
     faults = rig.link.faults
     stats = arm.link_stats()
-    print(f"\n500 commands {counts}; link faults {faults}; driver {stats}; "
+    print(f"\n{NOISY_COMMANDS} commands {counts}; link faults {faults}; driver {stats}; "
           f"motions started {rig.emu.motions_started - motions_before} for {motions} moves")
     injected_rx = faults.rx_corrupted + faults.rx_dropped
     injected_tx = faults.tx_corrupted + faults.tx_dropped
-    assert injected_rx > 50 and injected_tx > 500  # the noise really was there
+    assert injected_rx > 15 and injected_tx > 150  # the noise really was there
     # The driver saw and recovered from it: every damaged typed character costs an
     # echo error, so there are at least as many as half the host->device faults, and
     # no more than all faults together (each needs one).
