@@ -4,9 +4,10 @@ steps; and ``Controller``, which owns the networks, their training and their sto
 
 Navigation round the table follows Figure 10: choose the side of the nearer corner
 (the side the target is on), parallel to the edge, turn 90°, drive past the table,
-turn 90°, drive forward, turn 90° to face the table. The two distances are the
+turn 90°, drive forward, turn 90° to face the table. The distances are the
 operator's settings (``NavigationConfig``): no table geometry is estimated, as in the
-paper.
+paper; along the side edge the robot drives in steps, looking at the table after each,
+until the target shows.
 """
 
 from __future__ import annotations
@@ -53,7 +54,9 @@ SEARCH_TURN_DEG = 6.0  # a look-around turn when only one camera sees the target
 class NavigationConfig:
     backoff_mm: float = 300.0  # room to turn in place before driving along the edge
     past_table_mm: float = 950.0
-    forward_mm: float = 900.0
+    forward_mm: float = 600.0  # along the side edge before the first look at the table
+    search_step_mm: float = 200.0  # then this much further between looks
+    search_legs: int = 4
     speed_mm_s: float = 300.0
 
 
@@ -170,7 +173,7 @@ class Controller:
             loaded = self.store.load(self.fingerprint, adopt=adopt)
         except NoStoredState:
             return False
-        by_name = {net.name: net for net in loaded}
+        by_name = dict(loaded) if isinstance(loaded, dict) else {net.name: net for net in loaded}
         for role in ("approaching", "centering", "paralleling", "reaching", "adjusting"):
             if role in by_name:
                 setattr(self.nets, role, by_name[role])
@@ -183,10 +186,28 @@ class Controller:
 
     # -- the task ----------------------------------------------------------------------------
     def dock(self, max_steps: int = 60) -> DockResult:
-        """Figure 10: center, approach, navigate if needed, reach, adjust, grasp and raise."""
-        robot, skills, cfg = self.robot, self.skills, self.robot.config
+        """Figure 10: center, approach, navigate if needed, reach, adjust, grasp and raise.
+
+        Ends with the target grasped and raised, or a failure reason; a device fault
+        (the bumper meeting the table, a refused command) ends it with the arm parked.
+        """
         steps: list[dict[str, Any]] = []
         result = DockResult(False, "", steps)
+        try:
+            return self._dock(result, max_steps)
+        except DeviceError as exc:
+            result.ok = False
+            result.reason = f"stopped by a device fault: {exc}"
+            log.warning("dock: %s", result.reason)
+            if "bumper" in str(exc).lower():
+                self.robot.base.clear_faults()  # type: ignore[attr-defined]
+                self.robot.base.move(-self.robot.config.approach_step_mm)
+            self.robot.park()
+            return result
+
+    def _dock(self, result: DockResult, max_steps: int) -> DockResult:
+        robot, skills, cfg = self.robot, self.skills, self.robot.config
+        steps = result.steps
 
         def record(r: Result) -> Result:
             steps.append({"operation": r.operation, "ok": r.ok, "reason": r.reason, **_plain(r.data)})
@@ -273,7 +294,12 @@ class Controller:
         return result
 
     def _navigate(self, features: StereoFeatures, record: Callable) -> None:
-        """Round the nearer corner to the side edge (Figure 10's navigation branch)."""
+        """Round the nearer corner to the side edge (Figure 10's navigation branch).
+
+        The last leg, along the side edge, is driven in steps with a look at the table
+        after each (turn 90° towards it): the table's size is not known, so the robot
+        drives until the target shows, as a person walking round a table would.
+        """
         robot, nav = self.robot, self.navigation
         target = _target(features)
         # The corner on the target's side: positive is to the left (counter-clockwise).
@@ -287,8 +313,18 @@ class Controller:
         robot.base.move(nav.past_table_mm, speed_mm_s=nav.speed_mm_s)
         robot.base.turn(-90.0 * side)
         robot.base.move(nav.forward_mm, speed_mm_s=nav.speed_mm_s)
-        robot.base.turn(-90.0 * side)
-        record(Result("navigate", True, data={"side": "left" if side > 0 else "right"}))
+        for leg in range(nav.search_legs + 1):
+            robot.base.turn(-90.0 * side)  # face the table's side edge
+            seen = robot.look()
+            if seen.left.target is not None or seen.right.target is not None:
+                record(Result("navigate", True, data={"side": "left" if side > 0 else "right", "legs": leg}))
+                return
+            if leg == nav.search_legs:
+                break
+            robot.base.turn(90.0 * side)
+            robot.base.move(nav.search_step_mm, speed_mm_s=nav.speed_mm_s)
+        record(Result("navigate", False, "target not found along the side edge",
+                      {"side": "left" if side > 0 else "right"}))
 
 
 def _target(features: StereoFeatures) -> list[float] | None:

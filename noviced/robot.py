@@ -27,7 +27,7 @@ class ControllerConfig:
 
     # The reaching network's output bounds: a posture is reachable iff every joint is inside.
     rotor_deg: tuple[float, float] = (-25.0, 25.0)
-    shoulder_deg: tuple[float, float] = (20.0, 115.0)
+    shoulder_deg: tuple[float, float] = (20.0, 110.0)
     elbow_deg: tuple[float, float] = (-125.0, -5.0)
     # Posture out of both cameras' view, used while driving and turning.
     park_deg: tuple[float, ...] = (0.0, 90.0, 0.0, 0.0, 0.0)

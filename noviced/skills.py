@@ -128,8 +128,10 @@ class Skills:
 
     # -- the arm ------------------------------------------------------------------------
     def predict_reach(self, target: list[float]) -> tuple[list[float], bool]:
+        """The reaching network's posture for a target, and whether it is reachable: every
+        joint within the network's bounds (paper 4.4) and the wrist within the arm's limits."""
         joints = [float(v) for v in self.nets.reaching.predict(target)]
-        return joints, reachable(joints, self.robot.config.bounds())
+        return joints, reachable(joints, self.robot.config.bounds()) and self.robot.posture_allowed(joints)
 
     def reach(self, features: StereoFeatures | None = None) -> Result:
         """Put the gripper where the reaching network says the target is (paper 4.4)."""
@@ -143,6 +145,15 @@ class Skills:
         self.robot.arm.open_gripper()
         self.robot.set_arm(joints)
         seen = self._observe_gripper(joints)
+        for nudge in (1.0, -2.0):
+            # A pad hidden behind the forearm: a degree of rotor usually brings both into view.
+            if seen is not None:
+                break
+            joints = [joints[0] + nudge, *joints[1:]]
+            if not self.robot.posture_allowed(joints):
+                break
+            self.robot.set_arm(joints)
+            seen = self._observe_gripper(joints)
         data = {"joints_deg": joints, "target_px": target, "gripper_px": seen}
         if seen is None:
             return Result("reach", False, "gripper not seen after reaching", data)
