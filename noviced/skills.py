@@ -145,15 +145,6 @@ class Skills:
         self.robot.arm.open_gripper()
         self.robot.set_arm(joints)
         seen = self._observe_gripper(joints)
-        for nudge in (1.0, -2.0):
-            # A pad hidden behind the forearm: a degree of rotor usually brings both into view.
-            if seen is not None:
-                break
-            joints = [joints[0] + nudge, *joints[1:]]
-            if not self.robot.posture_allowed(joints):
-                break
-            self.robot.set_arm(joints)
-            seen = self._observe_gripper(joints)
         data = {"joints_deg": joints, "target_px": target, "gripper_px": seen}
         if seen is None:
             return Result("reach", False, "gripper not seen after reaching", data)
