@@ -143,6 +143,13 @@ class Skills:
         if not ok:
             return Result("reach", False, "target out of reach", {"joints_deg": joints, "target_px": target})
         self.robot.arm.open_gripper()
+        # Arrive from above: first the posture raised (the same joint move that lifts a grasped
+        # target), then down onto the target, so the open fingers never sweep into it sideways.
+        rotor, shoulder, elbow = joints
+        lift = self.robot.config.raise_deg
+        above = [rotor, shoulder + lift, elbow - lift]
+        if self.robot.posture_allowed(above):
+            self.robot.set_arm(above)
         self.robot.set_arm(joints)
         seen = self._observe_gripper(joints)
         data = {"joints_deg": joints, "target_px": target, "gripper_px": seen}
