@@ -1,5 +1,6 @@
-"""The NOVICE daemon package: configuration, lifecycle, Zenoh API, the learned controller,
-persistence and the command-line entry points. Until the daemon lands (its own issue),
-it holds the entry points and the scripted rig demo that ``make run`` shows. It never
-imports PyBullet or ``simrig``: it sees the robot only through ``drivers``.
+"""The NOVICE daemon package: the learned controller — vision, the paper's networks, their
+trainer and store, the training procedures, the operations and the master controller —
+and the command-line entry points with the scripted rig demo that ``make run`` shows;
+the daemon's lifecycle and Zenoh API join it in their own issue. It never imports
+PyBullet or ``simrig``: it sees the robot only through ``drivers``.
 """
