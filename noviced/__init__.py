@@ -4,3 +4,7 @@ and the command-line entry points with the scripted rig demo that ``make run`` s
 the daemon's lifecycle and Zenoh API join it in their own issue. It never imports
 PyBullet or ``simrig``: it sees the robot only through ``drivers``.
 """
+
+
+class NovicedError(Exception):
+    """Root of the errors the noviced package raises (store, training)."""

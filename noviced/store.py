@@ -45,6 +45,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from noviced import NovicedError
 from noviced.nets import Network
 
 log = logging.getLogger(__name__)
@@ -59,7 +60,7 @@ _ARRAY_KEY = "__array__"
 _META_KEY = "meta"
 
 
-class StoreError(Exception):
+class StoreError(NovicedError):
     """Root of the store's errors; the message names the file and what is wrong."""
 
 

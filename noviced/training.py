@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from drivers import DeviceError
+from noviced import NovicedError
 from noviced.nets import Network
 from noviced.robot import Robot
 from noviced.vision import StereoFeatures
@@ -27,7 +28,7 @@ log = logging.getLogger(__name__)
 Progress = Callable[[str, int, int], None]  # (procedure, done, wanted)
 
 
-class TrainingError(RuntimeError):
+class TrainingError(NovicedError):
     """A procedure could not collect what it was asked for; the message says why."""
 
 

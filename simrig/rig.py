@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from simrig import SimrigError
 from simrig.camera_server import CameraServer
 from simrig.clock import SimClock
 from simrig.crsplus_emu import CrsPlusEmulator
@@ -32,7 +33,7 @@ CAMERAS = ("left", "right")
 ARM_SEGMENTS = ("upper_arm_mm", "forearm_mm", "wrist_to_tip_mm")
 
 
-class RigError(ValueError):
+class RigError(SimrigError, ValueError):
     """A control request named something the rig does not have, or a value out of range."""
 
 

@@ -16,8 +16,10 @@ from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
+from simrig import SimrigError
 
-class SceneError(ValueError):
+
+class SceneError(SimrigError, ValueError):
     """A scene file or value is invalid; the message names the key."""
 
 
