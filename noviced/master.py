@@ -22,7 +22,6 @@ import numpy as np
 
 from drivers import DeviceError
 from noviced.nets import (
-    Network,
     adjusting_net,
     approaching_net,
     centering_gaussian_net,
@@ -261,7 +260,7 @@ class Controller:
                 robot.base.clear_faults()  # type: ignore[attr-defined]
                 robot.base.move(-cfg.approach_step_mm)
                 if features.left.edge_y is not None and features.right.edge_y is not None:
-                    skills._learn(self.nets.approaching, [features.left.edge_y, features.right.edge_y], [0.0])
+                    skills.learn_sample(self.nets.approaching, [features.left.edge_y, features.right.edge_y], [0.0])
                 record(Result("approach", False, "bumper touched the table"))
                 touched = True
         result.reason = f"no grasp after {max_steps} steps"
@@ -345,4 +344,4 @@ def _plain(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-__all__ = ["Controller", "DockResult", "NavigationConfig", "TrainingPlan", "build_networks", "Network"]
+__all__ = ["Controller", "DockResult", "NavigationConfig", "TrainingPlan", "build_networks"]

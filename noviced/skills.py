@@ -82,7 +82,7 @@ class Skills:
         data = {"center_error_px": errors, "rotation_deg": rotation}
         if self.learn and after.left.target is not None and after.right.target is not None:
             change = [left[0] - after.left.target[0], right[0] - after.right.target[0]]
-            self._learn(self.nets.centering, change, [rotation])
+            self.learn_sample(self.nets.centering, change, [rotation])
             data["center_error_after_px"] = [after.left.target[0] - after.left.centre_x,
                                              after.right.target[0] - after.right.centre_x]
         return Result("center", True, data=data)
@@ -104,7 +104,7 @@ class Skills:
         after = self.robot.look()
         if self.learn and after.left.edge_slope is not None and after.right.edge_slope is not None:
             change = [slopes[0] - after.left.edge_slope, slopes[1] - after.right.edge_slope]
-            self._learn(self.nets.paralleling, change, [rotation])
+            self.learn_sample(self.nets.paralleling, change, [rotation])
         return Result("parallel", True, data={"slopes": slopes, "rotation_deg": rotation})
 
     # -- approaching -----------------------------------------------------------------
@@ -194,8 +194,8 @@ class Skills:
             if self.learn and seen is not None:
                 delta = [a - b for a, b in zip(joints, before_joints)]
                 change = [a - b for a, b in zip(seen, before_seen)]
-                self._learn(self.nets.adjusting, before_seen + change, delta)
-                self._learn(self.nets.adjusting, seen + [-c for c in change], [-d for d in delta])
+                self.learn_sample(self.nets.adjusting, before_seen + change, delta)
+                self.learn_sample(self.nets.adjusting, seen + [-c for c in change], [-d for d in delta])
         return Result("adjust", False, f"error {errors[-1]:.1f} px after {steps} corrections",
                       {"errors_px": errors, "steps": steps, "joints_deg": joints})
 
@@ -227,11 +227,12 @@ class Skills:
         """Look at the gripper; each sighting is a reaching sample of the posture it is in."""
         seen = gripper_vector(self.robot.look())
         if seen is not None and self.learn:
-            self._learn(self.nets.reaching, seen, joints)
+            self.learn_sample(self.nets.reaching, seen, joints)
         return seen
 
     @staticmethod
-    def _learn(net: Network, x: list[float], y: list[float]) -> None:
+    def learn_sample(net: Network, x: list[float], y: list[float]) -> None:
+        """Add an observed sample to a network's set, unless it lies outside what the net represents."""
         try:
             net.add(x, y, source="online")
         except ValueError as exc:  # outside the range the network represents: not a sample for it
