@@ -146,9 +146,16 @@ def test_restart_loads_the_store_and_reaches_as_well(trained, tmp_path):
     """A new controller on the same data directory (the old one dropped, as if killed)
     needs no retraining and predicts exactly what the stored networks predicted."""
     old = trained.controller.nets
-    trained.controller.save()
-    probe = old.reaching.training_set.x[:10]
-    expected = old.reaching.predict(probe)
+    trainer = trained.controller.trainer
+    # The old controller keeps learning in the background; freeze it so that what it
+    # predicts is what it stored.
+    trainer.pause()
+    try:
+        trained.controller.save()
+        probe = old.reaching.training_set.x[:10]
+        expected = old.reaching.predict(probe)
+    finally:
+        trainer.resume()
     fresh = Controller(trained.robot, trained.controller.store.data_dir, fingerprint=FINGERPRINT, seed=99, learn=False)
     try:
         assert fresh.load()
