@@ -35,7 +35,9 @@ from noviced.skills import HEURISTIC, Networks, Result, Skills
 from noviced.store import NoStoredState, Store
 from noviced.trainer import BackgroundTrainer
 from noviced.training import (
+    TrainingError,
     TrainingReport,
+    find_closest_legal_position,
     train_adjusting,
     train_approaching,
     train_reaching,
@@ -52,10 +54,18 @@ SEARCH_TURN_DEG = 6.0  # a look-around turn when only one camera sees the target
 @dataclass
 class NavigationConfig:
     backoff_mm: float = 300.0  # room to turn in place before driving along the edge
-    past_table_mm: float = 950.0
-    forward_mm: float = 600.0  # along the side edge before the first look at the table
+    past_table_mm: float = 1200.0  # along the near edge: past its corner with room to turn
+    forward_mm: float = 900.0  # along the side edge before the first look at the table
     search_step_mm: float = 200.0  # then this much further between looks
-    search_legs: int = 4
+    search_legs: int = 8
+    accept_offset_px: float = 40.0  # stop along the side edge once the target is this close to the middle
+    # An edge band ending this far inside the image ends at a corner (nearer the border, lens
+    # distortion bends a straight band's ends enough to split it).
+    corner_margin_px: float = 40.0
+    # The last centimetres up to the table, when no full approach step is allowed.
+    creep_speed_mm_s: float = 120.0
+    creep_margin_mm: float = 30.0
+    creep_max_mm: float = 200.0
     speed_mm_s: float = 300.0
 
 
@@ -68,6 +78,7 @@ class TrainingPlan:
     turning_rotations: int = 12
     approaching_headings: int = 5
     approaching_per_heading: int = 8
+    turning_behind_legal_mm: float = 400.0
     train_steps: dict[str, int] = field(default_factory=lambda: {
         "approaching": 20000, "centering": 20000, "paralleling": 20000, "reaching": 60000, "adjusting": 40000,
         "centering_gaussian": 20000, "paralleling_gaussian": 20000})
@@ -81,6 +92,7 @@ class DockResult:
     corrective_rotations: int = 0
     adjust_steps: int = 0
     navigated: bool = False
+    reach_attempts: int = 0
     first_reach_error_px: float | None = None
     final_error_px: float | None = None
 
@@ -144,12 +156,17 @@ class Controller:
         plan = plan or TrainingPlan()
         say = progress or (lambda *_: None)
         robot, nets, rng = self.robot, self.nets, self.rng
-        reports = [
-            train_turning(robot, [nets.centering, nets.extra["centering_gaussian"]],
-                          [nets.paralleling, nets.extra["paralleling_gaussian"]], plan.turning_rotations, rng, say),
-            train_approaching(robot, nets.approaching, rng, plan.approaching_headings, plan.approaching_per_heading,
-                              say),
-        ]
+        approaching = train_approaching(robot, nets.approaching, rng, plan.approaching_headings,
+                                        plan.approaching_per_heading, say)
+        # Turn where the table edge and the target are both well in view: a little behind the
+        # closest legal position found while approaching (room to turn in place), then back.
+        closer = max(0.0, (approaching.closest_legal_mm or 0.0) - plan.turning_behind_legal_mm)
+        robot.base.move(closer)
+        turning = train_turning(robot, [nets.centering, nets.extra["centering_gaussian"]],
+                                [nets.paralleling, nets.extra["paralleling_gaussian"]], plan.turning_rotations, rng,
+                                say)
+        robot.base.move(-closer)
+        reports = [turning, approaching]
         reports.append(train_reaching(robot, nets.reaching, plan.reaching, rng, say))
         reports.append(train_adjusting(robot, nets.adjusting, plan.adjusting_perturbations, rng,
                                        nets.reaching.training_set.y, say))
@@ -215,20 +232,35 @@ class Controller:
 
         robot.park()
         touched = False  # the bumper met the table: as close as it gets from this side
+        last_search: bool | None = None  # the last search turn's direction (True: right)
         for _ in range(max_steps):
             features = robot.look()
             error = skills.center_error(features)
             if error is None:
-                # Seen by one camera only: turn towards the side of the image it is on, look again.
                 seen = features.left if features.left.target is not None else features.right
-                if seen.target is not None:
-                    towards_right = seen.target[0] > seen.centre_x
-                    robot.base.turn(-SEARCH_TURN_DEG if towards_right else SEARCH_TURN_DEG)
-                    result.corrective_rotations += 1
-                    record(Result("search", True, data={"towards": "right" if towards_right else "left"}))
+                if seen.target is None:
+                    result.reason = "target not seen by either camera"
+                    return result
+                towards_right = seen.target[0] > seen.centre_x
+                if last_search is not None and towards_right != last_search:
+                    # Each camera in turn sees it and the other not: not a matter of direction
+                    # but of distance. High in the image it is far (step closer), low it is near.
+                    forward = seen.target[1] < seen.height / 2.0
+                    step = cfg.approach_step_mm if forward else -cfg.approach_step_mm
+                    if forward and (touched or skills.may_approach(features) is False):
+                        result.reason = "target seen by one camera at a time and no room to approach"
+                        return result
+                    robot.base.move(step, speed_mm_s=cfg.approach_speed_mm_s)
+                    record(Result("search", True, data={"moved_mm": step}))
+                    last_search = None
                     continue
-                result.reason = "target not seen by either camera"
-                return result
+                # Seen by one camera only: turn towards the side of the image it is on, look again.
+                robot.base.turn(-SEARCH_TURN_DEG if towards_right else SEARCH_TURN_DEG)
+                result.corrective_rotations += 1
+                record(Result("search", True, data={"towards": "right" if towards_right else "left"}))
+                last_search = towards_right
+                continue
+            last_search = None
             if error > cfg.center_threshold_px:
                 record(skills.center(features))
                 result.corrective_rotations += 1
@@ -238,11 +270,26 @@ class Controller:
                 result.reason = "target lost after centering"
                 return result
             joints, reachable = skills.predict_reach(target)
-            if reachable:
-                return self._reach_and_grasp(features, result, record)
-            allowed = skills.may_approach(features)
-            if touched:
-                allowed = False
+            allowed = False if touched else skills.may_approach(features)
+            comfortable = reachable and skills.reachable_with_margin(joints)
+            if allowed is False and not comfortable and not touched:
+                # No room for another full step, and the target is out of reach or at the edge
+                # of the workspace, where the networks are least accurate: creep the last few
+                # centimetres until the bumper touches the table, then back off a margin (the
+                # training procedure's closest legal position, found the same way).
+                touched = self._creep(record)
+                continue
+            if reachable and (allowed is False or comfortable):
+                self._reach_and_grasp(features, result, record)
+                result.reach_attempts += 1
+                if result.ok or result.reach_attempts >= cfg.max_reach_attempts:
+                    return result
+                # Figure 10 loops until the target is obtained: open, park, look again. The
+                # failed attempt's observations have joined the sets and refine the next.
+                record(Result("retry", True, data={"after": result.reason}))
+                robot.arm.open_gripper()
+                robot.park()
+                continue
             if allowed is False:
                 if result.navigated:
                     result.reason = "target out of reach from this side too"
@@ -266,19 +313,36 @@ class Controller:
         result.reason = f"no grasp after {max_steps} steps"
         return result
 
+    def _creep(self, record: Callable) -> bool:
+        """Drive slowly up to the table until the bumper touches, then back off; True if it touched."""
+        nav = self.navigation
+        before = self.robot.base.odometry()
+        try:
+            find_closest_legal_position(self.robot, speed_mm_s=nav.creep_speed_mm_s, margin_mm=nav.creep_margin_mm,
+                                        max_travel_mm=nav.creep_max_mm)
+        except TrainingError:
+            after = self.robot.base.odometry()
+            record(Result("creep", False, "no table within reach of a creep",
+                          {"moved_mm": math.hypot(after.x_mm - before.x_mm, after.y_mm - before.y_mm)}))
+            return False
+        after = self.robot.base.odometry()
+        record(Result("creep", True, data={"moved_mm": math.hypot(after.x_mm - before.x_mm, after.y_mm - before.y_mm)}))
+        return True
+
     def _reach_and_grasp(self, features: StereoFeatures, result: DockResult, record: Callable) -> DockResult:
         reach = record(self.skills.reach(features))
         if not reach.ok:
             result.reason = f"reach failed: {reach.reason}"
             return result
-        result.first_reach_error_px = reach.data["error_px"]
+        if result.first_reach_error_px is None:
+            result.first_reach_error_px = reach.data["error_px"]
         result.final_error_px = reach.data["error_px"]
         cfg = self.robot.config
         if reach.data["error_px"] > cfg.reach_threshold_px:
             adjust = record(self.skills.adjust(reach.data["target_px"], self.adjust_method))
-            result.adjust_steps = adjust.data.get("steps", 0)
+            result.adjust_steps += adjust.data.get("steps", 0)
             errors = adjust.data.get("errors_px") or [result.final_error_px]
-            result.final_error_px = errors[-1]
+            result.final_error_px = adjust.data.get("best_error_px", min(errors))
             if not adjust.ok and result.final_error_px > cfg.grasp_tolerance_px:
                 self.robot.park()
                 result.reason = f"adjusting failed: {adjust.reason}"
@@ -295,35 +359,84 @@ class Controller:
     def _navigate(self, features: StereoFeatures, record: Callable) -> None:
         """Round the nearer corner to the side edge (Figure 10's navigation branch).
 
-        The last leg, along the side edge, is driven in steps with a look at the table
-        after each (turn 90° towards it): the table's size is not known, so the robot
-        drives until the target shows, as a person walking round a table would.
+        The side is chosen after paralleling, when the platform faces the near edge
+        squarely: the target's side of the image is the side of the nearer corner. The
+        last leg, along the side edge, is driven in steps with a look at the table after
+        each (a 90° turn towards it): the table's size is not known, so the robot drives
+        until the target shows near the middle of the view, as a person walking round a
+        table would, stepping back if it went past.
         """
         robot, nav = self.robot, self.navigation
-        target = _target(features)
-        # The corner on the target's side: positive is to the left (counter-clockwise).
-        side = 1.0
-        if target is not None:
-            offset = (target[0] - features.left.centre_x) + (target[2] - features.right.centre_x)
-            side = -1.0 if offset > 0 else 1.0
         robot.base.move(-nav.backoff_mm, speed_mm_s=nav.speed_mm_s)
-        record(self.skills.parallel())
+        squared_up = record(self.skills.parallel())
+        squared = robot.look()
+        side, reason = _nearer_corner(squared, squared_up.data.get("rotation_deg", 0.0), nav.corner_margin_px)
+        name = "left" if side > 0 else "right"
+        record(Result("corner", True, data={"side": name, "by": reason, "edge_spans": [
+            squared.left.edge_span, squared.right.edge_span], "target_offset_px": _target_offset(squared)}))
         robot.base.turn(90.0 * side)
         robot.base.move(nav.past_table_mm, speed_mm_s=nav.speed_mm_s)
         robot.base.turn(-90.0 * side)
         robot.base.move(nav.forward_mm, speed_mm_s=nav.speed_mm_s)
+        travelled = nav.forward_mm
+        step = nav.search_step_mm
         for leg in range(nav.search_legs + 1):
             robot.base.turn(-90.0 * side)  # face the table's side edge
-            seen = robot.look()
-            if seen.left.target is not None or seen.right.target is not None:
-                record(Result("navigate", True, data={"side": "left" if side > 0 else "right", "legs": leg}))
+            offset = _target_offset(robot.look())
+            # Facing the table, the direction of travel is on the image's left when going
+            # round to the left (side > 0): the target there is still ahead.
+            if offset is not None and abs(offset) <= nav.accept_offset_px:
+                record(Result("navigate", True, data={"side": name, "legs": leg, "along_edge_mm": travelled}))
                 return
             if leg == nav.search_legs:
                 break
+            if offset is None:
+                move = step  # not in view yet: further ahead
+            elif offset * side < 0:
+                move = step if abs(offset) > 2 * nav.accept_offset_px else step / 2
+            else:
+                move = -step / 2  # went past it
+                step /= 2
             robot.base.turn(90.0 * side)
-            robot.base.move(nav.search_step_mm, speed_mm_s=nav.speed_mm_s)
-        record(Result("navigate", False, "target not found along the side edge",
-                      {"side": "left" if side > 0 else "right"}))
+            robot.base.move(move, speed_mm_s=nav.speed_mm_s)
+            travelled += move
+        record(Result("navigate", False, "target not found near the middle of the view along the side edge",
+                      {"side": name, "along_edge_mm": travelled}))
+
+
+def _nearer_corner(squared: StereoFeatures, squaring_turn_deg: float, margin_px: float) -> tuple[float, str]:
+    """Which way the nearer table corner lies (+1 left, -1 right) and what told us.
+
+    Squared up to the near edge, a corner in view (the edge band ending inside an image
+    rather than at its border) is the nearer one. Otherwise the corner on the target's
+    side: the target is unreachable from the near edge, so it lies deep and near the side
+    edge it is closer to. Out of view, that side is the opposite of the squaring turn (the
+    target was straight ahead before it).
+    """
+    votes = 0
+    # The cameras are toed in: the left one looks to the right of the robot's line and the
+    # right one to the left; one that sees no edge at its centre while the other does looks
+    # past the table's end.
+    for view, looks_towards in ((squared.left, -1), (squared.right, 1)):
+        if view.edge_span is None:
+            votes += looks_towards if view.edge_y is None else 0
+            continue
+        first, last = view.edge_span
+        votes += (first > margin_px) - (last < view.width - 1 - margin_px)
+    if votes:
+        return (1.0 if votes > 0 else -1.0), "corner in view"
+    offset = _target_offset(squared)
+    if offset is None:
+        return (1.0 if squaring_turn_deg < 0 else -1.0), "squaring turn"
+    # A target right of centre (positive offset) is towards the right-hand corner.
+    return (-1.0 if offset > 0 else 1.0), "target side"
+
+
+def _target_offset(features: StereoFeatures) -> float | None:
+    """The target's mean horizontal offset from the image centres (px, + to the right),
+    from whichever cameras see it."""
+    offsets = [view.target[0] - view.centre_x for view in (features.left, features.right) if view.target is not None]
+    return sum(offsets) / len(offsets) if offsets else None
 
 
 def _target(features: StereoFeatures) -> list[float] | None:

@@ -985,10 +985,15 @@ def centering_net(*, image_width: int = DEFAULT_IMAGE_SIZE[0], rotation_range_de
                         max_samples, options)
 
 
-def paralleling_net(*, slope_error_range: tuple[float, float] = (-1.0, 1.0),
+def paralleling_net(*, slope_error_range: tuple[float, float] = (-0.3, 0.3),
                     rotation_range_deg: tuple[float, float] = (-30.0, 30.0), hidden: int = 4, seed: int = 13,
                     max_samples: int = 200, options: NetOptions = NetOptions(), name: str = "paralleling") -> Network:
-    """2-4-1 pre-processed: slope errors (dS_L, dS_R, in the vision's slope unit) -> platform rotation (deg)."""
+    """2-4-1 pre-processed: slope errors (dS_L, dS_R, in the vision's slope unit) -> platform rotation (deg).
+
+    A turn changes a table edge's image slope by about 0.005 per degree (rig cameras), so
+    +-0.3 spans +-60 degrees; a wider span would make the training set's near-duplicate
+    radius swallow turns a few degrees apart.
+    """
     return _turning_net(name, ["dS_L", "dS_R"], slope_error_range, rotation_range_deg, hidden, False, seed,
                         max_samples, options)
 
@@ -1003,7 +1008,7 @@ def centering_gaussian_net(*, image_width: int = DEFAULT_IMAGE_SIZE[0],
                         max_samples, options)
 
 
-def paralleling_gaussian_net(*, slope_error_range: tuple[float, float] = (-1.0, 1.0),
+def paralleling_gaussian_net(*, slope_error_range: tuple[float, float] = (-0.3, 0.3),
                              rotation_range_deg: tuple[float, float] = (-30.0, 30.0), hidden: int = 8, seed: int = 15,
                              max_samples: int = 200, options: NetOptions = NetOptions(),
                              name: str = "paralleling_gaussian") -> Network:

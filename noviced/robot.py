@@ -38,11 +38,14 @@ class ControllerConfig:
     approach_step_mm: float = 60.0
     approach_speed_mm_s: float = 250.0
     center_threshold_px: float = 6.0
+    parallel_threshold: float = 0.01  # mean edge slope (rows per column) counted as square (~2 deg)
     reach_threshold_px: float = 2.0
+    reach_margin_deg: float = 4.0  # approach further while a reach would be this close to a joint bound
     max_adjust_steps: int = 8
+    max_reach_attempts: int = 3  # reach-adjust-grasp attempts in one dock before giving up
     hover_px: float = 14.0  # reach first to this many pixels above the target, then descend
     raise_deg: float = 12.0  # shoulder up (and elbow down as much) to lift a grasped target
-    held_rise_px: float = 5.0  # a held target rises at least this much in both images when raised
+    held_rise_px: float = 5.0  # a held target moves at least this much in both images when raised
     grasp_tolerance_px: float = 6.0  # grasp anyway if adjusting stops short of the threshold but within this
     # Training.
     training_backoff_mm: float = 500.0

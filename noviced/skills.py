@@ -93,19 +93,38 @@ class Skills:
             return None
         return abs((left[0] - features.left.centre_x) + (right[0] - features.right.centre_x)) / 2.0
 
-    def parallel(self, features: StereoFeatures | None = None) -> Result:
-        """Turn the platform square to the table edge (desired slope zero, paper 4.3)."""
+    def parallel(self, features: StereoFeatures | None = None, max_turns: int = 3) -> Result:
+        """Turn the platform square to the table edge (paper 4.3): minimise the sum of the
+        two images' slope errors, the desired slopes being zero.
+
+        Square to an edge, the two toed-in cameras see it with slopes of opposite sign, so
+        each image's own slope is not zero there, only their sum; the network is therefore
+        given the mean slope in both inputs (the slope change a rotation makes is nearly the
+        same in both images, so this lies where its training samples do). Repeated, up to
+        ``max_turns``, until the mean slope is under the configured threshold.
+        """
         features = features or self.robot.look()
-        slopes = [features.left.edge_slope, features.right.edge_slope]
+        rotations: list[float] = []
+        slopes: list[float | None] = [features.left.edge_slope, features.right.edge_slope]
         if None in slopes:
             return Result("parallel", False, "table edge not seen in both images")
-        rotation = float(self.nets.paralleling.predict(slopes)[0])
-        self.robot.base.turn(rotation)
-        after = self.robot.look()
-        if self.learn and after.left.edge_slope is not None and after.right.edge_slope is not None:
-            change = [slopes[0] - after.left.edge_slope, slopes[1] - after.right.edge_slope]
-            self.learn_sample(self.nets.paralleling, change, [rotation])
-        return Result("parallel", True, data={"slopes": slopes, "rotation_deg": rotation})
+        for _ in range(max_turns):
+            slopes = [features.left.edge_slope, features.right.edge_slope]
+            if None in slopes:
+                break
+            error = (slopes[0] + slopes[1]) / 2.0
+            if abs(error) <= self.robot.config.parallel_threshold:
+                break
+            rotation = float(self.nets.paralleling.predict([error, error])[0])
+            self.robot.base.turn(rotation)
+            rotations.append(rotation)
+            after = self.robot.look()
+            if self.learn and after.left.edge_slope is not None and after.right.edge_slope is not None:
+                change = [slopes[0] - after.left.edge_slope, slopes[1] - after.right.edge_slope]
+                self.learn_sample(self.nets.paralleling, change, [rotation])
+            features = after
+        return Result("parallel", True, data={"slopes": slopes, "rotation_deg": sum(rotations),
+                                              "turns": len(rotations)})
 
     # -- approaching -----------------------------------------------------------------
     def may_approach(self, features: StereoFeatures) -> bool | None:
@@ -132,6 +151,11 @@ class Skills:
         joint within the network's bounds (paper 4.4) and the wrist within the arm's limits."""
         joints = [float(v) for v in self.nets.reaching.predict(target)]
         return joints, reachable(joints, self.robot.config.bounds()) and self.robot.posture_allowed(joints)
+
+    def reachable_with_margin(self, joints: list[float]) -> bool:
+        """Inside the reaching bounds by the configured margin on every joint."""
+        margin = self.robot.config.reach_margin_deg
+        return all(lo + margin <= value <= hi - margin for value, (lo, hi) in zip(joints, self.robot.config.bounds()))
 
     def reach(self, features: StereoFeatures | None = None) -> Result:
         """Put the gripper where the reaching network says the target is (paper 4.4)."""
@@ -161,43 +185,69 @@ class Skills:
     def adjust(self, target: list[float], method: str = HEURISTIC, threshold_px: float | None = None,
                max_steps: int | None = None) -> Result:
         """Correct the gripper towards ``target`` (both images) until the reaching error is
-        under the threshold: the heuristic (paper eq. 8) or the adjusting network."""
+        under the threshold: the heuristic (paper eq. 8) or the adjusting network.
+
+        A correction that makes the error worse is undone (back to the best posture seen)
+        and the next one is taken at half the gain: near the target the mapping's local
+        errors can make the full step overshoot, and an adjusting loop must never walk
+        the gripper away. The result's ``joints_deg`` is the posture the arm is left in.
+        """
+        if method not in (HEURISTIC, NETWORK):
+            raise ValueError(f"adjusting method must be {HEURISTIC!r} or {NETWORK!r}, got {method!r}")
         threshold = self.robot.config.reach_threshold_px if threshold_px is None else threshold_px
         steps = self.robot.config.max_adjust_steps if max_steps is None else max_steps
         joints = self.robot.arm_joints3()
         seen = self._observe_gripper(joints)
-        errors: list[float] = []
-        for step in range(steps + 1):
-            if seen is None:
-                return Result("adjust", False, "gripper not seen", {"errors_px": errors, "steps": step})
-            errors.append(reaching_error(seen, target))
-            if errors[-1] <= threshold:
-                return Result("adjust", True, data={"errors_px": errors, "steps": step, "joints_deg": joints})
-            if step == steps:
-                break
+        if seen is None:
+            return Result("adjust", False, "gripper not seen", {"errors_px": [], "steps": 0})
+        errors = [reaching_error(seen, target)]
+        best = (errors[-1], joints, seen)
+        gain = 1.0
+        step = 0
+        while errors[-1] > threshold and step < steps:
+            step += 1
+            error, joints, seen = best
             if method == HEURISTIC:
                 guess = [float(v) for v in self.nets.reaching.predict(seen)]
-                proposed = [c + (c - g) for c, g in zip(joints, guess)]
-            elif method == NETWORK:
-                change = [d - s for d, s in zip(target, seen)]
-                increment = self.nets.adjusting.predict(seen + change)
-                proposed = [c + float(d) for c, d in zip(joints, increment)]
+                increment = [c - g for c, g in zip(joints, guess)]
             else:
-                raise ValueError(f"adjusting method must be {HEURISTIC!r} or {NETWORK!r}, got {method!r}")
-            if not self.robot.posture_allowed(proposed):
+                change = [d - s for d, s in zip(target, seen)]
+                increment = [float(d) for d in self.nets.adjusting.predict(seen + change)]
+            proposed = [c + gain * d for c, d in zip(joints, increment)]
+            # A correction that leaves the arm's limits is shortened towards the current posture.
+            for _ in range(3):
+                if self.robot.posture_allowed(proposed):
+                    break
+                proposed = [(c + p) / 2.0 for c, p in zip(joints, proposed)]
+            else:
+                self._return_to(best, joints)
                 return Result("adjust", False, "correction leaves the arm's joint limits",
-                              {"errors_px": errors, "steps": step, "proposed_deg": proposed})
-            before_joints, before_seen = joints, seen
+                              {"errors_px": errors, "steps": step, "proposed_deg": proposed, "joints_deg": best[1]})
             self.robot.set_arm(proposed)
-            joints = proposed
-            seen = self._observe_gripper(joints)
-            if self.learn and seen is not None:
-                delta = [a - b for a, b in zip(joints, before_joints)]
-                change = [a - b for a, b in zip(seen, before_seen)]
-                self.learn_sample(self.nets.adjusting, before_seen + change, delta)
-                self.learn_sample(self.nets.adjusting, seen + [-c for c in change], [-d for d in delta])
-        return Result("adjust", False, f"error {errors[-1]:.1f} px after {steps} corrections",
-                      {"errors_px": errors, "steps": steps, "joints_deg": joints})
+            after = self._observe_gripper(proposed)
+            if after is None:
+                self._return_to(best, proposed)
+                return Result("adjust", False, "gripper not seen",
+                              {"errors_px": errors, "steps": step, "joints_deg": best[1]})
+            if self.learn:
+                delta = [a - b for a, b in zip(proposed, joints)]
+                moved = [a - b for a, b in zip(after, seen)]
+                self.learn_sample(self.nets.adjusting, seen + moved, delta)
+                self.learn_sample(self.nets.adjusting, after + [-m for m in moved], [-d for d in delta])
+            errors.append(reaching_error(after, target))
+            if errors[-1] < best[0]:
+                best = (errors[-1], proposed, after)
+            else:
+                gain /= 2.0
+        self._return_to(best, self.robot.arm_joints3())
+        data = {"errors_px": errors, "steps": step, "joints_deg": best[1], "best_error_px": best[0]}
+        if best[0] <= threshold:
+            return Result("adjust", True, data=data)
+        return Result("adjust", False, f"error {best[0]:.1f} px after {step} corrections", data)
+
+    def _return_to(self, best: tuple[float, list[float], list[float]], current: list[float]) -> None:
+        if list(best[1]) != list(current):
+            self.robot.set_arm(best[1])
 
     def grasp(self) -> Result:
         self.robot.arm.grip(self.robot.config.gripper_closed_mm)
@@ -215,8 +265,15 @@ class Skills:
         was, now = target_vector(before), target_vector(after)
         if was is None:
             return Result("raise", True, data={"held": None})
-        # Held: the target rose in both images (or vanished behind the fingers with it).
-        rose = now is None or min(was[1] - now[1], was[3] - now[3]) > self.robot.config.held_rise_px
+        # Held: the target went with the gripper (or vanished behind the fingers with it) —
+        # moved in both images, and not down. At a high shoulder the lift moves the gripper
+        # mostly back towards the robot, so in the images the held target moves as much
+        # sideways as up; left on the table it does not move at all.
+        limit = self.robot.config.held_rise_px
+        moved = min(math.hypot(now[0] - was[0], now[1] - was[1]),
+                    math.hypot(now[2] - was[2], now[3] - was[3])) if now is not None else math.inf
+        dropped = now is not None and max(now[1] - was[1], now[3] - was[3]) > limit
+        rose = now is None or (moved > limit and not dropped)
         if not rose:
             return Result("raise", False, "the target stayed on the table: grasp missed",
                           {"target_before_px": was, "target_after_px": now})

@@ -40,6 +40,9 @@ class TrainingReport:
     motions: int = 0
     looks: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
+    # Approaching: how far ahead of the start, along the start heading, the closest legal
+    # position was found (mm); where the other procedures can see the table edge well.
+    closest_legal_mm: float | None = None
 
     def reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1
@@ -246,6 +249,8 @@ def train_approaching(robot: Robot, approaching: Network, rng: np.random.Generat
         _go_to(robot, start, 0.0, heading)
         find_closest_legal_position(robot)
         home = robot.base.odometry()
+        if h == headings // 2:
+            report.closest_legal_mm = -_distance_behind(start, home)
         for k in range(samples_per_heading):
             behind = _distance_behind(home, robot.base.odometry())
             features = robot.look()

@@ -179,6 +179,9 @@ class ImageFeatures:
     width: int
     height: int
     absent: dict[str, str] = field(default_factory=dict)  # feature name -> why it is absent
+    # Columns (first, last) over which the edge band giving E_Y is seen: a band ending
+    # inside the image, not at its border, ends at a table corner (or behind an occluder).
+    edge_span: tuple[float, float] | None = None
 
     @property
     def centre_x(self) -> float:
@@ -355,10 +358,10 @@ class Vision:
         regions = self._coarse_regions(image)
         target = self._target(image, regions[TARGET], absent)
         gripper = self._gripper(image, regions[GRIPPER], absent)
-        edge_y, edge_slope = self._edge(image, regions[EDGE_Y], absent)
+        edge_y, edge_slope, edge_span = self._edge(image, regions[EDGE_Y], absent)
         if absent and log.isEnabledFor(logging.DEBUG):
             log.debug("%dx%d image: absent %s", width, height, absent)
-        return ImageFeatures(gripper, target, edge_y, edge_slope, width, height, absent)
+        return ImageFeatures(gripper, target, edge_y, edge_slope, width, height, absent, edge_span)
 
     def stereo(self, pair: StereoFrame) -> StereoFeatures:
         """Features of both images of a stereo pair."""
@@ -548,11 +551,12 @@ class Vision:
         return (big.u + small.u) / 2.0, (big.v + small.v) / 2.0
 
     # -- table edge ---------------------------------------------------------------------------
-    def _edge(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]) -> tuple[float | None, float | None]:
+    def _edge(self, image: np.ndarray, rects: list[Rect],
+              absent: dict[str, str]) -> tuple[float | None, float | None, tuple[float, float] | None]:
         bands = self._bands(self._regions(image, rects, self.config.edge_hsv, column_step=self.config.edge_column_step))
         if not bands:
             absent[EDGE_Y] = absent[EDGE_SLOPE] = NOT_SEEN
-            return None, None
+            return None, None, None
         mx = (image.shape[1] - 1) / 2.0
         # Measured every edge_column_step columns, a band reaches half a step beyond its samples.
         reach = self.config.edge_column_step / 2.0
@@ -561,12 +565,13 @@ class Vision:
             # The biggest band's slope (most pixels: usually the nearest edge, seen face on) is
             # still a fair measure for paralleling; its E_Y would be an extrapolation.
             absent[EDGE_Y] = NO_BAND_AT_CENTRE
-            return None, max(bands, key=lambda b: b.area).slope
+            return None, max(bands, key=lambda b: b.area).slope, None
         band = max(crossing, key=lambda b: b.at(mx))  # lowest in the image: nearest the robot
         edge_y = self._edge_at_centre(image, band)
         if edge_y is None:
             absent[EDGE_Y] = OCCLUDED_AT_CENTRE
-        return edge_y, band.slope
+        span = (max(0.0, float(band.u[0]) - reach), min(image.shape[1] - 1.0, float(band.u[-1]) + reach))
+        return edge_y, band.slope, span
 
     def _bands(self, regions: list[_Region]) -> list[_Band]:
         """Yellow band pieces with their top boundaries in every edge_column_step-th column,
