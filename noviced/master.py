@@ -233,6 +233,7 @@ class Controller:
         robot.park()
         touched = False  # the bumper met the table: as close as it gets from this side
         last_search: bool | None = None  # the last search turn's direction (True: right)
+        explored = False  # a mini reaching sweep was made in this dock
         for _ in range(max_steps):
             features = robot.look()
             error = skills.center_error(features)
@@ -277,13 +278,20 @@ class Controller:
                 # of the workspace, where the networks are least accurate: creep the last few
                 # centimetres until the bumper touches the table, then back off a margin (the
                 # training procedure's closest legal position, found the same way).
-                touched = self._creep(record)
+                touched = self._creep(features, record)
                 continue
             if reachable and (allowed is False or comfortable):
                 self._reach_and_grasp(features, result, record)
                 result.reach_attempts += 1
                 if result.ok or result.reach_attempts >= cfg.max_reach_attempts:
                     return result
+                if not explored and self.skills.learn and "gripper not seen" in result.reason:
+                    # The posture the network chose put the gripper out of sight: its map is off here.
+                    robot.park()
+                    self._explore(record)
+                    explored = True
+                    touched = False
+                    continue
                 # Figure 10 loops until the target is obtained: open, park, look again. The
                 # failed attempt's observations have joined the sets and refine the next.
                 record(Result("retry", True, data={"after": result.reason}))
@@ -291,6 +299,14 @@ class Controller:
                 robot.park()
                 continue
             if allowed is False:
+                if not explored and self._reaching_map_suspect(target):
+                    # "Out of reach" for a target unlike anything the reaching network has
+                    # seen is an extrapolation (a knocked camera shows targets where no
+                    # gripper ever was): look at the arm again before driving round the table.
+                    self._explore(record)
+                    explored = True
+                    touched = False
+                    continue
                 if result.navigated:
                     result.reason = "target out of reach from this side too"
                     return result
@@ -307,27 +323,62 @@ class Controller:
                 robot.base.clear_faults()  # type: ignore[attr-defined]
                 robot.base.move(-cfg.approach_step_mm)
                 if features.left.edge_y is not None and features.right.edge_y is not None:
-                    skills.learn_sample(self.nets.approaching, [features.left.edge_y, features.right.edge_y], [0.0])
+                    skills.learn_sample(self.nets.approaching, [features.left.edge_y, features.right.edge_y], [0.0],
+                                        stale_error=cfg.approaching_stale)
                 record(Result("approach", False, "bumper touched the table"))
                 touched = True
         result.reason = f"no grasp after {max_steps} steps"
         return result
 
-    def _creep(self, record: Callable) -> bool:
-        """Drive slowly up to the table until the bumper touches, then back off; True if it touched."""
-        nav = self.navigation
+    def _creep(self, features: StereoFeatures, record: Callable) -> bool:
+        """Drive slowly up to the table until the bumper touches, then back off; True if it
+        touched. The view it started from becomes an approaching sample, labelled as in
+        training: legal if a full step from there stays behind the position found."""
+        nav, cfg = self.navigation, self.robot.config
         before = self.robot.base.odometry()
         try:
             find_closest_legal_position(self.robot, speed_mm_s=nav.creep_speed_mm_s, margin_mm=nav.creep_margin_mm,
                                         max_travel_mm=nav.creep_max_mm)
+            touched = True
         except TrainingError:
-            after = self.robot.base.odometry()
-            record(Result("creep", False, "no table within reach of a creep",
-                          {"moved_mm": math.hypot(after.x_mm - before.x_mm, after.y_mm - before.y_mm)}))
-            return False
+            touched = False
         after = self.robot.base.odometry()
-        record(Result("creep", True, data={"moved_mm": math.hypot(after.x_mm - before.x_mm, after.y_mm - before.y_mm)}))
-        return True
+        moved = math.hypot(after.x_mm - before.x_mm, after.y_mm - before.y_mm)
+        if self.skills.learn and features.left.edge_y is not None and features.right.edge_y is not None:
+            legal = not touched or moved >= cfg.approach_step_mm
+            self.skills.learn_sample(self.nets.approaching, [features.left.edge_y, features.right.edge_y],
+                                     [1.0 if legal else 0.0], stale_error=cfg.approaching_stale)
+        record(Result("creep", touched, "" if touched else "no table within reach of a creep", {"moved_mm": moved}))
+        return touched
+
+    def _reaching_map_suspect(self, target: list[float]) -> bool:
+        return self.skills.learn and (self.nets.reaching.training_set.nearest_distance(target)
+                                      > self.robot.config.novelty_radius)
+
+    def _explore(self, record: Callable) -> None:
+        """A short reaching sweep, away from the table, to re-learn the arm's image map
+        where it has changed; its samples replace the ones they contradict."""
+        robot, cfg = self.robot, self.robot.config
+        robot.base.move(-cfg.training_backoff_mm, speed_mm_s=self.navigation.speed_mm_s)
+        reaching = self.nets.reaching
+        first_stamp = reaching.training_set.next_stamp
+        retired = 0
+        try:
+            report = train_reaching(robot, reaching, cfg.explore_samples, self.rng, source="explore",
+                                    stale_error_deg=cfg.reaching_stale_deg)
+            samples, reason = report.samples, ""
+            if report.contradicted * 2 > report.samples:
+                # Most of the arm's image map has moved (a camera was knocked): what was
+                # learned before the sweep is wrong almost everywhere; keep only the new.
+                retired = reaching.training_set.discard_older_than(first_stamp)
+        except TrainingError as exc:
+            samples, reason = 0, str(exc)
+        robot.park()
+        self.nets.reaching.train(cfg.explore_train_steps, self.rng)
+        # Back most of the way; the approach (or a creep) covers the rest as it did before.
+        robot.base.move(cfg.training_backoff_mm - cfg.approach_step_mm, speed_mm_s=self.navigation.speed_mm_s)
+        record(Result("explore", samples > 0, reason, {"samples": samples, "retired": retired,
+                                                       "set_size": len(reaching.training_set)}))
 
     def _reach_and_grasp(self, features: StereoFeatures, result: DockResult, record: Callable) -> DockResult:
         reach = record(self.skills.reach(features))

@@ -565,6 +565,7 @@ class TrainingSet:
         self.version = 0  # bumped by every add
         self.superseded = 0
         self.evicted = 0
+        self.discarded = 0  # dropped by discard_near (contradicted by a newer observation)
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
@@ -612,6 +613,56 @@ class TrainingSet:
                 return int(close[np.argmin(self._stamp[close])]), "evicted"
         self._count += 1
         return n, "added"
+
+    def discard_near(self, x: Sequence[float] | np.ndarray, radius: float) -> int:
+        """Drop every sample whose input lies within ``radius`` (in input spans) of ``x``;
+        returns how many. For a mapping that has changed there: its old samples now lie."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        if x.shape != (self.n_inputs,):
+            raise ValueError(f"discard_near needs {self.n_inputs} inputs, got {x.size}")
+        with self._lock:
+            n = self._count
+            if not n or radius <= 0:
+                return 0
+            d2 = np.sum(((self._x[:n] - x) / self.input_scale) ** 2, axis=1)
+            keep = np.flatnonzero(d2 > radius**2)
+            dropped = n - keep.size
+            if dropped:
+                for array in (self._x, self._y, self._source, self._stamp, self._time):
+                    array[: keep.size] = array[keep]
+                self._count = keep.size
+                self.version += 1
+                self.discarded += dropped
+            return int(dropped)
+
+    def discard_older_than(self, stamp: int) -> int:
+        """Drop every sample stored before insertion stamp ``stamp``; returns how many."""
+        with self._lock:
+            n = self._count
+            keep = np.flatnonzero(self._stamp[:n] >= stamp)
+            dropped = n - keep.size
+            if dropped:
+                for array in (self._x, self._y, self._source, self._stamp, self._time):
+                    array[: keep.size] = array[keep]
+                self._count = keep.size
+                self.version += 1
+                self.discarded += dropped
+            return int(dropped)
+
+    @property
+    def next_stamp(self) -> int:
+        """The insertion stamp the next sample will get."""
+        with self._lock:
+            return self._next_stamp
+
+    def nearest_distance(self, x: Sequence[float] | np.ndarray) -> float:
+        """Distance (in input spans) from ``x`` to the nearest stored input; inf when empty."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        with self._lock:
+            n = self._count
+            if not n:
+                return math.inf
+            return float(np.sqrt(np.min(np.sum(((self._x[:n] - x) / self.input_scale) ** 2, axis=1))))
 
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """One sample drawn uniformly at random (copies)."""
@@ -799,9 +850,24 @@ class Network:
 
     # --- samples ---
 
-    def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "") -> str:
-        """Add a sample in physical units; ValueError if y lies outside the output range."""
+    def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "",
+            stale_error: float | None = None, stale_radius: float = 0.0) -> str:
+        """Add a sample in physical units; ValueError if y lies outside the output range.
+
+        With ``stale_error``: if the network's prediction at ``x`` misses ``y`` by more than
+        that (largest output difference, physical units), the mapping has changed there
+        (a camera knocked, an arm part replaced) and the stored samples within
+        ``stale_radius`` input spans of ``x`` are dropped before this one joins, so that
+        what the robot sees now outweighs what it saw before (paper 7: adaptation).
+        """
         y_checked = self.out_code.check(np.asarray(y, dtype=np.float64).reshape(-1))
+        if stale_error is not None and len(self.training_set):
+            miss = self.miss(x, y_checked)
+            if miss > stale_error:
+                dropped = self.training_set.discard_near(x, stale_radius)
+                if dropped:
+                    log.info("%s: prediction missed an observation by %.2f; dropped %d stale samples near it",
+                             self.name, miss, dropped)
         return self.training_set.add(x, y_checked, source)
 
     # --- using the net ---
@@ -826,6 +892,10 @@ class Network:
         if isinstance(code, Scaler):
             return [(float(lo), float(hi)) for lo, hi in zip(code.lo, code.hi)]
         return [(code.lo, code.hi)]
+
+    def miss(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray) -> float:
+        """How far the prediction at ``x`` is from ``y``: the largest output difference (physical units)."""
+        return float(np.max(np.abs(self.predict(x) - np.asarray(y, dtype=np.float64).reshape(-1))))
 
     def error(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> float:
         """RMS prediction error in physical units over the own set (or over given x, y)."""

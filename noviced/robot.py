@@ -47,6 +47,14 @@ class ControllerConfig:
     raise_deg: float = 12.0  # shoulder up (and elbow down as much) to lift a grasped target
     held_rise_px: float = 5.0  # a held target moves at least this much in both images when raised
     grasp_tolerance_px: float = 6.0  # grasp anyway if adjusting stops short of the threshold but within this
+    # Adaptation (paper 7): an observation a network misses by more than this replaces the
+    # stored samples within stale_radius (fraction of each input's span) around it.
+    reaching_stale_deg: float = 2.0
+    approaching_stale: float = 0.5  # the approaching network's output: 1 legal, 0 illegal
+    stale_radius: float = 0.12
+    explore_samples: int = 22  # postures of the mini sweep when the reaching map looks stale
+    explore_train_steps: int = 30000  # presentations right after it, before the next reach
+    novelty_radius: float = 0.1  # a target this far (input spans) from every reaching sample is new ground
     # Training.
     training_backoff_mm: float = 500.0
     adjust_perturbation_deg: float = 4.0

@@ -222,13 +222,14 @@ class Skills:
             else:
                 self._return_to(best, joints)
                 return Result("adjust", False, "correction leaves the arm's joint limits",
-                              {"errors_px": errors, "steps": step, "proposed_deg": proposed, "joints_deg": best[1]})
+                              {"errors_px": errors, "steps": step, "proposed_deg": proposed, "joints_deg": best[1],
+                               "best_error_px": best[0]})
             self.robot.set_arm(proposed)
             after = self._observe_gripper(proposed)
             if after is None:
                 self._return_to(best, proposed)
                 return Result("adjust", False, "gripper not seen",
-                              {"errors_px": errors, "steps": step, "joints_deg": best[1]})
+                              {"errors_px": errors, "steps": step, "joints_deg": best[1], "best_error_px": best[0]})
             if self.learn:
                 delta = [a - b for a, b in zip(proposed, joints)]
                 moved = [a - b for a, b in zip(after, seen)]
@@ -284,14 +285,15 @@ class Skills:
         """Look at the gripper; each sighting is a reaching sample of the posture it is in."""
         seen = gripper_vector(self.robot.look())
         if seen is not None and self.learn:
-            self.learn_sample(self.nets.reaching, seen, joints)
+            self.learn_sample(self.nets.reaching, seen, joints, stale_error=self.robot.config.reaching_stale_deg)
         return seen
 
-    @staticmethod
-    def learn_sample(net: Network, x: list[float], y: list[float]) -> None:
-        """Add an observed sample to a network's set, unless it lies outside what the net represents."""
+    def learn_sample(self, net: Network, x: list[float], y: list[float], stale_error: float | None = None) -> None:
+        """Add an observed sample to a network's set, unless it lies outside what the net
+        represents; with ``stale_error``, an observation the net misses by more than that
+        replaces the stored samples around it (``Network.add``)."""
         try:
-            net.add(x, y, source="online")
+            net.add(x, y, source="online", stale_error=stale_error, stale_radius=self.robot.config.stale_radius)
         except ValueError as exc:  # outside the range the network represents: not a sample for it
             log.debug("%s: sample not kept: %s", net.name, exc)
 

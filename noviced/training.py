@@ -43,6 +43,8 @@ class TrainingReport:
     # Approaching: how far ahead of the start, along the start heading, the closest legal
     # position was found (mm); where the other procedures can see the table edge well.
     closest_legal_mm: float | None = None
+    # Samples the network, as it was, missed by more than the stale threshold (re-learning sweeps).
+    contradicted: int = 0
 
     def reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1
@@ -92,8 +94,13 @@ def target_vector(features: StereoFeatures) -> list[float] | None:
 
 
 def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random.Generator,
-                   progress: Progress = _quiet, max_attempts_factor: int = 6) -> TrainingReport:
-    """Sweep the arm and keep each posture whose gripper both cameras see (paper 5.3.2)."""
+                   progress: Progress = _quiet, max_attempts_factor: int = 6, source: str = "training",
+                   stale_error_deg: float | None = None) -> TrainingReport:
+    """Sweep the arm and keep each posture whose gripper both cameras see (paper 5.3.2).
+
+    With ``stale_error_deg`` (a sweep made to re-learn a changed mapping), each sample the
+    network misses by more than that replaces the stored samples around it (``Network.add``).
+    """
     report = TrainingReport("reaching", 0, samples)
     bounds = robot.config.bounds()
     offset = 1 + len(reaching.training_set)  # continue the sequence when topping up a set
@@ -113,7 +120,12 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
             if seen is None:
                 report.reject("gripper not seen in both images")
                 continue
-            reaching.add(seen, robot.arm_joints3(), source="training")
+            joints = robot.arm_joints3()
+            if stale_error_deg is not None and len(reaching.training_set) and \
+                    reaching.miss(seen, joints) > stale_error_deg:
+                report.contradicted += 1
+            reaching.add(seen, joints, source=source, stale_error=stale_error_deg,
+                         stale_radius=robot.config.stale_radius)
             report.samples += 1
             progress("reaching", report.samples, samples)
             if report.samples >= samples:

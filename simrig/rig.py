@@ -257,6 +257,7 @@ class Rig:
         else:
             cam.perturbation.rot_y_deg += degrees
         self.world.invalidate()
+        self._show()
 
     def set_camera_fov(self, camera: str, hfov_deg: float | None) -> None:
         cam = self.world.cameras[self._camera(camera)]
@@ -264,12 +265,14 @@ class Rig:
             raise RigError("hfov_deg must be within 5..90 (or null for the original lens)")
         cam.perturbation.hfov_deg = hfov_deg
         self.world.invalidate()
+        self._show()
 
     def reset_cameras(self) -> None:
         for cam in self.world.cameras.values():
             cam.perturbation.rot_x_deg = cam.perturbation.rot_y_deg = 0.0
             cam.perturbation.hfov_deg = None
         self.world.invalidate()
+        self._show()
 
     def set_arm_segment(self, segment: str, mm: float) -> None:
         """Change a segment of the real arm (the controller's firmware keeps its nominal geometry)."""
@@ -279,13 +282,29 @@ class Rig:
             raise RigError("segment length must be within 50..500 mm")
         setattr(self.scene.arm, segment, float(mm))
         self.world.rebuild()
+        self._show()
 
     def move_target(self, x_mm: float, y_mm: float) -> None:
         self.world.move_target(x_mm, y_mm)
+        self._show()
 
     def move_robot(self, x_mm: float, y_mm: float, heading_deg: float) -> None:
         """Carry the robot somewhere else; its odometry does not notice."""
         self.base.teleport((x_mm, y_mm, math.radians(heading_deg)))
+        self._show()
+
+    def _show(self, timeout_s: float = 5.0) -> None:
+        """Return once the cameras have published a frame of the changed scene.
+
+        Device motions are frame-synced by the emulators; a change made by hand (a target
+        or the robot carried elsewhere, a camera knocked) is not, and the camera server
+        repeats its last frame meanwhile: without this a client looking right after the
+        change could be shown the scene as it was.
+        """
+        now = self.clock.now()
+        self.world.request_frame(now)
+        if not self.world.wait_published(now, timeout=timeout_s):
+            log.warning("no frame of the changed scene published within %.1f s", timeout_s)
 
     def reset_scene(self, scene: Scene) -> None:
         """A new table, target and start pose (the robot is carried to the start pose)."""
@@ -303,3 +322,4 @@ class Rig:
         start = scene.robot
         self.base.teleport((start.x_mm, start.y_mm, math.radians(start.heading_deg)))
         self.world.rebuild()
+        self._show()
