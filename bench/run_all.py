@@ -3,6 +3,11 @@
 Each benchmark is a module run as ``python -m NAME`` in its own process (so one
 that crashes or leaks cannot skew the next); they measure, they assert nothing. The experiments and the report of the experiments issue will extend
 this runner.
+
+Each runs with its defaults (no ``--quick``): ``bench.reaching`` (first-attempt reaching
+error on the rig at 8/22/63/143 samples, 3 seeds, JSON in ``bench/out/reaching.json``) takes
+about 12 minutes on a 2-core machine; ``python -m bench.reaching --quick`` (1 seed, ~4 min)
+is the short form.
 """
 
 from __future__ import annotations
@@ -11,7 +16,8 @@ import subprocess
 import sys
 import time
 
-BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt", "bench.vision", "bench.nets")
+BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt", "bench.vision", "bench.nets",
+           "bench.reaching")
 
 
 def main(argv: list[str] | None = None) -> int:
