@@ -42,6 +42,8 @@ class ControllerConfig:
     reach_threshold_px: float = 2.0
     reach_margin_deg: float = 4.0  # approach further while a reach would be this close to a joint bound
     max_adjust_steps: int = 8
+    probe_deg: float = 1.5  # joint motion of each probe when adjusting measures the local image Jacobian
+    probe_max_step_deg: float = 3.0  # largest joint change of one Jacobian step
     max_reach_attempts: int = 3  # reach-adjust-grasp attempts in one dock before giving up
     hover_px: float = 14.0  # reach first to this many pixels above the target, then descend
     raise_deg: float = 12.0  # shoulder up (and elbow down as much) to lift a grasped target

@@ -190,61 +190,112 @@ class Skills:
         A correction that makes the error worse is undone (back to the best posture seen)
         and the next one is taken at half the gain: near the target the mapping's local
         errors can make the full step overshoot, and an adjusting loop must never walk
-        the gripper away. The result's ``joints_deg`` is the posture the arm is left in.
+        the gripper away. When two corrections in a row have not helped, the method's
+        map is wrong here; the loop then measures the local image Jacobian instead — one
+        small probe motion per joint, watched by both cameras — and steps by least squares
+        on it (updated by Broyden's rule after each step, probed afresh after a failure).
+        The result's ``joints_deg`` is the posture the arm is left in.
         """
         if method not in (HEURISTIC, NETWORK):
             raise ValueError(f"adjusting method must be {HEURISTIC!r} or {NETWORK!r}, got {method!r}")
-        threshold = self.robot.config.reach_threshold_px if threshold_px is None else threshold_px
-        steps = self.robot.config.max_adjust_steps if max_steps is None else max_steps
+        cfg = self.robot.config
+        threshold = cfg.reach_threshold_px if threshold_px is None else threshold_px
+        steps = cfg.max_adjust_steps if max_steps is None else max_steps
         joints = self.robot.arm_joints3()
         seen = self._observe_gripper(joints)
         if seen is None:
             return Result("adjust", False, "gripper not seen", {"errors_px": [], "steps": 0})
         errors = [reaching_error(seen, target)]
         best = (errors[-1], joints, seen)
-        gain = 1.0
+        gain, stalls, probes = 1.0, 0, 0
+        jacobian: np.ndarray | None = None
         step = 0
+
+        def stop(reason: str, **extra: Any) -> Result:
+            self._return_to(best, self.robot.arm_joints3())
+            return Result("adjust", False, reason, {"errors_px": errors, "steps": step, "joints_deg": best[1],
+                                                    "best_error_px": best[0], "probes": probes, **extra})
+
         while errors[-1] > threshold and step < steps:
-            step += 1
             error, joints, seen = best
-            if method == HEURISTIC:
+            if jacobian is None and stalls >= 2 and probes < 2 * 3:
+                jacobian = self._probe_jacobian(joints, seen)
+                probes += 3
+                if jacobian is None:
+                    return stop("gripper lost while probing")
+            step += 1
+            if jacobian is not None:
+                wanted = np.subtract(target, seen)
+                solved = np.linalg.lstsq(jacobian, wanted, rcond=None)[0]
+                increment = list(np.clip(solved, -cfg.probe_max_step_deg, cfg.probe_max_step_deg))
+                scale = 1.0
+            elif method == HEURISTIC:
                 guess = [float(v) for v in self.nets.reaching.predict(seen)]
-                increment = [c - g for c, g in zip(joints, guess)]
+                increment, scale = [c - g for c, g in zip(joints, guess)], gain
             else:
                 change = [d - s for d, s in zip(target, seen)]
-                increment = [float(d) for d in self.nets.adjusting.predict(seen + change)]
-            proposed = [c + gain * d for c, d in zip(joints, increment)]
+                increment, scale = [float(d) for d in self.nets.adjusting.predict(seen + change)], gain
+            proposed = [c + scale * float(d) for c, d in zip(joints, increment)]
             # A correction that leaves the arm's limits is shortened towards the current posture.
             for _ in range(3):
                 if self.robot.posture_allowed(proposed):
                     break
                 proposed = [(c + p) / 2.0 for c, p in zip(joints, proposed)]
             else:
-                self._return_to(best, joints)
-                return Result("adjust", False, "correction leaves the arm's joint limits",
-                              {"errors_px": errors, "steps": step, "proposed_deg": proposed, "joints_deg": best[1],
-                               "best_error_px": best[0]})
+                return stop("correction leaves the arm's joint limits", proposed_deg=proposed)
             self.robot.set_arm(proposed)
             after = self._observe_gripper(proposed)
             if after is None:
-                self._return_to(best, proposed)
-                return Result("adjust", False, "gripper not seen",
-                              {"errors_px": errors, "steps": step, "joints_deg": best[1], "best_error_px": best[0]})
-            if self.learn:
-                delta = [a - b for a, b in zip(proposed, joints)]
-                moved = [a - b for a, b in zip(after, seen)]
-                self.learn_sample(self.nets.adjusting, seen + moved, delta)
-                self.learn_sample(self.nets.adjusting, after + [-m for m in moved], [-d for d in delta])
+                return stop("gripper not seen")
+            delta = np.subtract(proposed, joints)
+            moved = np.subtract(after, seen)
+            self._learn_adjustment(seen, after, delta, moved)
             errors.append(reaching_error(after, target))
+            if jacobian is not None and float(delta @ delta) > 1e-9:
+                jacobian = jacobian + np.outer(moved - jacobian @ delta, delta) / float(delta @ delta)
             if errors[-1] < best[0]:
                 best = (errors[-1], proposed, after)
+                stalls = 0
             else:
+                stalls += 1
                 gain /= 2.0
+                jacobian = None  # probe afresh from the best posture
         self._return_to(best, self.robot.arm_joints3())
-        data = {"errors_px": errors, "steps": step, "joints_deg": best[1], "best_error_px": best[0]}
+        data = {"errors_px": errors, "steps": step, "joints_deg": best[1], "best_error_px": best[0], "probes": probes}
         if best[0] <= threshold:
             return Result("adjust", True, data=data)
         return Result("adjust", False, f"error {best[0]:.1f} px after {step} corrections", data)
+
+    def _probe_jacobian(self, joints: list[float], seen: list[float]) -> np.ndarray | None:
+        """How the gripper's image position (4 values) moves per degree of each joint, by a
+        small probe motion of each in turn from ``joints``; None if the gripper is lost."""
+        size = self.robot.config.probe_deg
+        columns = []
+        for k in range(3):
+            for sign in (1.0, -1.0):
+                probe = list(joints)
+                probe[k] += sign * size
+                if self.robot.posture_allowed(probe):
+                    break
+            else:
+                return None
+            self.robot.set_arm(probe)
+            after = self._observe_gripper(probe)
+            if after is None:
+                self.robot.set_arm(joints)
+                return None
+            delta = np.subtract(probe, joints)
+            self._learn_adjustment(seen, after, delta, np.subtract(after, seen))
+            columns.append(np.subtract(after, seen) / (sign * size))
+        self.robot.set_arm(joints)
+        return np.stack(columns, axis=1)
+
+    def _learn_adjustment(self, seen: list[float], after: list[float], delta: np.ndarray, moved: np.ndarray) -> None:
+        """A motion and what the cameras saw it do: two adjusting samples (it is reversible)."""
+        if not self.learn:
+            return
+        self.learn_sample(self.nets.adjusting, list(seen) + moved.tolist(), delta.tolist())
+        self.learn_sample(self.nets.adjusting, list(after) + (-moved).tolist(), (-delta).tolist())
 
     def _return_to(self, best: tuple[float, list[float], list[float]], current: list[float]) -> None:
         if list(best[1]) != list(current):

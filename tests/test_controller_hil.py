@@ -90,6 +90,7 @@ def test_reaching_accuracy_with_63_samples(trained):
     skills = Skills(robot, trained.controller.nets, learn=False)
     first, adjusted, true_first = [], [], []
     missed: list[str] = []
+    reasons: list[str] = []
     for x, y in _docked_placements(rig):
         robot.park()
         rig.move_target(x, y)
@@ -106,8 +107,9 @@ def test_reaching_accuracy_with_63_samples(trained):
         adjust = skills.adjust(reach.data["target_px"], HEURISTIC, threshold_px=1.5, max_steps=8)
         assert "best_error_px" in adjust.data, adjust  # the gripper stays in sight where it was just seen
         adjusted.append(adjust.data["best_error_px"])
+        reasons.append(adjust.reason or "ok")
     print("\nfirst-attempt errors (px):", np.round(first, 2), "after adjusting:", np.round(adjusted, 2),
-          "true first-attempt:", np.round(true_first, 2), "unmeasured:", missed)
+          "true first-attempt:", np.round(true_first, 2), "unmeasured:", missed, "adjusting:", reasons)
     assert len(missed) <= 2 and len(first) >= 4, (missed, first)
     assert np.mean(first) < 12.6, first
     # The vision's G agrees with the rig's true gripper image position at a reach.
@@ -172,4 +174,40 @@ def test_restart_loads_the_store_and_reaches_as_well(trained, tmp_path):
         assert reach.ok and reach.data["error_px"] < 12.6, reach
     finally:
         fresh.close()
+        trained.robot.park()
+
+
+def test_adapts_to_knocked_cameras_within_three_sequences(trained):
+    """Paper 7: the left camera turned 4° about y and the right 4° about x after training;
+    with online training on, within three docking sequences the robot docks and grasps
+    with no corrective adjusting step. A controller loaded from the stored state adapts
+    (so the module's own controller is left as trained); the cameras are put back after."""
+    rig = trained.rig
+    trained.controller.save()
+    adapting = Controller(trained.robot, trained.controller.store.data_dir, fingerprint=FINGERPRINT, seed=5)
+    sequences = []
+    try:
+        assert adapting.load()
+        adapting.store = None  # adapt in memory: the stored, unperturbed state stays for the other tests
+        rig.rotate_camera("left", "y", 4.0)
+        rig.rotate_camera("right", "x", 4.0)
+        for _ in range(3):
+            rig.reset_scene(Scene.from_seed(NEAR_SIDE_SEEDS[2]))
+            trained.base.clear_faults()
+            result = adapting.dock()
+            held = bool(rig.truth()["target"]["held_and_lifted"])
+            explored = [s for s in result.steps if s["operation"] == "explore"]
+            sequences.append((result.ok, held, result.adjust_steps, result.reach_attempts,
+                              result.first_reach_error_px, len(explored)))
+            trained.robot.arm.open_gripper()
+            trained.robot.park()
+        print("\nafter the camera knock (ok, held, adjusting steps, reach attempts, first reach px, sweeps):",
+              sequences)
+        assert all(ok and held for ok, held, *_ in sequences), sequences
+        assert any(adjust == 0 and attempts == 1 for _, _, adjust, attempts, _, _ in sequences), sequences
+        # The knock was noticed and re-learned once, not in every sequence.
+        assert sum(sweeps for *_, sweeps in sequences) == 1, sequences
+    finally:
+        adapting.close()
+        rig.reset_cameras()
         trained.robot.park()
