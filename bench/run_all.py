@@ -7,7 +7,9 @@ this runner.
 Each runs with its defaults (no ``--quick``): ``bench.reaching`` (first-attempt reaching
 error on the rig at 8/22/63/143 samples, 3 seeds, JSON in ``bench/out/reaching.json``) takes
 about 12 minutes on a 2-core machine; ``python -m bench.reaching --quick`` (1 seed, ~4 min)
-is the short form.
+is the short form. ``bench.adaptation`` (cameras knocked after training, three scenes docked
+four times each, JSON in ``bench/out/adaptation.json``) takes about 6 minutes; ``--quick``
+(one scene, three sequences) about 4.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import sys
 import time
 
 BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt", "bench.vision", "bench.nets",
-           "bench.reaching")
+           "bench.reaching", "bench.adaptation")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -537,6 +537,47 @@ def test_after_a_shift_of_the_mapping_new_samples_displace_the_old_ones():
     assert net.error(probe, new_mapping(probe)) < 0.6
 
 
+def test_an_observation_the_net_misses_replaces_the_samples_around_it():
+    """Stale-sample replacement: only where the prediction misses by more than the threshold,
+    only within the radius, and the newest sample itself is kept."""
+    net = Network("stale", ["a", "b"], ["out"], 4, Scaler([0, 0], [1, 1]), Scaler.for_outputs([-1.0], [20.0]),
+                  seed=2, max_samples=200, supersede_radius=0.0)
+    rng = np.random.default_rng(3)
+    xs = rng.uniform(0, 1, (150, 2))
+    for x in xs:
+        net.add(x, [10 * x[0] + 5 * x[1]], "before")
+    net.train(20000, np.random.default_rng(4))
+    x = np.array([0.5, 0.5])
+    near = np.linalg.norm(xs - x, axis=1) <= 0.1
+    # Agreeing with the net: nothing is dropped.
+    net.add(x, [7.5], "agrees", stale_error=1.0, stale_radius=0.1)
+    assert len(net.training_set) == 151
+    # Contradicting it by 3: the old samples within 0.1 go, the rest and the new one stay.
+    net.add(x, [10.5], "contradicts", stale_error=1.0, stale_radius=0.1)
+    sources = list(net.training_set.sources)
+    assert len(sources) == 151 - int(near.sum()) - 1 + 1
+    assert sources.count("contradicts") == 1 and sources.count("agrees") == 0
+    remaining = net.training_set.x[net.training_set.sources == "before"]
+    assert np.all(np.linalg.norm(remaining - x, axis=1) > 0.1)
+    assert net.training_set.discarded == int(near.sum()) + 1
+
+
+def test_retiring_samples_older_than_a_stamp_and_nearest_distance():
+    ts = TrainingSet(2, 1, max_size=10)
+    assert ts.nearest_distance([0.0, 0.0]) == math.inf
+    for k in range(5):
+        ts.add([float(k), 0.0], [float(k)], "old")
+    cut = ts.next_stamp
+    for k in range(3):
+        ts.add([float(k), 1.0], [float(k)], "new")
+    assert ts.nearest_distance([0.0, 0.5]) == pytest.approx(0.5)
+    assert ts.discard_older_than(cut) == 5
+    assert list(ts.sources) == ["new"] * 3 and list(ts.stamps) == [6, 7, 8]
+    assert ts.nearest_distance([4.0, 0.0]) == pytest.approx(math.hypot(2.0, 1.0))
+    ts.add([9.0, 9.0], [1.0], "after")  # the set keeps working after compaction
+    assert len(ts) == 4 and ts.stamps[-1] == 9
+
+
 # --------------------------------------------------------------------------------------
 # Background trainer
 # --------------------------------------------------------------------------------------

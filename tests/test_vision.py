@@ -501,6 +501,19 @@ def test_a_side_edge_meeting_the_near_edge_at_a_corner_does_not_bend_it(vision):
     features = vision.features(image)
     assert features.edge_y == pytest.approx(170.0 + 0.08 * 127.5, abs=0.3)
     assert features.edge_slope == pytest.approx(0.08, abs=0.01)
+    # The band ends at the corner, inside the image, and runs out at the right border.
+    first, last = features.edge_span
+    # (Sampled every edge_column_step columns: the span is that accurate.)
+    step = vision.config.edge_column_step
+    assert 60.0 - step <= first <= 60.0 + step and last >= WIDTH - 1 - step
+
+
+def test_a_band_across_the_whole_image_spans_it_and_no_band_has_no_span(vision):
+    image = canvas()
+    band(image, 150.0, -0.05, 10.0)
+    first, last = vision.features(image).edge_span
+    assert first == 0.0 and last >= WIDTH - 1 - vision.config.edge_column_step
+    assert vision.features(canvas()).edge_span is None
 
 
 def test_a_table_corner_next_to_the_centre_column_splits_the_two_edges(vision):

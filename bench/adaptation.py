@@ -1,0 +1,139 @@
+"""Adaptation bench (paper 7, Figure 12's set-up): knock the cameras after training and count
+how many docking sequences the robot needs before it docks with no corrective adjusting.
+
+Run ``python -m bench.adaptation [--quick] [--sequences N] [--scenes SEEDS] [--data-dir DIR]``.
+One rig (time scale 10) and the real drivers; the controller trains all five networks
+from nothing (or loads them from ``--data-dir``, which it then never writes), then for
+each scene: the left camera is turned 4 degrees about its y axis and the right 4 degrees
+about its x axis (the issue's perturbation; the paper turned one camera), online training
+on, and the same scene is docked ``N`` times in a row. Per sequence: grasped (rig truth),
+first-attempt reaching error (px, vision), adjusting steps, reach attempts, corrective
+rotations, re-learning sweeps, wall and robot time. The paper: no corrective rotation or
+adjusting after three sequences; the issue's target: one.
+
+Writes ``bench/out/adaptation.json``: ``{"scenes": [{"seed", "sequences": [{...}]}],
+"adapted_after": {seed: sequences before the first with no adjusting step and one reach
+attempt, or null}, "unit": {...}}``. Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from drivers.camera import StereoCamera
+from drivers.crsplus import CrsPlusArm
+from drivers.labmate import LabmateBase
+from noviced.master import Controller
+from noviced.robot import ControllerConfig, Robot
+from noviced.vision import Vision
+from simrig.rig import Rig
+from simrig.scene import Scene
+
+NEAR_SIDE_SEEDS = (3, 6, 10)  # targets reachable from the near edge (simrig.scene.from_seed)
+FINGERPRINT = "bench-adaptation"
+
+
+def run(scenes: list[int], sequences: int, data_dir: Path | None) -> dict[str, Any]:
+    rig = Rig(Scene.from_seed(1), time_scale=10.0)
+    opened: list[Any] = []
+    try:
+        info = rig.info()
+        base = LabmateBase.open(info["labmate"])
+        opened.append(base)
+        arm = CrsPlusArm.open(info["crsplus"])
+        opened.append(arm)
+        cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
+        opened.append(cameras)
+        robot = Robot(base, arm, cameras, Vision(), ControllerConfig())
+        arm.set_speed(100)
+        store_dir = data_dir or Path(tempfile.mkdtemp(prefix="novice-bench-"))
+        trainer = Controller(robot, store_dir, fingerprint=FINGERPRINT, seed=0)
+        started = time.monotonic()
+        if not trainer.load():
+            _say("training all five networks from nothing")
+            trainer.train_all()
+        trained_wall = time.monotonic() - started
+        trainer.close()
+        out: dict[str, Any] = {"scenes": [], "adapted_after": {}, "training_wall_s": trained_wall,
+                               "perturbation": {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}},
+                               "unit": {"first_reach_error_px": "px (paper eq. 1, mean of both images)",
+                                        "wall_s": "s", "robot_s": "s of robot time"}}
+        for seed in scenes:
+            controller = Controller(robot, store_dir, fingerprint=FINGERPRINT, seed=seed)
+            controller.load()
+            controller.store = None  # adapt in memory: each scene starts from the trained state
+            rig.reset_cameras()
+            rig.rotate_camera("left", "y", 4.0)
+            rig.rotate_camera("right", "x", 4.0)
+            rows = []
+            try:
+                for k in range(sequences):
+                    rig.reset_scene(Scene.from_seed(seed))
+                    base.clear_faults()
+                    wall, robot_time = time.monotonic(), rig.clock.now()
+                    result = controller.dock()
+                    held = bool(rig.truth()["target"]["held_and_lifted"])
+                    rows.append({"sequence": k + 1, "ok": result.ok, "held": held, "reason": result.reason,
+                                 "first_reach_error_px": result.first_reach_error_px,
+                                 "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
+                                 "corrective_rotations": result.corrective_rotations,
+                                 "sweeps": sum(1 for s in result.steps if s["operation"] == "explore"),
+                                 "wall_s": time.monotonic() - wall, "robot_s": rig.clock.now() - robot_time})
+                    _say(f"scene {seed} sequence {k + 1}: {rows[-1]}")
+                    arm.open_gripper()
+                    robot.park()
+            finally:
+                controller.close()
+            clean = [r["sequence"] for r in rows
+                     if r["ok"] and r["held"] and r["adjust_steps"] == 0 and r["reach_attempts"] == 1]
+            out["adapted_after"][str(seed)] = (clean[0] - 1) if clean else None
+            out["scenes"].append({"seed": seed, "sequences": rows})
+        rig.reset_cameras()
+        return out
+    finally:
+        for device in reversed(opened):
+            device.close()
+        rig.close()
+
+
+def _say(text: str) -> None:
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.adaptation", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="one scene, three sequences")
+    parser.add_argument("--sequences", type=int, default=4)
+    parser.add_argument("--scenes", type=int, nargs="*", default=list(NEAR_SIDE_SEEDS))
+    parser.add_argument("--data-dir", type=Path, help="load (or train into) this data directory")
+    parser.add_argument("--out", type=Path, default=Path("bench/out"))
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    scenes, sequences = (args.scenes[:1], 3) if args.quick else (args.scenes, args.sequences)
+    results = run(scenes, sequences, args.data_dir)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "adaptation.json").write_text(json.dumps(results, indent=2, default=str))
+    print("camera knock (left 4 deg about y, right 4 deg about x), online training on")
+    print(f"{'scene':>5} {'seq':>3} {'grasped':>7} {'first px':>8} {'adjust':>6} {'reaches':>7} {'rotations':>9} "
+          f"{'sweeps':>6} {'wall s':>6}")
+    for scene in results["scenes"]:
+        for r in scene["sequences"]:
+            first = r["first_reach_error_px"]
+            print(f"{scene['seed']:>5} {r['sequence']:>3} {str(r['ok'] and r['held']):>7} "
+                  f"{first if first is None else round(first, 2)!s:>8} {r['adjust_steps']:>6} "
+                  f"{r['reach_attempts']:>7} {r['corrective_rotations']:>9} {r['sweeps']:>6} {r['wall_s']:>6.0f}")
+    print("sequences needed before one with no adjusting (paper: 3; target: 1):", results["adapted_after"])
+    print(f"written: {args.out / 'adaptation.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
