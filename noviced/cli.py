@@ -1,8 +1,8 @@
 """Console entry points ``noviced`` (the daemon) and ``novice`` (its command client).
 
 The daemon and the Zenoh client are built in their own issue; today ``noviced
-demo`` runs the scripted sequence through the drivers, and both commands say
-plainly what is not there yet instead of pretending.
+demo`` runs the main job on the PyBullet rig (train or load, dock, grasp), and both
+commands say plainly what is not there yet instead of pretending.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ def daemon_main(argv: list[str] | None = None) -> int:
         return main(args[1:])
     sys.stderr.write(
         "noviced: the long-running daemon is not built yet.\n"
-        "  noviced demo [--out DIR] [--seed N]   drive the scripted sequence on the PyBullet rig\n"
+        "  noviced demo [--out DIR] [--seed N] [--data-dir DIR]   train (or load), dock and grasp on the PyBullet rig\n"
     )
     return 2
 

@@ -263,8 +263,16 @@ class Controller:
                 continue
             last_search = None
             if error > cfg.center_threshold_px:
-                record(skills.center(features))
                 result.corrective_rotations += 1
+                try:
+                    record(skills.center(features))
+                except DeviceError as exc:
+                    if "bumper" not in str(exc).lower():
+                        raise
+                    # Turning in place this close, a front corner met the table: back off, look again.
+                    self._back_off_bumper(record, "centering turn", cfg.approach_step_mm)
+                    touched = False
+                    continue
                 features = robot.look()
             target = _target(features)
             if target is None:
@@ -300,9 +308,9 @@ class Controller:
                 continue
             if allowed is False:
                 if not explored and self._reaching_map_suspect(target):
-                    # "Out of reach" for a target unlike anything the reaching network has
-                    # seen is an extrapolation (a knocked camera shows targets where no
-                    # gripper ever was): look at the arm again before driving round the table.
+                    # "Out of reach" for a view no gripper sighting was ever like is an
+                    # extrapolation (a knocked camera shows the target where no gripper ever
+                    # was): look at the arm again before driving round the table.
                     self._explore(record)
                     explored = True
                     touched = False
@@ -319,16 +327,21 @@ class Controller:
             except DeviceError as exc:
                 if "bumper" not in str(exc).lower():
                     raise
-                # The approaching network let us touch the table: step back, and learn from it.
-                robot.base.clear_faults()  # type: ignore[attr-defined]
-                robot.base.move(-cfg.approach_step_mm)
+                # The approaching network let us touch the table: back off as a creep does (this
+                # is as close as it gets from this side), and learn from it.
+                self._back_off_bumper(record, "approach step", self.navigation.creep_margin_mm)
                 if features.left.edge_y is not None and features.right.edge_y is not None:
                     skills.learn_sample(self.nets.approaching, [features.left.edge_y, features.right.edge_y], [0.0],
                                         stale_error=cfg.approaching_stale)
-                record(Result("approach", False, "bumper touched the table"))
                 touched = True
         result.reason = f"no grasp after {max_steps} steps"
         return result
+
+    def _back_off_bumper(self, record: Callable, during: str, distance_mm: float) -> None:
+        self.robot.base.clear_faults()  # type: ignore[attr-defined]
+        self.robot.base.move(-distance_mm)
+        record(Result("bumper", False, f"bumper touched the table during the {during}; backed off",
+                      {"backed_off_mm": distance_mm}))
 
     def _creep(self, features: StereoFeatures, record: Callable) -> bool:
         """Drive slowly up to the table until the bumper touches, then back off; True if it
@@ -352,8 +365,20 @@ class Controller:
         return touched
 
     def _reaching_map_suspect(self, target: list[float]) -> bool:
-        return self.skills.learn and (self.nets.reaching.training_set.nearest_distance(target)
-                                      > self.robot.config.novelty_radius)
+        """Whether the target's view breaks the stereo relation the robot's own gripper
+        sightings obey (the right image's row from the other three coordinates, a linear
+        fit over the reaching set): a camera knocked on its mount breaks it, a target that
+        is merely far does not."""
+        if not self.skills.learn:
+            return False
+        x = self.nets.reaching.training_set.x
+        if len(x) < 8:
+            return False
+        design = np.c_[np.ones(len(x)), x[:, :3]]
+        coef, *_ = np.linalg.lstsq(design, x[:, 3], rcond=None)
+        spread = float(np.std(x[:, 3] - design @ coef))
+        residual = abs(float(target[3] - np.r_[1.0, target[:3]] @ coef))
+        return residual > max(self.robot.config.stereo_residual_px, 5.0 * spread)
 
     def _explore(self, record: Callable) -> None:
         """A short reaching sweep, away from the table, to re-learn the arm's image map

@@ -625,44 +625,29 @@ class TrainingSet:
             if not n or radius <= 0:
                 return 0
             d2 = np.sum(((self._x[:n] - x) / self.input_scale) ** 2, axis=1)
-            keep = np.flatnonzero(d2 > radius**2)
-            dropped = n - keep.size
-            if dropped:
-                for array in (self._x, self._y, self._source, self._stamp, self._time):
-                    array[: keep.size] = array[keep]
-                self._count = keep.size
-                self.version += 1
-                self.discarded += dropped
-            return int(dropped)
+            return self._keep_only(np.flatnonzero(d2 > radius**2))
 
     def discard_older_than(self, stamp: int) -> int:
         """Drop every sample stored before insertion stamp ``stamp``; returns how many."""
         with self._lock:
-            n = self._count
-            keep = np.flatnonzero(self._stamp[:n] >= stamp)
-            dropped = n - keep.size
-            if dropped:
-                for array in (self._x, self._y, self._source, self._stamp, self._time):
-                    array[: keep.size] = array[keep]
-                self._count = keep.size
-                self.version += 1
-                self.discarded += dropped
-            return int(dropped)
+            return self._keep_only(np.flatnonzero(self._stamp[: self._count] >= stamp))
+
+    def _keep_only(self, keep: np.ndarray) -> int:
+        """Compact the set to the samples at indices ``keep`` (ascending); the lock is held."""
+        dropped = self._count - keep.size
+        if dropped:
+            for array in (self._x, self._y, self._source, self._stamp, self._time):
+                array[: keep.size] = array[keep]
+            self._count = keep.size
+            self.version += 1
+            self.discarded += dropped
+        return int(dropped)
 
     @property
     def next_stamp(self) -> int:
         """The insertion stamp the next sample will get."""
         with self._lock:
             return self._next_stamp
-
-    def nearest_distance(self, x: Sequence[float] | np.ndarray) -> float:
-        """Distance (in input spans) from ``x`` to the nearest stored input; inf when empty."""
-        x = np.asarray(x, dtype=np.float64).reshape(-1)
-        with self._lock:
-            n = self._count
-            if not n:
-                return math.inf
-            return float(np.sqrt(np.min(np.sum(((self._x[:n] - x) / self.input_scale) ** 2, axis=1))))
 
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """One sample drawn uniformly at random (copies)."""

@@ -39,7 +39,10 @@ class ControllerConfig:
     approach_speed_mm_s: float = 250.0
     center_threshold_px: float = 6.0
     parallel_threshold: float = 0.01  # mean edge slope (rows per column) counted as square (~2 deg)
-    reach_threshold_px: float = 2.0
+    # Figure 10's REACH_THRESHOLD: adjust only when the reaching error would endanger the grasp.
+    # The fingers open 75 mm round a 40 mm target (+-17 mm); at the docked distance a pixel is
+    # about 3 mm, so 4 px keeps a margin. Adjusting can go finer (the accuracy test asks 1.5 px).
+    reach_threshold_px: float = 4.0
     reach_margin_deg: float = 4.0  # approach further while a reach would be this close to a joint bound
     max_adjust_steps: int = 8
     probe_deg: float = 1.5  # joint motion of each probe when adjusting measures the local image Jacobian
@@ -56,7 +59,9 @@ class ControllerConfig:
     stale_radius: float = 0.12
     explore_samples: int = 22  # postures of the mini sweep when the reaching map looks stale
     explore_train_steps: int = 30000  # presentations right after it, before the next reach
-    novelty_radius: float = 0.1  # a target this far (input spans) from every reaching sample is new ground
+    # A target view this far (px, or 5 spreads) off the stereo relation of the robot's own
+    # gripper sightings means a camera has moved: re-learn before believing "out of reach".
+    stereo_residual_px: float = 6.0
     # Training.
     training_backoff_mm: float = 500.0
     adjust_perturbation_deg: float = 4.0

@@ -207,7 +207,7 @@ class Skills:
             return Result("adjust", False, "gripper not seen", {"errors_px": [], "steps": 0})
         errors = [reaching_error(seen, target)]
         best = (errors[-1], joints, seen)
-        gain, stalls, probes = 1.0, 0, 0
+        gain, stalls, probes, lost = 1.0, 0, 0, 0
         jacobian: np.ndarray | None = None
         step = 0
 
@@ -246,7 +246,16 @@ class Skills:
             self.robot.set_arm(proposed)
             after = self._observe_gripper(proposed)
             if after is None:
-                return stop("gripper not seen")
+                # Lost from view (a pad behind the target, or out of the image): as bad as a
+                # worse error. Back to the best posture and a shorter or measured step.
+                self.robot.set_arm(best[1])
+                lost += 1
+                if lost > 2:
+                    return stop("gripper not seen")
+                stalls += 1
+                gain /= 2.0
+                jacobian = None
+                continue
             delta = np.subtract(proposed, joints)
             moved = np.subtract(after, seen)
             self._learn_adjustment(seen, after, delta, moved)
@@ -272,21 +281,24 @@ class Skills:
         size = self.robot.config.probe_deg
         columns = []
         for k in range(3):
-            for sign in (1.0, -1.0):
+            column = None
+            for sign in (1.0, -1.0):  # the other way if this one leaves the limits or the view
                 probe = list(joints)
                 probe[k] += sign * size
-                if self.robot.posture_allowed(probe):
-                    break
-            else:
-                return None
-            self.robot.set_arm(probe)
-            after = self._observe_gripper(probe)
-            if after is None:
+                if not self.robot.posture_allowed(probe):
+                    continue
+                self.robot.set_arm(probe)
+                after = self._observe_gripper(probe)
+                if after is None:
+                    continue
+                moved = np.subtract(after, seen)
+                self._learn_adjustment(seen, after, np.subtract(probe, joints), moved)
+                column = moved / (sign * size)
+                break
+            if column is None:
                 self.robot.set_arm(joints)
                 return None
-            delta = np.subtract(probe, joints)
-            self._learn_adjustment(seen, after, delta, np.subtract(after, seen))
-            columns.append(np.subtract(after, seen) / (sign * size))
+            columns.append(column)
         self.robot.set_arm(joints)
         return np.stack(columns, axis=1)
 

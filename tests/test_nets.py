@@ -562,18 +562,15 @@ def test_an_observation_the_net_misses_replaces_the_samples_around_it():
     assert net.training_set.discarded == int(near.sum()) + 1
 
 
-def test_retiring_samples_older_than_a_stamp_and_nearest_distance():
+def test_retiring_samples_older_than_a_stamp():
     ts = TrainingSet(2, 1, max_size=10)
-    assert ts.nearest_distance([0.0, 0.0]) == math.inf
     for k in range(5):
         ts.add([float(k), 0.0], [float(k)], "old")
     cut = ts.next_stamp
     for k in range(3):
         ts.add([float(k), 1.0], [float(k)], "new")
-    assert ts.nearest_distance([0.0, 0.5]) == pytest.approx(0.5)
     assert ts.discard_older_than(cut) == 5
     assert list(ts.sources) == ["new"] * 3 and list(ts.stamps) == [6, 7, 8]
-    assert ts.nearest_distance([4.0, 0.0]) == pytest.approx(math.hypot(2.0, 1.0))
     ts.add([9.0, 9.0], [1.0], "after")  # the set keeps working after compaction
     assert len(ts) == 4 and ts.stamps[-1] == 9
 
