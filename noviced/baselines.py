@@ -155,8 +155,17 @@ class LinearTurning:
 
     # --- samples ---
 
-    def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "") -> str:
-        """Store an observed turn; ValueError (as a network's ``add``) for a malformed sample."""
+    def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "",
+            stale_error: float | None = None, stale_radius: float = 0.0) -> str:
+        """Store an observed turn; ValueError (as a network's ``add``) for a malformed sample.
+        ``stale_error``/``stale_radius`` replace contradicted samples as ``Network.add`` does."""
+        if stale_error is not None and len(self.training_set):
+            try:
+                miss = float(np.max(np.abs(self.predict(x) - np.asarray(y, dtype=np.float64).reshape(-1))))
+            except NotFitted:
+                miss = 0.0
+            if miss > stale_error:
+                self.training_set.discard_near(x, stale_radius)
         return self.training_set.add(x, y, source)
 
     # --- the fit ---
@@ -613,7 +622,8 @@ class CalibratedReacher:
             out[i] = joints
         return out[0] if x.ndim == 1 else out
 
-    def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "") -> str:
+    def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "",
+            stale_error: float | None = None, stale_radius: float = 0.0) -> str:  # noqa: ARG002 - Network.add's
         """Keeps nothing: the calibrated method does not adapt (paper 5.3.1)."""
         return "ignored"
 
