@@ -1,0 +1,1117 @@
+"""The daemon's configuration: one TOML file, its schema, and its strict validation.
+
+This module owns every key the daemon reads from its configuration file, the key's type,
+default, allowed range and meaning (kept beside the field, rendered in
+``docs/configuration.md`` and ``systemd/noviced.example.toml``), and the mapping of those
+values onto what the rest of the daemon takes: the drivers' ``open()`` options
+(:func:`labmate_options`, :func:`crsplus_options`, :func:`camera_options`), the
+controller's dataclasses (:func:`controller_config`, :func:`navigation_config`), the
+emulated rig's device paths (:func:`for_rig`) and the users' passwords
+(:func:`read_credentials`).
+
+Validation is Klipper-style: at start-up an unknown key, a wrong type or an out-of-range
+value raises :class:`ConfigError` naming the dotted key and what is allowed; every
+problem in the file is collected and reported together, one per line, so an operator
+fixes the file in one pass. Every key is optional: the defaults drive the simulated rig.
+Multicast scouting is always off (DESIGN.md network rules) and no key can turn it on.
+
+``python -m noviced.config --check FILE`` prints ``ok`` or the problems (exit 0 / 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import ipaddress
+import logging
+import math
+import os
+import re
+import stat
+import sys
+import tomllib
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Mapping, Sequence
+
+from drivers.camera.grabber import STREAM_SCHEMES
+from drivers.interfaces import JOINT_NAMES, BaseLimits, JointLimits
+from noviced import NovicedError
+
+if TYPE_CHECKING:  # the controller modules pull in the networks; `--check` should not need them
+    from noviced.master import NavigationConfig
+    from noviced.robot import ControllerConfig
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "ConfigError", "Config", "BaseDevice", "JointLimitsDeg", "ArmDevice", "CameraDevices", "Devices",
+    "NavigationSettings", "ControllerSettings", "LoopSettings", "PublishSettings", "ZenohSettings",
+    "AuthUser", "AuthSettings", "SimSettings", "Credential", "KeyInfo",
+    "load", "from_dict", "to_dict", "default", "schema", "controller_config", "navigation_config",
+    "labmate_options", "crsplus_options", "camera_options", "for_rig", "data_path", "read_credentials",
+    "ROBOT_NAME_PATTERN", "ROLES", "ZENOH_MODES", "main",
+]
+
+
+class ConfigError(NovicedError, ValueError):
+    """The configuration is invalid; ``problems`` lists each one, naming its dotted key."""
+
+    def __init__(self, problems: Sequence[str]) -> None:
+        self.problems = list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+ROBOT_NAME_PATTERN = r"[a-z0-9_-]{1,32}"
+ROLES = ("commander", "observer")
+ZENOH_MODES = ("router", "peer", "client")
+# pyserial's URL handlers (serial.serial_for_url): any other scheme is a typo, not a port.
+SERIAL_URL_SCHEMES = ("spy://", "socket://", "rfc2217://", "loop://", "hwgrep://", "alt://", "cp2110://")
+USER_NAME_PATTERN = r"[A-Za-z0-9_.@-]{1,64}"  # no ':' — zenoh's password dictionary is `user:password` lines
+_PHYSICAL = JointLimits()  # the CRS Plus's own joint and gripper bounds: nothing configured may exceed them
+_INVALID = object()
+
+
+# -- value specifications -------------------------------------------------------------------
+def _num(value: float) -> str:
+    """A bound as an operator would write it: 100 rather than 100.0."""
+    return str(int(value)) if float(value).is_integer() and abs(value) < 1e15 else repr(float(value))
+
+
+def _shown(value: object) -> str:
+    """A value from the file, quoted like TOML so that '"20"' and '20' are told apart."""
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_shown(v) for v in value) + "]"
+    if isinstance(value, float):
+        return _num(value) if math.isfinite(value) else repr(value)
+    return repr(value) if not isinstance(value, dict) else "a table"
+
+
+def _kind(value: object) -> str:
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, int):
+        return "integer"
+    if isinstance(value, float):
+        return "float"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, (list, tuple)):
+        return "array"
+    if isinstance(value, Mapping):
+        return "table"
+    if value is None:
+        return "null"
+    return type(value).__name__  # TOML dates and times
+
+
+def _wrong_type(expected: str, value: object) -> str:
+    shown = "" if isinstance(value, (Mapping, list, tuple)) else " " + _shown(value)
+    return f"expected {expected}, got {_kind(value)}{shown}"
+
+
+class _Problems:
+    """Collects problems and remembers which keys failed, so cross-checks skip them."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self.bad: set[str] = set()
+
+    def add(self, key: str, text: str) -> None:
+        self.lines.append(f"config key {key}: {text}")
+        self.bad.add(key)
+
+    def usable(self, *keys: str) -> bool:
+        """Whether none of ``keys`` (nor anything inside or around them) failed to parse."""
+        return not any(b == k or k.startswith((b + ".", b + "[")) or b.startswith((k + ".", k + "["))
+                       for b in self.bad for k in keys)
+
+
+class _Spec:
+    type_text = ""
+
+    def range_text(self) -> str:
+        return ""
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        raise NotImplementedError
+
+    def dump(self, value: Any) -> Any:
+        return list(value) if isinstance(value, tuple) else value
+
+
+@dataclass(frozen=True)
+class _Number(_Spec):
+    integer: bool = False
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+    @property
+    def type_text(self) -> str:  # type: ignore[override]
+        return "integer" if self.integer else "float"
+
+    def range_text(self) -> str:
+        if self.lo is None and self.hi is None:
+            return ""
+        if self.hi is None:
+            return f"{'>' if self.lo_open else '>='} {_num(self.lo)}"  # type: ignore[arg-type]
+        if self.lo is None:
+            return f"{'<' if self.hi_open else '<='} {_num(self.hi)}"
+        if not (self.lo_open or self.hi_open):
+            return f"{_num(self.lo)}..{_num(self.hi)}"
+        return f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}{')' if self.hi_open else ']'}"
+
+    def inside(self, value: float) -> bool:
+        if self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo):
+            return False
+        if self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi):
+            return False
+        return True
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        # TOML writes 20 for a float key naturally; the reverse (1.5 retries) is a mistake.
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (self.integer and isinstance(value, float)):
+            problems.add(key, _wrong_type("an integer" if self.integer else "a number", value))
+            return _INVALID
+        if isinstance(value, float) and not math.isfinite(value):
+            problems.add(key, f"expected a finite number, got {value!r}")
+            return _INVALID
+        if not self.inside(value):
+            problems.add(key, f"{_shown(value)} is out of range {self.range_text()}")
+            return _INVALID
+        return int(value) if self.integer else float(value)
+
+
+@dataclass(frozen=True)
+class _Bool(_Spec):
+    type_text = "bool"
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        if not isinstance(value, bool):
+            problems.add(key, _wrong_type("true or false", value))
+            return _INVALID
+        return value
+
+
+@dataclass(frozen=True)
+class _Str(_Spec):
+    """A string; ``check`` returns what is wrong with it, or None."""
+
+    check: Callable[[str], str | None] | None = None
+    allowed: str = ""
+    type_text = "string"
+
+    def range_text(self) -> str:
+        return self.allowed
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        if not isinstance(value, str):
+            problems.add(key, _wrong_type("a string", value))
+            return _INVALID
+        if "\x00" in value:
+            problems.add(key, f"{_shown(value)} contains a NUL character")
+            return _INVALID
+        if self.check is not None:
+            wrong = self.check(value)
+            if wrong is not None:
+                problems.add(key, f"{_shown(value)} {wrong}")
+                return _INVALID
+        return value
+
+
+@dataclass(frozen=True)
+class _Choice(_Spec):
+    options: tuple[str, ...] = ()
+    type_text = "string"
+
+    def range_text(self) -> str:
+        return " | ".join(f'"{o}"' for o in self.options)
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        if not isinstance(value, str):
+            problems.add(key, _wrong_type("a string", value))
+            return _INVALID
+        if value not in self.options:
+            problems.add(key, f"{_shown(value)} is not one of {', '.join(self.options)}")
+            return _INVALID
+        return value
+
+
+@dataclass(frozen=True)
+class _Optional(_Spec):
+    """``inner`` or null. TOML has no null: leaving the key out gives the default None."""
+
+    inner: _Spec = field(default_factory=_Spec)
+
+    @property
+    def type_text(self) -> str:  # type: ignore[override]
+        return f"{self.inner.type_text} or none"
+
+    def range_text(self) -> str:
+        return self.inner.range_text()
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        return None if value is None else self.inner.parse(key, value, problems)
+
+
+def _finite_numbers(key: str, value: object, count: int, problems: _Problems) -> tuple[float, ...] | None:
+    if not isinstance(value, (list, tuple)) or len(value) != count or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        problems.add(key, _wrong_type(f"an array of {count} numbers", value)
+                     if not isinstance(value, (list, tuple)) else
+                     f"expected an array of {count} numbers, got {_shown(value)}")
+        return None
+    if not all(math.isfinite(v) for v in value):
+        problems.add(key, f"expected finite numbers, got {_shown(value)}")
+        return None
+    return tuple(float(v) for v in value)
+
+
+@dataclass(frozen=True)
+class _Pair(_Spec):
+    """[low, high] with low < high, both inside [lo, hi] (the hardware's own bounds)."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    type_text = "[float, float]"
+
+    def range_text(self) -> str:
+        return f"{_num(self.lo)}..{_num(self.hi)}, low < high"
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        pair = _finite_numbers(key, value, 2, problems)
+        if pair is None:
+            return _INVALID
+        low, high = pair
+        if not (self.lo <= low <= self.hi and self.lo <= high <= self.hi):
+            problems.add(key, f"{_shown(value)} is out of range {_num(self.lo)}..{_num(self.hi)}")
+            return _INVALID
+        if not low < high:
+            problems.add(key, f"{_shown(value)}: the low end must be below the high end")
+            return _INVALID
+        return pair
+
+
+@dataclass(frozen=True)
+class _Vector(_Spec):
+    count: int = 1
+    allowed: str = ""
+
+    @property
+    def type_text(self) -> str:  # type: ignore[override]
+        return f"[float × {self.count}]"
+
+    def range_text(self) -> str:
+        return self.allowed
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        vector = _finite_numbers(key, value, self.count, problems)
+        return _INVALID if vector is None else vector
+
+
+@dataclass(frozen=True)
+class _Endpoints(_Spec):
+    type_text = "array of strings"
+
+    def range_text(self) -> str:
+        return "each tcp/HOST:PORT or udp/HOST:PORT"
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        if not isinstance(value, (list, tuple)):
+            problems.add(key, _wrong_type("an array of endpoint strings", value))
+            return _INVALID
+        ok, seen = True, set()
+        for index, item in enumerate(value):
+            item_key = f"{key}[{index}]"
+            if not isinstance(item, str):
+                problems.add(item_key, _wrong_type("an endpoint string", item))
+                ok = False
+                continue
+            wrong = _endpoint_problem(item)
+            if wrong is not None:
+                problems.add(item_key, f"{_shown(item)} {wrong}")
+                ok = False
+            elif item in seen:
+                problems.add(item_key, f"{_shown(item)} is listed twice")
+                ok = False
+            seen.add(item)
+        if not ok:
+            problems.bad.add(key)
+            return _INVALID
+        return tuple(value)
+
+
+@dataclass(frozen=True)
+class _Tables(_Spec):
+    """An array of tables, each parsed as the dataclass ``item``."""
+
+    item: type = object
+    type_text = "array of tables"
+
+    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+        if not isinstance(value, (list, tuple)):
+            problems.add(key, _wrong_type("an array of tables", value))
+            return _INVALID
+        before = len(problems.lines)
+        items = [_parse_section(self.item, entry, f"{key}[{index}]", problems, set())
+                 for index, entry in enumerate(value)]
+        if len(problems.lines) > before:
+            problems.bad.add(key)
+            return _INVALID
+        return tuple(items)
+
+    def dump(self, value: Any) -> Any:
+        return [_dump(item) for item in value]
+
+
+# -- string checks --------------------------------------------------------------------------
+_HOST_LABEL = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)")
+_LOCATOR = re.compile(r"(?P<proto>tcp|udp)/(?P<host>\[[^\]]*\]|[^/:\[\]]+):(?P<port>[0-9]{1,5})")
+
+
+def _endpoint_host(endpoint: str) -> str:
+    match = _LOCATOR.fullmatch(endpoint)
+    assert match is not None
+    return match["host"].strip("[]")
+
+
+def _endpoint_problem(endpoint: str) -> str | None:
+    match = _LOCATOR.fullmatch(endpoint)
+    if match is None:
+        return "is not an explicit locator tcp/HOST:PORT or udp/HOST:PORT (IPv6 as tcp/[::1]:7447)"
+    host, port = match["host"], int(match["port"])
+    if not 1 <= port <= 65535:
+        return f"has port {port}, out of range 1..65535"
+    if host.startswith("["):
+        try:
+            ipaddress.IPv6Address(host[1:-1])
+        except ValueError:
+            return f"has {host}, not an IPv6 address"
+        return None
+    if re.fullmatch(r"[0-9.]+", host):
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            return f"has {host}, not an IPv4 address"
+        return None
+    if len(host) > 253 or not all(_HOST_LABEL.fullmatch(label) for label in host.split(".")):
+        return f"has {host!r}, not a host name"
+    return None
+
+
+def _is_loopback(host: str) -> bool:
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name other than localhost may resolve anywhere
+
+
+def _robot_name_problem(name: str) -> str | None:
+    if re.fullmatch(ROBOT_NAME_PATTERN, name):
+        return None
+    return f"must match {ROBOT_NAME_PATTERN} (it becomes a Zenoh key chunk: novice/<robot>/...)"
+
+
+def _serial_port_problem(port: str) -> str | None:
+    if port.startswith("/") or port.lower().startswith(SERIAL_URL_SCHEMES):
+        return None
+    return f"is neither a device path (/dev/ttyS0) nor a pyserial URL ({', '.join(SERIAL_URL_SCHEMES)})"
+
+
+def _camera_source_problem(source: str) -> str | None:
+    # The grabber's own rule: /dev/ opens with V4L2, a stream URL with FFmpeg.
+    if source.startswith("/dev/") or source.lower().startswith(STREAM_SCHEMES):
+        return None
+    return f"is neither a V4L2 device (/dev/videoN) nor a stream URL ({', '.join(STREAM_SCHEMES)})"
+
+
+def _non_empty(value: str) -> str | None:
+    return None if value.strip() else "is empty"
+
+
+def _user_name_problem(name: str) -> str | None:
+    return None if re.fullmatch(USER_NAME_PATTERN, name) else f"must match {USER_NAME_PATTERN}"
+
+
+def _password_file_problem(path: str) -> str | None:
+    if path == "":
+        return None  # allowed while auth is off; required when it is on (checked across keys)
+    # A password pasted here instead of a path would most likely not start like a path.
+    if path.startswith(("/", "~", "$")) and "\n" not in path:
+        return None
+    return ("must be an absolute path to a file holding the password (not the password itself); "
+            "~ and $VARIABLES such as $CREDENTIALS_DIRECTORY are expanded when it is read")
+
+
+# -- the schema -----------------------------------------------------------------------------
+def _key(default: Any, spec: _Spec, doc: str, unit: str = "") -> Any:
+    return field(default=default, metadata={"spec": spec, "doc": doc, "unit": unit})
+
+
+def _section(cls: type, doc: str) -> Any:
+    return field(default_factory=cls, metadata={"doc": doc})
+
+
+def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = False, hi_open: bool = False) -> _Number:
+    return _Number(False, lo, hi, lo_open, hi_open)
+
+
+def _int(lo: int | None = None, hi: int | None = None) -> _Number:
+    return _Number(True, lo, hi)
+
+
+_PORT = _Str(_serial_port_problem, "device path or pyserial URL")
+_CAMERA = _Str(_camera_source_problem, "/dev/videoN or stream URL")
+_LIMITS = BaseLimits()
+
+
+@dataclass(frozen=True)
+class BaseDevice:
+    """The TRC Labmate platform (``drivers.labmate.LabmateBase.open``)."""
+
+    port: str = _key("/dev/ttyS0", _PORT, "serial port: device path or pyserial URL (spy:// for a wire trace)")
+    ticks_per_mm: float = _key(20.0, _float(0.1, 1000.0), "encoder ticks per mm of wheel travel", "ticks/mm")
+    wheelbase_mm: float = _key(340.0, _float(50.0, 2000.0), "nominal wheelbase the firmware's odometry uses", "mm")
+    reply_timeout_s: float = _key(0.08, _float(0.0, 10.0, lo_open=True),
+                                  "slack for a reply beyond its line time; then the frame is resent", "s")
+    max_retries: int = _key(16, _int(0, 100), "resends of one request before the link counts as lost")
+    watchdog_s: float = _key(0.5, _float(0.1, 60.0),
+                             "velocity-mode watchdog: the platform stops if not renewed in time (never off)", "s")
+    speed_mm_s: float = _key(200.0, _float(0.0, 1500.0, lo_open=True),
+                             "speed of a move that names none; at most max_speed_mm_s", "mm/s")
+    turn_speed_deg_s: float = _key(45.0, _float(0.0, 360.0, lo_open=True),
+                                   "speed of a turn that names none; at most max_turn_speed_deg_s", "deg/s")
+    max_speed_mm_s: float = _key(_LIMITS.max_linear_mm_s, _float(0.0, 1500.0, lo_open=True),
+                                 "fastest linear speed the driver lets through", "mm/s")
+    max_turn_speed_deg_s: float = _key(_LIMITS.max_angular_deg_s, _float(0.0, 360.0, lo_open=True),
+                                       "fastest turn rate the driver lets through", "deg/s")
+    max_move_mm: float = _key(_LIMITS.max_distance_mm, _float(0.0, 20000.0, lo_open=True),
+                              "longest single straight move the driver lets through", "mm")
+    max_turn_deg: float = _key(_LIMITS.max_turn_deg, _float(0.0, 720.0, lo_open=True),
+                               "largest single turn the driver lets through", "deg")
+
+
+def _joint(index: int) -> Any:
+    low, high = _PHYSICAL.bounds_deg[index]
+    return _key((low, high), _Pair(low, high),
+                f"joint {index + 1} ({JOINT_NAMES[index]}) [low, high]; within the CRS Plus's own bounds", "deg")
+
+
+@dataclass(frozen=True)
+class JointLimitsDeg:
+    """Per-joint [low, high] in degrees, RAPL-II joint order; the arm refuses anything outside."""
+
+    waist: tuple[float, float] = _joint(0)
+    shoulder: tuple[float, float] = _joint(1)
+    elbow: tuple[float, float] = _joint(2)
+    wrist_pitch: tuple[float, float] = _joint(3)
+    wrist_roll: tuple[float, float] = _joint(4)
+
+    def bounds(self) -> tuple[tuple[float, float], ...]:
+        return tuple(getattr(self, name) for name in JOINT_NAMES)
+
+
+@dataclass(frozen=True)
+class ArmDevice:
+    """The CRS Plus arm controller (``drivers.crsplus.CrsPlusArm.open``)."""
+
+    port: str = _key("/dev/ttyS1", _PORT, "serial port (9600 8N1): device path or pyserial URL")
+    gripper_mm: tuple[float, float] = _key(_PHYSICAL.gripper_mm, _Pair(*_PHYSICAL.gripper_mm),
+                                           "gripper opening [low, high]", "mm")
+    speed_pct: int = _key(100, _int(1, 100), "RAPL-II SPEED set after connecting", "%")
+    echo_timeout_s: float = _key(0.08, _float(0.0, 2.0, lo_open=True),
+                                 "wait for each typed character's echo (the controller drops characters sent too fast)",
+                                 "s")
+    max_retries: int = _key(10, _int(0, 100), "re-sends after a damaged or ambiguous exchange")
+    motion_timeout_s: float = _key(60.0, _float(0.0, 600.0, lo_open=True),
+                                   "longest a motion may take before its prompt returns", "s")
+    home_on_connect: bool = _key(True, _Bool(), "send HOME when the controller is not homed yet (once per power-up)")
+    # Last: in TOML a sub-table ends its parent's keys.
+    joint_limits_deg: JointLimitsDeg = _section(JointLimitsDeg, "joint limits")
+
+
+@dataclass(frozen=True)
+class CameraDevices:
+    """The two frame grabbers (``drivers.camera.StereoCamera.open``)."""
+
+    left: str = _key("/dev/video0", _CAMERA, "left camera: V4L2 device or stream URL")
+    right: str = _key("/dev/video2", _CAMERA, "right camera: V4L2 device or stream URL")
+    width: int = _key(256, _int(16, 4096), "image width requested (the networks are sized for 256)", "px")
+    height: int | None = _key(None, _Optional(_int(16, 4096)),
+                              "image height requested; none: 3/4 of the width (a stream sends its own)", "px")
+    open_timeout_s: float = _key(5.0, _float(0.0, 60.0, lo_open=True),
+                                 "wait for the first frame when opening", "s")
+    read_timeout_s: float = _key(1.0, _float(0.0, 10.0, lo_open=True),
+                                 "a read silent this long counts as a stalled camera", "s")
+    latency_s: float = _key(0.02, _float(0.0, 1.0), "time from the scene to a frame being read", "s")
+
+
+@dataclass(frozen=True)
+class Devices:
+    base: BaseDevice = _section(BaseDevice, "the Labmate platform")
+    arm: ArmDevice = _section(ArmDevice, "the CRS Plus arm")
+    cameras: CameraDevices = _section(CameraDevices, "the two cameras")
+
+
+@dataclass(frozen=True)
+class NavigationSettings:
+    """Going round the table (``noviced.master.NavigationConfig``)."""
+
+    backoff_mm: float = _key(300.0, _float(0.0, 2000.0, lo_open=True), "back-off from the table before turning", "mm")
+    past_table_mm: float = _key(1200.0, _float(0.0, 5000.0, lo_open=True),
+                                "along the near edge, past its corner with room to turn", "mm")
+    forward_mm: float = _key(900.0, _float(0.0, 5000.0, lo_open=True),
+                             "along the side edge before the first look", "mm")
+    search_step_mm: float = _key(200.0, _float(0.0, 2000.0, lo_open=True),
+                                 "further along the side edge between looks", "mm")
+    search_legs: int = _key(8, _int(1, 50), "looks along the side edge before giving up")
+    speed_mm_s: float = _key(300.0, _float(0.0, 1500.0, lo_open=True), "driving speed while navigating", "mm/s")
+    creep_speed_mm_s: float = _key(120.0, _float(0.0, 1500.0, lo_open=True),
+                                   "speed of the last creep up to the table", "mm/s")
+    creep_max_mm: float = _key(200.0, _float(0.0, 1000.0, lo_open=True), "longest creep up to the table", "mm")
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """What an operator tunes in the learned controller (``noviced.robot.ControllerConfig``)."""
+
+    rotor_deg: tuple[float, float] = _key((-25.0, 25.0), _Pair(*_PHYSICAL.bounds_deg[0]),
+                                          "reaching bounds of the rotor (waist); inside the arm's joint limits", "deg")
+    shoulder_deg: tuple[float, float] = _key((20.0, 110.0), _Pair(*_PHYSICAL.bounds_deg[1]),
+                                             "reaching bounds of the shoulder", "deg")
+    elbow_deg: tuple[float, float] = _key((-125.0, -5.0), _Pair(*_PHYSICAL.bounds_deg[2]),
+                                          "reaching bounds of the elbow", "deg")
+    park_deg: tuple[float, ...] = _key((0.0, 90.0, 0.0, 0.0, 0.0), _Vector(5, "inside the arm's joint limits"),
+                                       "all five joints while driving: out of both cameras' view", "deg")
+    gripper_open_mm: float = _key(75.0, _float(*_PHYSICAL.gripper_mm), "opening before a grasp", "mm")
+    gripper_closed_mm: float = _key(0.0, _float(*_PHYSICAL.gripper_mm), "commanded width to grasp", "mm")
+    approach_step_mm: float = _key(60.0, _float(1.0, 500.0), "one approaching step towards the table", "mm")
+    approach_speed_mm_s: float = _key(250.0, _float(0.0, 1500.0, lo_open=True), "speed of approaching steps", "mm/s")
+    center_threshold_px: float = _key(6.0, _float(0.5, 64.0), "target this close to the image middle is centred",
+                                      "px")
+    parallel_threshold: float = _key(0.01, _float(0.001, 0.5),
+                                     "mean edge slope counted as square to the table (0.01 ~ 2 deg)", "rows/col")
+    reach_threshold_px: float = _key(4.0, _float(0.5, 50.0), "adjust when the reaching error exceeds this", "px")
+    grasp_tolerance_px: float = _key(6.0, _float(0.5, 50.0),
+                                     "grasp anyway within this when adjusting stops short; >= reach_threshold_px", "px")
+    reach_margin_deg: float = _key(4.0, _float(0.0, 30.0), "approach further while a reach is this close to a bound",
+                                   "deg")
+    max_adjust_steps: int = _key(8, _int(0, 100), "adjusting steps per reach")
+    max_reach_attempts: int = _key(3, _int(1, 20), "reach-adjust-grasp attempts in one dock")
+    navigation: NavigationSettings = _section(NavigationSettings, "navigation round the table")
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    rate_hz: float = _key(20.0, _float(1.0, 200.0), "control loop rate (timing measured: period, jitter, overruns)",
+                          "Hz")
+
+
+def _rate(default: float, what: str) -> Any:
+    return _key(default, _float(0.0, 200.0, lo_open=True), f"{what}; at most loop.rate_hz", "Hz")
+
+
+@dataclass(frozen=True)
+class PublishSettings:
+    """Rates of the state topics ``novice/<robot>/state/<topic>`` and the camera images."""
+
+    pose: float = _rate(10.0, "state/pose: odometry")
+    arm: float = _rate(10.0, "state/arm: joints commanded/actual, gripper")
+    vision: float = _rate(5.0, "state/vision: features per camera")
+    job: float = _rate(2.0, "state/job: current operation and progress")
+    health: float = _rate(1.0, "state/health: links, devices, loop timing, errors")
+    camera: float = _key(2.0, _float(0.0, 30.0), "camera/{left,right} annotated JPEG frames; 0: not published",
+                         "Hz")
+    camera_jpeg_quality: int = _key(70, _int(1, 100), "JPEG quality of the camera frames")
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """The daemon's Zenoh session. Multicast scouting is always off (no key enables it)."""
+
+    mode: str = _key("router", _Choice(ZENOH_MODES),
+                     "router: its own session others connect to; client/peer: join an existing zenohd")
+    listen: tuple[str, ...] = _key(("tcp/127.0.0.1:7447",), _Endpoints(),
+                                   "endpoints to listen on; a non-loopback address is logged as a warning "
+                                   "(a client listens on none)")
+    connect: tuple[str, ...] = _key((), _Endpoints(), "endpoints to connect to (a client needs one)")
+
+
+@dataclass(frozen=True)
+class AuthUser:
+    name: str = _key(MISSING, _Str(_user_name_problem, USER_NAME_PATTERN), "Zenoh user name (unique)")
+    password_file: str = _key("", _Str(_password_file_problem, "absolute path"),
+                              "file holding the password (required when auth is on); read at start-up")
+    role: str = _key("observer", _Choice(ROLES), "commander: may command; observer: may only read state")
+
+
+@dataclass(frozen=True)
+class AuthSettings:
+    """Zenoh user/password authentication and per-role access."""
+
+    enabled: bool = _key(False, _Bool(), "require a user name and password from every Zenoh peer")
+    users: tuple[AuthUser, ...] = _key((), _Tables(AuthUser), "the users: [[auth.users]] tables")
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """``noviced --sim``: the PyBullet rig started as a child process."""
+
+    scene: str | None = _key(None, _Optional(_Str(_non_empty, "path")), "scene file (TOML); none: scene from seed")
+    seed: int | None = _key(None, _Optional(_int(0)), "random scene from this seed; none: standard scene")
+    time_scale: float = _key(1.0, _float(0.0, 100.0, lo_open=True), "robot seconds per wall second", "x")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration file. ``default()`` drives the simulated rig."""
+
+    robot: str = _key("novice", _Str(_robot_name_problem, ROBOT_NAME_PATTERN),
+                      "robot name in the Zenoh keys novice/<robot>/...")
+    data_dir: str = _key("noviced-data", _Str(_non_empty, "path"),
+                         "networks and training sets; a relative path is taken from $STATE_DIRECTORY "
+                         "(systemd StateDirectory=) if set, else the working directory")
+    devices: Devices = _section(Devices, "the devices")
+    controller: ControllerSettings = _section(ControllerSettings, "the learned controller")
+    loop: LoopSettings = _section(LoopSettings, "the control loop")
+    publish: PublishSettings = _section(PublishSettings, "state publishing")
+    zenoh: ZenohSettings = _section(ZenohSettings, "Zenoh")
+    auth: AuthSettings = _section(AuthSettings, "authentication")
+    sim: SimSettings = _section(SimSettings, "the emulated rig")
+
+
+# -- parsing --------------------------------------------------------------------------------
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix else name
+
+
+def _required(f: dataclasses.Field) -> bool:
+    return f.default is MISSING and f.default_factory is MISSING  # type: ignore[misc]
+
+
+def _sub_section(f: dataclasses.Field) -> type | None:
+    if f.default_factory is not MISSING:  # type: ignore[misc]
+        made = f.default_factory()  # type: ignore[misc]
+        if is_dataclass(made):
+            return type(made)
+    return None
+
+
+def _unknown(prefix: str, key: object, known: Sequence[str]) -> str:
+    hint = ""
+    if "scout" in str(key).lower() or "multicast" in str(key).lower():
+        hint = "; multicast scouting is always off in noviced and cannot be enabled"
+    return f"config key {_join(prefix, str(key))}: unknown key (known here: {', '.join(known)}){hint}"
+
+
+def _parse_section(cls: type, data: object, prefix: str, problems: _Problems, given: set[str]) -> Any:
+    """One table -> ``cls``; a failed value falls back to its default so later checks can run."""
+    if not isinstance(data, Mapping):
+        problems.add(prefix, _wrong_type("a table", data))
+        return None if any(_required(f) for f in fields(cls)) else cls()
+    known = [f.name for f in fields(cls)]
+    for key in data:
+        if key not in known:
+            problems.lines.append(_unknown(prefix, key, known))
+            problems.bad.add(_join(prefix, str(key)))
+    values: dict[str, Any] = {}
+    for f in fields(cls):
+        key = _join(prefix, f.name)
+        if f.name not in data:
+            if _required(f):
+                problems.add(key, "missing (required)")
+            continue
+        given.add(key)
+        sub = _sub_section(f)
+        if sub is not None:
+            values[f.name] = _parse_section(sub, data[f.name], key, problems, given)
+            continue
+        value = f.metadata["spec"].parse(key, data[f.name], problems)
+        if value is not _INVALID:
+            values[f.name] = value
+    if any(_required(f) and f.name not in values for f in fields(cls)):
+        return None  # a required key is missing or bad: the problem is already recorded
+    return cls(**values)
+
+
+def _check_scouting(zenoh: dict[str, Any], problems: _Problems) -> None:
+    """Accept ``zenoh.scouting.multicast.enabled = false`` (Zenoh's own spelling); refuse the rest."""
+    if "scouting" not in zenoh:
+        return
+    scouting = zenoh.pop("scouting")
+    prefix = "zenoh.scouting"
+    if not isinstance(scouting, Mapping):
+        problems.add(prefix, _wrong_type("a table", scouting))
+        return
+    for key, multicast in scouting.items():
+        if key != "multicast":
+            problems.lines.append(_unknown(prefix, key, ["multicast"]))
+            continue
+        if not isinstance(multicast, Mapping):
+            problems.add(f"{prefix}.multicast", _wrong_type("a table", multicast))
+            continue
+        for sub, value in multicast.items():
+            key_name = f"{prefix}.multicast.{sub}"
+            if sub != "enabled":
+                problems.lines.append(_unknown(f"{prefix}.multicast", sub, ["enabled"]))
+            elif value is True:
+                problems.add(key_name, "true: multicast scouting is always off in noviced (traffic stays on "
+                                       "loopback and explicit endpoints) and cannot be enabled; remove the key")
+            elif value is not False:
+                problems.add(key_name, _wrong_type("false", value))
+
+
+def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
+    """Checks between keys; each runs only when the keys it compares parsed cleanly."""
+    ok = problems.usable
+    base, arm, ctl = cfg.devices.base, cfg.devices.arm, cfg.controller
+    nav = ctl.navigation
+
+    def at_most(key: str, value: float, limit_key: str, limit: float) -> None:
+        if ok(key, limit_key) and value > limit:
+            problems.add(key, f"{_num(value)} is above {limit_key} ({_num(limit)})")
+
+    at_most("devices.base.speed_mm_s", base.speed_mm_s, "devices.base.max_speed_mm_s", base.max_speed_mm_s)
+    at_most("devices.base.turn_speed_deg_s", base.turn_speed_deg_s,
+            "devices.base.max_turn_speed_deg_s", base.max_turn_speed_deg_s)
+    for key, value in (("controller.approach_speed_mm_s", ctl.approach_speed_mm_s),
+                       ("controller.navigation.speed_mm_s", nav.speed_mm_s),
+                       ("controller.navigation.creep_speed_mm_s", nav.creep_speed_mm_s)):
+        at_most(key, value, "devices.base.max_speed_mm_s", base.max_speed_mm_s)
+    # Each of these is one move command; the driver would refuse a longer one mid-job.
+    for name in ("backoff_mm", "past_table_mm", "forward_mm", "search_step_mm", "creep_max_mm"):
+        at_most(f"controller.navigation.{name}", getattr(nav, name), "devices.base.max_move_mm", base.max_move_mm)
+    at_most("controller.approach_step_mm", ctl.approach_step_mm, "devices.base.max_move_mm", base.max_move_mm)
+
+    limits = arm.joint_limits_deg
+    for key, (low, high), joint in (("controller.rotor_deg", ctl.rotor_deg, "waist"),
+                                    ("controller.shoulder_deg", ctl.shoulder_deg, "shoulder"),
+                                    ("controller.elbow_deg", ctl.elbow_deg, "elbow")):
+        limit_key = f"devices.arm.joint_limits_deg.{joint}"
+        lim_low, lim_high = getattr(limits, joint)
+        if ok(key, limit_key) and not (lim_low <= low and high <= lim_high):
+            problems.add(key, f"{_shown([low, high])} is outside {limit_key} {_shown([lim_low, lim_high])}")
+    if ok("controller.park_deg", "devices.arm.joint_limits_deg"):
+        for index, (angle, (low, high)) in enumerate(zip(ctl.park_deg, limits.bounds())):
+            if not low <= angle <= high:
+                problems.add("controller.park_deg", f"joint {index + 1} ({JOINT_NAMES[index]}) {_num(angle)} is "
+                             f"outside devices.arm.joint_limits_deg.{JOINT_NAMES[index]} {_shown([low, high])}")
+    grip_low, grip_high = arm.gripper_mm
+    for key in ("controller.gripper_open_mm", "controller.gripper_closed_mm"):
+        value = getattr(ctl, key.rsplit(".", 1)[1])
+        if ok(key, "devices.arm.gripper_mm") and not grip_low <= value <= grip_high:
+            problems.add(key, f"{_num(value)} is outside devices.arm.gripper_mm {_shown([grip_low, grip_high])}")
+    if ok("controller.gripper_open_mm", "controller.gripper_closed_mm") and \
+            not ctl.gripper_closed_mm < ctl.gripper_open_mm:
+        problems.add("controller.gripper_closed_mm",
+                     f"{_num(ctl.gripper_closed_mm)} must be below controller.gripper_open_mm "
+                     f"({_num(ctl.gripper_open_mm)})")
+    if ok("controller.grasp_tolerance_px", "controller.reach_threshold_px") and \
+            ctl.grasp_tolerance_px < ctl.reach_threshold_px:
+        problems.add("controller.grasp_tolerance_px", f"{_num(ctl.grasp_tolerance_px)} is below "
+                     f"controller.reach_threshold_px ({_num(ctl.reach_threshold_px)})")
+
+    # State is sampled by the control loop: a topic cannot be fresher than the loop.
+    for name in ("pose", "arm", "vision", "job", "health"):
+        at_most(f"publish.{name}", getattr(cfg.publish, name), "loop.rate_hz", cfg.loop.rate_hz)
+
+    zenoh = cfg.zenoh
+    if ok("zenoh.mode", "zenoh.listen", "zenoh.connect"):
+        if zenoh.mode == "client":
+            if "zenoh.listen" in given and zenoh.listen:
+                problems.add("zenoh.listen", "a Zenoh client does not listen: leave it out or empty in client mode")
+            elif zenoh.listen:
+                zenoh = dataclasses.replace(zenoh, listen=())  # the router-mode default does not apply
+            if not zenoh.connect:
+                problems.add("zenoh.connect", "is empty: a Zenoh client needs an endpoint to connect to")
+        elif not zenoh.listen and not zenoh.connect:
+            problems.add("zenoh.listen", f"is empty, and so is zenoh.connect: nothing could reach this {zenoh.mode}")
+
+    auth = cfg.auth
+    if ok("auth.users"):
+        seen: dict[str, int] = {}
+        for index, user in enumerate(auth.users):
+            if user.name in seen:
+                problems.add(f"auth.users[{index}].name",
+                             f"{_shown(user.name)} is already the name of auth.users[{seen[user.name]}]")
+            seen.setdefault(user.name, index)
+            if ok("auth.enabled") and auth.enabled and not user.password_file:
+                problems.add(f"auth.users[{index}].password_file", "missing: required when auth.enabled is true")
+        if ok("auth.enabled") and auth.enabled and not auth.users:
+            problems.add("auth.users", "none given while auth.enabled is true: nobody could connect")
+
+    if ok("sim.scene", "sim.seed") and cfg.sim.scene is not None and cfg.sim.seed is not None:
+        problems.add("sim.seed", f"{cfg.sim.seed} is given together with sim.scene: give one "
+                                 "(a scene file may hold its own seed)")
+    return dataclasses.replace(cfg, zenoh=zenoh)
+
+
+def _warn(cfg: Config) -> None:
+    """Allowed but worth an operator's attention (DESIGN: traffic on loopback only)."""
+    exposed = [e for e in cfg.zenoh.listen if not _is_loopback(_endpoint_host(e))]
+    for endpoint in exposed:
+        log.warning("config key zenoh.listen: %s is not a loopback address: other machines can reach this "
+                    "daemon%s", endpoint, "" if cfg.auth.enabled else ", and auth.enabled is false")
+    if cfg.auth.enabled and not any(user.role == "commander" for user in cfg.auth.users):
+        log.warning("config key auth.users: no user has the role commander: nobody can command the robot")
+
+
+def from_dict(data: Mapping[str, Any]) -> Config:
+    """Validate a parsed file (or a ``to_dict()`` result); raises ConfigError listing every problem."""
+    problems = _Problems()
+    if not isinstance(data, Mapping):
+        raise ConfigError([f"config: expected a table at the top level, got {_kind(data)}"])
+    data = dict(data)
+    zenoh = data.get("zenoh")
+    if isinstance(zenoh, Mapping):
+        data["zenoh"] = dict(zenoh)
+        _check_scouting(data["zenoh"], problems)
+    given: set[str] = set()
+    cfg = _parse_section(Config, data, "", problems, given)
+    cfg = _cross_check(cfg, problems, given)
+    if problems.lines:
+        raise ConfigError(problems.lines)
+    _warn(cfg)
+    return cfg
+
+
+def load(path: str | os.PathLike[str]) -> Config:
+    """Read and validate one TOML file."""
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError([f"config file {path}: cannot read it: {exc.strerror or exc}"]) from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([f"config file {path}: not valid TOML: {exc}"]) from exc
+    return from_dict(data)
+
+
+def default() -> Config:
+    """The configuration with every key at its default (the simulated rig)."""
+    return Config()
+
+
+def _dump(obj: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        out[f.name] = _dump(value) if is_dataclass(value) else f.metadata["spec"].dump(value)
+    return out
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    """Plain dicts, lists and scalars (JSON-ready; None where a key is unset); ``from_dict`` reads it back."""
+    return _dump(cfg)
+
+
+# -- documentation of the schema ------------------------------------------------------------
+@dataclass(frozen=True)
+class KeyInfo:
+    """One key of the file, for documentation: type, default, allowed values, meaning."""
+
+    key: str
+    type: str
+    default: Any
+    range: str
+    unit: str
+    doc: str
+
+
+def _walk(cls: type, prefix: str) -> Iterator[KeyInfo]:
+    for f in fields(cls):
+        key = _join(prefix, f.name)
+        sub = _sub_section(f)
+        if sub is not None:
+            yield from _walk(sub, key)
+            continue
+        spec: _Spec = f.metadata["spec"]
+        if isinstance(spec, _Tables):
+            yield KeyInfo(key, spec.type_text, [], "", "", f.metadata["doc"])
+            yield from _walk(spec.item, f"{key}[]")
+            continue
+        default = None if f.default is MISSING else spec.dump(f.default)
+        yield KeyInfo(key, spec.type_text, default, spec.range_text(), f.metadata["unit"], f.metadata["doc"])
+        if key == "zenoh.connect":
+            yield KeyInfo("zenoh.scouting.multicast.enabled", "bool", False, "false only", "",
+                          "multicast scouting: always off; true is an error")
+
+
+def schema() -> list[KeyInfo]:
+    """Every key of the file in file order (``auth.users[].name``: a key of each user table)."""
+    return list(_walk(Config, ""))
+
+
+# -- mapping onto the rest of the daemon ----------------------------------------------------
+def controller_config(cfg: Config) -> "ControllerConfig":
+    """The controller's settings: the configured keys over ControllerConfig's own defaults."""
+    from noviced.robot import ControllerConfig
+
+    ctl = cfg.controller
+    return dataclasses.replace(
+        ControllerConfig(),
+        rotor_deg=ctl.rotor_deg, shoulder_deg=ctl.shoulder_deg, elbow_deg=ctl.elbow_deg, park_deg=ctl.park_deg,
+        arm_speed_pct=cfg.devices.arm.speed_pct,
+        gripper_open_mm=ctl.gripper_open_mm, gripper_closed_mm=ctl.gripper_closed_mm,
+        approach_step_mm=ctl.approach_step_mm, approach_speed_mm_s=ctl.approach_speed_mm_s,
+        center_threshold_px=ctl.center_threshold_px, parallel_threshold=ctl.parallel_threshold,
+        reach_threshold_px=ctl.reach_threshold_px, grasp_tolerance_px=ctl.grasp_tolerance_px,
+        reach_margin_deg=ctl.reach_margin_deg, max_adjust_steps=ctl.max_adjust_steps,
+        max_reach_attempts=ctl.max_reach_attempts,
+    )
+
+
+def navigation_config(cfg: Config) -> "NavigationConfig":
+    """Navigation round the table: the configured keys over NavigationConfig's own defaults."""
+    from noviced.master import NavigationConfig
+
+    nav = cfg.controller.navigation
+    return dataclasses.replace(NavigationConfig(), **{f.name: getattr(nav, f.name) for f in fields(nav)})
+
+
+def labmate_options(cfg: Config) -> dict[str, Any]:
+    """Keyword options of ``LabmateBase.open(cfg.devices.base.port, **options)``."""
+    base = cfg.devices.base
+    return {
+        "ticks_per_mm": base.ticks_per_mm,
+        "wheelbase_mm": base.wheelbase_mm,
+        "limits": BaseLimits(max_linear_mm_s=base.max_speed_mm_s, max_angular_deg_s=base.max_turn_speed_deg_s,
+                             max_distance_mm=base.max_move_mm, max_turn_deg=base.max_turn_deg),
+        "watchdog_s": base.watchdog_s,
+        "reply_timeout_s": base.reply_timeout_s,
+        "max_retries": base.max_retries,
+        "default_speed_mm_s": base.speed_mm_s,
+        "default_turn_deg_s": base.turn_speed_deg_s,
+    }
+
+
+def crsplus_options(cfg: Config) -> dict[str, Any]:
+    """Keyword options of ``CrsPlusArm.open(cfg.devices.arm.port, **options)``; then ``set_speed(speed_pct)``."""
+    arm = cfg.devices.arm
+    return {
+        "limits": JointLimits(bounds_deg=arm.joint_limits_deg.bounds(), gripper_mm=arm.gripper_mm),
+        "echo_timeout_s": arm.echo_timeout_s,
+        "max_retries": arm.max_retries,
+        "home": arm.home_on_connect,
+        "motion_timeout_s": arm.motion_timeout_s,
+    }
+
+
+def camera_options(cfg: Config) -> dict[str, Any]:
+    """Keyword options of ``StereoCamera.open(cameras.left, cameras.right, **options)``."""
+    cams = cfg.devices.cameras
+    return {"width": cams.width, "height": cams.height, "open_timeout_s": cams.open_timeout_s,
+            "read_timeout_s": cams.read_timeout_s, "latency_s": cams.latency_s}
+
+
+def for_rig(cfg: Config, info: Mapping[str, Any]) -> Config:
+    """The same configuration with the devices pointed at a running rig (``novice-rig``'s JSON line)."""
+    try:
+        base, arm = str(info["labmate"]), str(info["crsplus"])
+        left, right = str(info["cameras"]["left"]), str(info["cameras"]["right"])
+    except (KeyError, TypeError) as exc:
+        raise ConfigError([f"config: the rig's device list lacks {exc}"]) from None
+    devices = cfg.devices
+    return dataclasses.replace(cfg, devices=dataclasses.replace(
+        devices,
+        base=dataclasses.replace(devices.base, port=base),
+        arm=dataclasses.replace(devices.arm, port=arm),
+        cameras=dataclasses.replace(devices.cameras, left=left, right=right)))
+
+
+def data_path(cfg: Config, environ: Mapping[str, str] | None = None) -> Path:
+    """``data_dir`` resolved: ``~`` expanded; relative to $STATE_DIRECTORY (systemd) if set, else to the cwd."""
+    env = os.environ if environ is None else environ
+    path = Path(cfg.data_dir).expanduser()
+    if path.is_absolute():
+        return path
+    state = env.get("STATE_DIRECTORY", "").split(":")[0]  # systemd lists several directories colon-separated
+    return (Path(state) if state else Path.cwd()) / path
+
+
+@dataclass(frozen=True)
+class Credential:
+    name: str
+    role: str
+    password: str = field(repr=False)  # never in a log line or a traceback
+
+
+def _expand(path: str, env: Mapping[str, str]) -> str:
+    def var(match: re.Match[str]) -> str:
+        name = match.group(1) or match.group(2)
+        if name not in env:
+            raise KeyError(name)
+        return env[name]
+
+    return os.path.expanduser(re.sub(r"\$\{(\w+)\}|\$(\w+)", var, path))
+
+
+def read_credentials(cfg: Config, environ: Mapping[str, str] | None = None) -> list[Credential]:
+    """Each user's password from its file (one line; a trailing newline is dropped). Empty when auth is off.
+
+    Raises ConfigError naming every file that is missing, unreadable, empty or more than one line.
+    """
+    if not cfg.auth.enabled:
+        return []
+    env = os.environ if environ is None else environ
+    problems: list[str] = []
+    found: list[Credential] = []
+    for index, user in enumerate(cfg.auth.users):
+        key = f"config key auth.users[{index}].password_file"
+        try:
+            path = _expand(user.password_file, env)
+        except KeyError as exc:
+            problems.append(f"{key}: {user.password_file}: environment variable ${exc.args[0]} is not set")
+            continue
+        try:
+            with open(path, encoding="utf-8") as fh:
+                text = fh.read()
+                mode = os.fstat(fh.fileno()).st_mode
+        except (OSError, UnicodeDecodeError) as exc:
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            problems.append(f"{key}: cannot read {path}: {reason}")
+            continue
+        password = text[:-1] if text.endswith("\n") else text
+        password = password[:-1] if password.endswith("\r") else password
+        if not password:
+            problems.append(f"{key}: {path} is empty")
+            continue
+        if "\n" in password or "\r" in password:
+            problems.append(f"{key}: {path} holds more than one line (the password is the whole first line)")
+            continue
+        if mode & (stat.S_IRWXG | stat.S_IRWXO):
+            log.warning("%s: %s is readable by group or others (chmod 600 it)", key, path)
+        found.append(Credential(user.name, user.role, password))
+    if problems:
+        raise ConfigError(problems)
+    return found
+
+
+# -- python -m noviced.config --check FILE --------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m noviced.config",
+                                     description="Validate a noviced configuration file.")
+    parser.add_argument("--check", metavar="FILE", required=True, help="the TOML file to validate")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="%(levelname)s %(message)s")
+    try:
+        load(args.check)
+    except ConfigError as exc:
+        sys.stdout.write(f"{exc}\n")
+        return 2
+    sys.stdout.write("ok\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
