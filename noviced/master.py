@@ -382,7 +382,8 @@ class Controller:
 
     def _explore(self, record: Callable) -> None:
         """A short reaching sweep, away from the table, to re-learn the arm's image map
-        where it has changed; its samples replace the ones they contradict."""
+        where it has changed; its samples replace the ones they contradict, and if most of
+        them contradict it the map is re-learned whole."""
         robot, cfg = self.robot, self.robot.config
         robot.base.move(-cfg.training_backoff_mm, speed_mm_s=self.navigation.speed_mm_s)
         reaching = self.nets.reaching
@@ -394,12 +395,17 @@ class Controller:
             samples, reason = report.samples, ""
             if report.contradicted * 2 > report.samples:
                 # Most of the arm's image map has moved (a camera was knocked): what was
-                # learned before the sweep is wrong almost everywhere; keep only the new.
+                # learned before the sweep is wrong almost everywhere; keep only the new, and
+                # sweep on until the set is as large as a trained one again (a 22-sample map
+                # reaches several pixels worse than a 63-sample one).
                 retired = reaching.training_set.discard_older_than(first_stamp)
+                refill = cfg.relearn_samples - len(reaching.training_set)
+                if refill > 0:
+                    samples += train_reaching(robot, reaching, refill, self.rng, source="relearn").samples
         except TrainingError as exc:
             samples, reason = 0, str(exc)
         robot.park()
-        self.nets.reaching.train(cfg.explore_train_steps, self.rng)
+        reaching.train(cfg.relearn_train_steps if retired else cfg.explore_train_steps, self.rng)
         # Back most of the way; the approach (or a creep) covers the rest as it did before.
         robot.base.move(cfg.training_backoff_mm - cfg.approach_step_mm, speed_mm_s=self.navigation.speed_mm_s)
         record(Result("explore", samples > 0, reason, {"samples": samples, "retired": retired,

@@ -59,6 +59,8 @@ class ControllerConfig:
     stale_radius: float = 0.12
     explore_samples: int = 22  # postures of the mini sweep when the reaching map looks stale
     explore_train_steps: int = 30000  # presentations right after it, before the next reach
+    relearn_samples: int = 63  # when the sweep shows the whole map moved, re-learn to this many
+    relearn_train_steps: int = 60000
     # A target view this far (px, or 5 spreads) off the stereo relation of the robot's own
     # gripper sightings means a camera has moved: re-learn before believing "out of reach".
     stereo_residual_px: float = 6.0
