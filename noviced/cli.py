@@ -1,8 +1,8 @@
 """Console entry points ``noviced`` (the daemon) and ``novice`` (its command client).
 
-The daemon and the Zenoh client are built in their own issue; today ``noviced
-demo`` runs the main job on the PyBullet rig (train or load, dock, grasp), and both
-commands say plainly what is not there yet instead of pretending.
+``noviced`` runs the daemon (``noviced.daemon``); ``noviced demo`` runs the main job on
+the PyBullet rig without it (train or load, dock, grasp). The ``novice`` client is not
+built yet and says so.
 """
 
 from __future__ import annotations
@@ -16,11 +16,9 @@ def daemon_main(argv: list[str] | None = None) -> int:
         from noviced.demo import main
 
         return main(args[1:])
-    sys.stderr.write(
-        "noviced: the long-running daemon is not built yet.\n"
-        "  noviced demo [--out DIR] [--seed N] [--data-dir DIR]   train (or load), dock and grasp on the PyBullet rig\n"
-    )
-    return 2
+    from noviced.daemon import main as daemon
+
+    return daemon(args)
 
 
 def client_main(argv: list[str] | None = None) -> int:

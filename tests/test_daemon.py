@@ -1,0 +1,176 @@
+"""``noviced --sim`` end to end: the daemon as a subprocess with a test NOTIFY_SOCKET, the
+PyBullet rig as its child, commands and state over Zenoh on loopback (issue 4's acceptance,
+the part built so far). The rig's ground truth is read over its HTTP control interface,
+whose address the daemon reports in ``status``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any, Iterator
+
+import pytest
+
+from noviced.bus import Client
+
+pytestmark = pytest.mark.hil
+
+ROBOT = "daemontest"
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class Daemon:
+    def __init__(self, tmp: Path) -> None:
+        self.port = _free_port()
+        self.data_dir = tmp / "data"
+        self.config = tmp / "noviced.toml"
+        self.config.write_text(
+            f'robot = "{ROBOT}"\ndata_dir = "{self.data_dir}"\n'
+            f'[zenoh]\nlisten = ["tcp/127.0.0.1:{self.port}"]\n'
+            "[sim]\ntime_scale = 10.0\nseed = 3\n")
+        self.notify_path = tmp / "notify.sock"
+        self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.notify.bind(str(self.notify_path))
+        self.notify.settimeout(0.5)
+        self.messages: list[str] = []
+        env = dict(os.environ, NOTIFY_SOCKET=str(self.notify_path))
+        self.proc = subprocess.Popen([sys.executable, "-m", "noviced.daemon", "--sim", "--config", str(self.config)],
+                                     env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.client: Client | None = None
+
+    def wait_for(self, text: str, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(text in m for m in self.messages):
+                return True
+            if self.proc.poll() is not None:
+                return False
+            try:
+                self.messages.append(self.notify.recv(4096).decode())
+            except socket.timeout:
+                pass
+        return False
+
+    def connect(self) -> Client:
+        self.client = Client(ROBOT, connect=f"tcp/127.0.0.1:{self.port}")
+        return self.client
+
+    def truth(self, status: dict[str, Any]) -> dict[str, Any]:
+        with urllib.request.urlopen(status["rig"]["control"] + "/truth", timeout=10) as reply:
+            return json.loads(reply.read())["result"]
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self.proc.stderr is not None:
+            self.proc.stderr.close()
+        self.notify.close()
+
+
+@pytest.fixture
+def daemon(tmp_path: Path) -> Iterator[Daemon]:
+    d = Daemon(tmp_path)
+    try:
+        assert d.wait_for("READY=1", 90), (d.messages, d.proc.poll())
+        yield d
+    finally:
+        d.close()
+
+
+def test_ready_watchdog_status_and_state_topics(daemon):
+    assert daemon.wait_for("WATCHDOG=1", 5)
+    client = daemon.connect()
+    status = client.call("status")
+    assert status["ok"] and status["robot"] == ROBOT and status["estopped"] is False
+    assert status["loop"]["iterations"] > 0
+    seen: dict[str, int] = {}
+    done = threading.Event()
+
+    def count(topic: str, value: Any) -> None:
+        seen[topic] = seen.get(topic, 0) + 1
+        if all(seen.get(f"state/{t}", 0) >= 2 for t in ("pose", "job", "health")):
+            done.set()
+
+    subscription = client.subscribe("state/*", count)
+    try:
+        assert done.wait(10), seen
+    finally:
+        subscription.close()
+
+
+def test_bad_commands_get_errors_and_move_nothing(daemon):
+    client = daemon.connect()
+    status = client.call("status")
+    before = daemon.truth(status)["platform"]["pose"]
+    cases = [("move", {"mm": "far"}, "bad_args"), ("move", {"mm": 1e9}, "out_of_range"),
+             ("move", {"mm": 10, "speed": 3}, "bad_args"), ("turn", {}, "bad_args"),
+             ("joints", {"deg": [0, 90]}, "bad_args"), ("joints", {"deg": [0, 200, 0, 0, 0]}, "out_of_range"),
+             ("grip", {"mm": -5}, "out_of_range"), ("fly", {}, "unknown_verb")]
+    for verb, args, code in cases:
+        reply = client.call(verb, args)
+        assert reply["ok"] is False and reply["error"]["code"] == code, (verb, args, reply)
+    # Not JSON at all: the raw payload through the session.
+    replies = list(client.session.get(f"novice/{ROBOT}/cmd/move", payload=b"{not json", timeout=5))
+    assert len(replies) == 1 and replies[0].err is not None
+    assert json.loads(replies[0].err.payload.to_bytes())["error"]["code"] == "bad_payload"
+    after = daemon.truth(client.call("status"))
+    assert after["platform"]["pose"] == before and after["arm"]["moving"] is False
+
+
+def test_move_then_e_stop_during_a_move_holds_until_reset(daemon):
+    client = daemon.connect()
+    status = client.call("status")
+    reply = client.call("move", {"mm": 150}, timeout=30)
+    assert reply["ok"] and abs(reply["odometry"]["x_mm"] - 150) < 5, reply
+    moved = daemon.truth(status)["platform"]["pose"]
+    assert moved["x_mm"] ** 2 + moved["y_mm"] ** 2 > 140 ** 2
+    outcome: dict[str, Any] = {}
+    mover = threading.Thread(target=lambda: outcome.update(client.call("move", {"mm": -4800}, timeout=60)))
+    mover.start()
+    time.sleep(1.0)  # backwards, away from the table: under way for ~24 s of robot time
+    stopped = client.call("stop")
+    mover.join(30)
+    assert stopped["ok"] and stopped["estopped"]
+    assert outcome.get("ok") is False and outcome["error"]["code"] == "estopped", outcome
+    truth = daemon.truth(status)
+    assert truth["platform"]["moving"] is False and truth["arm"]["moving"] is False
+    assert client.call("move", {"mm": 10})["error"]["code"] == "estopped"
+    assert client.call("reset")["ok"]
+    assert client.call("move", {"mm": 10}, timeout=30)["ok"]
+
+
+def test_sigterm_exits_0_within_5_s_with_state_saved_and_the_rig_gone(daemon):
+    client = daemon.connect()
+    rig_pid = client.call("status")["rig"]["pid"]
+    client.close()
+    daemon.client = None
+    started = time.monotonic()
+    daemon.proc.send_signal(signal.SIGTERM)
+    code = daemon.proc.wait(timeout=15)
+    took = time.monotonic() - started
+    assert code == 0, daemon.proc.stderr.read() if daemon.proc.stderr else ""
+    assert took < 5.0, took
+    assert (daemon.data_dir / "manifest.json").is_file()
+    with pytest.raises(ProcessLookupError):
+        os.kill(rig_pid, 0)
