@@ -1,8 +1,8 @@
 """Console entry points ``noviced`` (the daemon) and ``novice`` (its command client).
 
 ``noviced`` runs the daemon (``noviced.daemon``); ``noviced demo`` runs the main job on
-the PyBullet rig without it (train or load, dock, grasp). The ``novice`` client is not
-built yet and says so.
+the PyBullet rig without it (train or load, dock, grasp); ``novice`` is the command client
+(``noviced.client``).
 """
 
 from __future__ import annotations
@@ -22,5 +22,6 @@ def daemon_main(argv: list[str] | None = None) -> int:
 
 
 def client_main(argv: list[str] | None = None) -> int:
-    sys.stderr.write("novice: the command client arrives with the daemon; there is no daemon to talk to yet.\n")
-    return 2
+    from noviced.client import main
+
+    return main(sys.argv[1:] if argv is None else argv)

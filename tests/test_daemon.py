@@ -174,3 +174,25 @@ def test_sigterm_exits_0_within_5_s_with_state_saved_and_the_rig_gone(daemon):
     assert (daemon.data_dir / "manifest.json").is_file()
     with pytest.raises(ProcessLookupError):
         os.kill(rig_pid, 0)
+
+
+def test_the_novice_client_commands_and_exit_codes(daemon):
+    import io
+
+    from noviced.client import main as novice
+
+    where = ["--connect", f"tcp/127.0.0.1:{daemon.port}", "--robot", ROBOT]
+    out, err = io.StringIO(), io.StringIO()
+    assert novice(where + ["--json", "status"], out, err) == 0
+    assert json.loads(out.getvalue())["robot"] == ROBOT
+    out, err = io.StringIO(), io.StringIO()
+    assert novice(where + ["move", "1e9"], out, err) == 1
+    assert "out_of_range" in err.getvalue()
+    assert novice(where + ["turn", "5"], io.StringIO(), io.StringIO()) == 0
+    out = io.StringIO()
+    assert novice(where + ["--json", "watch", "--seconds", "1.2"], out, io.StringIO()) == 0
+    assert "state/pose" in out.getvalue()
+    assert novice(where + ["joints", "1", "2"], io.StringIO(), io.StringIO()) == 2  # usage
+    err = io.StringIO()
+    assert novice(["--connect", f"tcp/127.0.0.1:{_free_port()}", "status"], io.StringIO(), err) == 3
+    assert "novice:" in err.getvalue()
