@@ -12,8 +12,11 @@ dispatcher thread, pre-empting any job; the robot stays stopped until ``reset``)
 argument checked before anything moves; one job at a time (another gets ``busy``); SIGTERM
 stops motion, parks the arm, saves the networks and exits 0.
 
+Zenoh user/password authentication with commander and observer roles (``auth`` in the
+configuration; the roles' rules are ``noviced.bus.access_control_rules``).
+
 Not yet: vision and camera frames on the bus, the single operations as verbs, the degraded
-state with device retries, authentication wiring, the systemd unit.
+state with device retries, the systemd unit.
 """
 
 from __future__ import annotations
@@ -23,9 +26,11 @@ import dataclasses
 import logging
 import math
 import os
+import shutil
 import signal
 import socket
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import asdict
@@ -38,7 +43,7 @@ from drivers.crsplus import CrsPlusArm
 from drivers.labmate import LabmateBase
 from noviced import NovicedError
 from noviced import config as configuration
-from noviced.bus import Bus, CommandError
+from noviced.bus import Bus, BusAuth, CommandError
 from noviced.master import Controller, TrainingPlan
 from noviced.robot import Robot
 from noviced.vision import Vision
@@ -122,6 +127,7 @@ class Daemon:
         self._loop_thread: threading.Thread | None = None
         self.timing = LoopTiming(1.0 / cfg.loop.rate_hz)
         self._opened: list[Any] = []
+        self._auth_dir: Path | None = None
         try:
             self._open_devices()
             self.robot = Robot(self.base, self.arm, self.cameras, Vision(), configuration.controller_config(cfg))
@@ -129,9 +135,10 @@ class Daemon:
                                          navigation=configuration.navigation_config(cfg))
             self.loaded = self.controller.load(adopt=False)
             self.bus = Bus(cfg.robot, mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen) or None,
-                           connect=list(cfg.zenoh.connect))
+                           connect=list(cfg.zenoh.connect), auth=self._bus_auth())
         except BaseException:
             self._close_devices()
+            self._forget_credentials()
             raise
         self._serve()
 
@@ -140,6 +147,26 @@ class Daemon:
         # What the learned maps depend on: the arm's limits and the cameras' size.
         arm, cams = self.cfg.devices.arm, self.cfg.devices.cameras
         return f"{FINGERPRINT_PREFIX}:{asdict(arm.joint_limits_deg)}:{cams.width}x{cams.height}"
+
+    def _bus_auth(self) -> BusAuth | None:
+        """Zenoh's user/password dictionary, written for the session's lifetime to a private
+        directory (mode 0700, file 0600), and the users of each role."""
+        if not self.cfg.auth.enabled:
+            return None
+        credentials = configuration.read_credentials(self.cfg)
+        self._auth_dir = Path(tempfile.mkdtemp(prefix="noviced-auth-"))
+        dictionary = self._auth_dir / "users"
+        fd = os.open(dictionary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as out:
+            out.writelines(f"{c.name}:{c.password}\n" for c in credentials)
+        return BusAuth(dictionary_file=dictionary,
+                       commanders=tuple(c.name for c in credentials if c.role == "commander"),
+                       observers=tuple(c.name for c in credentials if c.role == "observer"))
+
+    def _forget_credentials(self) -> None:
+        if self._auth_dir is not None:
+            shutil.rmtree(self._auth_dir, ignore_errors=True)
+            self._auth_dir = None
 
     def _open_devices(self) -> None:
         cfg = self.cfg
@@ -363,6 +390,7 @@ class Daemon:
         except Exception as exc:  # noqa: BLE001 - still close the devices
             log.error("saving at shutdown: %s", exc)
         self.bus.close()
+        self._forget_credentials()
         self.controller.close()
         self._close_devices()
 

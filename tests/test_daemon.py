@@ -34,14 +34,14 @@ def _free_port() -> int:
 
 
 class Daemon:
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, extra_config: str = "") -> None:
         self.port = _free_port()
         self.data_dir = tmp / "data"
         self.config = tmp / "noviced.toml"
         self.config.write_text(
             f'robot = "{ROBOT}"\ndata_dir = "{self.data_dir}"\n'
             f'[zenoh]\nlisten = ["tcp/127.0.0.1:{self.port}"]\n'
-            "[sim]\ntime_scale = 10.0\nseed = 3\n")
+            "[sim]\ntime_scale = 10.0\nseed = 3\n" + extra_config)
         self.notify_path = tmp / "notify.sock"
         self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.notify.bind(str(self.notify_path))
@@ -196,3 +196,48 @@ def test_the_novice_client_commands_and_exit_codes(daemon):
     err = io.StringIO()
     assert novice(["--connect", f"tcp/127.0.0.1:{_free_port()}", "status"], io.StringIO(), err) == 3
     assert "novice:" in err.getvalue()
+
+
+def test_with_authentication_an_observer_reads_but_cannot_command(tmp_path):
+    from noviced.bus import BusUnavailable
+
+    users = {"op": ("commander", "op-secret"), "viewer": ("observer", "viewer-secret")}
+    extra = "[auth]\nenabled = true\n"
+    for name, (role, password) in users.items():
+        secret = tmp_path / f"{name}.pw"
+        secret.write_text(password + "\n")
+        secret.chmod(0o600)
+        extra += f'[[auth.users]]\nname = "{name}"\npassword_file = "{secret}"\nrole = "{role}"\n'
+    d = Daemon(tmp_path, extra)
+    clients: list[Client] = []
+    try:
+        assert d.wait_for("READY=1", 90), (d.messages, d.proc.poll())
+        endpoint = f"tcp/127.0.0.1:{d.port}"
+        with pytest.raises(BusUnavailable):
+            Client(ROBOT, connect=endpoint).close()  # no credentials
+        with pytest.raises(BusUnavailable):
+            Client(ROBOT, connect=endpoint, user="op", password="wrong").close()
+        operator = Client(ROBOT, connect=endpoint, user="op", password="op-secret")
+        clients.append(operator)
+        viewer = Client(ROBOT, connect=endpoint, user="viewer", password="viewer-secret")
+        clients.append(viewer)
+        status = viewer.call("status")
+        assert status["ok"]
+        before = d.truth(status)["platform"]["pose"]
+        with pytest.raises(BusUnavailable):
+            viewer.call("move", {"mm": 100}, timeout=3)
+        with pytest.raises(BusUnavailable):
+            viewer.call("stop", timeout=3)
+        assert d.truth(status)["platform"]["pose"] == before
+        got = threading.Event()
+        subscription = viewer.subscribe("state/pose", lambda topic, value: got.set())
+        try:
+            assert got.wait(10), "the observer reads state"
+        finally:
+            subscription.close()
+        assert operator.call("move", {"mm": 100}, timeout=30)["ok"]
+        assert d.truth(status)["platform"]["pose"] != before
+    finally:
+        for client in clients:
+            client.close()
+        d.close()
