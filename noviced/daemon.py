@@ -320,9 +320,12 @@ class Daemon:
         result = self.controller.dock()
         if not result.ok and self.estopped:
             raise CommandError("estopped", f"the dock was stopped: {result.reason}")
-        return {"docked": result.ok, "reason": result.reason, "navigated": result.navigated,
-                "first_reach_error_px": result.first_reach_error_px, "adjust_steps": result.adjust_steps,
-                "corrective_rotations": result.corrective_rotations}
+        if not result.ok:
+            raise CommandError("dock_failed", result.reason)
+        return {"docked": True, "reason": result.reason, "navigated": result.navigated,
+                "first_reach_error_px": result.first_reach_error_px, "final_error_px": result.final_error_px,
+                "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
+                "corrective_rotations": result.corrective_rotations, "steps": result.steps}
 
     # -- the control loop -----------------------------------------------------------------------
     def run(self) -> None:

@@ -1,14 +1,15 @@
-"""``make run``: the main job on the embedded PyBullet rig, through the real drivers.
+"""``make run``: the main job on the embedded PyBullet rig, through the daemon and its bus.
 
-It starts ``novice-rig`` as a child process (this side never imports PyBullet), opens
-the Labmate, the CRS Plus and both cameras on the paths the rig prints, and then does
-what the robot is for: it loads the networks from the data directory, or trains all of
-them from nothing by watching its own motions; docks at the table — navigating round it
-when the target is out of reach from the near side — and grasps and raises the target.
-It writes the camera images before and after, the path it drove (``path.png``, from
-the rig's ground truth beside the robot's odometry) and ``summary.json`` to the output
-folder, and prints a summary. The long-running daemon (``noviced --sim``) will take over
-this job.
+It starts ``noviced --sim`` (which starts the rig as its own child process and opens the
+Labmate, the CRS Plus and both cameras through the real drivers), then, as the ``novice``
+client does, over Zenoh on loopback: asks for the status, trains all five networks from
+nothing by watching the robot's own motions unless the data directory holds them, and
+docks — navigating round the table when the target is out of reach from the near side —
+grasping and raising the target. Meanwhile it follows the rig's ground truth (the HTTP
+control interface, never seen by the controller) for the plot. Then it stops the daemon
+with SIGTERM (it parks the arm and saves) and writes the camera images before and after,
+the path (``path.png``: truth beside odometry) and ``summary.json`` to the output folder.
+``RigProcess`` here is also what ``noviced --sim`` uses to start the rig.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import math
 import os
 import select
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -32,8 +34,7 @@ import cv2
 
 from drivers import DriverError
 from drivers.camera import StereoCamera
-from drivers.crsplus import CrsPlusArm
-from drivers.labmate import LabmateBase
+from noviced import NovicedError
 
 log = logging.getLogger(__name__)
 
@@ -73,67 +74,121 @@ class RigProcess:
             self.proc.stdout.close()
 
 
-def run_job(info: dict[str, Any], out: Path, data_dir: Path, fingerprint: str) -> dict[str, Any]:
-    """Train (or load), dock and grasp; returns the summary written to ``out/summary.json``."""
-    from noviced.master import Controller
-    from noviced.robot import ControllerConfig, Robot
-    from noviced.vision import Vision
+def run_job(out: Path, data_dir: Path, seed: int, time_scale: float) -> dict[str, Any]:
+    """Start ``noviced --sim``, train (unless its data directory holds networks), dock and
+    grasp through the ``novice`` client's bus, shut the daemon down; returns the summary
+    written to ``out/summary.json``."""
+    from noviced.bus import Client
+
     out.mkdir(parents=True, exist_ok=True)
-    control = _RigControl(info["control"])
-    summary: dict[str, Any] = {"rig": info}
-    path: list[dict[str, float]] = []
-    stop = threading.Event()
-
-    def follow() -> None:
-        while not stop.wait(0.25):
-            try:
+    port = _free_port()
+    config = out / "noviced.toml"
+    config.write_text(f'robot = "novice"\ndata_dir = "{data_dir.resolve()}"\n'
+                      f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n'
+                      f"[sim]\nseed = {int(seed)}\ntime_scale = {float(time_scale)}\n")
+    summary: dict[str, Any] = {"config": str(config)}
+    daemon = subprocess.Popen([sys.executable, "-m", "noviced.daemon", "--sim", "--config", str(config)],
+                              start_new_session=True)
+    try:
+        client = _connect(Client, port, daemon)
+        with client:
+            status = client.call("status")
+            info = status["rig"]
+            summary["rig"] = info
+            control = _RigControl(info["control"])
+            cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
+            with cameras:
+                _save_pair(cameras, out, "start")
+                started, robot_started = time.monotonic(), control.truth()["time_s"]
+                if status["networks_loaded"]:
+                    summary["training"] = {"loaded_from": str(data_dir)}
+                    log.info("networks loaded from %s (delete it to train from nothing)", data_dir)
+                else:
+                    log.info("novice train: all five networks from nothing (a few minutes)")
+                    trained = client.call("train", timeout=3600, check=True,
+                                          on_progress=lambda m: _progress(m["procedure"], m["done"], m["wanted"]))
+                    summary["training"] = {"reports": trained["reports"], "wall_s": time.monotonic() - started,
+                                           "robot_s": control.truth()["time_s"] - robot_started}
+                path: list[dict[str, float]] = []
+                stop = threading.Event()
+                follower = threading.Thread(target=_follow, args=(control, path, stop), name="path-follower",
+                                            daemon=True)
+                docked, robot_docked = time.monotonic(), control.truth()["time_s"]
+                follower.start()
+                try:
+                    log.info("novice dock")
+                    reply = client.call("dock", timeout=1800)
+                finally:
+                    stop.set()
+                    follower.join()
                 truth = control.truth()
-            except OSError:
-                continue
-            pose, odo = truth["platform"]["pose"], truth["platform"]["odometry"]
-            path.append({"t": truth["time_s"], "x": pose["x_mm"], "y": pose["y_mm"],
-                         "heading": pose["heading_deg"], "odo_x": odo["x_mm"], "odo_y": odo["y_mm"]})
-
-    with LabmateBase.open(info["labmate"]) as base, CrsPlusArm.open(info["crsplus"]) as arm, \
-            StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"]) as cameras:
-        robot = Robot(base, arm, cameras, Vision(), ControllerConfig())
-        arm.set_speed(robot.config.arm_speed_pct)
-        _save_pair(cameras, out, "start")
-        with Controller(robot, data_dir, fingerprint=fingerprint) as controller:
-            started, robot_started = time.monotonic(), control.truth()["time_s"]
-            if controller.load():
-                summary["training"] = {"loaded_from": str(data_dir)}
-                log.info("networks loaded from %s (delete it to train from nothing)", data_dir)
-            else:
-                log.info("training all five networks from nothing (a few minutes)")
-                reports = controller.train_all(progress=_progress)
-                summary["training"] = {"reports": [vars(r) for r in reports],
-                                       "wall_s": time.monotonic() - started,
-                                       "robot_s": control.truth()["time_s"] - robot_started}
-            follower = threading.Thread(target=follow, name="path-follower", daemon=True)
-            docked, robot_docked = time.monotonic(), control.truth()["time_s"]
-            follower.start()
-            try:
-                result = controller.dock()
-            finally:
-                stop.set()
-                follower.join()
-            truth = control.truth()
-            summary["dock"] = {"ok": result.ok, "reason": result.reason, "navigated": result.navigated,
-                               "corrective_rotations": result.corrective_rotations,
-                               "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
-                               "first_reach_error_px": result.first_reach_error_px,
-                               "final_error_px": result.final_error_px,
-                               "held_and_lifted": bool(truth["target"]["held_and_lifted"]),
-                               "wall_s": time.monotonic() - docked, "robot_s": truth["time_s"] - robot_docked,
-                               "distance_mm": _distance(path), "steps": result.steps}
-        _save_pair(cameras, out, "end")
-        summary["links"] = {"labmate": vars(base.link_stats()), "crsplus": vars(arm.link_stats())}
-    summary["path"] = path
-    summary["scene"] = control.get("/scene")
-    _plot(path, summary["scene"], out / "path.png")
+                error = reply.get("error") or {}
+                summary["dock"] = {"ok": bool(reply.get("ok")), "reason": reply.get("reason") or error.get("message"),
+                                   "navigated": reply.get("navigated"),
+                                   "first_reach_error_px": reply.get("first_reach_error_px"),
+                                   "adjust_steps": reply.get("adjust_steps"), "steps": reply.get("steps"),
+                                   "held_and_lifted": bool(truth["target"]["held_and_lifted"]),
+                                   "wall_s": time.monotonic() - docked, "robot_s": truth["time_s"] - robot_docked,
+                                   "distance_mm": _distance(path)}
+                summary["path"] = path
+                summary["scene"] = control.get("/scene")
+                _save_pair(cameras, out, "end")
+            summary["health"] = client.call("status").get("loop")
+    finally:
+        summary["daemon_exit"] = _stop_daemon(daemon)
+    _plot(summary.get("path", []), summary.get("scene"), out / "path.png")
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _connect(client_class: Any, port: int, daemon: subprocess.Popen, timeout_s: float = 120.0) -> Any:
+    """A client once the daemon answers ``status`` (it starts the rig first)."""
+    from noviced.bus import BusError
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if daemon.poll() is not None:
+            raise RuntimeError(f"noviced exited with {daemon.returncode} before answering (see its log above)")
+        try:
+            client = client_class("novice", connect=f"tcp/127.0.0.1:{port}")
+        except BusError:
+            time.sleep(0.5)
+            continue
+        try:
+            client.call("status", timeout=5)
+            return client
+        except BusError:
+            client.close()
+            time.sleep(0.5)
+    raise RuntimeError(f"noviced did not answer within {timeout_s:.0f} s")
+
+
+def _stop_daemon(daemon: subprocess.Popen) -> int | None:
+    if daemon.poll() is None:
+        daemon.send_signal(signal.SIGTERM)
+        try:
+            daemon.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(daemon.pid, signal.SIGKILL)
+            daemon.wait()
+    return daemon.returncode
+
+
+def _follow(control: "_RigControl", path: list[dict[str, float]], stop: threading.Event) -> None:
+    while not stop.wait(0.25):
+        try:
+            truth = control.truth()
+        except OSError:
+            continue
+        pose, odo = truth["platform"]["pose"], truth["platform"]["odometry"]
+        path.append({"t": truth["time_s"], "x": pose["x_mm"], "y": pose["y_mm"],
+                     "heading": pose["heading_deg"], "odo_x": odo["x_mm"], "odo_y": odo["y_mm"]})
 
 
 def _progress(procedure: str, done: int, wanted: int) -> None:
@@ -210,23 +265,20 @@ def main(argv: list[str] | None = None) -> int:
     for noisy in ("drivers", "noviced.nets", "noviced.trainer", "noviced.store"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
     data_dir = args.data_dir or args.out / "data"
-    rig = RigProcess(["--time-scale", str(args.time_scale), "--seed", str(args.seed)])
     try:
-        summary = run_job(rig.info, args.out, data_dir, fingerprint="simrig-standard-build")
-    except DriverError as exc:
+        summary = run_job(args.out, data_dir, args.seed, args.time_scale)
+    except (DriverError, RuntimeError, NovicedError) as exc:
         log.error("the job failed: %s", exc)
         return 1
-    finally:
-        rig.close()
     out = args.out.resolve()
     dock = summary["dock"]
     sys.stdout.write(
-        f"NOVICE: {'grasped and raised the target' if dock['ok'] else 'did not grasp: ' + dock['reason']}"
+        f"NOVICE: {'grasped and raised the target' if dock['ok'] else 'did not grasp: ' + str(dock['reason'])}"
         f" (rig truth: {'held' if dock['held_and_lifted'] else 'not held'}); "
         f"{'navigated round the table, ' if dock['navigated'] else ''}"
         f"{dock['robot_s']:.0f} s of robot time, {dock['distance_mm'] / 1000:.1f} m driven, "
         f"{dock['wall_s']:.0f} s wall; first reach {dock['first_reach_error_px'] or float('nan'):.1f} px, "
-        f"{dock['adjust_steps']} adjusting steps.\n"
+        f"{dock['adjust_steps']} adjusting steps; the daemon exited with {summary['daemon_exit']}.\n"
         f"  path:    {out}/path.png\n"
         f"  images:  {out}/start-left.png {out}/end-left.png (and -right)\n"
         f"  summary: {out}/summary.json\n"
