@@ -18,7 +18,7 @@ run: $(STAMP)
 	$(PY) -m noviced.demo --out run-output
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=12
 
 bench: $(STAMP)
 	$(PY) -m bench.run_all
