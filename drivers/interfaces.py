@@ -184,6 +184,12 @@ class Arm(abc.ABC):
 
     def __init__(self, limits: JointLimits | None = None) -> None:
         self.limits = limits or JointLimits()
+        self.gripper_command_mm: float | None = None  # the last opening commanded, None until one is
+
+    def known_posture(self) -> list[float] | None:
+        """The commanded posture as the driver last knew it, without a round trip to the arm
+        (None when it does not know: after a halt, before the first command or read)."""
+        return None
 
     def move_to(self, joints_deg: Sequence[float]) -> None:
         """Absolute move of all joints; returns once motion has stopped."""
@@ -214,6 +220,7 @@ class Arm(abc.ABC):
         if not math.isfinite(width_mm) or not low <= width_mm <= high:
             raise LimitViolation(f"gripper width {width_mm!r} mm outside [{low}, {high}]")
         self._grip(float(width_mm))
+        self.gripper_command_mm = float(width_mm)
 
     def set_speed(self, percent: int) -> None:
         if not isinstance(percent, int) or not 1 <= percent <= 100:
@@ -230,9 +237,11 @@ class Arm(abc.ABC):
 
     def open_gripper(self) -> None:
         self._open()
+        self.gripper_command_mm = self.limits.gripper_mm[1]
 
     def close_gripper(self) -> None:
         self._close()
+        self.gripper_command_mm = self.limits.gripper_mm[0]
 
     def ready(self) -> None:
         self._ready()

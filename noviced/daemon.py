@@ -4,7 +4,7 @@ robot's state and answers commands over Zenoh (``noviced.bus``), and tells syste
 What is built so far (issue 4, first part): start-up from the validated configuration
 (``noviced.config``) or ``--sim`` (the PyBullet rig as a child process); the control loop at
 ``loop.rate_hz`` with its period, jitter and overruns measured, publishing ``state/pose``,
-``state/arm``, ``state/job`` and ``state/health`` at their configured rates and sending
+``state/arm`` (commanded joints and gripper as the driver knows them), ``state/job`` and ``state/health`` at their configured rates and sending
 ``WATCHDOG=1``; sd_notify ``READY=1`` once the devices answer and ``STATUS=`` text; the
 commands ``status``, ``config``, ``stop`` (e-stop: platform stop and arm halt from the
 dispatcher thread, pre-empting any job; the robot stays stopped until ``reset``), ``reset``,
@@ -333,7 +333,8 @@ class Daemon:
         self._loop_thread = threading.current_thread()
         period = self.timing.period_s
         rates = self.cfg.publish
-        intervals = {"pose": 1.0 / rates.pose, "job": 1.0 / rates.job, "health": 1.0 / rates.health}
+        intervals = {"pose": 1.0 / rates.pose, "arm": 1.0 / rates.arm, "job": 1.0 / rates.job,
+                     "health": 1.0 / rates.health}
         sd_notify("READY=1\nSTATUS=devices answer; serving " + self.bus.prefix)
         next_tick = time.monotonic()
         due = dict.fromkeys(intervals, next_tick)
@@ -364,6 +365,11 @@ class Daemon:
                 return {"time": time.time(), **_odometry(self.base)}
             except DriverError as exc:
                 return {"time": time.time(), "error": str(exc)}
+        if topic == "arm":
+            # What the driver knows without a round trip: at 9600 baud a W0/W2 read takes
+            # ~0.1 s of the line, too much to poll at the publishing rate.
+            return {"time": time.time(), "commanded_deg": self.arm.known_posture(),
+                    "gripper_command_mm": self.arm.gripper_command_mm, "estopped": self.estopped}
         if topic == "job":
             return {"time": time.time(), **self._job, "estopped": self.estopped}
         return {"time": time.time(), "loop": self.timing.as_dict(), "estopped": self.estopped,

@@ -105,16 +105,27 @@ def test_ready_watchdog_status_and_state_topics(daemon):
     assert status["ok"] and status["robot"] == ROBOT and status["estopped"] is False
     assert status["loop"]["iterations"] > 0
     seen: dict[str, int] = {}
+    arms: list[dict[str, Any]] = []
     done = threading.Event()
 
     def count(topic: str, value: Any) -> None:
         seen[topic] = seen.get(topic, 0) + 1
-        if all(seen.get(f"state/{t}", 0) >= 2 for t in ("pose", "job", "health")):
+        if topic == "state/arm":
+            arms.append(value)
+        if all(seen.get(f"state/{t}", 0) >= 2 for t in ("pose", "arm", "job", "health")):
             done.set()
 
     subscription = client.subscribe("state/*", count)
     try:
         assert done.wait(10), seen
+        assert client.call("joints", {"deg": [5, 80, -70, -100, 0]}, timeout=30)["ok"]
+        assert client.call("grip", {"mm": 40}, timeout=30)["ok"]
+        arms.clear()
+        deadline = time.monotonic() + 10
+        while not (arms and arms[-1]["commanded_deg"] == [5, 80, -70, -100, 0]) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert arms and arms[-1]["commanded_deg"] == [5, 80, -70, -100, 0], arms[-1:]
+        assert arms[-1]["gripper_command_mm"] == 40
     finally:
         subscription.close()
 

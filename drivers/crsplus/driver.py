@@ -641,6 +641,10 @@ class CrsPlusArm(Arm):
 
         return self._read(rapl.W2, accept)
 
+    def known_posture(self) -> list[float] | None:
+        commanded = self._commanded
+        return list(commanded) if commanded is not None else None
+
     def _commanded_strict(self) -> list[float]:
         """The commanded position, known exactly (from our own commands or a confirmed W0)."""
         if self._commanded is None:
@@ -705,7 +709,8 @@ class CrsPlusArm(Arm):
                 result = self._attempt(line, kind)
                 reply = result.reply
                 if reply is not None and not reply.lines:
-                    self._commanded = list(expected) if expected is not None else None
+                    if kind is not _Kind.GRIPPER:  # the gripper moves no joint: the posture stays known
+                        self._commanded = list(expected) if expected is not None else None
                     return
                 if reply is not None and reply.error and len(reply.lines) == 1:
                     if reply.error[0] == rapl.MOTION_HALTED:
