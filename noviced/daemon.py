@@ -4,8 +4,8 @@ robot's state and answers commands over Zenoh (``noviced.bus``), and tells syste
 What is built so far (issue 4, first part): start-up from the validated configuration
 (``noviced.config``) or ``--sim`` (the PyBullet rig as a child process); the control loop at
 ``loop.rate_hz`` with its period, jitter and overruns measured, publishing ``state/pose``,
-``state/arm`` (commanded joints and gripper as the driver knows them), ``state/job`` and ``state/health`` at their configured rates and sending
-``WATCHDOG=1``; sd_notify ``READY=1`` once the devices answer and ``STATUS=`` text; the
+``state/arm`` (commanded joints and gripper as the driver knows them), ``state/job`` and
+``state/health`` at their configured rates and sending ``WATCHDOG=1``; sd_notify ``READY=1`` once the devices answer and ``STATUS=`` text; the
 commands ``status``, ``config``, ``stop`` (e-stop: platform stop and arm halt from the
 dispatcher thread, pre-empting any job; the robot stays stopped until ``reset``), ``reset``,
 ``move``, ``turn``, ``joints``, ``grip``, ``save``, ``load``, ``train`` and ``dock``, each
@@ -15,8 +15,9 @@ stops motion, parks the arm, saves the networks and exits 0.
 Zenoh user/password authentication with commander and observer roles (``auth`` in the
 configuration; the roles' rules are ``noviced.bus.access_control_rules``).
 
-Not yet: vision and camera frames on the bus, the single operations as verbs, the degraded
-state with device retries, the systemd unit.
+Under systemd: ``systemd/noviced.service``. Not yet: vision and camera frames on the bus,
+the arm's encoder readings in ``state/arm``, the single operations as verbs, the degraded
+state with device retries.
 """
 
 from __future__ import annotations
