@@ -27,12 +27,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from drivers.camera import StereoCamera
-from drivers.crsplus import CrsPlusArm
-from drivers.labmate import LabmateBase
 from noviced.master import Controller
-from noviced.robot import ControllerConfig, Robot
-from noviced.vision import Vision
+from noviced.robot import Robot, open_robot
 from simrig.rig import Rig
 from simrig.scene import Scene
 
@@ -42,65 +38,59 @@ FINGERPRINT = "bench-adaptation"
 
 def run(scenes: list[int], sequences: int, data_dir: Path | None) -> dict[str, Any]:
     rig = Rig(Scene.from_seed(1), time_scale=10.0)
-    opened: list[Any] = []
     try:
-        info = rig.info()
-        base = LabmateBase.open(info["labmate"])
-        opened.append(base)
-        arm = CrsPlusArm.open(info["crsplus"])
-        opened.append(arm)
-        cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
-        opened.append(cameras)
-        robot = Robot(base, arm, cameras, Vision(), ControllerConfig())
-        arm.set_speed(100)
-        store_dir = data_dir or Path(tempfile.mkdtemp(prefix="novice-bench-"))
-        trainer = Controller(robot, store_dir, fingerprint=FINGERPRINT, seed=0)
-        started = time.monotonic()
-        if not trainer.load():
-            _say("training all five networks from nothing")
-            trainer.train_all()
-        trained_wall = time.monotonic() - started
-        trainer.close()
-        out: dict[str, Any] = {"scenes": [], "adapted_after": {}, "training_wall_s": trained_wall,
-                               "perturbation": {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}},
-                               "unit": {"first_reach_error_px": "px (paper eq. 1, mean of both images)",
-                                        "wall_s": "s", "robot_s": "s of robot time"}}
-        for seed in scenes:
-            controller = Controller(robot, store_dir, fingerprint=FINGERPRINT, seed=seed)
-            controller.load()
-            controller.store = None  # adapt in memory: each scene starts from the trained state
-            rig.reset_cameras()
-            rig.rotate_camera("left", "y", 4.0)
-            rig.rotate_camera("right", "x", 4.0)
-            rows = []
-            try:
-                for k in range(sequences):
-                    rig.reset_scene(Scene.from_seed(seed))
-                    base.clear_faults()
-                    wall, robot_time = time.monotonic(), rig.clock.now()
-                    result = controller.dock()
-                    held = bool(rig.truth()["target"]["held_and_lifted"])
-                    rows.append({"sequence": k + 1, "ok": result.ok, "held": held, "reason": result.reason,
-                                 "first_reach_error_px": result.first_reach_error_px,
-                                 "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
-                                 "corrective_rotations": result.corrective_rotations,
-                                 "sweeps": sum(1 for s in result.steps if s["operation"] == "explore"),
-                                 "wall_s": time.monotonic() - wall, "robot_s": rig.clock.now() - robot_time})
-                    _say(f"scene {seed} sequence {k + 1}: {rows[-1]}")
-                    arm.open_gripper()
-                    robot.park()
-            finally:
-                controller.close()
-            clean = [r["sequence"] for r in rows
-                     if r["ok"] and r["held"] and r["adjust_steps"] == 0 and r["reach_attempts"] == 1]
-            out["adapted_after"][str(seed)] = (clean[0] - 1) if clean else None
-            out["scenes"].append({"seed": seed, "sequences": rows})
-        rig.reset_cameras()
-        return out
+        with open_robot(rig.info(), speed_pct=100) as robot:
+            return _run(rig, robot, scenes, sequences, data_dir)
     finally:
-        for device in reversed(opened):
-            device.close()
         rig.close()
+
+
+def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Path | None) -> dict[str, Any]:
+    base, arm = robot.base, robot.arm
+    store_dir = data_dir or Path(tempfile.mkdtemp(prefix="novice-bench-"))
+    trainer = Controller(robot, store_dir, fingerprint=FINGERPRINT, seed=0)
+    started = time.monotonic()
+    if not trainer.load():
+        _say("training all five networks from nothing")
+        trainer.train_all()
+    trained_wall = time.monotonic() - started
+    trainer.close()
+    out: dict[str, Any] = {"scenes": [], "adapted_after": {}, "training_wall_s": trained_wall,
+                           "perturbation": {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}},
+                           "unit": {"first_reach_error_px": "px (paper eq. 1, mean of both images)",
+                                    "wall_s": "s", "robot_s": "s of robot time"}}
+    for seed in scenes:
+        controller = Controller(robot, store_dir, fingerprint=FINGERPRINT, seed=seed)
+        controller.load()
+        controller.store = None  # adapt in memory: each scene starts from the trained state
+        rig.reset_cameras()
+        rig.rotate_camera("left", "y", 4.0)
+        rig.rotate_camera("right", "x", 4.0)
+        rows = []
+        try:
+            for k in range(sequences):
+                rig.reset_scene(Scene.from_seed(seed))
+                base.clear_faults()
+                wall, robot_time = time.monotonic(), rig.clock.now()
+                result = controller.dock()
+                held = bool(rig.truth()["target"]["held_and_lifted"])
+                rows.append({"sequence": k + 1, "ok": result.ok, "held": held, "reason": result.reason,
+                             "first_reach_error_px": result.first_reach_error_px,
+                             "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
+                             "corrective_rotations": result.corrective_rotations,
+                             "sweeps": sum(1 for s in result.steps if s["operation"] == "explore"),
+                             "wall_s": time.monotonic() - wall, "robot_s": rig.clock.now() - robot_time})
+                _say(f"scene {seed} sequence {k + 1}: {rows[-1]}")
+                arm.open_gripper()
+                robot.park()
+        finally:
+            controller.close()
+        clean = [r["sequence"] for r in rows
+                 if r["ok"] and r["held"] and r["adjust_steps"] == 0 and r["reach_attempts"] == 1]
+        out["adapted_after"][str(seed)] = (clean[0] - 1) if clean else None
+        out["scenes"].append({"seed": seed, "sequences": rows})
+    rig.reset_cameras()
+    return out
 
 
 def _say(text: str) -> None:

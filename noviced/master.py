@@ -442,7 +442,7 @@ class Controller:
         """Round the nearer corner to the side edge (Figure 10's navigation branch).
 
         The side is chosen after paralleling, when the platform faces the near edge
-        squarely: the target's side of the image is the side of the nearer corner. The
+        squarely (``_nearer_corner``: a corner in view, else the target's side). The
         last leg, along the side edge, is driven in steps with a look at the table after
         each (a 90° turn towards it): the table's size is not known, so the robot drives
         until the target shows near the middle of the view, as a person walking round a

@@ -9,13 +9,17 @@ rotor, shoulder and elbow, as in the paper.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 from drivers import LimitViolation
+from drivers.camera import StereoCamera
+from drivers.crsplus import CrsPlusArm
 from drivers.interfaces import Arm, MobileBase, StereoPair
+from drivers.labmate import LabmateBase
 from noviced.vision import StereoFeatures, Vision
 
 log = logging.getLogger(__name__)
@@ -77,6 +81,21 @@ def full_posture(joints3: Sequence[float], wrist_roll_deg: float = 0.0) -> list[
     """Rotor, shoulder, elbow -> all five RAPL-II joints, the gripper pointing straight down."""
     rotor, shoulder, elbow = (float(v) for v in joints3)
     return [rotor, shoulder, elbow, -90.0 - shoulder - elbow, wrist_roll_deg]
+
+
+@contextlib.contextmanager
+def open_robot(devices: Mapping[str, Any], config: ControllerConfig | None = None,
+               speed_pct: int | None = None) -> Iterator["Robot"]:
+    """The three devices opened through the drivers from where they are — ``labmate`` and
+    ``crsplus`` ports, ``cameras.left``/``right`` sources, as a rig's info line gives them —
+    as a Robot; closed again, in reverse order, however the block ends."""
+    with contextlib.ExitStack() as stack:
+        base = stack.enter_context(LabmateBase.open(devices["labmate"]))
+        arm = stack.enter_context(CrsPlusArm.open(devices["crsplus"]))
+        cameras = stack.enter_context(StereoCamera.open(devices["cameras"]["left"], devices["cameras"]["right"]))
+        if speed_pct is not None:
+            arm.set_speed(speed_pct)
+        yield Robot(base, arm, cameras, Vision(), config or ControllerConfig())
 
 
 @dataclass

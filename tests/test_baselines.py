@@ -441,61 +441,35 @@ GRIPPER_HIDDEN = "gripper not seen after reaching"
 
 @pytest.mark.hil
 def test_calibrated_reacher_on_the_rig(tmp_path: Path):
-    from drivers.camera import StereoCamera  # noqa: PLC0415 - only the HIL test needs the drivers
-    from drivers.crsplus import CrsPlusArm  # noqa: PLC0415
-    from drivers.labmate import LabmateBase  # noqa: PLC0415
-    from noviced.robot import Robot  # noqa: PLC0415
-    from noviced.vision import Vision  # noqa: PLC0415
+    from noviced.robot import open_robot  # noqa: PLC0415 - only the HIL test needs the drivers
     from simrig.rig import Rig  # noqa: PLC0415
 
     scene = Scene()
     scene.robot.x_mm = 950.0  # docked at the standard table (as test_controller_hil)
     calibration = Calibration.from_dict(calibration_of(scene))
     rig = Rig(scene, time_scale=10.0, workdir=tmp_path / "rig")
-    opened: list = []
     try:
-        info = rig.info()
-        base = LabmateBase.open(info["labmate"])
-        opened.append(base)
-        arm = CrsPlusArm.open(info["crsplus"])
-        opened.append(arm)
-        cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
-        opened.append(cameras)
-        arm.set_speed(100)
-        robot = Robot(base, arm, cameras, Vision(), ControllerConfig())
-        reacher = CalibratedReacher(calibration)
-        skills = Skills(robot, _networks(linear_centering(), linear_paralleling()), learn=False)
-        skills.nets.reaching = reacher  # type: ignore[assignment]
+        with open_robot(rig.info(), ControllerConfig(), speed_pct=100) as robot:
+            reacher = CalibratedReacher(calibration)
+            skills = Skills(robot, _networks(linear_centering(), linear_paralleling()), learn=False)
+            skills.nets.reaching = reacher  # type: ignore[assignment]
 
-        def shown() -> None:
-            # Moving the target (or a camera) is not frame-synced the way arm and platform
-            # motions are, and the camera server repeats its last frame meanwhile: wait until
-            # a frame of the new scene has been published and delivered.
-            now = rig.clock.now()
-            rig.world.request_frame(now)
-            assert rig.world.wait_published(now)
-            time.sleep(0.1)
+            def reach(place: tuple[float, float]) -> tuple[str, float, float, float]:
+                robot.park()
+                rig.move_target(*place)
+                result = skills.reach()
+                truth = rig.truth()
+                grasp_mm = math.dist(truth["arm"]["grasp_point_mm"], truth["target"]["position_mm"])
+                image = truth["image"]
+                true_px = reaching_error([*image["left"]["gripper"], *image["right"]["gripper"]],
+                                         [*image["left"]["target"], *image["right"]["target"]])
+                return result.reason, result.data.get("error_px", math.nan), true_px, grasp_mm
 
-        def reach(place: tuple[float, float]) -> tuple[str, float, float, float]:
+            exact = [reach(place) for place in HIL_PLACES]
+            rig.rotate_camera("left", "y", 4.0)
+            panned = [reach(place) for place in HIL_PLACES[:2]]
             robot.park()
-            rig.move_target(*place)
-            shown()
-            result = skills.reach()
-            truth = rig.truth()
-            grasp_mm = math.dist(truth["arm"]["grasp_point_mm"], truth["target"]["position_mm"])
-            image = truth["image"]
-            true_px = reaching_error([*image["left"]["gripper"], *image["right"]["gripper"]],
-                                     [*image["left"]["target"], *image["right"]["target"]])
-            return result.reason, result.data.get("error_px", math.nan), true_px, grasp_mm
-
-        exact = [reach(place) for place in HIL_PLACES]
-        rig.rotate_camera("left", "y", 4.0)
-        shown()
-        panned = [reach(place) for place in HIL_PLACES[:2]]
-        robot.park()
     finally:
-        for device in reversed(opened):
-            device.close()
         rig.close()
     print("\ncalibrated reacher on the rig (failure reason, vision px, true px, grasp point to target centre mm):"
           f"\n  exact calibration: {[(r, *np.round(v, 2).tolist()) for r, *v in exact]}"

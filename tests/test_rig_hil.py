@@ -22,9 +22,9 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.camera import StereoCamera
 from drivers.crsplus import CrsPlusArm
 from drivers.labmate import LabmateBase
+from noviced.robot import open_robot
 from simrig.rig import Rig
 from simrig.scene import Scene
 
@@ -55,19 +55,8 @@ def docked_rig(tmp_path):
 
 @pytest.fixture
 def devices(docked_rig):
-    info = docked_rig.info()
-    opened = []
-    try:
-        base = LabmateBase.open(info["labmate"])
-        opened.append(base)
-        arm = CrsPlusArm.open(info["crsplus"])
-        opened.append(arm)
-        cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
-        opened.append(cameras)
-        yield base, arm, cameras
-    finally:
-        for device in reversed(opened):
-            device.close()
+    with open_robot(docked_rig.info()) as robot:
+        yield robot.base, robot.arm, robot.cameras
 
 
 def test_frames_after_an_arm_motion_show_the_arm_where_it_stopped(docked_rig, devices):
