@@ -23,6 +23,7 @@ state with device retries.
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import logging
 import math
@@ -84,10 +85,18 @@ def watchdog_interval_s(default_s: float = 1.0) -> float:
     return max(0.05, usec / 2e6) if usec > 0 else default_s
 
 
-class LoopTiming:
-    """Period, jitter and overruns of a fixed-rate loop."""
+def store_fingerprint(cfg: configuration.Config) -> str:
+    """What the stored networks depend on: the arm's joint limits and the cameras' size (a
+    store written under another fingerprint is refused on load)."""
+    arm, cams = cfg.devices.arm, cfg.devices.cameras
+    return f"{FINGERPRINT_PREFIX}:{asdict(arm.joint_limits_deg)}:{cams.width}x{cams.height}"
 
-    def __init__(self, period_s: float) -> None:
+
+class LoopTiming:
+    """Period, jitter and overruns of a fixed-rate loop; the lateness percentiles are over
+    the last ``window`` ticks, so they describe now rather than the daemon's whole life."""
+
+    def __init__(self, period_s: float, window: int = 1000) -> None:
         self.period_s = period_s
         self.iterations = 0
         self.overruns = 0
@@ -95,11 +104,13 @@ class LoopTiming:
         self._late_sum = 0.0
         self._last: float | None = None
         self._period_sum = 0.0
+        self._recent_late: collections.deque[float] = collections.deque(maxlen=window)
 
     def tick(self, started: float, scheduled: float) -> None:
         late = max(0.0, started - scheduled)
         self.iterations += 1
         self._late_sum += late
+        self._recent_late.append(late)
         self.max_late_s = max(self.max_late_s, late)
         if late > self.period_s:
             self.overruns += 1
@@ -109,9 +120,13 @@ class LoopTiming:
 
     def as_dict(self) -> dict[str, float]:
         n = max(1, self.iterations)
+        recent = sorted(self._recent_late) or [0.0]
         return {"period_s": self.period_s, "iterations": self.iterations, "overruns": self.overruns,
                 "mean_period_s": self._period_sum / max(1, self.iterations - 1),
-                "mean_late_s": self._late_sum / n, "max_late_s": self.max_late_s}
+                "mean_late_s": self._late_sum / n, "max_late_s": self.max_late_s,
+                "recent_late_p50_s": recent[len(recent) // 2],
+                "recent_late_p99_s": recent[min(len(recent) - 1, int(0.99 * len(recent)))],
+                "recent_late_max_s": recent[-1]}
 
 
 class Daemon:
@@ -132,7 +147,7 @@ class Daemon:
         try:
             self._open_devices()
             self.robot = Robot(self.base, self.arm, self.cameras, Vision(), configuration.controller_config(cfg))
-            self.controller = Controller(self.robot, configuration.data_path(cfg), fingerprint=self._fingerprint(),
+            self.controller = Controller(self.robot, configuration.data_path(cfg), fingerprint=store_fingerprint(cfg),
                                          navigation=configuration.navigation_config(cfg))
             self.loaded = self.controller.load(adopt=False)
             self.bus = Bus(cfg.robot, mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen) or None,
@@ -144,11 +159,6 @@ class Daemon:
         self._serve()
 
     # -- start-up ---------------------------------------------------------------------------
-    def _fingerprint(self) -> str:
-        # What the learned maps depend on: the arm's limits and the cameras' size.
-        arm, cams = self.cfg.devices.arm, self.cfg.devices.cameras
-        return f"{FINGERPRINT_PREFIX}:{asdict(arm.joint_limits_deg)}:{cams.width}x{cams.height}"
-
     def _bus_auth(self) -> BusAuth | None:
         """Zenoh's user/password dictionary, written for the session's lifetime to a private
         directory (mode 0700, file 0600), and the users of each role."""
