@@ -20,6 +20,8 @@ from noviced.bus import DEFAULT_ENDPOINT, DEFAULT_ROBOT, BusError, BusTimeout, B
 
 # Jobs that take minutes of robot time: a long default timeout (seconds of wall time).
 LONG_VERBS = {"train": 3600.0, "dock": 1800.0}
+# The daemon's networks (noviced.master.NETWORKS; not imported: the client needs only Zenoh).
+NETWORKS = ("approaching", "centering", "paralleling", "reaching", "adjusting")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -38,8 +40,22 @@ def _parser() -> argparse.ArgumentParser:
         sub.add_parser(verb, help=text)
     watch = sub.add_parser("watch", help="live one-line state until Ctrl-C")
     watch.add_argument("--seconds", type=float, help="stop after this long")
-    train = sub.add_parser("train", help="train all five networks from the robot's own motions")
+    train = sub.add_parser("train", help="train networks from the robot's own motions (default: all five)")
+    train.add_argument("--networks", nargs="+", choices=NETWORKS, metavar="NET",
+                       help=f"which networks ({', '.join(NETWORKS)}; centering and paralleling train together)")
     train.add_argument("--reaching", type=int, default=63, help="reaching samples (paper: 8, 22, 63, 143)")
+    train.add_argument("--adjusting", type=int, default=20, help="adjusting perturbations")
+    train.add_argument("--turning", type=int, default=12, help="turning rotations (centering and paralleling)")
+    for verb, text in (("approach", "one step towards the table, if the approaching network allows it"),
+                       ("center", "turn the platform to centre the target in both images"),
+                       ("reach", "put the gripper where the reaching network places the target")):
+        sub.add_parser(verb, help=text)
+    sub.add_parser("parallel", help="turn the platform square to the table edge").add_argument(
+        "--max-turns", type=int, default=3, help="corrective turns at most")
+    adjust = sub.add_parser("adjust", help="correct the gripper towards the target until within the threshold")
+    adjust.add_argument("--method", choices=("heuristic", "network"), default="heuristic")
+    adjust.add_argument("--threshold-px", type=float, help="reaching error to stop at (default: the daemon's)")
+    adjust.add_argument("--max-steps", type=int, default=12)
     sub.add_parser("move", help="drive straight").add_argument("mm", type=float, help="distance, mm (- backwards)")
     sub.add_parser("turn", help="turn in place").add_argument("deg", type=float, help="angle, degrees (+ left)")
     joints = sub.add_parser("joints", help="move the arm to five joint angles")
@@ -57,7 +73,13 @@ def _arguments(args: argparse.Namespace) -> dict[str, Any]:
     if args.verb == "joints":
         return {"deg": list(args.deg)}
     if args.verb == "train":
-        return {"reaching": args.reaching}
+        chosen = {"reaching": args.reaching, "adjusting": args.adjusting, "turning": args.turning}
+        return chosen | ({"networks": args.networks} if args.networks else {})
+    if args.verb == "parallel":
+        return {"max_turns": args.max_turns}
+    if args.verb == "adjust":
+        chosen = {"method": args.method, "max_steps": args.max_steps}
+        return chosen | ({"threshold_px": args.threshold_px} if args.threshold_px is not None else {})
     return {}
 
 
@@ -92,12 +114,7 @@ def _watch(client: Client, seconds: float | None, as_json: bool, out: TextIO) ->
             if as_json:
                 out.write(json.dumps(state) + "\n")
             else:
-                pose, job, health = state.get("state/pose", {}), state.get("state/job", {}), state.get("state/health", {})
-                loop = health.get("loop", {})
-                out.write(f"\rpose x {pose.get('x_mm', float('nan')):8.1f} y {pose.get('y_mm', float('nan')):8.1f} "
-                          f"h {pose.get('heading_deg', float('nan')):7.2f} | job {job.get('name') or '-'} "
-                          f"{job.get('state', '?')} | {'E-STOP' if job.get('estopped') else 'ready'} | "
-                          f"loop overruns {loop.get('overruns', '?')}   ")
+                out.write("\r" + _one_line(state) + "   ")
             out.flush()
     except KeyboardInterrupt:
         pass
@@ -106,6 +123,22 @@ def _watch(client: Client, seconds: float | None, as_json: bool, out: TextIO) ->
         if not as_json:
             out.write("\n")
     return 0
+
+
+def _one_line(state: dict[str, Any]) -> str:
+    """The live state in one line: pose, arm, what the cameras see, job, phase, loop."""
+    pose, arm, job = state.get("state/pose", {}), state.get("state/arm", {}), state.get("state/job", {})
+    health, vision = state.get("state/health", {}), state.get("state/vision", {})
+    nan = float("nan")
+    joints = arm.get("actual_deg") or arm.get("commanded_deg") or []
+    seen = "".join(f" {side[0].upper()}:{'T' if (vision.get(side) or {}).get('target') else '-'}"
+                   f"{'G' if (vision.get(side) or {}).get('gripper') else '-'}"
+                   f"{'E' if (vision.get(side) or {}).get('edge_y') is not None else '-'}" for side in ("left", "right"))
+    phase = "E-STOP" if job.get("estopped") else health.get("phase", "?")
+    return (f"pose x {pose.get('x_mm', nan):8.1f} y {pose.get('y_mm', nan):8.1f} h {pose.get('heading_deg', nan):7.2f}"
+            f" | arm {' '.join(f'{v:6.1f}' for v in joints[:3]) or '-'} | see{seen}"
+            f" | job {job.get('name') or '-'} {job.get('state', '?')} | {phase}"
+            f" | loop overruns {health.get('loop', {}).get('overruns', '?')}")
 
 
 def main(argv: list[str] | None = None, out: TextIO = sys.stdout, err: TextIO = sys.stderr) -> int:

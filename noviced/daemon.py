@@ -40,14 +40,17 @@ from pathlib import Path
 from typing import Any, Callable
 
 from drivers import DriverError, LimitViolation
-from drivers.camera import StereoCamera
 from drivers.crsplus import CrsPlusArm
 from drivers.labmate import LabmateBase
 from noviced import NovicedError
 from noviced import config as configuration
 from noviced.bus import Bus, BusAuth, CommandError
-from noviced.master import Controller, TrainingPlan
+from noviced.devices import Devices, answered
+from noviced.feeds import VisionFeed
+from noviced.master import NETWORKS, Controller, TrainingPlan, plain
 from noviced.robot import Robot
+from noviced.skills import HEURISTIC, NETWORK, Result
+from noviced.training import target_vector
 from noviced.vision import Vision
 
 log = logging.getLogger(__name__)
@@ -130,30 +133,33 @@ class LoopTiming:
 
 
 class Daemon:
-    """Devices, controller, bus and the control loop, from one configuration."""
+    """Devices, controller, bus and the control loop, from one configuration.
 
-    def __init__(self, cfg: configuration.Config, rig: Any = None) -> None:
+    Construction brings up the bus (``status`` and ``config`` answer at once); ``start()``
+    waits for the devices (retrying with backoff), loads the networks and starts the device
+    supervisor and the vision feed; ``run()`` is the control loop; ``shutdown()`` stops it all.
+    """
+
+    def __init__(self, cfg: configuration.Config, rig: Any = None, stop: threading.Event | None = None) -> None:
         self.cfg = cfg
         self.rig = rig  # the --sim child process, if any (its info is reported by status)
         self.estopped = False
         self.errors: list[str] = []
         self._job_lock = threading.Lock()
         self._job: dict[str, Any] = {"name": None, "state": "idle"}
-        self._stop = threading.Event()
-        self._loop_thread: threading.Thread | None = None
+        self._stop = stop or threading.Event()
         self.timing = LoopTiming(1.0 / cfg.loop.rate_hz)
-        self._opened: list[Any] = []
         self._auth_dir: Path | None = None
+        self.devices = Devices(cfg)
+        self.robot: Robot | None = None
+        self.controller: Controller | None = None
+        self.feed: VisionFeed | None = None
+        self.loaded = False
+        self.phase = "starting"
         try:
-            self._open_devices()
-            self.robot = Robot(self.base, self.arm, self.cameras, Vision(), configuration.controller_config(cfg))
-            self.controller = Controller(self.robot, configuration.data_path(cfg), fingerprint=store_fingerprint(cfg),
-                                         navigation=configuration.navigation_config(cfg))
-            self.loaded = self.controller.load(adopt=False)
             self.bus = Bus(cfg.robot, mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen) or None,
                            connect=list(cfg.zenoh.connect), auth=self._bus_auth())
         except BaseException:
-            self._close_devices()
             self._forget_credentials()
             raise
         self._serve()
@@ -179,27 +185,28 @@ class Daemon:
             shutil.rmtree(self._auth_dir, ignore_errors=True)
             self._auth_dir = None
 
-    def _open_devices(self) -> None:
-        cfg = self.cfg
+    def start(self) -> bool:
+        """Wait for every device to answer (retrying with backoff; STATUS= says what is
+        awaited), load the stored networks, start supervising; False if stopped first."""
+        if not self.devices.open(self._stop, say=lambda text: sd_notify(f"STATUS={text}")):
+            return False
+        cfg, devices = self.cfg, self.devices
+        assert devices.base is not None and devices.arm is not None and devices.cameras is not None
+        self.robot = Robot(devices.base, devices.arm, devices.cameras, Vision(), configuration.controller_config(cfg))
+        controller = Controller(self.robot, configuration.data_path(cfg), fingerprint=store_fingerprint(cfg),
+                                navigation=configuration.navigation_config(cfg))
         try:
-            self.base = LabmateBase.open(cfg.devices.base.port, **configuration.labmate_options(cfg))
-            self._opened.append(self.base)
-            self.arm = CrsPlusArm.open(cfg.devices.arm.port, **configuration.crsplus_options(cfg))
-            self._opened.append(self.arm)
-            self.arm.set_speed(cfg.devices.arm.speed_pct)
-            self.cameras = StereoCamera.open(cfg.devices.cameras.left, cfg.devices.cameras.right,
-                                             **configuration.camera_options(cfg))
-            self._opened.append(self.cameras)
-        except DriverError as exc:
-            raise DaemonError(f"a device did not answer: {exc}") from exc
-
-    def _close_devices(self) -> None:
-        for device in reversed(self._opened):
-            try:
-                device.close()
-            except Exception as exc:  # noqa: BLE001 - closing everything matters more
-                log.warning("closing %s: %s", type(device).__name__, exc)
-        self._opened.clear()
+            self.loaded = controller.load(adopt=False)
+        except BaseException:
+            controller.close()
+            raise
+        self.controller = controller
+        devices.start(idle=lambda: not self._job_lock.locked(), period_s=1.0 / cfg.publish.pose)
+        self.feed = VisionFeed(devices.cameras, self.bus, cfg.publish.vision, cfg.publish.camera,
+                               cfg.publish.camera_jpeg_quality)
+        self.feed.start()
+        self.phase = "ready"
+        return True
 
     # -- commands ---------------------------------------------------------------------------
     def _serve(self) -> None:
@@ -210,6 +217,8 @@ class Daemon:
         jobs: dict[str, Callable[[dict, Callable], dict]] = {
             "move": self._cmd_move, "turn": self._cmd_turn, "joints": self._cmd_joints, "grip": self._cmd_grip,
             "load": self._cmd_load, "train": self._cmd_train, "dock": self._cmd_dock,
+            "approach": self._cmd_approach, "center": self._cmd_center, "parallel": self._cmd_parallel,
+            "reach": self._cmd_reach, "adjust": self._cmd_adjust,
         }
         for verb, handler in quick.items():
             self.bus.serve(verb, handler)
@@ -220,6 +229,7 @@ class Daemon:
         def run(args: dict, reply: Callable[[dict], None]) -> dict:
             if self.estopped:
                 raise CommandError("estopped", "the robot is e-stopped: send reset first")
+            self._need_devices()
             if not self._job_lock.acquire(blocking=False):
                 raise CommandError("busy", f"another job is running: {self._job['name']}")
             try:
@@ -237,17 +247,46 @@ class Daemon:
                 raise CommandError("out_of_range", str(exc)) from exc
             except DriverError as exc:
                 self._job = {"name": verb, "state": "failed", "error": str(exc)}
-                code = "estopped" if self.estopped else "device"
-                raise CommandError(code, str(exc)) from exc
+                if self.estopped:
+                    raise CommandError("estopped", str(exc)) from exc
+                if not answered(exc):
+                    self.devices.check_soon()
+                raise CommandError("device", str(exc)) from exc
             finally:
                 self._job_lock.release()
         return run
 
+    def _need_devices(self) -> None:
+        down = self.devices.down()
+        if self.controller is None or down:
+            states = self.devices.as_dict()
+            why = "; ".join(f"{name}: {states[name].get('error')}" for name in down) or "starting"
+            raise CommandError("device_down", f"not every device answers ({why}); retrying with backoff")
+
+    def _need_networks(self, verb: str) -> Controller:
+        assert self.controller is not None
+        if not self.loaded:
+            raise CommandError("untrained", f"{verb} needs trained networks: train or load first")
+        return self.controller
+
+    @property
+    def _base(self) -> LabmateBase:
+        assert self.devices.base is not None
+        return self.devices.base
+
+    @property
+    def _arm(self) -> CrsPlusArm:
+        assert self.devices.arm is not None
+        return self.devices.arm
+
     def _cmd_status(self, args: dict, reply: Callable) -> dict:
         _no_args("status", args, set())
-        return {"robot": self.cfg.robot, "estopped": self.estopped, "job": self._job,
-                "networks_loaded": self.loaded, "loop": self.timing.as_dict(),
-                "rig": getattr(self.rig, "info", None)}
+        return {"robot": self.cfg.robot, "phase": self._phase(), "estopped": self.estopped, "job": self._job,
+                "devices": self.devices.as_dict(), "networks_loaded": self.loaded,
+                "loop": self.timing.as_dict(), "rig": getattr(self.rig, "info", None)}
+
+    def _phase(self) -> str:
+        return "degraded" if self.phase == "ready" and self.devices.down() else self.phase
 
     def _cmd_config(self, args: dict, reply: Callable) -> dict:
         _no_args("config", args, set())
@@ -256,12 +295,7 @@ class Daemon:
     def _cmd_stop(self, args: dict, reply: Callable) -> dict:
         self.estopped = True
         started = time.monotonic()
-        errors = []
-        for name, stop in (("platform", self.base.stop), ("arm", self.arm.halt)):
-            try:
-                stop()
-            except DriverError as exc:
-                errors.append(f"{name}: {exc}")
+        errors = self.devices.stop_all()
         log.warning("e-stop (%.1f ms to both devices)%s", (time.monotonic() - started) * 1000,
                     f": {errors}" if errors else "")
         return {"estopped": True, "stop_s": time.monotonic() - started, "errors": errors}
@@ -269,33 +303,37 @@ class Daemon:
     def _cmd_reset(self, args: dict, reply: Callable) -> dict:
         _no_args("reset", args, set())
         self.estopped = False
-        try:
-            self.base.clear_faults()
-        except DriverError as exc:
-            raise CommandError("device", f"clearing the platform's faults: {exc}") from exc
+        if self.devices.base is not None:
+            try:
+                self.devices.base.clear_faults()
+            except DriverError as exc:
+                raise CommandError("device", f"clearing the platform's faults: {exc}") from exc
         return {"estopped": False}
 
     def _cmd_save(self, args: dict, reply: Callable) -> dict:
         _no_args("save", args, set())
+        if self.controller is None:
+            raise CommandError("device_down", "nothing to save before the devices answer")
         self.controller.save()
         return {"saved": str(configuration.data_path(self.cfg))}
 
     def _cmd_load(self, args: dict, reply: Callable) -> dict:
         _no_args("load", args, set())
+        assert self.controller is not None
         self.loaded = self.controller.load()
         return {"loaded": self.loaded}
 
     def _cmd_move(self, args: dict, reply: Callable) -> dict:
         mm = _number(args, "mm", -self.cfg.devices.base.max_move_mm, self.cfg.devices.base.max_move_mm)
         _no_args("move", args, {"mm"})
-        self.base.move(mm)
-        return {"odometry": _odometry(self.base)}
+        self._base.move(mm)
+        return {"odometry": _odometry(self._base)}
 
     def _cmd_turn(self, args: dict, reply: Callable) -> dict:
         deg = _number(args, "deg", -self.cfg.devices.base.max_turn_deg, self.cfg.devices.base.max_turn_deg)
         _no_args("turn", args, {"deg"})
-        self.base.turn(deg)
-        return {"odometry": _odometry(self.base)}
+        self._base.turn(deg)
+        return {"odometry": _odometry(self._base)}
 
     def _cmd_joints(self, args: dict, reply: Callable) -> dict:
         _no_args("joints", args, {"deg"})
@@ -303,32 +341,45 @@ class Daemon:
         if not (isinstance(deg, list) and len(deg) == 5 and all(_finite(v) for v in deg)):
             raise CommandError("bad_args", "joints needs deg: a list of 5 numbers (waist, shoulder, elbow, "
                                            "wrist pitch, wrist roll)")
-        self.arm.move_to([float(v) for v in deg])
-        return {"commanded_deg": self.arm.commanded()}
+        self._arm.move_to([float(v) for v in deg])
+        return {"commanded_deg": self._arm.commanded()}
 
     def _cmd_grip(self, args: dict, reply: Callable) -> dict:
         lo, hi = self.cfg.devices.arm.gripper_mm
         mm = _number(args, "mm", lo, hi)
         _no_args("grip", args, {"mm"})
-        self.arm.grip(mm)
+        self._arm.grip(mm)
         return {"gripper_mm": mm}
 
     def _cmd_train(self, args: dict, reply: Callable) -> dict:
-        samples = args.get("reaching", 63)
-        if not (isinstance(samples, int) and not isinstance(samples, bool) and 8 <= samples <= 500):
-            raise CommandError("out_of_range", "train: reaching must be an integer 8..500")
-        _no_args("train", args, {"reaching"})
+        _no_args("train", args, {"networks", "reaching", "adjusting", "turning"})
+        networks = args.get("networks", list(NETWORKS))
+        if not (isinstance(networks, list) and networks and all(isinstance(n, str) for n in networks)):
+            raise CommandError("bad_args", f"train: networks must be a list of names ({', '.join(NETWORKS)})")
+        unknown = sorted(set(networks) - set(NETWORKS))
+        if unknown:
+            raise CommandError("bad_args", f"train: unknown network(s) {', '.join(unknown)} "
+                                           f"(known: {', '.join(NETWORKS)})")
+        plan = TrainingPlan(reaching=_integer(args, "reaching", 8, 500, 63),
+                            adjusting_perturbations=_integer(args, "adjusting", 5, 200, 20),
+                            turning_rotations=_integer(args, "turning", 4, 60, 12))
+        controller = self.controller
+        assert controller is not None
+        if "adjusting" in networks and "reaching" not in networks and not len(controller.nets.reaching.training_set):
+            raise CommandError("bad_args", "train: adjusting perturbs reaching postures: train reaching first "
+                                           "(or with it)")
 
         def progress(procedure: str, done: int, wanted: int) -> None:
             reply({"procedure": procedure, "done": done, "wanted": wanted})
 
-        reports = self.controller.train_all(TrainingPlan(reaching=samples), progress=progress)
-        self.loaded = True
-        return {"reports": [vars(r) for r in reports]}
+        reports = controller.train_all(plan, progress=progress, networks=networks)
+        if set(networks) == set(NETWORKS):
+            self.loaded = True
+        return {"networks": sorted(networks), "reports": [vars(r) for r in reports]}
 
     def _cmd_dock(self, args: dict, reply: Callable) -> dict:
         _no_args("dock", args, set())
-        result = self.controller.dock()
+        result = self._need_networks("dock").dock()
         if not result.ok and self.estopped:
             raise CommandError("estopped", f"the dock was stopped: {result.reason}")
         if not result.ok:
@@ -338,15 +389,55 @@ class Daemon:
                 "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
                 "corrective_rotations": result.corrective_rotations, "steps": result.steps}
 
+    # The single operations of Figure 10, each from a fresh look.
+    def _operation(self, verb: str, result: Result) -> dict:
+        if not result.ok:
+            raise CommandError("estopped" if self.estopped else f"{verb}_failed", f"{verb}: {result.reason}")
+        return {"operation": verb, **plain(result.data)}
+
+    def _cmd_approach(self, args: dict, reply: Callable) -> dict:
+        _no_args("approach", args, set())
+        return self._operation("approach", self._need_networks("approach").skills.approach())
+
+    def _cmd_center(self, args: dict, reply: Callable) -> dict:
+        _no_args("center", args, set())
+        return self._operation("center", self._need_networks("center").skills.center())
+
+    def _cmd_parallel(self, args: dict, reply: Callable) -> dict:
+        _no_args("parallel", args, {"max_turns"})
+        max_turns = _integer(args, "max_turns", 1, 10, 3)
+        return self._operation("parallel", self._need_networks("parallel").skills.parallel(max_turns=max_turns))
+
+    def _cmd_reach(self, args: dict, reply: Callable) -> dict:
+        _no_args("reach", args, set())
+        return self._operation("reach", self._need_networks("reach").skills.reach())
+
+    def _cmd_adjust(self, args: dict, reply: Callable) -> dict:
+        _no_args("adjust", args, {"method", "threshold_px", "max_steps"})
+        method = args.get("method", HEURISTIC)
+        if method not in (HEURISTIC, NETWORK):
+            raise CommandError("bad_args", f"adjust: method must be {HEURISTIC!r} or {NETWORK!r}, got {method!r}")
+        threshold = (_number(args, "threshold_px", 0.5, 50.0) if "threshold_px" in args
+                     else self.cfg.controller.reach_threshold_px)
+        max_steps = _integer(args, "max_steps", 1, 50, 12)
+        controller = self._need_networks("adjust")
+        target = target_vector(controller.robot.look())
+        if target is None:
+            raise CommandError("adjust_failed", "adjust: target not seen in both images")
+        return self._operation("adjust", controller.skills.adjust(target, method=method, threshold_px=threshold,
+                                                                  max_steps=max_steps))
+
     # -- the control loop -----------------------------------------------------------------------
     def run(self) -> None:
-        """Run until ``shutdown()``; publishes state and pats the watchdog."""
-        self._loop_thread = threading.current_thread()
+        """Run until ``shutdown()``; publishes state and pats the watchdog. No device I/O
+        happens here (the supervisor and the vision feed have their own threads), so a slow
+        line or a busy camera cannot make the loop miss its deadlines."""
         period = self.timing.period_s
         rates = self.cfg.publish
         intervals = {"pose": 1.0 / rates.pose, "arm": 1.0 / rates.arm, "job": 1.0 / rates.job,
                      "health": 1.0 / rates.health}
         sd_notify("READY=1\nSTATUS=devices answer; serving " + self.bus.prefix)
+        status_text = ""
         next_tick = time.monotonic()
         due = dict.fromkeys(intervals, next_tick)
         watchdog_every, watchdog_due = watchdog_interval_s(), next_tick
@@ -364,27 +455,54 @@ class Daemon:
                         self.bus.publish_json(f"state/{topic}", self._state(topic))
                     except Exception as exc:  # noqa: BLE001 - a failed publish must not stop the loop
                         self._error(f"publishing {topic}: {exc}")
+            text = self._status_text()
+            if text != status_text:
+                sd_notify(f"STATUS={text}")
+                status_text = text
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay < 0:
                 next_tick = time.monotonic()  # skip missed ticks rather than bursting
             self._stop.wait(max(0.0, delay))
 
+    def _status_text(self) -> str:
+        down = self.devices.down()
+        if down:
+            return "degraded: " + ", ".join(down) + " down, retrying"
+        if self.estopped:
+            return "e-stopped: waiting for reset"
+        job = self._job
+        return f"{job['name']}: {job['state']}" if job.get("name") else "idle"
+
     def _state(self, topic: str) -> dict[str, Any]:
+        devices = self.devices
+        now = time.time()
         if topic == "pose":
-            try:
-                return {"time": time.time(), **_odometry(self.base)}
-            except DriverError as exc:
-                return {"time": time.time(), "error": str(exc)}
+            odo = devices.odometry
+            if odo is None:
+                return {"time": now, "error": devices.states["base"].error or "no odometry yet"}
+            return {"time": now, "x_mm": odo.x_mm, "y_mm": odo.y_mm, "heading_deg": math.degrees(odo.heading_rad),
+                    "age_s": now - (devices.odometry_time or now), "up": devices.states["base"].up}
         if topic == "arm":
-            # What the driver knows without a round trip: at 9600 baud a W0/W2 read takes
-            # ~0.1 s of the line, too much to poll at the publishing rate.
-            return {"time": time.time(), "commanded_deg": self.arm.known_posture(),
-                    "gripper_command_mm": self.arm.gripper_command_mm, "estopped": self.estopped}
+            # Commanded: what the driver knows without a round trip. Actual: the encoders, read
+            # by the supervisor between jobs (the line is the job's while one runs).
+            arm = devices.arm
+            return {"time": now, "commanded_deg": arm.known_posture() if arm else None,
+                    "gripper_command_mm": arm.gripper_command_mm if arm else None,
+                    "actual_deg": devices.arm_actual_deg,
+                    "actual_age_s": None if devices.arm_actual_time is None else now - devices.arm_actual_time,
+                    "up": devices.states["arm"].up, "estopped": self.estopped}
         if topic == "job":
-            return {"time": time.time(), **self._job, "estopped": self.estopped}
-        return {"time": time.time(), "loop": self.timing.as_dict(), "estopped": self.estopped,
-                "links": {"labmate": vars(self.base.link_stats()), "crsplus": vars(self.arm.link_stats())},
+            return {"time": now, **self._job, "estopped": self.estopped}
+        status = devices.base_status
+        return {"time": now, "phase": self._phase(), "loop": self.timing.as_dict(), "estopped": self.estopped,
+                "devices": devices.as_dict(),
+                "links": {"labmate": vars(devices.base.link_stats()) if devices.base else None,
+                          "crsplus": vars(devices.arm.link_stats()) if devices.arm else None},
+                "platform": None if status is None else {"moving": status.moving, "faults": list(status.faults),
+                                                          "battery_v": status.battery_v},
+                "cameras": devices.cameras.stats() if devices.cameras else None,
+                "feed": dict(self.feed.published) if self.feed else None,
                 "errors": self.errors[-10:]}
 
     def _error(self, text: str) -> None:
@@ -396,23 +514,25 @@ class Daemon:
         """Stop the loop; stop motion, park the arm, save the networks, close everything."""
         self._stop.set()
         sd_notify("STOPPING=1\nSTATUS=stopping: parking the arm and saving")
-        for what, action in (("platform stop", self.base.stop), ("arm halt", self.arm.halt)):
+        for line in self.devices.stop_all():
+            log.warning("stopping at shutdown: %s", line)
+        if self.feed is not None:
+            self.feed.close()
+        if self.robot is not None:
             try:
-                action()
+                self.robot.park()
             except DriverError as exc:
-                log.warning("%s at shutdown: %s", what, exc)
-        try:
-            self.robot.park()
-        except DriverError as exc:
-            log.warning("parking at shutdown: %s", exc)
-        try:
-            self.controller.save()
-        except Exception as exc:  # noqa: BLE001 - still close the devices
-            log.error("saving at shutdown: %s", exc)
+                log.warning("parking at shutdown: %s", exc)
+        if self.controller is not None:
+            try:
+                self.controller.save()
+            except Exception as exc:  # noqa: BLE001 - still close the devices
+                log.error("saving at shutdown: %s", exc)
         self.bus.close()
         self._forget_credentials()
-        self.controller.close()
-        self._close_devices()
+        if self.controller is not None:
+            self.controller.close()
+        self.devices.close()
 
 
 def _finite(value: Any) -> bool:
@@ -426,6 +546,15 @@ def _number(args: dict, key: str, lo: float, hi: float) -> float:
     if not lo <= value <= hi:
         raise CommandError("out_of_range", f"{key} {value} is out of range {lo:g}..{hi:g}")
     return float(value)
+
+
+def _integer(args: dict, key: str, lo: int, hi: int, default: int) -> int:
+    value = args.get(key, default)
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise CommandError("bad_args", f"{key} must be an integer, got {value!r}")
+    if not lo <= value <= hi:
+        raise CommandError("out_of_range", f"{key} {value} is out of range {lo}..{hi}")
+    return value
 
 
 def _no_args(verb: str, args: dict, allowed: set[str]) -> None:
@@ -469,18 +598,18 @@ def main(argv: list[str] | None = None) -> int:
         rig = RigProcess(rig_args)
         cfg = configuration.for_rig(cfg, rig.info)
     stopping = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        log.info("signal %d: shutting down", signum)
+        stopping.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     daemon: Daemon | None = None
     try:
-        daemon = Daemon(cfg, rig)
-
-        def on_signal(signum: int, _frame: Any) -> None:
-            log.info("signal %d: shutting down", signum)
-            stopping.set()
-            daemon._stop.set()  # noqa: SLF001 - the loop's own stop flag
-
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
-        daemon.run()
+        daemon = Daemon(cfg, rig, stop=stopping)
+        if daemon.start():
+            daemon.run()
         return 0
     except (DaemonError, NovicedError, DriverError) as exc:
         log.error("noviced: %s", exc)

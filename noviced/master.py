@@ -16,7 +16,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Collection
 
 import numpy as np
 
@@ -48,6 +48,7 @@ from noviced.vision import StereoFeatures
 log = logging.getLogger(__name__)
 
 Progress = Callable[[str, int, int], None]
+NETWORKS = ("approaching", "centering", "paralleling", "reaching", "adjusting")
 SEARCH_TURN_DEG = 6.0  # a look-around turn when only one camera sees the target
 
 
@@ -148,31 +149,55 @@ class Controller:
         self.trainer.start()  # idempotent
 
     # -- training and storage --------------------------------------------------------------
-    def train_all(self, plan: TrainingPlan | None = None, progress: Progress | None = None) -> list[TrainingReport]:
-        """Collect every network's training set from the robot's own motions, then fit them.
+    def train_all(self, plan: TrainingPlan | None = None, progress: Progress | None = None,
+                  networks: Collection[str] | None = None) -> list[TrainingReport]:
+        """Collect the training sets of ``networks`` (default: all five) from the robot's own
+        motions, then fit them; the others are left as they are.
 
         Starts anywhere facing the table with the target in view; ends back off the table.
+        Centering and paralleling are trained together (one turning procedure); adjusting
+        perturbs postures from the reaching set, so it needs reaching samples.
         """
+        wanted = set(NETWORKS if networks is None else networks)
+        unknown = wanted - set(NETWORKS)
+        if unknown or not wanted:
+            raise ValueError(f"networks must be some of {', '.join(NETWORKS)}, got {sorted(wanted) or 'none'}")
+        if "adjusting" in wanted and "reaching" not in wanted and not len(self.nets.reaching.training_set):
+            raise ValueError("adjusting perturbs reaching postures: train reaching first (or with it)")
+        if wanted & {"centering", "paralleling"}:
+            wanted |= {"centering", "paralleling"}
         plan = plan or TrainingPlan()
         say = progress or (lambda *_: None)
         robot, nets, rng = self.robot, self.nets, self.rng
-        approaching = train_approaching(robot, nets.approaching, rng, plan.approaching_headings,
-                                        plan.approaching_per_heading, say)
-        # Turn where the table edge and the target are both well in view: a little behind the
-        # closest legal position found while approaching (room to turn in place), then back.
-        closer = max(0.0, (approaching.closest_legal_mm or 0.0) - plan.turning_behind_legal_mm)
-        robot.base.move(closer)
-        turning = train_turning(robot, [nets.centering, nets.extra["centering_gaussian"]],
-                                [nets.paralleling, nets.extra["paralleling_gaussian"]], plan.turning_rotations, rng,
-                                say)
-        robot.base.move(-closer)
-        reports = [turning, approaching]
-        reports.append(train_reaching(robot, nets.reaching, plan.reaching, rng, say))
-        reports.append(train_adjusting(robot, nets.adjusting, plan.adjusting_perturbations, rng,
-                                       nets.reaching.training_set.y, say))
+        reports: list[TrainingReport] = []
+        closest_legal_mm = None
+        if "approaching" in wanted:
+            approaching = train_approaching(robot, nets.approaching, rng, plan.approaching_headings,
+                                            plan.approaching_per_heading, say)
+            closest_legal_mm = approaching.closest_legal_mm
+        if "centering" in wanted:
+            # Turn where the table edge and the target are both well in view: a little behind
+            # the closest legal position found while approaching (room to turn in place), then
+            # back; without a fresh approaching run, where the robot stands.
+            closer = max(0.0, (closest_legal_mm or 0.0) - plan.turning_behind_legal_mm)
+            robot.base.move(closer)
+            reports.append(train_turning(robot, [nets.centering, nets.extra["centering_gaussian"]],
+                                         [nets.paralleling, nets.extra["paralleling_gaussian"]],
+                                         plan.turning_rotations, rng, say))
+            robot.base.move(-closer)
+        if "approaching" in wanted:
+            reports.append(approaching)
+        if "reaching" in wanted:
+            reports.append(train_reaching(robot, nets.reaching, plan.reaching, rng, say))
+        if "adjusting" in wanted:
+            reports.append(train_adjusting(robot, nets.adjusting, plan.adjusting_perturbations, rng,
+                                           nets.reaching.training_set.y, say))
         robot.park()
+        # The Gaussian-output comparison nets learn from the same turning samples.
+        fit = wanted | {f"{name}_gaussian" for name in wanted}
         for net in nets.all():
-            net.train(plan.train_steps.get(net.name, 20000), rng)
+            if net.name in fit:
+                net.train(plan.train_steps.get(net.name, 20000), rng)
         self.save()
         self._refresh_trainer()
         return reports
@@ -226,7 +251,7 @@ class Controller:
         steps = result.steps
 
         def record(r: Result) -> Result:
-            steps.append({"operation": r.operation, "ok": r.ok, "reason": r.reason, **_plain(r.data)})
+            steps.append({"operation": r.operation, "ok": r.ok, "reason": r.reason, **plain(r.data)})
             log.info("%s %s %s", r.operation, "ok" if r.ok else "failed:", r.reason)
             return r
 
@@ -528,7 +553,8 @@ def _target(features: StereoFeatures) -> list[float] | None:
     return [left[0], left[1], right[0], right[1]]
 
 
-def _plain(data: dict[str, Any]) -> dict[str, Any]:
+def plain(data: dict[str, Any]) -> dict[str, Any]:
+    """An operation's data as JSON-ready values: arrays as lists, non-finite numbers as None."""
     out = {}
     for key, value in data.items():
         if isinstance(value, np.ndarray):
@@ -539,4 +565,4 @@ def _plain(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-__all__ = ["Controller", "DockResult", "NavigationConfig", "TrainingPlan", "build_networks"]
+__all__ = ["NETWORKS", "Controller", "DockResult", "NavigationConfig", "TrainingPlan", "build_networks", "plain"]

@@ -1,0 +1,274 @@
+"""The daemon's devices under supervision: opening the platform, the arm and the stereo
+cameras from the configuration, retrying with exponential backoff until each answers; one
+supervisor thread that keeps the platform's odometry and status and the arm's encoder
+joints fresh (the serial round trips happen here, never on the control loop), notices a
+device that stops answering, stops the other one (the robot never moves half-controlled),
+reports it down with the reason and the next retry, and brings it back by probing with
+backoff — the drivers reopen their port on the next call. The arm's encoders are read
+only between jobs: at 9600 baud a W2 read takes ~0.1 s of the line a job needs.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from drivers import DeviceError, DriverError, LimitViolation
+from drivers.camera import StereoCamera
+from drivers.crsplus import CrsPlusArm
+from drivers.interfaces import BaseStatus, Odometry
+from drivers.labmate import LabmateBase
+from noviced import config as configuration
+
+log = logging.getLogger(__name__)
+
+BACKOFF_FIRST_S = 0.5
+BACKOFF_MAX_S = 30.0
+STATUS_EVERY_S = 1.0  # the platform's status (faults, battery) between odometry reads
+ARM_ACTUAL_EVERY_S = 1.0  # the arm's encoders, between jobs
+
+
+def backoff_s(failures: int, first_s: float = BACKOFF_FIRST_S, max_s: float = BACKOFF_MAX_S) -> float:
+    """The wait before retry number ``failures`` (1, 2, ...): doubling from ``first_s`` up to ``max_s``."""
+    return min(max_s, first_s * 2.0 ** max(0, failures - 1))
+
+
+def answered(exc: DriverError) -> bool:
+    """Whether a failed call still heard from the device: an error reply (a bumper fault,
+    a RAPL-II error) or a refusal before the wire is not a lost device."""
+    return isinstance(exc, (DeviceError, LimitViolation))
+
+
+@dataclass
+class DeviceState:
+    """One device's health as the daemon sees it."""
+
+    name: str
+    up: bool = False
+    error: str | None = None
+    since: float = field(default_factory=time.time)  # wall time of the last change
+    failures: int = 0  # consecutive failed attempts
+    next_retry: float = 0.0  # monotonic time of the next attempt while down
+
+    def went_up(self) -> bool:
+        """Mark it answering; True if it was not."""
+        changed = not self.up
+        self.up, self.error, self.failures = True, None, 0
+        if changed:
+            self.since = time.time()
+        return changed
+
+    def went_down(self, error: str) -> None:
+        """One more failed attempt: down, with the next retry on the backoff."""
+        if self.up:
+            self.since = time.time()
+        self.up, self.error = False, error
+        self.failures += 1
+        self.next_retry = time.monotonic() + backoff_s(self.failures)
+
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"state": "up" if self.up else "down", "since": self.since}
+        if not self.up:
+            out.update(error=self.error, failures=self.failures,
+                       retry_in_s=max(0.0, self.next_retry - time.monotonic()))
+        return out
+
+
+class Devices:
+    """The three devices, opened and supervised. ``base``, ``arm`` and ``cameras`` are the
+    drivers (one object each for the daemon's life; a lost device is reopened inside it)."""
+
+    def __init__(self, cfg: configuration.Config) -> None:
+        self.cfg = cfg
+        self.base: LabmateBase | None = None
+        self.arm: CrsPlusArm | None = None
+        self.cameras: StereoCamera | None = None
+        self.states = {name: DeviceState(name) for name in ("base", "arm", "cameras")}
+        self.odometry: Odometry | None = None
+        self.odometry_time: float | None = None
+        self.base_status: BaseStatus | None = None
+        self.arm_actual_deg: list[float] | None = None
+        self.arm_actual_time: float | None = None
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._closed = threading.Event()
+
+    # -- opening ----------------------------------------------------------------------------
+    def open(self, stop: threading.Event, say: Callable[[str], None] = lambda _: None) -> bool:
+        """Open every device, retrying each with backoff until all answer; False if ``stop``
+        is set first. ``say`` gets a line naming what is awaited and why (for STATUS=)."""
+        openers: dict[str, Callable[[], Any]] = {
+            "base": self._open_base, "arm": self._open_arm, "cameras": self._open_cameras}
+        while not stop.is_set():
+            waiting = []
+            for name, opener in openers.items():
+                state = self.states[name]
+                if state.up or time.monotonic() < state.next_retry:
+                    if not state.up:
+                        waiting.append(name)
+                    continue
+                try:
+                    opener()
+                    state.went_up()
+                    log.info("%s answers", name)
+                except DriverError as exc:
+                    state.went_down(str(exc))
+                    waiting.append(name)
+                    log.warning("%s did not answer (retry in %.1f s): %s", name,
+                                state.next_retry - time.monotonic(), exc)
+            if not waiting:
+                return True
+            say("waiting for " + "; ".join(f"{n}: {self.states[n].error}" for n in waiting))
+            soonest = min(self.states[n].next_retry for n in waiting)
+            stop.wait(max(0.05, soonest - time.monotonic()))
+        return False
+
+    def _open_base(self) -> None:
+        self.base = LabmateBase.open(self.cfg.devices.base.port, **configuration.labmate_options(self.cfg))
+
+    def _open_arm(self) -> None:
+        arm = CrsPlusArm.open(self.cfg.devices.arm.port, **configuration.crsplus_options(self.cfg))
+        try:
+            arm.set_speed(self.cfg.devices.arm.speed_pct)
+        except BaseException:
+            arm.close()
+            raise
+        self.arm = arm
+
+    def _open_cameras(self) -> None:
+        cams = self.cfg.devices.cameras
+        self.cameras = StereoCamera.open(cams.left, cams.right, **configuration.camera_options(self.cfg))
+
+    def close(self) -> None:
+        self._closed.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(10.0)
+        for device in (self.cameras, self.arm, self.base):
+            if device is None:
+                continue
+            try:
+                device.close()
+            except Exception as exc:  # noqa: BLE001 - closing everything matters more
+                log.warning("closing %s: %s", type(device).__name__, exc)
+
+    # -- supervision --------------------------------------------------------------------------
+    def start(self, idle: Callable[[], bool], period_s: float) -> None:
+        """Start the supervisor thread; ``idle()`` says no job is running (the arm's encoders
+        are read only then)."""
+        self._thread = threading.Thread(target=self._supervise, args=(idle, period_s),
+                                        name="noviced-devices", daemon=True)
+        self._thread.start()
+
+    def check_soon(self) -> None:
+        """Probe now (a job just failed on a device: find out which, and whether it is back)."""
+        with self._lock:
+            for state in self.states.values():
+                if not state.up:
+                    state.next_retry = 0.0
+        self._wake.set()
+
+    def down(self) -> list[str]:
+        with self._lock:
+            return [name for name, state in self.states.items() if not state.up]
+
+    def as_dict(self) -> dict[str, Any]:
+        with self._lock:
+            return {name: state.as_dict() for name, state in self.states.items()}
+
+    def _supervise(self, idle: Callable[[], bool], period_s: float) -> None:
+        status_due = arm_due = 0.0
+        was_idle = False
+        while not self._closed.is_set():
+            now = time.monotonic()
+            self._probe("base", self._read_base_odometry)
+            if now >= status_due:
+                status_due = now + STATUS_EVERY_S
+                self._probe("base", self._read_base_status)
+            is_idle = idle()
+            # Right after a job, then every second while idle; a down arm on its backoff.
+            if not self.states["arm"].up or (is_idle and (now >= arm_due or not was_idle)):
+                arm_due = now + ARM_ACTUAL_EVERY_S
+                self._probe("arm", self._read_arm_actual)
+            was_idle = is_idle
+            self._watch_cameras()
+            self._wake.wait(period_s)
+            self._wake.clear()
+
+    def _due(self, name: str) -> bool:
+        state = self.states[name]
+        return state.up or time.monotonic() >= state.next_retry
+
+    def _probe(self, name: str, read: Callable[[], None]) -> None:
+        if not self._due(name):
+            return
+        try:
+            read()
+        except DriverError as exc:
+            if answered(exc):
+                self._mark_up(name)
+            else:
+                self._mark_down(name, str(exc))
+            return
+        self._mark_up(name)
+
+    def _read_base_odometry(self) -> None:
+        assert self.base is not None
+        odometry = self.base.odometry()
+        self.odometry, self.odometry_time = odometry, time.time()
+
+    def _read_base_status(self) -> None:
+        assert self.base is not None
+        self.base_status = self.base.status()
+
+    def _read_arm_actual(self) -> None:
+        assert self.arm is not None
+        actual = self.arm.actual()
+        self.arm_actual_deg, self.arm_actual_time = actual, time.time()
+
+    def _watch_cameras(self) -> None:
+        if self.cameras is None:
+            return
+        links = {side: stats.get("link") for side, stats in self.cameras.stats().items()}
+        bad = {side: link for side, link in links.items() if link != "up"}
+        if bad:
+            self._mark_down("cameras", ", ".join(f"{side} camera link {link}" for side, link in bad.items()),
+                            stop_others=False)
+        else:
+            self._mark_up("cameras")
+
+    def _mark_up(self, name: str) -> None:
+        with self._lock:
+            changed = self.states[name].went_up()
+        if changed:
+            log.warning("%s is back", name)
+
+    def _mark_down(self, name: str, error: str, stop_others: bool = True) -> None:
+        with self._lock:
+            state = self.states[name]
+            first = state.up
+            if state.up or time.monotonic() >= state.next_retry:
+                state.went_down(error)
+            retry = state.next_retry - time.monotonic()
+        if not first:
+            return
+        log.error("%s is down (retrying with backoff, next in %.1f s): %s", name, retry, error)
+        if stop_others:
+            self.stop_all(except_=name)
+
+    def stop_all(self, except_: str | None = None) -> list[str]:
+        """Stop the platform and halt the arm (best effort); the errors, one line each."""
+        errors = []
+        for name, stop in (("base", self.base.stop if self.base else None),
+                           ("arm", self.arm.halt if self.arm else None)):
+            if name == except_ or stop is None:
+                continue
+            try:
+                stop()
+            except DriverError as exc:
+                errors.append(f"{name}: {exc}")
+        return errors
