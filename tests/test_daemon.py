@@ -130,6 +130,189 @@ def test_ready_watchdog_status_and_state_topics(daemon):
         subscription.close()
 
 
+def _collect(client: Client, seconds: float) -> dict[str, list[Any]]:
+    """Every state and camera sample for ``seconds``, by topic."""
+    got: dict[str, list[Any]] = {}
+    lock = threading.Lock()
+
+    def keep(topic: str, value: Any) -> None:
+        with lock:
+            got.setdefault(topic, []).append(value)
+
+    subscriptions = [client.subscribe("state/*", keep), client.subscribe("camera/*", keep)]
+    try:
+        time.sleep(seconds)
+    finally:
+        for subscription in subscriptions:
+            subscription.close()
+    with lock:
+        return {topic: list(values) for topic, values in got.items()}
+
+
+def test_state_topics_at_their_rates_vision_features_and_annotated_frames(daemon):
+    import cv2
+    import numpy as np
+
+    client = daemon.connect()
+    rates = client.call("config")["config"]["publish"]
+    window = 6.0
+    got = _collect(client, window)
+    for topic in ("pose", "arm", "vision", "job", "health"):
+        expected = rates[topic] * window
+        count = len(got.get(f"state/{topic}", []))
+        # Loose bounds: a shared machine delays samples, it does not invent them.
+        assert 0.5 * expected <= count <= 1.5 * expected + 1, (topic, count, expected)
+    for side in ("left", "right"):
+        frames = got.get(f"camera/{side}", [])
+        assert 0.5 * rates["camera"] * window <= len(frames) <= 1.5 * rates["camera"] * window + 1, len(frames)
+        image = cv2.imdecode(np.frombuffer(frames[-1], np.uint8), cv2.IMREAD_COLOR)
+        assert image is not None and image.shape == (240, 256, 3)
+    vision = got["state/vision"][-1]
+    assert set(vision) >= {"time", "skew_s", "left", "right"}
+    for side in ("left", "right"):
+        features = vision[side]
+        assert set(features) >= {"gripper", "target", "edge_y", "edge_slope", "absent", "age_s", "centre_x"}
+        assert features["age_s"] < 1.0
+    # Seed 3 starts facing the table with the target in view of at least one camera.
+    assert any(vision[side]["target"] is not None for side in ("left", "right")), vision
+    health = got["state/health"][-1]
+    assert health["phase"] == "ready" and {d["state"] for d in health["devices"].values()} == {"up"}
+
+
+def test_state_arm_reports_the_encoders_after_a_move(daemon):
+    client = daemon.connect()
+    target = [10.0, 85.0, -60.0, -90.0, 0.0]
+    assert client.call("joints", {"deg": target}, timeout=30)["ok"]
+    deadline = time.monotonic() + 10
+    arm: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        arm = _collect(client, 1.0).get("state/arm", [{}])[-1]
+        actual = arm.get("actual_deg")
+        if actual and arm["actual_age_s"] < 2.0 and all(abs(a - t) < 1.0 for a, t in zip(actual, target)):
+            break
+    assert arm.get("commanded_deg") == target
+    assert arm.get("actual_deg") and all(abs(a - t) < 1.0 for a, t in zip(arm["actual_deg"], target)), arm
+
+
+def test_single_operations_and_training_choices_are_checked_before_anything_moves(daemon):
+    client = daemon.connect()
+    status = client.call("status")
+    before = daemon.truth(status)["platform"]["pose"]
+    cases = [("approach", {}, "untrained"), ("center", {}, "untrained"), ("parallel", {}, "untrained"),
+             ("reach", {}, "untrained"), ("adjust", {}, "untrained"), ("dock", {}, "untrained"),
+             ("parallel", {"max_turns": 0}, "out_of_range"), ("adjust", {"method": "guess"}, "bad_args"),
+             ("adjust", {"threshold_px": -1}, "out_of_range"), ("reach", {"fast": True}, "bad_args"),
+             ("train", {"networks": ["bogus"]}, "bad_args"), ("train", {"networks": "reaching"}, "bad_args"),
+             ("train", {"networks": ["adjusting"]}, "bad_args"),  # nothing to perturb yet
+             ("train", {"reaching": 3}, "out_of_range"), ("train", {"turning": 1.5}, "bad_args")]
+    for verb, args, code in cases:
+        reply = client.call(verb, args)
+        assert reply["ok"] is False and reply["error"]["code"] == code, (verb, args, reply)
+        assert reply["error"]["message"]
+    after = daemon.truth(client.call("status"))
+    assert after["platform"]["pose"] == before and after["arm"]["moving"] is False
+
+
+def _rig_post(status: dict[str, Any], path: str, body: dict[str, Any]) -> None:
+    request = urllib.request.Request(status["rig"]["control"] + path, data=json.dumps(body).encode(),
+                                     headers={"Content-Type": "application/json"}, method="POST")
+    with urllib.request.urlopen(request, timeout=10) as reply:
+        assert json.loads(reply.read()).get("ok", True)
+
+
+def _wait_for_device(client: Client, name: str, state: str, timeout_s: float) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    status: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        status = client.call("status")
+        if status["devices"][name]["state"] == state:
+            return status
+        time.sleep(0.2)
+    raise AssertionError(f"{name} not {state} within {timeout_s} s: {status.get('devices')}")
+
+
+def test_a_lost_arm_degrades_the_daemon_until_it_returns(daemon):
+    client = daemon.connect()
+    status = client.call("status")
+    _rig_post(status, "/fault/unplug", {"device": "crsplus"})
+    down = _wait_for_device(client, "arm", "down", 10)
+    assert down["phase"] == "degraded" and down["devices"]["arm"]["error"]
+    assert down["devices"]["base"]["state"] == "up"
+    refused = client.call("joints", {"deg": [0, 90, 0, 0, 0]})
+    assert refused["ok"] is False and refused["error"]["code"] == "device_down", refused
+    assert "arm" in refused["error"]["message"]
+    assert client.call("move", {"mm": 50})["error"]["code"] == "device_down"
+    assert daemon.truth(status)["platform"]["moving"] is False
+    _rig_post(status, "/fault/replug", {"device": "crsplus"})
+    back = _wait_for_device(client, "arm", "up", 40)
+    assert back["phase"] == "ready"
+    assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
+
+
+def test_a_stalled_camera_is_reported_and_its_stale_frame_never_shown(daemon):
+    client = daemon.connect()
+    status = client.call("status")
+    _rig_post(status, "/fault/camera/freeze", {"camera": "left", "mode": "stall"})
+    down = _wait_for_device(client, "cameras", "down", 15)
+    assert "left" in down["devices"]["cameras"]["error"] and down["phase"] == "degraded"
+    vision = _collect(client, 1.5).get("state/vision", [])
+    assert vision and all("left" in v.get("error", "") for v in vision), vision[-1:]
+    _rig_post(status, "/fault/camera/freeze", {"camera": "left", "mode": None})
+    _wait_for_device(client, "cameras", "up", 20)
+    vision = _collect(client, 1.5)["state/vision"]
+    assert "error" not in vision[-1] and vision[-1]["left"]["age_s"] < 1.0
+
+
+def test_absent_devices_are_awaited_with_backoff_and_sigterm_still_exits_0(tmp_path):
+    port, nothing = _free_port(), _free_port()  # nothing listens on the cameras' port
+    config = tmp_path / "noviced.toml"
+    config.write_text(
+        f'robot = "{ROBOT}"\ndata_dir = "{tmp_path / "data"}"\n'
+        f'[devices.base]\nport = "{tmp_path / "no-labmate"}"\n[devices.arm]\nport = "{tmp_path / "no-crsplus"}"\n'
+        f'[devices.cameras]\nleft = "http://127.0.0.1:{nothing}/left.mjpg"\n'
+        f'right = "http://127.0.0.1:{nothing}/right.mjpg"\n'
+        f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+    notify_path = tmp_path / "notify.sock"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as notify:
+        notify.bind(str(notify_path))
+        notify.settimeout(0.5)
+        proc = subprocess.Popen([sys.executable, "-m", "noviced.daemon", "--config", str(config)],
+                                env=dict(os.environ, NOTIFY_SOCKET=str(notify_path)),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        client = None
+        try:
+            messages: list[str] = []
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and not any("waiting for" in m for m in messages):
+                try:
+                    messages.append(notify.recv(4096).decode())
+                except socket.timeout:
+                    assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            waiting = next(m for m in messages if "waiting for" in m)
+            assert "base" in waiting and "arm" in waiting and "cameras" in waiting, waiting
+            client = Client(ROBOT, connect=f"tcp/127.0.0.1:{port}")
+            status = client.call("status")
+            assert status["phase"] == "starting" and status["devices"]["arm"]["state"] == "down"
+            assert status["devices"]["arm"]["failures"] >= 1 and "no-crsplus" in status["devices"]["arm"]["error"]
+            assert client.call("move", {"mm": 10})["error"]["code"] == "device_down"
+            time.sleep(2.0)
+            later = client.call("status")["devices"]["arm"]
+            assert later["failures"] >= 2 and later["failures"] < 8, later  # backing off, not spinning
+            assert not any("READY=1" in m for m in messages)
+            client.close()
+            client = None
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=10) == 0
+        finally:
+            if client is not None:
+                client.close()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            if proc.stderr is not None:
+                proc.stderr.close()
+
+
 def test_bad_commands_get_errors_and_move_nothing(daemon):
     client = daemon.connect()
     status = client.call("status")
@@ -252,3 +435,9 @@ def test_with_authentication_an_observer_reads_but_cannot_command(tmp_path):
         for client in clients:
             client.close()
         d.close()
+
+
+def test_the_client_names_the_daemons_networks():
+    from noviced import client, master
+
+    assert client.NETWORKS == master.NETWORKS

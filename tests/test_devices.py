@@ -1,0 +1,151 @@
+"""The daemon's device supervision (noviced.devices) with fake devices: a device that stops
+answering is reported down with its error and the other one stopped, it is probed back on
+an exponential backoff, and an error reply from a device that answered is not a lost device."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import pytest
+
+from drivers import DeviceError, Disconnected
+from drivers.interfaces import BaseStatus, Odometry
+from noviced import config as configuration
+from noviced.devices import BACKOFF_MAX_S, Devices, DeviceState, answered, backoff_s
+
+
+class FakeBase:
+    def __init__(self) -> None:
+        self.stops = 0
+        self.lost = False
+
+    def odometry(self) -> Odometry:
+        if self.lost:
+            raise Disconnected("labmate: line lost")
+        return Odometry(1.0, 2.0, 0.0, 0.0)
+
+    def status(self) -> BaseStatus:
+        if self.lost:
+            raise Disconnected("labmate: line lost")
+        return BaseStatus(moving=False, faults=(), battery_v=24.0)
+
+    def stop(self) -> None:
+        self.stops += 1
+
+    def close(self) -> None:
+        pass
+
+
+class FakeArm:
+    def __init__(self) -> None:
+        self.halts = 0
+        self.reads = 0
+        self.failure: Exception | None = None
+
+    def actual(self) -> list[float]:
+        self.reads += 1
+        if self.failure is not None:
+            raise self.failure
+        return [1.0, 90.0, 0.0, 0.0, 0.0]
+
+    def halt(self) -> None:
+        self.halts += 1
+
+    def close(self) -> None:
+        pass
+
+
+class FakeCameras:
+    def stats(self) -> dict[str, Any]:
+        return {"left": {"link": "up"}, "right": {"link": "up"}}
+
+    def close(self) -> None:
+        pass
+
+
+def _until(condition: Any, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture
+def supervised():
+    devices = Devices(configuration.default())
+    devices.base, devices.arm, devices.cameras = FakeBase(), FakeArm(), FakeCameras()  # type: ignore[assignment]
+    for state in devices.states.values():
+        state.went_up()
+    idle = threading.Event()
+    idle.set()
+    devices.start(idle=idle.is_set, period_s=0.02)
+    try:
+        yield devices, idle
+    finally:
+        devices.close()
+
+
+def test_backoff_doubles_up_to_its_cap():
+    assert [backoff_s(n) for n in (1, 2, 3, 4)] == [0.5, 1.0, 2.0, 4.0]
+    assert backoff_s(50) == BACKOFF_MAX_S
+
+
+def test_a_device_state_counts_failures_and_clears_on_answer():
+    state = DeviceState("arm")
+    state.went_down("gone")
+    state.went_down("still gone")
+    shown = state.as_dict()
+    assert shown["state"] == "down" and shown["failures"] == 2 and shown["error"] == "still gone"
+    assert 0 < shown["retry_in_s"] <= backoff_s(2)
+    assert state.went_up() is True and state.went_up() is False
+    assert state.as_dict() == {"state": "up", "since": state.since}
+
+
+def test_an_error_reply_is_not_a_lost_device():
+    assert answered(DeviceError("labmate", 7, "bumper pressed"))
+    assert not answered(Disconnected("gone"))
+
+
+def test_a_lost_arm_stops_the_platform_and_comes_back_on_the_backoff(supervised):
+    devices, _idle = supervised
+    arm, base = devices.arm, devices.base
+    assert _until(lambda: devices.arm_actual_deg == [1.0, 90.0, 0.0, 0.0, 0.0])
+    assert devices.odometry is not None and devices.odometry.x_mm == 1.0
+    arm.failure = Disconnected("crsplus: port gone")
+    assert _until(lambda: devices.down() == ["arm"])
+    assert devices.as_dict()["arm"]["error"] == "crsplus: port gone"
+    assert _until(lambda: base.stops == 1) and arm.halts == 0
+    reads = arm.reads
+    time.sleep(1.2)  # backoff 0.5 s then 1 s: two probes at most, not one per 20 ms tick
+    assert arm.reads - reads <= 2
+    arm.failure = None
+    devices.check_soon()
+    assert _until(lambda: devices.down() == [])
+    assert base.stops == 1  # a device coming back stops nothing
+
+
+def test_an_arm_error_reply_keeps_it_up_and_encoders_are_read_only_between_jobs(supervised):
+    devices, idle = supervised
+    arm = devices.arm
+    arm.failure = DeviceError("crsplus", 12, "JOINT LIMIT")
+    time.sleep(0.3)
+    assert devices.down() == []
+    arm.failure = None
+    idle.clear()  # a job runs: the line is the job's
+    time.sleep(0.1)
+    reads = arm.reads
+    time.sleep(0.5)
+    assert arm.reads == reads
+    idle.set()
+    assert _until(lambda: arm.reads > reads, 2.0)  # right after the job
+
+
+def test_a_lost_base_halts_the_arm(supervised):
+    devices, _idle = supervised
+    devices.base.lost = True
+    assert _until(lambda: devices.down() == ["base"])
+    assert _until(lambda: devices.arm.halts == 1)
