@@ -1,23 +1,22 @@
 """``noviced``, the long-running daemon: owns the devices, runs the control loop, publishes the
 robot's state and answers commands over Zenoh (``noviced.bus``), and tells systemd how it is.
 
-What is built so far (issue 4, first part): start-up from the validated configuration
-(``noviced.config``) or ``--sim`` (the PyBullet rig as a child process); the control loop at
-``loop.rate_hz`` with its period, jitter and overruns measured, publishing ``state/pose``,
-``state/arm`` (commanded joints and gripper as the driver knows them), ``state/job`` and
-``state/health`` at their configured rates and sending ``WATCHDOG=1``; sd_notify ``READY=1`` once the devices answer and ``STATUS=`` text; the
-commands ``status``, ``config``, ``stop`` (e-stop: platform stop and arm halt from the
-dispatcher thread, pre-empting any job; the robot stays stopped until ``reset``), ``reset``,
-``move``, ``turn``, ``joints``, ``grip``, ``save``, ``load``, ``train`` and ``dock``, each
-argument checked before anything moves; one job at a time (another gets ``busy``); SIGTERM
-stops motion, parks the arm, saves the networks and exits 0.
-
-Zenoh user/password authentication with commander and observer roles (``auth`` in the
-configuration; the roles' rules are ``noviced.bus.access_control_rules``).
-
-Under systemd: ``systemd/noviced.service``. Not yet: vision and camera frames on the bus,
-the arm's encoder readings in ``state/arm``, the single operations as verbs, the degraded
-state with device retries.
+Start-up from the validated configuration (``noviced.config``) or ``--sim`` (the PyBullet rig as
+a child process): the bus first (``status`` answers while the devices are awaited), then the
+devices, retried with backoff until they answer (``noviced.devices``), then sd_notify
+``READY=1``. The control loop runs at ``loop.rate_hz`` with its period, lateness percentiles and
+overruns measured; it publishes ``state/pose``, ``state/arm``, ``state/job`` and
+``state/health`` from what the device supervisor last read (no serial I/O on the loop) and sends
+``WATCHDOG=1``; ``state/vision`` and the annotated ``camera/{left,right}`` frames come from their
+own thread (``noviced.feeds``). Commands: ``status``, ``config``, ``save``, ``stop`` (e-stop from
+the dispatcher thread: platform stop and arm halt, pre-empting any job, held until ``reset``),
+``reset``, and the jobs ``train``, ``load``, ``dock``, the single operations ``approach``,
+``center``, ``parallel``, ``reach``, ``adjust`` and the manual ``move``, ``turn``, ``joints``,
+``grip`` — every argument checked before anything moves, one job at a time (another gets
+``busy``), none while a device is down (``device_down``). Zenoh user/password authentication
+with commander and observer roles (``auth``; the rules are ``noviced.bus.access_control_rules``).
+SIGTERM stops motion, parks the arm, saves the networks and exits 0. Under systemd:
+``systemd/noviced.service``.
 """
 
 from __future__ import annotations
@@ -188,7 +187,7 @@ class Daemon:
     def start(self) -> bool:
         """Wait for every device to answer (retrying with backoff; STATUS= says what is
         awaited), load the stored networks, start supervising; False if stopped first."""
-        if not self.devices.open(self._stop, say=lambda text: sd_notify(f"STATUS={text}")):
+        if not self.devices.open(self._stop, say=lambda text: sd_notify(f"STATUS={text}\nWATCHDOG=1")):
             return False
         cfg, devices = self.cfg, self.devices
         assert devices.base is not None and devices.arm is not None and devices.cameras is not None

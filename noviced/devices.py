@@ -100,7 +100,8 @@ class Devices:
     # -- opening ----------------------------------------------------------------------------
     def open(self, stop: threading.Event, say: Callable[[str], None] = lambda _: None) -> bool:
         """Open every device, retrying each with backoff until all answer; False if ``stop``
-        is set first. ``say`` gets a line naming what is awaited and why (for STATUS=)."""
+        is set first. ``say`` gets, at least once a second while waiting, a line naming what
+        is awaited and why (for STATUS=)."""
         openers: dict[str, Callable[[], Any]] = {
             "base": self._open_base, "arm": self._open_arm, "cameras": self._open_cameras}
         while not stop.is_set():
@@ -124,7 +125,8 @@ class Devices:
                 return True
             say("waiting for " + "; ".join(f"{n}: {self.states[n].error}" for n in waiting))
             soonest = min(self.states[n].next_retry for n in waiting)
-            stop.wait(max(0.05, soonest - time.monotonic()))
+            # At least once a second, so ``say`` can keep a watchdog fed while the wait lasts.
+            stop.wait(min(1.0, max(0.05, soonest - time.monotonic())))
         return False
 
     def _open_base(self) -> None:
