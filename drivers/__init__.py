@@ -23,14 +23,16 @@ class DriverTimeout(DriverError):
 class DeviceError(DriverError):
     """The device answered with an error of its own.
 
-    ``code`` is the device's numeric error code and ``text`` its message.
+    ``code`` is the device's numeric error code and ``text`` its message; ``faults`` names
+    the latched faults that ended a motion (the platform's ``bumper``, ``estop``, ...), if any.
     """
 
-    def __init__(self, device: str, code: int, text: str) -> None:
+    def __init__(self, device: str, code: int, text: str, faults: tuple[str, ...] = ()) -> None:
         super().__init__(f"{device}: device error {code:03d}: {text}")
         self.device = device
         self.code = code
         self.text = text
+        self.faults = tuple(faults)
 
 
 class LimitViolation(DriverError):

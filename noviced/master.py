@@ -30,7 +30,7 @@ from noviced.nets import (
     paralleling_net,
     reaching_net,
 )
-from noviced.robot import Robot
+from noviced.robot import Robot, bumped
 from noviced.skills import HEURISTIC, Networks, Result, Skills
 from noviced.store import NoStoredState, Store
 from noviced.trainer import BackgroundTrainer
@@ -240,7 +240,7 @@ class Controller:
             result.ok = False
             result.reason = f"stopped by a device fault: {exc}"
             log.warning("dock: %s", result.reason)
-            if "bumper" in str(exc).lower():
+            if bumped(exc):
                 self.robot.base.clear_faults()  # type: ignore[attr-defined]
                 self.robot.base.move(-self.robot.config.approach_step_mm)
             self.robot.park()
@@ -292,7 +292,7 @@ class Controller:
                 try:
                     record(skills.center(features))
                 except DeviceError as exc:
-                    if "bumper" not in str(exc).lower():
+                    if not bumped(exc):
                         raise
                     # Turning in place this close, a front corner met the table: back off, look again.
                     self._back_off_bumper(record, "centering turn", cfg.approach_step_mm)
@@ -350,7 +350,7 @@ class Controller:
             try:
                 record(skills.approach(features))
             except DeviceError as exc:
-                if "bumper" not in str(exc).lower():
+                if not bumped(exc):
                     raise
                 # The approaching network let us touch the table: back off as a creep does (this
                 # is as close as it gets from this side), and learn from it.

@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, Sequence
 
-from drivers import LimitViolation
+from drivers import DeviceError, LimitViolation
 from drivers.camera import StereoCamera
 from drivers.crsplus import CrsPlusArm
 from drivers.interfaces import Arm, MobileBase, StereoPair
@@ -75,6 +75,11 @@ class ControllerConfig:
 
     def bounds(self) -> list[tuple[float, float]]:
         return [self.rotor_deg, self.shoulder_deg, self.elbow_deg]
+
+
+def bumped(exc: DeviceError) -> bool:
+    """Whether a platform motion was ended by its bumper meeting something (the table)."""
+    return "bumper" in exc.faults
 
 
 def full_posture(joints3: Sequence[float], wrist_roll_deg: float = 0.0) -> list[float]:

@@ -20,7 +20,7 @@ import numpy as np
 from drivers import DeviceError
 from noviced import NovicedError
 from noviced.nets import Network
-from noviced.robot import Robot
+from noviced.robot import Robot, bumped
 from noviced.vision import StereoFeatures
 
 log = logging.getLogger(__name__)
@@ -236,7 +236,7 @@ def find_closest_legal_position(robot: Robot, speed_mm_s: float = 120.0, margin_
     try:
         robot.base.move(max_travel_mm, speed_mm_s=speed_mm_s)
     except DeviceError as exc:
-        if "bumper" not in str(exc).lower():
+        if not bumped(exc):
             raise
         robot.base.clear_faults()  # type: ignore[attr-defined]
         robot.base.move(-margin_mm)

@@ -333,6 +333,7 @@ def test_latched_fault_blocks_motion_until_cleared(lab: Lab, rig: Rig) -> None:
     thread.join(10.0)
     assert not thread.is_alive()
     assert len(errors) == 1 and isinstance(errors[0], DeviceError) and "bumper" in errors[0].text
+    assert errors[0].faults == ("bumper",)
     assert base.status().faults == ("bumper",)
     with pytest.raises(DeviceError) as blocked:
         base.move(10.0)

@@ -376,7 +376,8 @@ class LabmateBase(MobileBase):
                 stopped_by = sorted(_MOTION_FAULTS.intersection(status.faults))
                 if stopped_by:
                     raise DeviceError(
-                        DEVICE, int(codec.ErrorCode.FAULT_ACTIVE), f"{what} ended by fault: {', '.join(stopped_by)}"
+                        DEVICE, int(codec.ErrorCode.FAULT_ACTIVE), f"{what} ended by fault: {', '.join(stopped_by)}",
+                        faults=tuple(stopped_by),
                     )
                 return
             time.sleep(WAIT_POLL_S)
