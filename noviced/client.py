@@ -90,6 +90,9 @@ def _progress(out: TextIO) -> Any:
         if isinstance(done, int) and isinstance(wanted, int) and wanted:
             filled = int(20 * done / wanted)
             out.write(f"\r{what:<12} [{'#' * filled}{'.' * (20 - filled)}] {done}/{wanted}")
+        elif "step" in message:  # a dock's operations, one line each
+            outcome = "ok" if message.get("ok") else f"failed: {message.get('reason', '')}"
+            out.write(f"\r{message['step']:3d} {message.get('operation', '?'):<10} {outcome}\n")
         else:
             out.write(f"\r{json.dumps(message)[:100]}")
         out.flush()

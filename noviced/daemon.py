@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import itertools
 import logging
 import math
 import os
@@ -378,7 +379,13 @@ class Daemon:
 
     def _cmd_dock(self, args: dict, reply: Callable) -> dict:
         _no_args("dock", args, set())
-        result = self._need_networks("dock").dock()
+        numbers = itertools.count(1)
+
+        def progress(step: dict[str, Any]) -> None:
+            reply({"step": next(numbers), "operation": step["operation"], "ok": step["ok"],
+                   "reason": step["reason"]})
+
+        result = self._need_networks("dock").dock(on_step=progress)
         if not result.ok and self.estopped:
             raise CommandError("estopped", f"the dock was stopped: {result.reason}")
         if not result.ok:

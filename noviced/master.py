@@ -226,16 +226,17 @@ class Controller:
         return True
 
     # -- the task ----------------------------------------------------------------------------
-    def dock(self, max_steps: int = 60) -> DockResult:
+    def dock(self, max_steps: int = 60, on_step: Callable[[dict[str, Any]], None] | None = None) -> DockResult:
         """Figure 10: center, approach, navigate if needed, reach, adjust, grasp and raise.
 
         Ends with the target grasped and raised, or a failure reason; a device fault
         (the bumper meeting the table, a refused command) ends it with the arm parked.
+        ``on_step`` gets each operation's record as it is made (for progress reports).
         """
         steps: list[dict[str, Any]] = []
         result = DockResult(False, "", steps)
         try:
-            return self._dock(result, max_steps)
+            return self._dock(result, max_steps, on_step or (lambda _: None))
         except DeviceError as exc:
             result.ok = False
             result.reason = f"stopped by a device fault: {exc}"
@@ -246,12 +247,13 @@ class Controller:
             self.robot.park()
             return result
 
-    def _dock(self, result: DockResult, max_steps: int) -> DockResult:
+    def _dock(self, result: DockResult, max_steps: int, on_step: Callable[[dict[str, Any]], None]) -> DockResult:
         robot, skills, cfg = self.robot, self.skills, self.robot.config
         steps = result.steps
 
         def record(r: Result) -> Result:
             steps.append({"operation": r.operation, "ok": r.ok, "reason": r.reason, **plain(r.data)})
+            on_step(steps[-1])
             log.info("%s %s %s", r.operation, "ok" if r.ok else "failed:", r.reason)
             return r
 
