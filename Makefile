@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench setup clean
+.PHONY: run test bench bench-quick bench-speed setup clean
 
 setup: $(STAMP)
 
@@ -20,7 +20,15 @@ run: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q --durations=12
 
+# The experiments and the report (bench/out/results.json, report.md, plots; README headline).
 bench: $(STAMP)
+	$(PY) -m bench.report --readme README.md
+
+bench-quick: $(STAMP)
+	$(PY) -m bench.report --quick
+
+# Every speed benchmark in turn, printing its figures.
+bench-speed: $(STAMP)
 	$(PY) -m bench.run_all
 
 clean:

@@ -101,7 +101,7 @@ def _say(text: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.adaptation", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="one scene, three sequences")
-    parser.add_argument("--sequences", type=int, default=4)
+    parser.add_argument("--sequences", type=int, default=6, help="docks per scene (the paper: 6)")
     parser.add_argument("--scenes", type=int, nargs="*", default=list(NEAR_SIDE_SEEDS))
     parser.add_argument("--data-dir", type=Path, help="load (or train into) this data directory")
     parser.add_argument("--out", type=Path, default=Path("bench/out"))
@@ -127,3 +127,53 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+    """The report's view (``bench.report``): per sequence, corrective rotations, adjusting
+    steps and reach attempts over the scenes; sequences needed before a clean one (paper: 3)."""
+    from bench.results import Experiment
+
+    scenes = raw["scenes"]
+    exp = Experiment("adaptation", "Adaptation with online training after a camera knock (left 4° about y, "
+                     "right 4° about x)", "7, Figure 12", [int(s["seed"]) for s in scenes])
+    longest = max((len(s["sequences"]) for s in scenes), default=0)
+    for k in range(1, longest + 1):
+        rows = [r for s in scenes for r in s["sequences"] if r["sequence"] == k]
+        exp.add(f"sequence {k}: adjusting steps", [r["adjust_steps"] for r in rows], "steps")
+        exp.add(f"sequence {k}: reach attempts", [r["reach_attempts"] for r in rows], "reaches")
+        exp.add(f"sequence {k}: corrective rotations", [r["corrective_rotations"] for r in rows], "turns")
+        exp.add(f"sequence {k}: grasped and held", [1.0 if r["ok"] and r["held"] else 0.0 for r in rows], "fraction")
+    after = [v for v in raw["adapted_after"].values() if v is not None]
+    never = sum(1 for v in raw["adapted_after"].values() if v is None)
+    exp.add("sequences before one with no adjusting step and one reach", after, "sequences", paper=3.0,
+            headline=True, note=f"{never} scene(s) never adapted" if never else "")
+    exp.add("re-learning sweep and training, wall time", [raw.get("training_wall_s")], "s")
+    exp.notes.append("Every sequence starts from the scene's start pose (up to 8° off the target), so corrective "
+                     "rotations do not fall to zero; the paper's sequences continued from where the last ended.")
+    exp.plots.append(_plot(scenes, out_dir))
+    return exp
+
+
+def _plot(scenes: list[dict[str, Any]], out_dir: Path) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    for scene in scenes:
+        seq = [r["sequence"] for r in scene["sequences"]]
+        ax.plot(seq, [r["adjust_steps"] for r in scene["sequences"]], marker="o", label=f"scene {scene['seed']}: adjusting")
+        ax.plot(seq, [r["corrective_rotations"] for r in scene["sequences"]], marker="x", linestyle=":",
+                label=f"scene {scene['seed']}: rotations")
+    ax.set_xlabel("sequence")
+    ax.set_ylabel("count")
+    ax.set_title("After the camera knock, online training on")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    name = "adaptation.png"
+    fig.savefig(out_dir / name, dpi=110)
+    plt.close(fig)
+    return name

@@ -568,3 +568,92 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+    """The report's view (``bench.report``): error by training-set size, per seed (spread over
+    seeds) and per region, beside the paper's Table 1, and the calibrated peer; one plot."""
+    from bench.results import Experiment
+
+    seeds = [int(s) for s in raw["seeds"]]
+    sizes = [int(s) for s in raw["sizes"]]
+    regions = list(raw["regions"])
+    paper = raw["paper_table_1_px"]
+    trials = raw["trials"]
+    exp = Experiment("reaching", "Reaching error by training-set size and target region", "5.3.3, Table 1, Figure 6",
+                     seeds)
+
+    def seed_means(method: str, key: str, size: int | None) -> list[float | None]:
+        means = []
+        for seed in seeds:
+            values = [t[key] for t in trials if t["seed"] == seed and t["method"] == method
+                      and (size is None or t.get("size") == size) and t.get(key) is not None]
+            means.append(sum(values) / len(values) if values else None)
+        return means
+
+    for size in sizes:
+        exp.add(f"first reach, {size} samples, mean of regions (true image points)", seed_means("network", "px_true", size),
+                "px", paper=paper[str(size)]["mean"], headline=size in (22, 63))
+        exp.add(f"first reach, {size} samples, mean of regions (vision)", seed_means("network", "px_vision", size), "px",
+                paper=paper[str(size)]["mean"], note="" if any(seed_means("network", "px_vision", size)) else
+                "the gripper's pads were hidden in every reach")
+        # The paper's note under Table 1: 15 px are about 10 mm.
+        exp.add(f"first reach, {size} samples, mean of regions", seed_means("network", "mm", size), "mm",
+                paper=round(paper[str(size)]["mean"] * 10.0 / 15.0, 1), headline=size == 63)
+    if any(t["method"] == "calibrated" for t in trials):
+        for key, unit in (("px_true", "px"), ("mm", "mm")):
+            name = ("first reach, 63 samples, mean of regions (true image points)" if unit == "px"
+                    else "first reach, 63 samples, mean of regions")
+            exp.add(name, seed_means("calibrated", key, None), unit, method="calibrated (exact calibration)",
+                    headline=True)
+    for size in sizes:
+        for region in regions:
+            values = [t["px_true"] for t in trials if t["method"] == "network" and t.get("size") == size
+                      and t["region"] == region and t.get("px_true") is not None]
+            exp.add(f"{size} samples, {region} (true image points)", values, "px", paper=paper[str(size)][region])
+    unmeasured = raw.get("unmeasurable", {})
+    exp.notes.append("px are the rig's pixels: about 3 mm per px at the target here, the paper's about 0.7 mm "
+                     "(15 px for 10 mm), so the mm rows are the physical comparison; the paper's mm are its px "
+                     "converted that way.")
+    if unmeasured.get("total_px_vision"):
+        exp.notes.append(f"{unmeasured['total_px_vision']} reaches had no vision error (a finger pad hidden behind "
+                         "the target); their true-image-point and mm errors are counted.")
+    exp.plots.append(_plot_by_size(exp, sizes, out_dir))
+    return exp
+
+
+def _plot_by_size(exp: "Experiment", sizes: list[int], out_dir: Path) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def series(suffix: str, unit: str, method: str = "novice") -> tuple[list[float | None], list[float | None]]:
+        found = {f.name: f for f in exp.figures if f.method == method and f.unit == unit}
+        rows = [found.get(f"first reach, {n} samples, mean of regions{suffix}") for n in sizes]
+        return [r.value if r else None for r in rows], [r.spread if r else None for r in rows]
+
+    fig, (ax_px, ax_mm) = plt.subplots(1, 2, figsize=(9, 3.6))
+    for suffix, label in ((" (true image points)", "NOVICE, true image points"), (" (vision)", "NOVICE, vision")):
+        values, spreads = series(suffix, "px")
+        ax_px.errorbar(sizes, [v if v is not None else float("nan") for v in values],
+                       yerr=[s or 0.0 for s in spreads], marker="o", capsize=3, label=label)
+    paper = [next((f.paper for f in exp.figures if f.name == f"first reach, {n} samples, mean of regions (vision)"),
+                  None) for n in sizes]
+    ax_px.plot(sizes, paper, "k--", marker="s", label="paper (Table 1)")
+    values, spreads = series("", "mm")
+    ax_mm.errorbar(sizes, [v if v is not None else float("nan") for v in values], yerr=[s or 0.0 for s in spreads],
+                   marker="o", capsize=3, label="NOVICE (rig truth)")
+    for ax, unit in ((ax_px, "px"), (ax_mm, "mm")):
+        ax.set_xscale("log")
+        ax.set_xticks(sizes, [str(n) for n in sizes])
+        ax.set_xlabel("training samples")
+        ax.set_ylabel(f"first-reach error ({unit})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("Reaching error by training-set size")
+    fig.tight_layout()
+    name = "reaching.png"
+    fig.savefig(out_dir / name, dpi=110)
+    plt.close(fig)
+    return name

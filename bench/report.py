@@ -1,0 +1,175 @@
+"""``make bench`` / ``make bench-quick``: run the experiments, then write ``bench/out/results.json``
+(the schema of ``bench.results``), the plots and ``bench/out/report.md``, which puts each of our
+figures beside the paper's and the peers'.
+
+Each experiment is a module run as ``python -m bench.<module> [--quick] --out DIR`` in its own
+process (one that crashes cannot skew the next); it writes its raw measurements to
+``DIR/<key>.json`` and its ``summarize(raw, out_dir)`` turns them into a
+``bench.results.Experiment`` (figures, plots). ``--only`` picks experiments, ``--reuse`` skips
+running one whose raw file exists (to rebuild the report), ``--readme`` rewrites the README's
+headline table between its ``<!-- bench:headline -->`` markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import importlib
+import json
+import logging
+import os
+import re
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.results import Experiment, Figure, document, validate
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_OUT = ROOT / "bench" / "out"
+HEADLINE_BEGIN, HEADLINE_END = "<!-- bench:headline -->", "<!-- /bench:headline -->"
+
+
+@dataclass(frozen=True)
+class Spec:
+    key: str  # its raw file is <key>.json
+    module: str
+    quick_args: tuple[str, ...] = ("--quick",)
+    full_args: tuple[str, ...] = ()
+
+
+# In the order they run; the cheap ones first, so a quick look needs little waiting.
+EXPERIMENTS: tuple[Spec, ...] = (
+    Spec("reaching", "bench.reaching"),
+    Spec("adaptation", "bench.adaptation"),
+)
+
+
+def run(spec: Spec, quick: bool, out: Path) -> float:
+    """Run one experiment's module; its wall time in seconds. Raises on a non-zero exit."""
+    args = [sys.executable, "-m", spec.module, *(spec.quick_args if quick else spec.full_args), "--out", str(out)]
+    started = time.monotonic()
+    code = subprocess.run(args, cwd=ROOT, check=False).returncode
+    if code:
+        raise RuntimeError(f"{spec.module} exited with {code}")
+    return time.monotonic() - started
+
+
+def summarize(spec: Spec, out: Path, wall_s: float | None) -> Experiment:
+    raw = json.loads((out / f"{spec.key}.json").read_text())
+    experiment: Experiment = importlib.import_module(spec.module).summarize(raw, out)
+    experiment.source = f"{spec.key}.json"
+    if wall_s is not None:
+        experiment.wall_s = wall_s
+    return experiment
+
+
+def _cell(figure: Figure | None) -> str:
+    if figure is None:
+        return ""
+    if figure.value is None:
+        return f"— ({figure.note})" if figure.note else "—"
+    text = f"{figure.value:.3g}" if abs(figure.value) < 1000 else f"{figure.value:.0f}"
+    if figure.spread is not None:
+        text += f" ± {figure.spread:.2g}"
+    return text
+
+
+def table(experiment: Experiment, names: list[str] | None = None) -> list[str]:
+    """Markdown rows: one per figure name, NOVICE and the paper, then one column per peer."""
+    rows: dict[tuple[str, str], dict[str, Figure]] = {}
+    peers: list[str] = []
+    for figure in experiment.figures:
+        if names is not None and figure.name not in names:
+            continue
+        rows.setdefault((figure.name, figure.unit), {})[figure.method] = figure
+        if figure.method != "novice" and figure.method not in peers:
+            peers.append(figure.method)
+    lines = ["| figure | unit | NOVICE (ours) | paper | " + " | ".join(peers) + (" |" if peers else ""),
+             "|---|---|---|---|" + "---|" * len(peers)]
+    for (name, unit), by_method in rows.items():
+        ours = by_method.get("novice")
+        paper = next((f.paper for f in by_method.values() if f.paper is not None), None)
+        cells = [name, unit, _cell(ours), "" if paper is None else f"{paper:.3g}"]
+        cells += [_cell(by_method.get(peer)) for peer in peers]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def headline(experiments: list[Experiment]) -> list[str]:
+    """The figures marked headline, across experiments."""
+    chosen = Experiment("headline", "Headline", "-", [])
+    chosen.figures = [f for e in experiments for f in e.figures if f.headline]
+    return table(chosen) if chosen.figures else []
+
+
+def markdown(experiments: list[Experiment], quick: bool, generated: str) -> str:
+    lines = [f"# NOVICE benchmark report ({'quick' if quick else 'full'} run, {generated})", "",
+             "Every figure is measured on the PyBullet rig through the real drivers; the paper's figures are",
+             "quoted from `../shared/paper/novice-paper.txt`. Raw measurements: the `*.json` beside this file;",
+             "the schema: `bench/results.py`.", ""]
+    head = headline(experiments)
+    if head:
+        lines += ["## Headline", "", *head, ""]
+    for experiment in experiments:
+        seeds = ", ".join(map(str, experiment.seeds)) or "-"
+        wall = f", {experiment.wall_s:.0f} s wall" if experiment.wall_s is not None else ""
+        lines += [f"## {experiment.title}", "", f"Paper: {experiment.paper_section}. Seeds: {seeds}{wall}. "
+                  f"Raw: `{experiment.source}`.", "", *table(experiment), ""]
+        lines += [f"- {note}" for note in experiment.notes]
+        lines += [f"![{plot}]({plot})" for plot in experiment.plots]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def update_readme(readme: Path, experiments: list[Experiment], generated: str) -> bool:
+    text = readme.read_text()
+    pattern = re.compile(re.escape(HEADLINE_BEGIN) + ".*?" + re.escape(HEADLINE_END), re.S)
+    if not pattern.search(text):
+        return False
+    body = "\n".join([HEADLINE_BEGIN, f"*From `make bench` ({generated}); the full report: `bench/out/report.md`.*",
+                      "", *headline(experiments), HEADLINE_END])
+    readme.write_text(pattern.sub(lambda _: body, text))
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.report", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer seeds and scenes (make bench-quick)")
+    parser.add_argument("--only", nargs="+", metavar="KEY", choices=[s.key for s in EXPERIMENTS],
+                        help="these experiments only")
+    parser.add_argument("--reuse", action="store_true", help="do not re-run an experiment whose raw file exists")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--readme", type=Path, help="rewrite this README's headline table")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    specs = [s for s in EXPERIMENTS if args.only is None or s.key in args.only]
+    args.out.mkdir(parents=True, exist_ok=True)
+    experiments, failed = [], []
+    for i, spec in enumerate(specs, 1):
+        log.info("[%d/%d] %s (%s)", i, len(specs), spec.key, spec.module)
+        try:
+            wall = None if args.reuse and (args.out / f"{spec.key}.json").exists() else run(spec, args.quick, args.out)
+            experiments.append(summarize(spec, args.out, wall))
+        except Exception as exc:  # noqa: BLE001 - one failed experiment must not lose the others
+            log.error("%s failed: %s", spec.key, exc)
+            failed.append(spec.key)
+    generated = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    doc = document(experiments, args.quick, generated, os.cpu_count())
+    validate(doc)
+    (args.out / "results.json").write_text(json.dumps(doc, indent=2))
+    (args.out / "report.md").write_text(markdown(experiments, args.quick, generated))
+    if args.readme is not None and not update_readme(args.readme, experiments, generated):
+        log.warning("%s has no %s ... %s markers: not updated", args.readme, HEADLINE_BEGIN, HEADLINE_END)
+    log.info("written: %s, %s", args.out / "results.json", args.out / "report.md")
+    if failed:
+        log.error("failed: %s", ", ".join(failed))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
