@@ -9,7 +9,10 @@ error on the rig at 8/22/63/143 samples, 3 seeds, JSON in ``bench/out/reaching.j
 about 12 minutes on a 2-core machine; ``python -m bench.reaching --quick`` (1 seed, ~4 min)
 is the short form. ``bench.adaptation`` (cameras knocked after training, three scenes docked
 four times each, JSON in ``bench/out/adaptation.json``) takes about 6 minutes; ``--quick``
-(one scene, three sequences) about 4.
+(one scene, three sequences) about 4. ``bench.daemon`` (a real ``noviced --sim``: state topic
+rates and jitter, e-stop latency to the emulators' wire, control-loop lateness and CPU/RSS
+idle, training and moving; JSON in ``bench/out/daemon.json``) takes about 4 minutes;
+``--quick`` about 2.5.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import sys
 import time
 
 BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt", "bench.vision", "bench.nets",
-           "bench.reaching", "bench.adaptation")
+           "bench.reaching", "bench.adaptation", "bench.daemon")
 
 
 def main(argv: list[str] | None = None) -> int:

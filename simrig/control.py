@@ -2,7 +2,10 @@
 
 Tests and benchmarks in another process use it to read ground truth and to
 inject faults and perturbations; the daemon never does. Every endpoint is
-listed in docs/simrig.md. Requests are JSON objects; replies are
+listed in docs/simrig.md, but for ``GET /wire``: when (``time.monotonic()``,
+comparable with a benchmark's own) the emulators received the recent Labmate
+STOP frames and CRS Plus halts, and whether the platform and the arm move now;
+cheap to poll, unlike ``/truth``. Requests are JSON objects; replies are
 ``{"ok": true, "result": ...}`` or ``{"ok": false, "error": "..."}`` with a 4xx
 status naming what was wrong.
 """
@@ -12,11 +15,13 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 import urllib.error
 import urllib.request
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any, Callable
 
+from simrig.models import BaseModel
 from simrig.rig import Rig, RigError
 from simrig.scene import Scene, SceneError
 
@@ -29,10 +34,19 @@ def _routes(rig: Rig) -> dict[str, Callable[..., Any]]:
         rig.reset_scene(new)
         return new.to_dict()
 
+    def wire() -> dict[str, Any]:
+        # Cheap enough to poll (no rendering, unlike /truth): when the emulators received
+        # the recent stop commands, and whether the devices are moving right now.
+        return {"now_s": time.monotonic(), "clock": "CLOCK_MONOTONIC",
+                "labmate": rig.emulators["labmate"].wire_receipts(),
+                "crsplus": rig.emulators["crsplus"].wire_receipts(),
+                "platform_moving": BaseModel.moving(rig.base), "arm_moving": rig.arm.moving()}
+
     return {
         "GET /info": rig.info,
         "GET /truth": rig.truth,
         "GET /scene": lambda: rig.scene.to_dict(),
+        "GET /wire": wire,
         "POST /scene": scene,
         "POST /fault/line": rig.set_line_faults,
         "POST /fault/unplug": rig.unplug,

@@ -9,7 +9,10 @@ Ctrl-C or a blind ``HALT`` line, prompt only once the ArmModel has settled).
 It is an independent implementation written from the protocol document: it
 imports nothing from ``drivers`` on purpose, so a shared misunderstanding
 cannot hide in a shared codec. Counters (``chars_dropped_overrun``,
-``commands_executed``, ``motions_started`` ...) are the tests' ground truth.
+``commands_executed``, ``motions_started`` ...) are the tests' ground truth, and so is
+``halt_receipts``: when (``time.monotonic()``, CLOCK_MONOTONIC, comparable across processes)
+and how (``ctrl-c`` or ``HALT``, ``idle`` or during a ``motion``) each of the last halts was
+received, for e-stop latency benchmarks (served by the rig's control interface as ``GET /wire``).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ UPPER_ARM_MM, FOREARM_MM, WRIST_TO_TIP_MM = 254.0, 254.0, 160.0
 HELP_HINT = "TYPE HELP FOR A LIST OF COMMANDS."
 CONTINUOUS_PERIOD_S = 0.2  # wall seconds between rows of W1/W3/W5: meant for a person
 _SEND_PIECE = 8  # bytes written between looks at the receiver
+RECEIPTS_KEPT = 32  # halt receipts remembered (newest last)
 
 ERROR_TEXT = {
     12: "COMMAND ERROR",
@@ -103,6 +107,8 @@ class CrsPlusEmulator:
         self.commands_executed: Counter[str] = Counter()
         self.motions_started = 0
         self.halts = 0
+        self.halt_receipts: deque[tuple[float, str]] = deque(maxlen=RECEIPTS_KEPT)
+        self._receipts_lock = threading.Lock()
         self.help_mode = True
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -158,6 +164,15 @@ class CrsPlusEmulator:
             except Exception:  # keep serving: one bad command must not kill the controller
                 log.exception("crsplus emulator: unexpected error")
                 time.sleep(0.01)
+
+    def _note_halt(self, how: str) -> None:
+        with self._receipts_lock:
+            self.halt_receipts.append((time.monotonic(), how))
+
+    def wire_receipts(self) -> dict[str, list[dict[str, float | str]]]:
+        """``{"halt": [{"t": time.monotonic(), "how": ...}, ...]}``, oldest first."""
+        with self._receipts_lock:
+            return {"halt": [{"t": t, "how": how} for t, how in self.halt_receipts]}
 
     # -- receiver ------------------------------------------------------------
     def _check_generation(self) -> None:
@@ -230,6 +245,7 @@ class CrsPlusEmulator:
             self._echo(b"^U\r\n")
             self._prompt()
         elif byte == CTRL_C:
+            self._note_halt("ctrl-c idle")
             self._line.clear()
             self.arm.halt()
             self._echo(b"^C\r\n")
@@ -326,9 +342,12 @@ class CrsPlusEmulator:
                 continue
             if byte == CTRL_C:
                 stop_now = True
+                self._note_halt("ctrl-c motion")
             elif byte == CR:
                 stop_now = bytes(blind_line).strip().upper() == b"HALT"
                 blind_line.clear()
+                if stop_now:
+                    self._note_halt("HALT motion")
             elif 0x20 <= byte < 0x7F:
                 stop_now = False
                 if len(blind_line) < MAX_LINE:
@@ -337,10 +356,11 @@ class CrsPlusEmulator:
                 stop_now = False
                 if byte != LF:
                     blind_line.clear()
-            if stop_now:
+            if stop_now and not halted:
+                # Once only: halting again would restart the settling (and the wait for a
+                # frame of it), so a host repeating Ctrl-C until the prompt would never get it.
                 halt()
-                if not halted:
-                    self.halts += 1
+                self.halts += 1
                 halted = True
         return halted
 
@@ -386,6 +406,7 @@ class CrsPlusEmulator:
 
     def _cmd_halt(self, args: list[str]) -> list[str]:
         self._no_args(args)
+        self._note_halt("HALT idle")
         self.arm.halt()
         self.halts += 1
         return []

@@ -11,7 +11,10 @@ and never executed again), firmware limits answered with NAKs, and the
 velocity watchdog, timed on the WALL clock because it guards the line, whose
 bytes take real time at any sim time scale. Motion itself is
 ``simrig.models.BaseModel``; this module only turns frames into model calls and
-model state into replies. Its counters are the tests' ground truth.
+model state into replies. Its counters are the tests' ground truth, and so is
+``stop_receipts``: the host-monotonic time (``time.monotonic()``, CLOCK_MONOTONIC, comparable
+across processes) at which each of the last STOP frames had fully arrived, for e-stop latency
+benchmarks (served by the rig's control interface as ``GET /wire``).
 """
 
 from __future__ import annotations
@@ -71,6 +74,7 @@ WHEELBASE_TENTH_MM_RANGE = (500, 20_000)  # 50 .. 2000 mm
 POWER_UP_WATCHDOG_MS = 1000
 
 POLL_S = 0.005  # receive loop period: the watchdog's resolution
+RECEIPTS_KEPT = 32  # STOP receipt times remembered (newest last)
 
 
 def crc_ccitt_false(data: bytes) -> int:
@@ -206,6 +210,8 @@ class LabmateEmulator:
         self.commands_received: collections.Counter[str] = collections.Counter()
         self.commands_executed: collections.Counter[str] = collections.Counter()
         self.naks_sent: collections.Counter[str] = collections.Counter()
+        # When each recent STOP frame (repeats included) had fully arrived: time.monotonic().
+        self.stop_receipts: collections.deque[float] = collections.deque(maxlen=RECEIPTS_KEPT)
         self._memory: tuple[int, int, bytes, bytes] | None = None  # seq, command, data, reply frame
         self._last_valid_frame = time.monotonic()
         self._generation = link.generation
@@ -252,6 +258,11 @@ class LabmateEmulator:
                 naks_sent=dict(self.naks_sent),
             )
 
+    def wire_receipts(self) -> dict[str, list[float]]:
+        """``{"stop": [...]}``: time.monotonic() of the recent STOP frames' arrival, oldest first."""
+        with self._lock:
+            return {"stop": list(self.stop_receipts)}
+
     # -- receive loop ----------------------------------------------------------------
     def _run(self) -> None:
         log.debug("labmate emulator running on %s", self.link.link_path)
@@ -280,6 +291,8 @@ class LabmateEmulator:
             self._stopping.wait(delay)
         with self._lock:
             self._last_valid_frame = time.monotonic()
+            if frame.command == STOP:
+                self.stop_receipts.append(self._last_valid_frame)
             self.frames_ok += 1
             name = COMMAND_NAMES.get(frame.command, f"0x{frame.command:02X}")
             self.commands_received[name] += 1

@@ -234,3 +234,65 @@ def test_novice_rig_prints_its_devices_serves_and_cleans_up(tmp_path):
             proc.kill()
             proc.wait()
         proc.stdout.close()
+
+
+def test_the_control_interface_says_when_the_stop_and_the_halt_reached_the_emulators(tmp_path):
+    """GET /wire: the emulators' receipt times (time.monotonic()) of the Labmate's STOP frames
+    and of the CRS Plus halts (Ctrl-C during a motion, HALT when idle), for e-stop benchmarks."""
+    from simrig.control import ControlClient, ControlServer
+
+    rig = Rig(Scene(), time_scale=5.0, workdir=tmp_path / "rig", frame_sync=False)
+    server = ControlServer(rig)
+    server.start()
+    try:
+        control = ControlClient(server.url)
+        empty = control.request("GET", "/wire")
+        assert empty["labmate"]["stop"] == [] and empty["crsplus"]["halt"] == []
+        assert empty["platform_moving"] is False and empty["arm_moving"] is False
+        info = rig.info()
+        with LabmateBase.open(info["labmate"]) as base, CrsPlusArm.open(info["crsplus"]) as arm:
+            base.move(-2000.0, wait=False)
+            assert control.request("GET", "/wire")["platform_moving"] is True
+            sent = time.monotonic()
+            base.stop()
+            answered = time.monotonic()
+            stops = control.request("GET", "/wire")["labmate"]["stop"]
+            assert len(stops) == 1 and sent <= stops[0] <= answered
+            assert control.request("GET", "/wire")["platform_moving"] is False
+
+            arm.set_speed(10)
+            model_halts: list[float] = []
+            halt_model = rig.arm.halt
+
+            def counted_halt() -> None:
+                model_halts.append(time.monotonic())
+                halt_model()
+
+            rig.arm.halt = counted_halt  # the emulator's view of the arm model
+            errors: list[BaseException] = []
+            mover = threading.Thread(target=_capturing(lambda: arm.move_to([40.0, 100.0, -90.0, -60.0, 0.0]), errors))
+            mover.start()
+            try:
+                while not control.request("GET", "/wire")["arm_moving"] and mover.is_alive():
+                    time.sleep(0.01)
+                sent = time.monotonic()
+                arm.halt()
+            finally:
+                mover.join(30)
+            halts = control.request("GET", "/wire")["crsplus"]["halt"]
+            assert halts and halts[0]["how"] == "ctrl-c motion" and sent <= halts[0]["t"] <= time.monotonic()
+            assert not rig.arm.moving()
+            # The driver sends Ctrl-C three times (and again until the prompt); the controller
+            # halts once, so the repeats cannot keep restarting the settling.
+            assert len([h for h in halts if h["how"] == "ctrl-c motion"]) >= 2
+            assert len(model_halts) == 1 and rig.emulators["crsplus"].halts == 1
+            assert [type(e).__name__ for e in errors] == ["DeviceError"]  # 023 MOTION HALTED
+
+            sent = time.monotonic()
+            arm.halt()  # idle: a HALT line
+            after = control.request("GET", "/wire")
+            assert after["crsplus"]["halt"][-1]["how"] == "HALT idle"
+            assert sent <= after["crsplus"]["halt"][-1]["t"] <= after["now_s"]
+    finally:
+        server.close()
+        rig.close()
