@@ -263,14 +263,24 @@ class Devices:
             self.stop_all(except_=name)
 
     def stop_all(self, except_: str | None = None) -> list[str]:
-        """Stop the platform and halt the arm (best effort); the errors, one line each."""
-        errors = []
-        for name, stop in (("base", self.base.stop if self.base else None),
-                           ("arm", self.arm.halt if self.arm else None)):
-            if name == except_ or stop is None:
-                continue
+        """Stop the platform and halt the arm at once, each on its own line (best effort);
+        the errors, one line each."""
+        errors: list[str] = []
+        stops = [(name, stop) for name, stop in (("base", self.base.stop if self.base else None),
+                                                 ("arm", self.arm.halt if self.arm else None))
+                 if name != except_ and stop is not None]
+
+        def run(name: str, stop: Callable[[], None]) -> None:
             try:
                 stop()
             except DriverError as exc:
                 errors.append(f"{name}: {exc}")
+
+        helpers = [threading.Thread(target=run, args=stop, name=f"noviced-stop-{stop[0]}") for stop in stops[1:]]
+        for helper in helpers:
+            helper.start()
+        if stops:
+            run(*stops[0])
+        for helper in helpers:
+            helper.join()
         return errors

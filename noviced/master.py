@@ -49,7 +49,10 @@ log = logging.getLogger(__name__)
 
 Progress = Callable[[str, int, int], None]
 NETWORKS = ("approaching", "centering", "paralleling", "reaching", "adjusting")
-SEARCH_TURN_DEG = 6.0  # a look-around turn when only one camera sees the target
+SEARCH_TURN_DEG = 6.0
+# Background refinement after a training set changes (about 1.5 s of one core at duty 0.5),
+# then none until it changes again: an idle robot costs no CPU.
+SETTLE_STEPS = 20000  # a look-around turn when only one camera sees the target
 
 
 @dataclass
@@ -129,7 +132,8 @@ class Controller:
         self.adjust_method = adjust_method
         self.navigation = navigation or NavigationConfig()
         # Online refinement (paper 5): the trainer keeps fitting every set while the robot works.
-        self.trainer = BackgroundTrainer(self.nets.all(), duty=0.5, seed=seed, start=False) if learn else None
+        self.trainer = (BackgroundTrainer(self.nets.all(), duty=0.5, settle_steps=SETTLE_STEPS, seed=seed, start=False)
+                        if learn else None)
 
     def close(self) -> None:
         if self.trainer is not None:

@@ -24,7 +24,11 @@ not the GIL, then decides when the waiting thread runs). ``duty`` < 1 leaves gap
 which the control path never waits (30%: p99 0.3-0.5 ms).
 
 CPU limit: ``duty`` (0 < duty <= 1) is the fraction of wall time spent training; after each
-round the thread sleeps so that training time / total time ~= duty.
+round the thread sleeps so that training time / total time ~= duty. ``settle_steps``, when
+set, bounds the work on a set that does not change: a network is trained for that many
+presentations after its training set last changed (a sample added, replaced or retired) and
+then left alone until it changes again, so an idle robot costs no CPU (``None``: train for
+ever, the paper's literal "continuously").
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ class BackgroundTrainer:
         chunk_steps: int = 10,
         yield_s: float = 5e-5,
         duty: float = 1.0,
+        settle_steps: int | None = None,
         seed: int = 0,
         start: bool = True,
     ) -> None:
@@ -70,6 +75,11 @@ class BackgroundTrainer:
             raise ValueError(f"duty must be in (0, 1], got {duty}")
         if yield_s < 0:
             raise ValueError(f"yield_s must be >= 0, got {yield_s}")
+        if settle_steps is not None and settle_steps < 1:
+            raise ValueError(f"settle_steps must be >= 1 or None, got {settle_steps}")
+        self.settle_steps = settle_steps
+        self._set_version: dict[str, int] = {}  # each network's training-set version last seen
+        self._since_change: collections.Counter[str] = collections.Counter()
         self.steps_per_round = int(steps_per_round)
         self.chunk_steps = int(chunk_steps)
         self.yield_s = float(yield_s)
@@ -207,6 +217,7 @@ class BackgroundTrainer:
             failures = dict(self._errors)
             window = list(self._window)
             rounds = self._rounds
+            settled = dict(self._since_change)
         rates: dict[str, float] = {}
         if len(window) >= 2 and window[-1][0] > window[0][0]:
             (t0, first), (t1, last) = window[0], window[-1]
@@ -221,6 +232,7 @@ class BackgroundTrainer:
                 "version": net.version,
                 "samples": len(net.training_set),
                 "failures": failures.get(name, 0),
+                "settled": self.settle_steps is not None and settled.get(name, 0) >= self.settle_steps,
             }
             if errors:
                 entry["error"] = net.error()
@@ -245,7 +257,8 @@ class BackgroundTrainer:
                     if self._stopping:
                         return
                     self._busy = True
-                    work = [(name, net, self._rngs[name]) for name, net in self._networks.items()]
+                    work = [(name, net, self._rngs[name]) for name, net in self._networks.items()
+                            if self._wanted(name, net)]
                 started = time.perf_counter()
                 try:
                     for name, net, rng in work:
@@ -266,7 +279,20 @@ class BackgroundTrainer:
             raise
 
     def _trainable(self) -> bool:
-        return any(len(net.training_set) for net in self._networks.values())
+        return any(self._wanted(name, net) for name, net in self._networks.items())
+
+    def _wanted(self, name: str, net: Network) -> bool:
+        """Whether ``net`` has samples and, with ``settle_steps``, has not settled since its
+        set last changed (lock held)."""
+        if not len(net.training_set):
+            return False
+        if self.settle_steps is None:
+            return True
+        version = net.training_set.version
+        if self._set_version.get(name) != version:
+            self._set_version[name] = version
+            self._since_change[name] = 0
+        return self._since_change[name] < self.settle_steps
 
     def _train_round(self, name: str, net: Network, rng: np.random.Generator) -> bool:
         """One network's share of a round; False when a pause or close interrupts it."""
@@ -293,6 +319,7 @@ class BackgroundTrainer:
             done += trained
             with self._cond:
                 self._steps[name] += trained
+                self._since_change[name] += trained
             # Release the GIL so a control-path thread waiting for it runs now, not after 5 ms.
             time.sleep(self.yield_s)
         return True

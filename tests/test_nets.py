@@ -680,3 +680,17 @@ def test_duty_below_one_still_trains():
         _wait_until(lambda: net.steps_trained >= 1000, "training at 30% duty")
     with pytest.raises(ValueError):
         BackgroundTrainer(duty=0.0, start=False)
+
+
+def test_settle_steps_stop_training_an_unchanged_set_until_it_changes():
+    net = _reaching_with_samples(22)
+    with BackgroundTrainer([net], settle_steps=1000, seed=9) as trainer:
+        _wait_until(lambda: trainer.stats()["networks"]["reaching"]["settled"], "the set to settle")
+        settled = net.steps_trained
+        assert 1000 <= settled < 1000 + trainer.steps_per_round + 1
+        time.sleep(0.2)
+        assert net.steps_trained == settled  # nothing new: no CPU spent
+        net.add([101.0, 99.0, 121.0, 108.0], [1.0, 80.0, -60.0])
+        _wait_until(lambda: net.steps_trained >= settled + 1000, "training after the set changed")
+    with pytest.raises(ValueError):
+        BackgroundTrainer(settle_steps=0, start=False)

@@ -96,6 +96,11 @@ class LabmateBase(MobileBase):
         self._watchdog = codec.SetWatchdog.from_seconds(watchdog_s)
         self.firmware: codec.HelloReply | None = None
         self._lock = threading.RLock()
+        # A stop jumps the queue: while one waits, other callers hold back from the line,
+        # so it goes next after the exchange in progress (~35 ms at 9600 baud), not after
+        # every caller queued on the lock.
+        self._urgent = 0
+        self._gate = threading.Condition()
         self._port: serial.SerialBase | None = None
         self._closed = False
         self._decoder = codec.FrameDecoder()
@@ -167,7 +172,7 @@ class LabmateBase(MobileBase):
         self._transact(codec.SetVelocity.from_units(linear_mm_s, angular_deg_s))
 
     def _stop(self) -> None:
-        self._transact(codec.Stop())
+        self._transact(codec.Stop(), urgent=True)
 
     def _read_odometry(self) -> Odometry:
         reply = self._transact(codec.GetOdometry())
@@ -286,10 +291,21 @@ class LabmateBase(MobileBase):
         _close_spy_trace(port)
 
     # -- transactions ------------------------------------------------------------
-    def _transact(self, request: codec.Message) -> codec.Reply:
-        with self._lock:
-            self._ensure_connected()
-            return self._exchange(request)
+    def _transact(self, request: codec.Message, urgent: bool = False) -> codec.Reply:
+        with self._gate:
+            if urgent:
+                self._urgent += 1
+            else:
+                self._gate.wait_for(lambda: self._urgent == 0)
+        try:
+            with self._lock:
+                self._ensure_connected()
+                return self._exchange(request)
+        finally:
+            if urgent:
+                with self._gate:
+                    self._urgent -= 1
+                    self._gate.notify_all()
 
     def _exchange(self, request: codec.Message) -> codec.Reply:
         """One request/reply with retransmission (lock held, port open)."""
