@@ -1,10 +1,19 @@
-"""Shared fixtures. Every test fails if it leaves a thread, a child process or a PTY behind."""
+"""Shared fixtures. Every test fails if it leaves a thread, a child process or a PTY behind.
+
+``trained_store`` (session scope) trains the five networks from nothing once per run and
+hands out the data directory it stored them in: the controller HIL tests and the daemon's
+dock test each work on their own copy of it, so the two minutes of training are paid once.
+"""
 
 from __future__ import annotations
 
 import os
+import shutil
 import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -61,3 +70,58 @@ def no_leaks():
         problems.append(f"PTY file descriptors left open: {sorted(ptys)}")
     if problems:
         pytest.fail("; ".join(problems), pytrace=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# The networks, trained once for the whole run
+# ---------------------------------------------------------------------------------------------
+TRAINING_SEED = 1  # the scene trained on: the standard table, the target in view from the start
+TRAINING_REACHING_SAMPLES = 63  # the paper's middle size (8, 22, 63, 143)
+
+
+@dataclass(frozen=True)
+class TrainedStore:
+    """A data directory holding all five networks trained from nothing on the rig.
+
+    ``data_dir`` is shared by every test of the run: copy it (``copy_to``) before giving it
+    to a controller or a daemon, which save into their data directory. ``fingerprint`` is
+    the daemon's (``noviced.daemon.store_fingerprint`` of the default configuration), so a
+    copy loads in ``noviced`` as it does in a ``Controller`` given that fingerprint.
+    """
+
+    data_dir: Path
+    fingerprint: str
+    reports: list[Any]  # noviced.training.TrainingReport, one per procedure
+    started_empty: bool  # the data directory held no networks before training
+    training_seed: int = TRAINING_SEED
+
+    def copy_to(self, where: Path) -> Path:
+        shutil.copytree(self.data_dir, where)
+        return where
+
+
+@pytest.fixture(scope="session")
+def trained_store(tmp_path_factory) -> TrainedStore:
+    """Train all five networks from an empty data directory, once per test run (about two
+    minutes of wall time: the expensive part of the HIL suite), on an in-process rig through
+    the real drivers. The rig, the drivers and the controller are closed again before the
+    first test that asked for this starts, so no thread, child process or PTY of theirs
+    outlives this fixture's set-up (the leak check snapshots after session fixtures)."""
+    # Imported here: most test modules need neither PyBullet nor the networks.
+    from noviced import config as configuration
+    from noviced.daemon import store_fingerprint
+    from noviced.master import Controller, TrainingPlan
+    from noviced.robot import open_robot
+    from simrig.rig import Rig
+    from simrig.scene import Scene
+
+    data_dir = tmp_path_factory.mktemp("trained-store") / "data"
+    fingerprint = store_fingerprint(configuration.default())
+    with Rig(Scene.from_seed(TRAINING_SEED), time_scale=10.0, workdir=tmp_path_factory.mktemp("training-rig")) as rig:
+        with open_robot(rig.info(), speed_pct=100) as robot:
+            with Controller(robot, data_dir, fingerprint=fingerprint, seed=0) as controller:
+                started_empty = not controller.load()
+                assert started_empty, f"{data_dir} starts empty"
+                reports = controller.train_all(TrainingPlan(reaching=TRAINING_REACHING_SAMPLES))
+    assert (data_dir / "manifest.json").is_file(), "train_all stores what it trained"
+    return TrainedStore(data_dir=data_dir, fingerprint=fingerprint, reports=reports, started_empty=started_empty)

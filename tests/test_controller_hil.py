@@ -1,8 +1,10 @@
 """The learned controller against the rig, through the real drivers (issue 3's acceptance).
 
-One rig and one controller are trained from an empty data directory for the whole
-module (training is the expensive part); each test then works on scenes of its own.
-Nothing in the controller reads the rig's ground truth; the tests do, to judge it.
+The five networks are trained from an empty data directory once per test run
+(``trained_store`` in conftest.py: training is the expensive part, and the daemon's dock
+test uses the same store); this module's rig and controller load a copy of that store and
+each test then works on scenes of its own. Nothing in the controller reads the rig's
+ground truth; the tests do, to judge it.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import pytest
 from drivers.camera import StereoCamera
 from drivers.crsplus import CrsPlusArm
 from drivers.labmate import LabmateBase
-from noviced.master import Controller, TrainingPlan
+from noviced.master import Controller
 from noviced.robot import ControllerConfig, Robot
 from noviced.skills import HEURISTIC, Skills
 from noviced.vision import Vision
@@ -25,12 +27,8 @@ from simrig.scene import Scene
 
 pytestmark = pytest.mark.hil
 
-FINGERPRINT = "rig-standard"
-TRAINING_SEED = 1
-
-
 class Session:
-    def __init__(self, rig: Rig, data_dir) -> None:
+    def __init__(self, rig: Rig, data_dir, fingerprint: str) -> None:
         self.rig = rig
         info = rig.info()
         self.base = LabmateBase.open(info["labmate"])
@@ -38,7 +36,9 @@ class Session:
         self.cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
         self.robot = Robot(self.base, self.arm, self.cameras, Vision(), ControllerConfig())
         self.arm.set_speed(100)
-        self.controller = Controller(self.robot, data_dir, fingerprint=FINGERPRINT, seed=0)
+        self.controller = Controller(self.robot, data_dir, fingerprint=fingerprint, seed=0)
+        self.fingerprint = fingerprint
+        self.reports: list = []
 
     def close(self) -> None:
         self.controller.close()
@@ -48,20 +48,27 @@ class Session:
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> Iterator[Session]:
-    data_dir = tmp_path_factory.mktemp("novice-data")
-    rig = Rig(Scene.from_seed(TRAINING_SEED), time_scale=10.0, workdir=tmp_path_factory.mktemp("rig"))
-    session = Session(rig, data_dir)
+def trained(trained_store, tmp_path_factory) -> Iterator[Session]:
+    """A rig on the training scene and a controller on a copy of the networks trained from
+    nothing (the store under the daemon's fingerprint, so a daemon loads it as it is)."""
+    data_dir = trained_store.copy_to(tmp_path_factory.mktemp("novice-data") / "data")
+    rig = Rig(Scene.from_seed(trained_store.training_seed), time_scale=10.0, workdir=tmp_path_factory.mktemp("rig"))
     try:
-        assert not session.controller.load(), "the data directory starts empty"
-        session.reports = session.controller.train_all(TrainingPlan(reaching=63))
+        session = Session(rig, data_dir, trained_store.fingerprint)
+    except BaseException:
+        rig.close()
+        raise
+    try:
+        assert session.controller.load(), "the copied store loads under the fingerprint it was trained with"
+        session.reports = trained_store.reports
         yield session
     finally:
         session.close()
         rig.close()
 
 
-def test_training_fills_every_network_from_nothing_and_stores_it(trained):
+def test_training_fills_every_network_from_nothing_and_stores_it(trained, trained_store):
+    assert trained_store.started_empty, "the data directory starts empty"
     by_name = {r.procedure: r for r in trained.reports}
     assert by_name["reaching"].samples == 63
     assert by_name["adjusting"].samples >= 40
@@ -166,7 +173,7 @@ def test_restart_loads_the_store_and_reaches_as_well(trained, tmp_path):
         expected = old.reaching.predict(probe)
     finally:
         trainer.resume()
-    fresh = Controller(trained.robot, trained.controller.store.data_dir, fingerprint=FINGERPRINT, seed=99, learn=False)
+    fresh = Controller(trained.robot, trained.controller.store.data_dir, fingerprint=trained.fingerprint, seed=99, learn=False)
     try:
         assert fresh.load()
         np.testing.assert_allclose(fresh.nets.reaching.predict(probe), expected, atol=1e-9)
@@ -189,7 +196,7 @@ def test_adapts_to_knocked_cameras_within_three_sequences(trained):
     (so the module's own controller is left as trained); the cameras are put back after."""
     rig = trained.rig
     trained.controller.save()
-    adapting = Controller(trained.robot, trained.controller.store.data_dir, fingerprint=FINGERPRINT, seed=5)
+    adapting = Controller(trained.robot, trained.controller.store.data_dir, fingerprint=trained.fingerprint, seed=5)
     sequences = []
     try:
         assert adapting.load()

@@ -1,0 +1,200 @@
+"""The whole dock job through the command client: ``novice dock`` as a subprocess against
+``noviced --sim`` as a subprocess (the PyBullet rig as the daemon's child), on a copy of
+the networks trained once per run (``trained_store`` in conftest.py), so nothing here
+trains. Judged by the client's exit code and reply and by the rig's ground truth, read over
+the rig's HTTP control interface whose address ``novice --json status`` reports.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any, Iterator
+
+import pytest
+
+pytestmark = pytest.mark.hil
+
+ROBOT = "docktest"
+# A scene whose target is reachable from the near edge (no navigation round the table:
+# tests/test_controller_hil.py NEAR_SIDE_SEEDS), to keep the dock short.
+SEED = 3
+TIME_SCALE = 10.0
+DOCK_TIMEOUT_S = 240.0  # wall seconds; a near-side dock at 10x takes a small fraction of that
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _console_script(name: str, module_main: str) -> list[str]:
+    """The installed console script beside this interpreter (``.venv/bin/novice``), else
+    the same entry point through this interpreter."""
+    script = Path(sys.executable).with_name(name)
+    if script.is_file() and os.access(script, os.X_OK):
+        return [str(script)]
+    module, function = module_main.split(":")
+    return [sys.executable, "-c", f"import sys; from {module} import {function}; sys.exit({function}())"]
+
+
+NOVICE = _console_script("novice", "noviced.cli:client_main")
+NOVICED = _console_script("noviced", "noviced.cli:daemon_main")
+
+
+class DaemonProcess:
+    """``noviced --sim --seed S --data-dir D`` with its own Zenoh port, robot name and log file."""
+
+    def __init__(self, tmp: Path, data_dir: Path) -> None:
+        self.port = _free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        config = tmp / "noviced.toml"
+        config.write_text(f'robot = "{ROBOT}"\n[zenoh]\nlisten = ["{self.endpoint}"]\n')
+        self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.notify.bind(str(tmp / "notify.sock"))
+        self.notify.settimeout(0.5)
+        self.messages: list[str] = []
+        self.log_path = tmp / "noviced.log"
+        self._log = open(self.log_path, "w")
+        env = dict(os.environ, NOTIFY_SOCKET=str(tmp / "notify.sock"))
+        self.proc = subprocess.Popen(
+            [*NOVICED, "--config", str(config), "--sim", "--seed", str(SEED), "--time-scale", str(TIME_SCALE),
+             "--data-dir", str(data_dir)],
+            env=env, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT)
+
+    def wait_ready(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            if any("READY=1" in m for m in self.messages):
+                return
+            try:
+                self.messages.append(self.notify.recv(4096).decode())
+            except socket.timeout:
+                pass
+        raise AssertionError(f"noviced not ready (exit {self.proc.poll()}, notified {self.messages}):\n{self.log()}")
+
+    def log(self, tail: int = 4000) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")[-tail:]
+
+    def novice(self, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
+        """The command client, as a user runs it."""
+        return subprocess.run([*NOVICE, "--connect", self.endpoint, "--robot", ROBOT, *args],
+                              stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s)
+
+    def start_novice(self, *args: str) -> subprocess.Popen:
+        return subprocess.Popen([*NOVICE, "--connect", self.endpoint, "--robot", ROBOT, *args],
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def status(self) -> dict[str, Any]:
+        done = self.novice("--json", "status")
+        assert done.returncode == 0, (done.returncode, done.stdout, done.stderr)
+        return json.loads(done.stdout)
+
+    def stop(self) -> int:
+        """SIGTERM, as systemd stops it: the daemon parks, saves and exits (0 when all went well)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+    def close(self) -> None:
+        self.stop()
+        self.notify.close()
+        self._log.close()
+
+
+def _truth(status: dict[str, Any]) -> dict[str, Any]:
+    with urllib.request.urlopen(status["rig"]["control"] + "/truth", timeout=10) as reply:
+        return json.loads(reply.read())["result"]
+
+
+def _progress_line(line: str) -> tuple[int, str, bool]:
+    """One dock operation as ``novice`` shows it: (step number, operation, ok)."""
+    match = re.fullmatch(r"\s*(\d+) (\S+)\s+(ok|failed: .*)", line)
+    assert match, f"not a dock progress line: {line!r}"
+    return int(match[1]), match[2], match[3] == "ok"
+
+
+def _job(status: dict[str, Any]) -> tuple[Any, Any]:
+    job = status.get("job") or {}
+    return job.get("name"), job.get("state")
+
+
+@pytest.fixture
+def daemon(trained_store, tmp_path: Path) -> Iterator[DaemonProcess]:
+    data_dir = trained_store.copy_to(tmp_path / "data")
+    d = DaemonProcess(tmp_path, data_dir)
+    try:
+        d.wait_ready(120)
+        yield d
+    finally:
+        d.close()
+
+
+def test_novice_dock_grasps_the_target_and_a_second_dock_meanwhile_is_busy(daemon):
+    status = daemon.status()
+    assert status["robot"] == ROBOT and status["estopped"] is False, status
+    assert status["networks_loaded"] is True, "the daemon loads the copied store (same fingerprint): no training"
+    before = _truth(status)
+    assert not before["target"]["held_and_lifted"], before["target"]
+
+    # Without --json the client shows the job's progress (stderr) and prints "ok {reply}".
+    dock = daemon.start_novice("dock")
+    try:
+        deadline = time.monotonic() + 30
+        while _job(daemon.status()) != ("dock", "running"):
+            assert dock.poll() is None, ("the dock ended before it was seen running", dock.communicate())
+            assert time.monotonic() < deadline, daemon.status()
+            time.sleep(0.2)
+        # One job at a time: a second dock meanwhile is refused at once, with exit code 1.
+        busy = daemon.novice("--json", "dock", timeout_s=30)
+        out, err = dock.communicate(timeout=DOCK_TIMEOUT_S)
+    finally:
+        if dock.poll() is None:
+            dock.kill()
+            dock.communicate()
+    assert busy.returncode == 1, (busy.returncode, busy.stdout, busy.stderr)
+    refusal = json.loads(busy.stdout)
+    assert refusal["ok"] is False and refusal["error"]["code"] == "busy", refusal
+    assert "dock" in refusal["error"]["message"], refusal
+    assert "novice: busy:" in busy.stderr, busy.stderr
+
+    assert dock.returncode == 0, (dock.returncode, out, err, daemon.log())
+    assert out.startswith("ok "), out
+    reply = json.loads(out[len("ok "):])
+    assert reply["docked"] is True and reply["navigated"] is False, {k: v for k, v in reply.items() if k != "steps"}
+    assert reply["reach_attempts"] >= 1 and reply["steps"], reply
+    # Streamed while the job ran: each operation as a progress reply, which the client shows
+    # on stderr one line each ("  N operation  ok" / "failed: reason"), the same operations
+    # in the same order as the final reply's steps. (Not their outcomes: a progress reply's
+    # "ok" is the bus's own reserved key, so every streamed step arrives as ok, a failed
+    # adjust included.)
+    assert "novice:" not in err, err
+    shown = [_progress_line(line) for line in err.replace("\r", "\n").splitlines() if line.strip()]
+    assert [number for number, _, _ in shown] == list(range(1, len(reply["steps"]) + 1)), err
+    assert [operation for _, operation, _ in shown] == [step["operation"] for step in reply["steps"]], err
+    print(f"\ndock reply: first reach {reply['first_reach_error_px']} px, final {reply['final_error_px']} px, "
+          f"{reply['adjust_steps']} adjusting steps, {reply['reach_attempts']} reach attempts, "
+          f"operations streamed: {' '.join(operation for _, operation, _ in shown)}")
+
+    # The rig's ground truth: the target is in the gripper, lifted off the table.
+    after = daemon.status()
+    assert _job(after) == ("dock", "done"), after["job"]
+    truth = _truth(after)
+    assert truth["target"]["held_and_lifted"], truth["target"]
+
+    assert daemon.stop() == 0, daemon.log()
