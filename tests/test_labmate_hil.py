@@ -536,3 +536,39 @@ def test_spy_url_traces_the_wire(lab: Lab, rig: Rig, tmp_path: Path) -> None:
     base.close()
     text = trace.read_text().upper()
     assert "FA FB" in text and text.count("TX") >= 4 and text.count("RX") >= 4
+
+
+# -- the stop ---------------------------------------------------------------------------------
+def test_a_stop_goes_on_the_wire_while_another_exchange_holds_the_line(lab: Lab, rig: Rig) -> None:
+    base = lab.open(rig, reply_timeout_s=0.2, max_retries=30)
+    base.move(3000.0, speed_mm_s=100.0, wait=False)
+    wait_for(rig.base.moving)
+    rig.link.set_faults(drop=1.0, direction="tx")  # no reply reaches the host: the poll keeps the line
+    poller, poll_errors = run_in_thread(base.status)
+    time.sleep(0.3)
+    stopper, stop_errors = run_in_thread(base.stop)
+    wait_for(lambda: rig.emulator.wire_receipts()["stop"])
+    assert poller.is_alive() and stopper.is_alive()  # the STOP went out while the poll held the line
+    assert not rig.base.moving()
+    rig.link.set_faults()
+    stopper.join(10.0)
+    poller.join(10.0)
+    assert not stop_errors and not poll_errors
+    assert not base.status().moving and rig.emulator.counters().commands_executed["STOP"] >= 1
+
+
+def test_a_motion_is_never_sent_again_after_a_stop(lab: Lab, rig: Rig) -> None:
+    base = lab.open(rig, reply_timeout_s=0.2, max_retries=30)
+    rig.link.set_faults(drop=1.0, direction="tx")  # the MOVE is executed, its acknowledgement lost
+    mover, move_errors = run_in_thread(lambda: base.move(3000.0, speed_mm_s=100.0, wait=False))
+    wait_for(rig.base.moving)
+    stopper, stop_errors = run_in_thread(base.stop)
+    wait_for(lambda: rig.emulator.wire_receipts()["stop"])
+    rig.link.set_faults()
+    mover.join(10.0)
+    stopper.join(10.0)
+    assert not stop_errors
+    assert len(move_errors) == 1 and isinstance(move_errors[0], DriverTimeout), move_errors
+    assert "before a STOP" in str(move_errors[0])
+    time.sleep(0.2)
+    assert not rig.base.moving() and rig.emulator.counters().commands_executed["MOVE"] == 1

@@ -34,6 +34,7 @@ READ_SLICE_S = 0.005  # pyserial read timeout: how often a waiting transaction l
 WAIT_POLL_S = 0.02  # wall-time period of GET_STATUS polls while waiting for a move/turn to end
 RECONNECT_RETRY_S = 0.05
 # Faults that a completed wait reports as an interrupted motion (low battery is informational).
+_MOTION_COMMANDS = frozenset({codec.Command.MOVE, codec.Command.TURN, codec.Command.SET_VELOCITY})
 _MOTION_FAULTS = frozenset({"bumper", "estop", "motor", "encoder", "other"})
 
 
@@ -96,11 +97,16 @@ class LabmateBase(MobileBase):
         self._watchdog = codec.SetWatchdog.from_seconds(watchdog_s)
         self.firmware: codec.HelloReply | None = None
         self._lock = threading.RLock()
-        # A stop jumps the queue: while one waits, other callers hold back from the line,
-        # so it goes next after the exchange in progress (~35 ms at 9600 baud), not after
-        # every caller queued on the lock.
+        # A stop goes on the wire at once, even while another exchange holds the line (its
+        # frame is written between that exchange's bytes, never inside them), and then waits
+        # for its acknowledgement like any request; meanwhile other callers hold back, so
+        # its acknowledgement is the next exchange. See _stop.
         self._urgent = 0
         self._gate = threading.Condition()
+        self._write_lock = threading.Lock()
+        self._seq_lock = threading.Lock()
+        self._presend: dict[int, codec.Frame | None] = {}  # early-sent seq -> its reply, if seen
+        self._stops_sent = 0
         self._port: serial.SerialBase | None = None
         self._closed = False
         self._decoder = codec.FrameDecoder()
@@ -172,7 +178,25 @@ class LabmateBase(MobileBase):
         self._transact(codec.SetVelocity.from_units(linear_mm_s, angular_deg_s))
 
     def _stop(self) -> None:
-        self._transact(codec.Stop(), urgent=True)
+        request = codec.Stop()
+        seq = self._take_seq()
+        frame = codec.encode_request(seq, request)
+        with self._seq_lock:
+            self._presend[seq] = None
+            self._stops_sent += 1
+        sent_at = None
+        try:
+            if self._port is not None:
+                try:
+                    self._write(frame)
+                    sent_at = time.monotonic()
+                    self._frames_sent += 1
+                except Disconnected:
+                    pass  # the transaction below reopens the line and sends it again
+            self._transact(request, urgent=True, seq=seq, sent_at=sent_at)
+        finally:
+            with self._seq_lock:
+                self._presend.pop(seq, None)
 
     def _read_odometry(self) -> Odometry:
         reply = self._transact(codec.GetOdometry())
@@ -291,7 +315,13 @@ class LabmateBase(MobileBase):
         _close_spy_trace(port)
 
     # -- transactions ------------------------------------------------------------
-    def _transact(self, request: codec.Message, urgent: bool = False) -> codec.Reply:
+    def _take_seq(self) -> int:
+        with self._seq_lock:
+            seq, self._seq = self._seq, (self._seq + 1) & 0xFF
+        return seq
+
+    def _transact(self, request: codec.Message, urgent: bool = False, seq: int | None = None,
+                  sent_at: float | None = None) -> codec.Reply:
         with self._gate:
             if urgent:
                 self._urgent += 1
@@ -299,31 +329,46 @@ class LabmateBase(MobileBase):
                 self._gate.wait_for(lambda: self._urgent == 0)
         try:
             with self._lock:
+                if self._port is None:
+                    sent_at = None  # the early copy went nowhere: the line is reopened below
                 self._ensure_connected()
-                return self._exchange(request)
+                return self._exchange(request, seq, sent_at)
         finally:
             if urgent:
                 with self._gate:
                     self._urgent -= 1
                     self._gate.notify_all()
 
-    def _exchange(self, request: codec.Message) -> codec.Reply:
-        """One request/reply with retransmission (lock held, port open)."""
+    def _exchange(self, request: codec.Message, seq: int | None = None, sent_at: float | None = None) -> codec.Reply:
+        """One request/reply with retransmission (lock held, port open). ``seq`` and
+        ``sent_at``: the request was already written once then, with that sequence number."""
         assert request.COMMAND is not None
         command = request.COMMAND
         name = codec.Command(command).name
-        seq = self._seq
+        if seq is None:
+            seq = self._take_seq()
         frame = codec.encode_request(seq, request)  # LimitViolation here: nothing was sent
-        self._seq = (seq + 1) & 0xFF
+        stops_before = self._stops_sent
         window = codec.line_time_s(len(frame) + codec.reply_frame_size(command)) + self.reply_timeout_s
         for attempt in range(self.max_retries + 1):
             if attempt:
+                if command in _MOTION_COMMANDS and self._stops_sent != stops_before:
+                    # The device's duplicate memory holds only the last sequence number: after
+                    # a stop, a copy of this motion would be executed again, after the stop.
+                    raise DriverTimeout(f"{DEVICE}: no reply to {name} (seq {seq}) before a STOP was sent; "
+                                        "not sent again")
                 self._retransmits += 1
                 log.debug("%s: retransmit %s seq %d (attempt %d)", DEVICE, name, seq, attempt + 1)
-            sent_at = time.monotonic()
-            self._write(frame)
-            self._frames_sent += 1
-            reply_frame = self._await_reply(seq, sent_at + window)
+            if attempt == 0 and sent_at is not None:
+                # Its reply may have come while another exchange held the line (kept for us),
+                # or be on its way: a full reply window from now, not from the early send.
+                reply_frame = self._presend.get(seq) or self._await_reply(
+                    seq, max(sent_at + window, time.monotonic() + self.reply_timeout_s))
+            else:
+                sent_at = time.monotonic()
+                self._write(frame)
+                self._frames_sent += 1
+                reply_frame = self._await_reply(seq, sent_at + window)
             if reply_frame is None:
                 continue
             if attempt == 0:  # Karn: a retransmitted exchange gives no trustworthy RTT sample
@@ -349,6 +394,9 @@ class LabmateBase(MobileBase):
                 self._frames_received += 1
                 if frame.seq == seq and frame.is_reply:
                     return frame
+                if frame.is_reply and frame.seq in self._presend:
+                    self._presend[frame.seq] = frame  # a stop's acknowledgement: kept for it
+                    continue
                 # A reply to an earlier attempt of an earlier request (its retransmission was answered twice).
                 self._stale_replies += 1
                 log.debug("%s: discarded stale reply seq %d (waiting for %d)", DEVICE, frame.seq, seq)
@@ -358,9 +406,11 @@ class LabmateBase(MobileBase):
 
     def _write(self, frame: bytes) -> None:
         port = self._port
-        assert port is not None
+        if port is None:
+            raise Disconnected(f"{DEVICE}: {self.url} is not open")
         try:
-            port.write(frame)
+            with self._write_lock:
+                port.write(frame)
         except (serial.SerialException, OSError) as exc:
             self._lost(exc)
 
