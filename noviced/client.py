@@ -91,7 +91,7 @@ def _progress(out: TextIO) -> Any:
             filled = int(20 * done / wanted)
             out.write(f"\r{what:<12} [{'#' * filled}{'.' * (20 - filled)}] {done}/{wanted}")
         elif "step" in message:  # a dock's operations, one line each
-            outcome = "ok" if message.get("ok") else f"failed: {message.get('reason', '')}"
+            outcome = "ok" if message.get("step_ok") else f"failed: {message.get('reason', '')}"
             out.write(f"\r{message['step']:3d} {message.get('operation', '?'):<10} {outcome}\n")
         else:
             out.write(f"\r{json.dumps(message)[:100]}")
@@ -181,3 +181,7 @@ def main(argv: list[str] | None = None, out: TextIO = sys.stdout, err: TextIO = 
         err.write(f"novice: {error.get('code', 'error')}: {error.get('message', '')}\n")
         return 1
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -382,7 +382,8 @@ class Daemon:
         numbers = itertools.count(1)
 
         def progress(step: dict[str, Any]) -> None:
-            reply({"step": next(numbers), "operation": step["operation"], "ok": step["ok"],
+            # "ok" is the envelope's (every progress reply is ok): the step's outcome is step_ok.
+            reply({"step": next(numbers), "operation": step["operation"], "step_ok": step["ok"],
                    "reason": step["reason"]})
 
         result = self._need_networks("dock").dock(on_step=progress)

@@ -48,8 +48,10 @@ class Daemon:
         self.notify.settimeout(0.5)
         self.messages: list[str] = []
         env = dict(os.environ, NOTIFY_SOCKET=str(self.notify_path))
+        # Its log to a file: a pipe nobody reads would block the daemon once full.
+        self.log = (tmp / "noviced.log").open("w")
         self.proc = subprocess.Popen([sys.executable, "-m", "noviced.daemon", "--sim", "--config", str(self.config)],
-                                     env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                                     env=env, stdout=subprocess.DEVNULL, stderr=self.log, text=True)
         self.client: Client | None = None
 
     def wait_for(self, text: str, timeout_s: float) -> bool:
@@ -83,8 +85,7 @@ class Daemon:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        if self.proc.stderr is not None:
-            self.proc.stderr.close()
+        self.log.close()
         self.notify.close()
 
 
@@ -363,7 +364,7 @@ def test_sigterm_exits_0_within_5_s_with_state_saved_and_the_rig_gone(daemon):
     daemon.proc.send_signal(signal.SIGTERM)
     code = daemon.proc.wait(timeout=15)
     took = time.monotonic() - started
-    assert code == 0, daemon.proc.stderr.read() if daemon.proc.stderr else ""
+    assert code == 0, Path(daemon.log.name).read_text()
     assert took < 5.0, took
     assert (daemon.data_dir / "manifest.json").is_file()
     with pytest.raises(ProcessLookupError):

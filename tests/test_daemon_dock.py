@@ -8,6 +8,7 @@ the rig's HTTP control interface whose address ``novice --json status`` reports.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
@@ -180,13 +181,12 @@ def test_novice_dock_grasps_the_target_and_a_second_dock_meanwhile_is_busy(daemo
     assert reply["reach_attempts"] >= 1 and reply["steps"], reply
     # Streamed while the job ran: each operation as a progress reply, which the client shows
     # on stderr one line each ("  N operation  ok" / "failed: reason"), the same operations
-    # in the same order as the final reply's steps. (Not their outcomes: a progress reply's
-    # "ok" is the bus's own reserved key, so every streamed step arrives as ok, a failed
-    # adjust included.)
+    # with the same outcomes in the same order as the final reply's steps.
     assert "novice:" not in err, err
     shown = [_progress_line(line) for line in err.replace("\r", "\n").splitlines() if line.strip()]
     assert [number for number, _, _ in shown] == list(range(1, len(reply["steps"]) + 1)), err
-    assert [operation for _, operation, _ in shown] == [step["operation"] for step in reply["steps"]], err
+    assert [(operation, ok) for _, operation, ok in shown] == [(step["operation"], step["ok"])
+                                                             for step in reply["steps"]], err
     print(f"\ndock reply: first reach {reply['first_reach_error_px']} px, final {reply['final_error_px']} px, "
           f"{reply['adjust_steps']} adjusting steps, {reply['reach_attempts']} reach attempts, "
           f"operations streamed: {' '.join(operation for _, operation, _ in shown)}")
@@ -197,4 +197,41 @@ def test_novice_dock_grasps_the_target_and_a_second_dock_meanwhile_is_busy(daemo
     truth = _truth(after)
     assert truth["target"]["held_and_lifted"], truth["target"]
 
+    assert daemon.stop() == 0, daemon.log()
+
+
+def _reply(done: subprocess.CompletedProcess) -> dict[str, Any]:
+    reply = json.loads(done.stdout)
+    assert (done.returncode == 0) == bool(reply["ok"]), (done.returncode, reply)
+    return reply
+
+
+def test_the_single_operations_and_a_partial_training_through_the_client(daemon):
+    """Figure 10 by hand: center, approach until the approaching network refuses, parallel,
+    reach, adjust, each one verb; then only the adjusting network retrained."""
+    start = _truth(daemon.status())["platform"]["pose"]
+    centred = _reply(daemon.novice("--json", "center"))
+    assert centred["ok"] and centred["operation"] == "center" and "rotation_deg" in centred, centred
+    steps = 0
+    for _ in range(20):
+        approached = _reply(daemon.novice("--json", "approach", timeout_s=60))
+        if not approached["ok"]:
+            break
+        steps += 1
+    assert steps >= 1 and approached["error"]["code"] == "approach_failed", approached
+    assert "too close" in approached["error"]["message"]
+    moved = _truth(daemon.status())["platform"]["pose"]
+    assert math.hypot(moved["x_mm"] - start["x_mm"], moved["y_mm"] - start["y_mm"]) > 0.8 * 60.0 * steps  # 60 mm a step
+    squared = _reply(daemon.novice("--json", "parallel", "--max-turns", "2"))
+    assert squared["ok"] and squared["turns"] <= 2, squared
+    _reply(daemon.novice("--json", "center"))
+    reached = _reply(daemon.novice("--json", "reach", timeout_s=60))
+    assert reached["ok"] and reached["error_px"] < 15.0, reached
+    adjusted = daemon.novice("--json", "adjust", "--threshold-px", "3", timeout_s=120)
+    result = _reply(adjusted)
+    assert result["ok"] or result["error"]["code"] == "adjust_failed", result
+    retrained = _reply(daemon.novice("--json", "train", "--networks", "adjusting", "--adjusting", "5",
+                                     timeout_s=300))
+    assert retrained["ok"] and retrained["networks"] == ["adjusting"], retrained
+    assert [r["procedure"] for r in retrained["reports"]] == ["adjusting"], retrained["reports"]
     assert daemon.stop() == 0, daemon.log()
