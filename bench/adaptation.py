@@ -33,7 +33,7 @@ from simrig.rig import Rig
 from simrig.scene import Scene
 
 NEAR_SIDE_SEEDS = (3, 6, 10)  # targets reachable from the near edge (simrig.scene.from_seed)
-FINGERPRINT = "bench-adaptation"
+from bench.common import FINGERPRINT  # noqa: E402 - the one the daemon loads
 
 
 def run(scenes: list[int], sequences: int, data_dir: Path | None) -> dict[str, Any]:
