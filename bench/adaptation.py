@@ -27,13 +27,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench.common import FINGERPRINT
 from noviced.master import Controller
 from noviced.robot import Robot, open_robot
 from simrig.rig import Rig
 from simrig.scene import Scene
 
 NEAR_SIDE_SEEDS = (3, 6, 10)  # targets reachable from the near edge (simrig.scene.from_seed)
-from bench.common import FINGERPRINT  # noqa: E402 - the one the daemon loads
 
 
 def run(scenes: list[int], sequences: int, data_dir: Path | None) -> dict[str, Any]:
