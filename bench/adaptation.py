@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import FINGERPRINT
+from bench.common import FINGERPRINT, ensure_trained
 from noviced.master import Controller
 from noviced.robot import Robot, open_robot
 from simrig.rig import Rig
@@ -37,6 +37,8 @@ NEAR_SIDE_SEEDS = (3, 6, 10)  # targets reachable from the near edge (simrig.sce
 
 
 def run(scenes: list[int], sequences: int, data_dir: Path | None) -> dict[str, Any]:
+    if data_dir is not None:
+        ensure_trained(data_dir)  # the run's shared store (trained once, its cost recorded)
     rig = Rig(Scene.from_seed(1), time_scale=10.0)
     try:
         with open_robot(rig.info(), speed_pct=100) as robot:
@@ -103,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="one scene, three sequences")
     parser.add_argument("--sequences", type=int, default=6, help="docks per scene (the paper: 6)")
     parser.add_argument("--scenes", type=int, nargs="*", default=list(NEAR_SIDE_SEEDS))
-    parser.add_argument("--data-dir", type=Path, help="load (or train into) this data directory")
+    parser.add_argument("--data-dir", type=Path, help="the shared trained store (bench.common; trained into it "
+                                                      "when empty)")
     parser.add_argument("--out", type=Path, default=Path("bench/out"))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)

@@ -391,6 +391,24 @@ class LoopPhase:
         return out
 
 
+def command_rtt(client: Client, calls: int) -> dict[str, Any]:
+    """Round trips of commands to the real daemon, idle: ``status`` (answered on the
+    dispatcher thread) and a ``move`` refused for its argument (answered by a job's worker
+    thread; nothing moves), ms."""
+    rows: dict[str, Any] = {}
+    for name, verb, args in (("status (inline)", "status", {}), ("refused move (worker)", "move", {"mm": "x"})):
+        for _ in range(min(20, calls)):  # warm-up: the first queries set up routes
+            client.call(verb, args)
+        samples = []
+        for _ in range(calls):
+            started = time.perf_counter()
+            client.call(verb, args)
+            samples.append((time.perf_counter() - started) * 1e3)
+        rows[name] = {"calls": calls, "p50_ms": percentile(samples, 0.5), "p99_ms": percentile(samples, 0.99),
+                      "max_ms": max(samples)}
+    return rows
+
+
 def _phase_until(client: Client, loop: LoopPhase, until: Callable[[], bool], every_s: float = 2.0) -> None:
     while not until():
         deadline = time.monotonic() + every_s
@@ -647,6 +665,7 @@ def run(quick: bool, repeats: int, rate_s: float, idle_s: float, move_s: float, 
 
         log.info("idle: state topics for %.0f s, loop and CPU for at least one lateness window", rate_s)
         results["idle"] = phase(lambda: idle_phase(client, pids, configured, rate_s, idle_s))
+        results["command_rtt"] = command_rtt(client, 200 if quick else 1000)
         window_s = LOOP_WINDOW_TICKS / config["loop"]["rate_hz"]
         log.info("training %s%s", TRAIN_ARGS, f" (e-stopped after {max(40.0, window_s + 3):.0f} s)" if quick else "")
         results["training"] = phase(lambda: train_phase(
@@ -692,6 +711,11 @@ def report(results: dict[str, Any]) -> None:
         print(f"   {name:<8} {_fmt(row['configured_hz'], 7)} {row['measured_hz']:>8.2f} {row['samples']:>5} "
               f"{ia['p50']:>7.1f} {ia['p99']:>7.1f} {ia['max']:>7.1f} {jit['p99_minus_p50']:>7.1f} "
               f"{jit['std']:>6.1f} {_fmt(sent.get('p99'))} {_fmt(sent.get('max'))}")
+
+    print("\n   command round trips to the daemon, idle (ms):")
+    for name, row in results.get("command_rtt", {}).items():
+        print(f"   {name:<24} {row['calls']:>5} calls  p50 {row['p50_ms']:6.2f}  p99 {row['p99_ms']:6.2f}  "
+              f"max {row['max_ms']:6.2f}")
 
     print("\n2. e-stop: cmd/stop sent -> the emulator received it (ms; median / max over repeats)")
     print(f"   {'while moving':<14} {'n':>3} {'platform STOP frame':>20} {'arm halt':>16} "
@@ -796,3 +820,69 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+    """The report's view (``bench.report``): the daemon's speed figures."""
+    from bench.results import Experiment
+
+    exp = Experiment("daemon", "The daemon: state publishing, command round trips, e-stop, loop, CPU and memory",
+                     "— (the paper's robot had no daemon)", [])
+    for topic, row in raw["idle"]["rates"]["topics"].items():
+        if "measured_hz" in row:
+            exp.add(f"state/{topic} rate (configured {row['configured_hz']:g} Hz)", [row["measured_hz"]], "Hz")
+            exp.add(f"state/{topic} jitter (inter-arrival p99 - p50)", [row["jitter_ms"]["p99_minus_p50"]], "ms")
+    for name, row in raw.get("command_rtt", {}).items():
+        exp.add(f"command round trip, {name}, p50", [row["p50_ms"]], "ms", headline=name.startswith("status"))
+        exp.add(f"command round trip, {name}, p99", [row["p99_ms"]], "ms")
+    for device, block in raw["estop"].items():
+        rows = block["rows"]
+        for key, what in (("platform_stop_frame_ms", "platform STOP frame"), ("arm_halt_ms", "arm halt")):
+            values = [r.get(key) for r in rows]
+            exp.add(f"e-stop to the wire, {what}, while {device} moves, median",
+                    [percentile([v for v in values if v is not None], 0.5)] if any(v is not None for v in values)
+                    else [], "ms", headline=device == "platform")
+            exp.add(f"e-stop to the wire, {what}, while {device} moves, max", [max((v for v in values if v is not None),
+                                                                                  default=None)], "ms")
+    for phase in ("idle", "training", "after_training", "moving"):
+        block = raw[phase]
+        loop = block.get("loop") or {}
+        exp.add(f"control loop lateness p99, {phase.replace('_', ' ')}", [loop.get("late_p99_ms")], "ms",
+                headline=phase == "training")
+        exp.add(f"control loop overruns, {phase.replace('_', ' ')}", [loop.get("overruns")], "ticks")
+        noviced = (block.get("process") or {}).get("noviced") or {}
+        exp.add(f"noviced CPU, {phase.replace('_', ' ')}", [noviced.get("cpu_pct_of_one_core")], "% of a core",
+                headline=phase == "idle")
+        exp.add(f"noviced RSS, {phase.replace('_', ' ')}", [noviced.get("rss_mb_max")], "MB")
+    exp.notes.append(f"One noviced --sim ({raw['mode']} run, time scale {raw['time_scale']:g}, loop "
+                     f"{raw['config']['loop_rate_hz']:g} Hz) on a {raw['machine']['cpus']}-core machine; e-stop "
+                     "latency is from sending cmd/stop to the rig's emulator receiving the frame (rig rendering "
+                     "inflates the figures while something moves).")
+    exp.plots.append(_plot_estop(raw, out_dir))
+    return exp
+
+
+def _plot_estop(raw: dict[str, Any], out_dir: Path) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    labels, data = [], []
+    for device, block in raw["estop"].items():
+        for key, what in (("platform_stop_frame_ms", "STOP"), ("arm_halt_ms", "halt")):
+            values = [r[key] for r in block["rows"] if r.get(key) is not None]
+            if values:
+                labels.append(f"{what}\n({device} moving)")
+                data.append(values)
+    ax.boxplot(data)
+    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
+    ax.set_ylabel("ms from cmd/stop to the wire")
+    ax.set_title("E-stop latency")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    name = "daemon-estop.png"
+    fig.savefig(out_dir / name, dpi=110)
+    plt.close(fig)
+    return name

@@ -40,18 +40,22 @@ class Spec:
     module: str
     quick_args: tuple[str, ...] = ("--quick",)
     full_args: tuple[str, ...] = ()
+    needs_store: bool = False  # given --data-dir: the trained networks the run shares (bench.common)
 
 
 # In the order they run; the cheap ones first, so a quick look needs little waiting.
 EXPERIMENTS: tuple[Spec, ...] = (
     Spec("reaching", "bench.reaching"),
-    Spec("adaptation", "bench.adaptation"),
+    Spec("adaptation", "bench.adaptation", needs_store=True),
+    Spec("daemon", "bench.daemon"),
 )
 
 
-def run(spec: Spec, quick: bool, out: Path) -> float:
+def run(spec: Spec, quick: bool, out: Path, store: Path) -> float:
     """Run one experiment's module; its wall time in seconds. Raises on a non-zero exit."""
     args = [sys.executable, "-m", spec.module, *(spec.quick_args if quick else spec.full_args), "--out", str(out)]
+    if spec.needs_store:
+        args += ["--data-dir", str(store)]
     started = time.monotonic()
     code = subprocess.run(args, cwd=ROOT, check=False).returncode
     if code:
@@ -89,8 +93,8 @@ def table(experiment: Experiment, names: list[str] | None = None) -> list[str]:
         rows.setdefault((figure.name, figure.unit), {})[figure.method] = figure
         if figure.method != "novice" and figure.method not in peers:
             peers.append(figure.method)
-    lines = ["| figure | unit | NOVICE (ours) | paper | " + " | ".join(peers) + (" |" if peers else ""),
-             "|---|---|---|---|" + "---|" * len(peers)]
+    header = ["figure", "unit", "NOVICE (ours)", "paper", *peers]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for (name, unit), by_method in rows.items():
         ours = by_method.get("novice")
         paper = next((f.paper for f in by_method.values() if f.paper is not None), None)
@@ -144,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="these experiments only")
     parser.add_argument("--reuse", action="store_true", help="do not re-run an experiment whose raw file exists")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--store", type=Path, help="the shared trained networks (default OUT/store; trained once "
+                                                     "when empty)")
     parser.add_argument("--readme", type=Path, help="rewrite this README's headline table")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -153,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     for i, spec in enumerate(specs, 1):
         log.info("[%d/%d] %s (%s)", i, len(specs), spec.key, spec.module)
         try:
-            wall = None if args.reuse and (args.out / f"{spec.key}.json").exists() else run(spec, args.quick, args.out)
+            reuse = args.reuse and (args.out / f"{spec.key}.json").exists()
+            wall = None if reuse else run(spec, args.quick, args.out, args.store or args.out / "store")
             experiments.append(summarize(spec, args.out, wall))
         except Exception as exc:  # noqa: BLE001 - one failed experiment must not lose the others
             log.error("%s failed: %s", spec.key, exc)
