@@ -6,8 +6,9 @@ Each experiment is a module run as ``python -m bench.<module> [--quick] --out DI
 process (one that crashes cannot skew the next); it writes its raw measurements to
 ``DIR/<key>.json`` and its ``summarize(raw, out_dir)`` turns them into a
 ``bench.results.Experiment`` (figures, plots). ``--only`` picks experiments, ``--reuse`` skips
-running one whose raw file exists (to rebuild the report), ``--readme`` rewrites the README's
-headline table between its ``<!-- bench:headline -->`` markers.
+running one whose raw file exists (to rebuild the report), ``--readme`` copies the report and
+its plots to ``docs/bench/`` and rewrites the README's headline table between its
+``<!-- bench:headline -->`` markers.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import json
 import logging
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -130,13 +132,23 @@ def markdown(experiments: list[Experiment], quick: bool, generated: str) -> str:
     return "\n".join(lines)
 
 
-def update_readme(readme: Path, experiments: list[Experiment], generated: str) -> bool:
+def publish(readme: Path, out: Path, experiments: list[Experiment], generated: str, quick: bool) -> bool:
+    """Copy the report, results.json and the plots to ``docs/bench/`` beside ``readme`` (the
+    committed copy: ``bench/out`` is not) and rewrite the README's headline table and plot
+    list between its markers; False if the README has no markers."""
+    docs = readme.parent / "docs" / "bench"
+    docs.mkdir(parents=True, exist_ok=True)
+    for name in ("report.md", "results.json", *(p for e in experiments for p in e.plots)):
+        shutil.copyfile(out / name, docs / name)
     text = readme.read_text()
     pattern = re.compile(re.escape(HEADLINE_BEGIN) + ".*?" + re.escape(HEADLINE_END), re.S)
     if not pattern.search(text):
         return False
-    body = "\n".join([HEADLINE_BEGIN, f"*From `make bench` ({generated}); the full report: `bench/out/report.md`.*",
-                      "", *headline(experiments), HEADLINE_END])
+    run = "make bench-quick" if quick else "make bench"
+    plots = [f"![{p}](docs/bench/{p})" for e in experiments for p in e.plots[:1]]
+    body = "\n".join([HEADLINE_BEGIN, f"*From `{run}` ({generated}); the whole report with every figure: "
+                      "[docs/bench/report.md](docs/bench/report.md).*", "", *headline(experiments), "", *plots,
+                      HEADLINE_END])
     readme.write_text(pattern.sub(lambda _: body, text))
     return True
 
@@ -150,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--store", type=Path, help="the shared trained networks (default OUT/store; trained once "
                                                      "when empty)")
-    parser.add_argument("--readme", type=Path, help="rewrite this README's headline table")
+    parser.add_argument("--readme", type=Path, help="publish to docs/bench/ and rewrite this README's headline table")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     specs = [s for s in EXPERIMENTS if args.only is None or s.key in args.only]
@@ -170,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     validate(doc)
     (args.out / "results.json").write_text(json.dumps(doc, indent=2))
     (args.out / "report.md").write_text(markdown(experiments, args.quick, generated))
-    if args.readme is not None and not update_readme(args.readme, experiments, generated):
+    if args.readme is not None and not publish(args.readme, args.out, experiments, generated, args.quick):
         log.warning("%s has no %s ... %s markers: not updated", args.readme, HEADLINE_BEGIN, HEADLINE_END)
     log.info("written: %s, %s", args.out / "results.json", args.out / "report.md")
     if failed:
