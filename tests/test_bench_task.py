@@ -1,0 +1,69 @@
+"""bench.task's summary from hand-made docks (no rig): the schema holds and the plots are written."""
+
+from __future__ import annotations
+
+import json
+
+from bench.results import document, validate
+from bench.task import summarize
+from simrig.scene import Scene
+
+
+def _dock(seed: int, navigated: bool, ok: bool = True, robot_s: float = 60.0, distance_mm: float = 600.0) -> dict:
+    path = [{"t": float(i), "x": 10.0 * i, "y": (5.0 * i if navigated else 0.0), "heading": 0.0,
+             "odo_x": 10.0 * i, "odo_y": 0.0} for i in range(20)]
+    return {"seed": seed, "expected_navigation": navigated, "navigated": navigated, "ok": ok, "held": ok,
+            "reason": "grasped and raised" if ok else "reach failed: target out of reach",
+            "robot_s": robot_s, "wall_s": robot_s / 10, "distance_mm": distance_mm, "operations": 12,
+            "by_operation": {"center": 3, "approach": 5, "reach": 1, "grasp": 1, "raise": 1, "adjust": 1},
+            "reach_attempts": 1, "adjust_steps": 2, "corrective_rotations": 3, "first_reach_error_px": 3.2,
+            "final_error_px": 1.1, "path": path, "scene": Scene.from_seed(seed).to_dict(),
+            "start": {"pose": {"x_mm": 0.0, "y_mm": 0.0, "heading_deg": 0.0},
+                      "odometry": {"x_mm": 500.0, "y_mm": 20.0, "heading_deg": 90.0}}}
+
+
+def _raw() -> dict:
+    return {"bench": "task", "quick": True, "seeds": [3, 4, 8], "near_seeds": [3, 4, 6, 7, 10, 12],
+            "navigation_seeds": [8, 9, 13, 14], "time_scale": 10.0, "store": "/tmp/store", "wall_s": 90.0,
+            "docks": [_dock(3, False), _dock(4, False, ok=False, robot_s=45.0),
+                      _dock(8, True, robot_s=300.0, distance_mm=5200.0)], "unit": {}}
+
+
+def test_summary_validates_and_plots(tmp_path):
+    exp = summarize(_raw(), tmp_path)
+    validate(json.loads(json.dumps(document([exp], True, "t", 2))))
+    assert exp.plots == ["task-path.png", "task-times.png"]
+    assert all((tmp_path / p).is_file() for p in exp.plots)
+    by_name = {f.name: f for f in exp.figures}
+    assert abs(by_name["grasped and held (rig truth), all scenes"].value - 2 / 3) < 1e-9
+    nav = by_name["robot time, with navigation"]
+    assert nav.headline and nav.paper == 7.0 and nav.value == 5.0 and nav.seeds == [8]
+    assert by_name["distance driven, with navigation"].value == 5.2
+    assert by_name["distance driven, with navigation"].paper == 4.5
+    assert by_name["robot time, without navigation"].value == 52.5
+    assert any("seed 4" in n for n in exp.notes)
+
+
+def test_no_navigating_dock_still_validates(tmp_path):
+    raw = _raw()
+    raw["docks"] = raw["docks"][:2]
+    exp = summarize(raw, tmp_path)
+    validate(document([exp], True, "t", 2))
+    assert exp.plots == ["task-times.png"]
+    assert by_value_none(exp, "robot time, with navigation")
+
+
+def by_value_none(exp, name: str) -> bool:
+    figure = next(f for f in exp.figures if f.name == name)
+    return figure.value is None and bool(figure.note)
+
+
+def test_odometry_is_put_on_the_true_start():
+    from bench.task import _odometry_from_start
+
+    start = {"pose": {"x_mm": 100.0, "y_mm": 0.0, "heading_deg": 0.0},
+             "odometry": {"x_mm": 500.0, "y_mm": 20.0, "heading_deg": 90.0}}
+    path = [{"x": 100.0, "y": 0.0, "odo_x": 500.0, "odo_y": 20.0}, {"x": 200.0, "y": 0.0, "odo_x": 500.0, "odo_y": 120.0}]
+    moved = _odometry_from_start(path, start)
+    assert abs(moved[0]["odo_x"] - 100.0) < 1e-9 and abs(moved[0]["odo_y"]) < 1e-9
+    assert abs(moved[1]["odo_x"] - 200.0) < 1e-9 and abs(moved[1]["odo_y"]) < 1e-9
