@@ -45,10 +45,12 @@ class Spec:
     needs_store: bool = False  # given --data-dir: the trained networks the run shares (bench.common)
 
 
-# In the order they run; the cheap ones first, so a quick look needs little waiting.
+# In the order they run: the training first, since most of the others load what it trained.
 EXPERIMENTS: tuple[Spec, ...] = (
-    Spec("reaching", "bench.reaching"),
+    Spec("training", "bench.training", needs_store=True),  # trains the shared store (once) and reports its cost
+    Spec("task", "bench.task", needs_store=True),
     Spec("adaptation", "bench.adaptation", needs_store=True),
+    Spec("reaching", "bench.reaching"),
     Spec("daemon", "bench.daemon"),
 )
 
