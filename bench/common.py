@@ -7,6 +7,7 @@ only when the directory holds none, and records what the training cost next to t
 
 from __future__ import annotations
 
+import atexit
 import json
 import logging
 import shutil
@@ -77,7 +78,9 @@ def ensure_trained(data_dir: Path, plan: TrainingPlan | None = None, time_scale:
 
 
 def copy_of(data_dir: Path) -> Path:
-    """A private copy of a trained store (controllers save into their data directory)."""
+    """A private copy of a trained store (controllers save into their data directory),
+    removed when the process exits."""
     target = Path(tempfile.mkdtemp(prefix="novice-bench-store-")) / "data"
+    atexit.register(shutil.rmtree, target.parent, True)
     shutil.copytree(data_dir, target)
     return target

@@ -50,6 +50,8 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("training", "bench.training", needs_store=True),  # trains the shared store (once) and reports its cost
     Spec("task", "bench.task", needs_store=True),
     Spec("adaptation", "bench.adaptation", needs_store=True),
+    Spec("turning", "bench.turning", needs_store=True),
+    Spec("stereo", "bench.stereo"),
     Spec("reaching", "bench.reaching"),
     Spec("daemon", "bench.daemon"),
 )
