@@ -412,9 +412,12 @@ def test_a_reply_that_never_comes_is_retransmitted_but_never_re_executed(lab: La
     base.status()  # a clean exchange: the emulator has handled everything sent before it
     counters = rig.emulator.counters()
     assert counters.commands_executed["MOVE"] == 1
-    assert counters.duplicates_suppressed == 2
     stats = base.link_stats()
-    assert stats.retransmits == 2 and stats.timeouts == 3
+    # The MOVE was sent 3 times; on a loaded machine the clean status exchange, with only
+    # 30 ms of slack, may need a retransmission of its own. Every retransmission the device
+    # heard is a duplicate it answered from memory without executing it.
+    assert counters.duplicates_suppressed == stats.retransmits >= 2
+    assert stats.timeouts == stats.retransmits + 1
     assert base.odometry().x_mm == pytest.approx(10.0, abs=0.1)
 
 
