@@ -1,0 +1,65 @@
+"""bench.report on a tiny run: the stereo experiment (seconds, no rig) through the real runner
+gives a results.json that follows bench.results' schema, a report.md with our figures beside
+the paper's, the plot, and a README whose headline table is rewritten between its markers."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench import report
+from bench.results import Experiment, SchemaError, document, validate
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_a_tiny_run_writes_results_that_follow_the_schema(tmp_path):
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-m", "bench.report", "--quick", "--only", "stereo", "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    results = json.loads((out / "results.json").read_text())
+    validate(results)
+    assert results["quick"] is True and [e["key"] for e in results["experiments"]] == ["stereo"]
+    stereo = results["experiments"][0]
+    assert any(f["paper"] is not None and f["value"] is not None for f in stereo["figures"])
+    for plot in stereo["plots"]:
+        assert (out / plot).stat().st_size > 1000
+    text = (out / "report.md").read_text()
+    assert "| figure | unit | NOVICE (ours) | paper |" in text and stereo["title"] in text
+
+
+def test_the_readme_headline_is_rewritten_between_its_markers(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    experiment = Experiment("x", "An experiment", "5.3", [0, 1])
+    experiment.add("error", [1.0, 3.0], "px", paper=12.6, headline=True)
+    experiment.add("other", [5.0], "mm")
+    experiment.plots.append("x.png")
+    (out / "x.png").write_bytes(b"png")
+    (out / "report.md").write_text("report")
+    (out / "results.json").write_text("{}")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{report.HEADLINE_BEGIN}\nold table\n{report.HEADLINE_END}\nrest\n")
+    assert report.publish(readme, out, [experiment], "now", quick=False)
+    text = readme.read_text()
+    assert "old table" not in text and text.startswith("intro\n") and text.endswith("rest\n")
+    assert "| error | px | 2 ± 1.4 | 12.6 |" in text and "other" not in text
+    assert "![x.png](docs/bench/x.png)" in text and (tmp_path / "docs" / "bench" / "x.png").read_bytes() == b"png"
+    assert not report.publish(tmp_path / "docs" / "bench" / "report.md", out, [experiment], "now", quick=True)
+
+
+def test_the_schema_names_what_is_wrong():
+    experiment = Experiment("x", "An experiment", "5.3", [0])
+    experiment.add("error", [None], "px")  # nothing measured: the note says so
+    doc = document([experiment], True, "now", 2)
+    validate(doc)
+    doc["experiments"][0]["figures"][0]["unit"] = ""
+    doc["experiments"][0]["seeds"] = ["zero"]
+    with pytest.raises(SchemaError) as bad:
+        validate(doc)
+    assert "experiments[x].figures[0].unit" in str(bad.value) and "experiments[x].seeds" in str(bad.value)
