@@ -260,7 +260,9 @@ class Daemon:
         down = self.devices.down()
         if self.controller is None or down:
             states = self.devices.as_dict()
-            why = "; ".join(f"{name}: {states[name].get('error')}" for name in down) or "starting"
+            why = "; ".join(f"{name}: {states[name].get('error')}" for name in down)
+            if self.controller is None:
+                raise CommandError("device_down", f"the daemon is starting: waiting for the devices ({why})")
             raise CommandError("device_down", f"not every device answers ({why}); retrying with backoff")
 
     def _need_networks(self, verb: str) -> Controller:

@@ -148,25 +148,29 @@ def _free_port() -> int:
 
 
 def _connect(client_class: Any, port: int, daemon: subprocess.Popen, timeout_s: float = 120.0) -> Any:
-    """A client once the daemon answers ``status`` (it starts the rig first)."""
+    """A client once the daemon answers ``status`` with every device up (it starts the rig
+    first; the bus answers while the devices are still being opened)."""
     from noviced.bus import BusError
 
     deadline = time.monotonic() + timeout_s
+    client = None
     while time.monotonic() < deadline:
         if daemon.poll() is not None:
-            raise RuntimeError(f"noviced exited with {daemon.returncode} before answering (see its log above)")
+            if client is not None:
+                client.close()
+            raise RuntimeError(f"noviced exited with {daemon.returncode} before it was ready (see its log above)")
         try:
-            client = client_class("novice", connect=f"tcp/127.0.0.1:{port}")
+            client = client or client_class("novice", connect=f"tcp/127.0.0.1:{port}")
+            if client.call("status", timeout=5).get("phase") == "ready":
+                return client
         except BusError:
-            time.sleep(0.5)
-            continue
-        try:
-            client.call("status", timeout=5)
-            return client
-        except BusError:
-            client.close()
-            time.sleep(0.5)
-    raise RuntimeError(f"noviced did not answer within {timeout_s:.0f} s")
+            if client is not None:
+                client.close()
+            client = None
+        time.sleep(0.5)
+    if client is not None:
+        client.close()
+    raise RuntimeError(f"noviced was not ready within {timeout_s:.0f} s")
 
 
 def _stop_daemon(daemon: subprocess.Popen) -> int | None:

@@ -48,7 +48,7 @@ class DeviceState:
 
     name: str
     up: bool = False
-    error: str | None = None
+    error: str | None = "not opened yet"
     since: float = field(default_factory=time.time)  # wall time of the last change
     failures: int = 0  # consecutive failed attempts
     next_retry: float = 0.0  # monotonic time of the next attempt while down
