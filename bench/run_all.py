@@ -1,18 +1,15 @@
-"""``make bench``: run every benchmark in ``bench/`` in turn and print its figures.
+"""``make bench-speed``: run the speed benchmarks in ``bench/`` in turn and print their figures
+(``make bench`` is the experiments and their report: ``bench.report``).
 
-Each benchmark is a module run as ``python -m NAME`` in its own process (so one
-that crashes or leaks cannot skew the next); they measure, they assert nothing. The experiments and the report of the experiments issue will extend
-this runner.
-
-Each runs with its defaults (no ``--quick``): ``bench.reaching`` (first-attempt reaching
-error on the rig at 8/22/63/143 samples, 3 seeds, JSON in ``bench/out/reaching.json``) takes
-about 12 minutes on a 2-core machine; ``python -m bench.reaching --quick`` (1 seed, ~4 min)
-is the short form. ``bench.adaptation`` (cameras knocked after training, three scenes docked
-four times each, JSON in ``bench/out/adaptation.json``) takes about 6 minutes; ``--quick``
-(one scene, three sequences) about 4. ``bench.daemon`` (a real ``noviced --sim``: state topic
-rates and jitter, e-stop latency to the emulators' wire, control-loop lateness and CPU/RSS
-idle, training and moving; JSON in ``bench/out/daemon.json``) takes about 4 minutes;
-``--quick`` about 2.5.
+Each benchmark is a module run as ``python -m NAME`` in its own process (so one that crashes
+or leaks cannot skew the next); they measure, they assert nothing. ``bench.render``,
+``bench.camera_fps``, ``bench.labmate_rtt``, ``bench.crsplus_rtt``, ``bench.vision`` and
+``bench.nets`` take seconds to a minute each; ``bench.zenoh_rtt`` (the bus's command round trip
+and publish rate) about a minute; ``bench.daemon`` (a real ``noviced --sim``: state topic rates
+and jitter, command round trips, e-stop latency to the emulators' wire, control-loop lateness,
+CPU and RSS idle, training and moving; JSON in ``bench/out/daemon.json``) about 4 minutes,
+``--quick`` about 2.5. The rig experiments (``bench.reaching``, ``bench.adaptation``, ...) run
+under ``bench.report``.
 """
 
 from __future__ import annotations
@@ -22,7 +19,7 @@ import sys
 import time
 
 BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt", "bench.vision", "bench.nets",
-           "bench.reaching", "bench.adaptation", "bench.daemon")
+           "bench.zenoh_rtt", "bench.daemon")
 
 
 def main(argv: list[str] | None = None) -> int:
