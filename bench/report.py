@@ -54,6 +54,7 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("stereo", "bench.stereo"),
     Spec("reaching", "bench.reaching"),
     Spec("daemon", "bench.daemon"),
+    Spec("speed", "bench.speed"),
 )
 
 
