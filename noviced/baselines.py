@@ -641,7 +641,159 @@ class CalibratedReacher:
         raise BaselineError(f"{self.name}: baselines are not stored (keep them out of a Controller's store)")
 
 
+# ---------------------------------------------------------------------------------------
+# A calibration measured from images of a chessboard held by the arm (OpenCV)
+# ---------------------------------------------------------------------------------------
+
+
+def _rot_x(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _elevate(deg: float) -> np.ndarray:
+    """Rotation about -y: positive raises the x axis (the arm's pitch joints)."""
+    a = math.radians(deg)
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+
+
+def gripper_pose(joints_deg: Sequence[float], arm: ArmCalibration) -> tuple[np.ndarray, np.ndarray]:
+    """Nominal forward kinematics of the gripper frame in the platform frame: (rotation, origin mm).
+
+    The gripper frame's origin is on the wrist-pitch axis, x along the gripper towards the finger
+    tips, y the fingers' opening direction (left when level and forward), z completing it. Joints
+    (waist, shoulder, elbow, wrist pitch, wrist roll) in degrees, RAPL-II convention."""
+    w, sh, el, pitch, roll = (float(v) for v in joints_deg[:5])
+    turn = _rot_z(w)
+    reach = (arm.upper_arm_mm * math.cos(math.radians(sh)) + arm.forearm_mm * math.cos(math.radians(sh + el)))
+    rise = (arm.upper_arm_mm * math.sin(math.radians(sh)) + arm.forearm_mm * math.sin(math.radians(sh + el)))
+    origin = np.array([arm.waist_x_mm, arm.waist_y_mm, arm.shoulder_height_mm]) + turn @ np.array([reach, 0.0, rise])
+    return turn @ _elevate(sh + el + pitch) @ _rot_x(roll), origin
+
+
+def find_board(image: np.ndarray, pattern_size: tuple[int, int]) -> np.ndarray | None:
+    """Inner chessboard corners (N x 2, px, sub-pixel) or None; ordered row by row from the
+    corner nearest the image's top-left (OpenCV may start at either end of the pattern)."""
+    import cv2
+
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    ok, corners = cv2.findChessboardCorners(gray, pattern_size,
+                                            flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not ok:
+        return None
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.01)
+    corners = cv2.cornerSubPix(gray, corners, (3, 3), (-1, -1), criteria).reshape(-1, 2)
+    if corners[0].sum() > corners[-1].sum():
+        corners = corners[::-1].copy()
+    return corners.astype(np.float64)
+
+
+def pose_angles(rotation: np.ndarray) -> tuple[float, float, float]:
+    """(yaw, tilt down, roll) in degrees of a camera -> platform rotation (``CameraCalibration``'s
+    convention: rotation = M(yaw, tilt) @ Rz(roll))."""
+    forward = rotation[:, 2]
+    yaw = math.degrees(math.atan2(forward[1], forward[0]))
+    tilt = math.degrees(math.asin(max(-1.0, min(1.0, -float(forward[2])))))
+    level_right = np.cross(forward, [0.0, 0.0, 1.0])
+    level_right /= np.linalg.norm(level_right)
+    level_down = np.cross(forward, level_right)
+    right = rotation[:, 0]
+    return yaw, tilt, math.degrees(math.atan2(float(right @ level_down), float(right @ level_right)))
+
+
+@dataclass(frozen=True)
+class BoardView:
+    """One pose of the held board: the commanded joints and the corners found in each image
+    (None where the board was not found)."""
+
+    joints_deg: tuple[float, ...]
+    left: np.ndarray | None
+    right: np.ndarray | None
+
+    def corners(self, side: str) -> np.ndarray | None:
+        return self.left if side == "left" else self.right
+
+
+def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequence[Sequence[float]],
+                         pattern_size: tuple[int, int], image_size: tuple[int, int],
+                         arm: ArmCalibration) -> tuple[Calibration, dict[str, Any]]:
+    """A ``Calibration`` from images of a chessboard held at a known offset in the gripper.
+
+    * intrinsics per camera: ``cv2.calibrateCamera`` over every view that camera found the
+      board in (square pixels, one radial coefficient k1, no tangential terms: the model
+      ``CameraCalibration`` holds);
+    * each camera's pose on the platform: every corner of every view placed in the platform
+      frame by the arm's nominal forward kinematics of the commanded joints (``gripper_pose``
+      with ``arm``, the data-sheet geometry) and ``cv2.solvePnP`` over all of them at once;
+    * ``cv2.stereoCalibrate`` over the views both cameras found, as a check: its baseline and
+      rotation against the two poses found through the arm.
+
+    Returns the calibration and a report (views used, reprojection RMS in px, the stereo check).
+    Raises BaselineError when a camera found the board in fewer than 4 views."""
+    import cv2
+
+    board = np.asarray(corners_gripper_mm, dtype=np.float64)
+    if board.shape != (pattern_size[0] * pattern_size[1], 3):
+        raise ValueError(f"corners_gripper_mm must be {pattern_size[0] * pattern_size[1]} x 3, got {board.shape}")
+    # The board's own planar coordinates (it is perpendicular to the gripper's x axis).
+    planar = np.column_stack([board[:, 1], board[:, 2], np.zeros(len(board))]).astype(np.float32)
+    width, height = image_size
+    flags = cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_ASPECT_RATIO
+    report: dict[str, Any] = {"views": len(views)}
+    cameras: dict[str, Any] = {}
+    intrinsics: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for side in ("left", "right"):
+        seen = [v for v in views if v.corners(side) is not None]
+        if len(seen) < 4:
+            raise BaselineError(f"{side} camera found the board in {len(seen)} views; at least 4 are needed")
+        image_points = [v.corners(side).astype(np.float32).reshape(-1, 1, 2) for v in seen]  # type: ignore[union-attr]
+        guess = np.array([[1.0, 0.0, width / 2 - 0.5], [0.0, 1.0, height / 2 - 0.5], [0.0, 0.0, 1.0]])
+        rms, matrix, dist, _, _ = cv2.calibrateCamera([planar] * len(seen), image_points, (width, height), guess,
+                                                      None, flags=flags)
+        intrinsics[side] = (matrix, dist)
+        # Every corner in the platform frame through the nominal arm, then one PnP for the camera's pose.
+        world, pixels = [], []
+        for v in seen:
+            rotation, origin = gripper_pose(v.joints_deg, arm)
+            world.append(board @ rotation.T + origin)
+            pixels.append(v.corners(side))
+        world_pts, pixel_pts = np.concatenate(world), np.concatenate(pixels)
+        ok, rvec, tvec = cv2.solvePnP(world_pts, pixel_pts, matrix, dist, flags=cv2.SOLVEPNP_EPNP)
+        if not ok:
+            raise BaselineError(f"{side} camera: no pose fits the board's corners")
+        rvec, tvec = cv2.solvePnPRefineLM(world_pts, pixel_pts, matrix, dist, rvec, tvec)
+        projected, _ = cv2.projectPoints(world_pts, rvec, tvec, matrix, dist)
+        pose_rms = float(np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - pixel_pts) ** 2, axis=1))))
+        to_camera = cv2.Rodrigues(rvec)[0]
+        rotation = to_camera.T  # camera -> platform
+        position = -rotation @ tvec.reshape(3)
+        yaw, tilt, roll = pose_angles(rotation)
+        cameras[side] = {
+            "width": int(width), "height": int(height),
+            "focal_px": float((matrix[0, 0] + matrix[1, 1]) / 2), "cx": float(matrix[0, 2]), "cy": float(matrix[1, 2]),
+            "k1": float(dist.reshape(-1)[0]), "position_mm": [float(v) for v in position],
+            "yaw_deg": yaw, "tilt_down_deg": tilt, "roll_deg": roll,
+        }
+        report[side] = {"views_found": len(seen), "intrinsics_rms_px": float(rms), "pose_rms_px": pose_rms}
+    both = [v for v in views if v.left is not None and v.right is not None]
+    if len(both) >= 3:
+        (ml, dl), (mr, dr) = intrinsics["left"], intrinsics["right"]
+        rms, *_, rot, trans, _, _ = cv2.stereoCalibrate(
+            [planar] * len(both), [v.left.astype(np.float32).reshape(-1, 1, 2) for v in both],  # type: ignore[union-attr]
+            [v.right.astype(np.float32).reshape(-1, 1, 2) for v in both],  # type: ignore[union-attr]
+            ml, dl, mr, dr, (width, height), flags=cv2.CALIB_FIX_INTRINSIC)
+        through_arm = np.linalg.norm(np.subtract(cameras["left"]["position_mm"], cameras["right"]["position_mm"]))
+        report["stereo"] = {"views_both": len(both), "rms_px": float(rms), "baseline_mm": float(np.linalg.norm(trans)),
+                            "baseline_through_arm_mm": float(through_arm),
+                            "relative_rotation_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(rot)[0])))}
+    calibration = Calibration.from_dict({**cameras, "arm": {f.name: getattr(arm, f.name) for f in fields(arm)}})
+    return calibration, report
+
+
 __all__ = [
-    "ArmCalibration", "BaselineError", "CalibratedReacher", "Calibration", "CalibrationError", "CameraCalibration",
+    "ArmCalibration", "BaselineError", "BoardView", "calibrate_from_board", "find_board", "gripper_pose",
+    "pose_angles", "CalibratedReacher", "Calibration", "CalibrationError", "CameraCalibration",
     "LinearTurning", "NotFitted", "Triangulation", "linear_centering", "linear_paralleling",
 ]

@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 from simrig.models import BaseModel
 from simrig.rig import Rig, RigError
-from simrig.scene import Scene, SceneError
+from simrig.scene import CalibrationBoard, Scene, SceneError
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +41,11 @@ def _routes(rig: Rig) -> dict[str, Callable[..., Any]]:
                 "labmate": rig.emulators["labmate"].wire_receipts(),
                 "crsplus": rig.emulators["crsplus"].wire_receipts(),
                 "platform_moving": BaseModel.moving(rig.base), "arm_moving": rig.arm.moving()}
+
+    def hold_board(columns: int = 7, rows: int = 6, square_mm: float = 30.0) -> dict[str, Any]:
+        board = CalibrationBoard(columns=int(columns), rows=int(rows), square_mm=float(square_mm))
+        rig.hold_board(board)
+        return {"pattern_size": list(board.pattern_size), "corners_gripper_mm": board.corners_gripper_mm()}
 
     return {
         "GET /info": rig.info,
@@ -60,6 +65,8 @@ def _routes(rig: Rig) -> dict[str, Callable[..., Any]]:
         "POST /perturb/arm-segment": rig.set_arm_segment,
         "POST /perturb/target": rig.move_target,
         "POST /perturb/robot": rig.move_robot,
+        "POST /board/hold": hold_board,
+        "POST /board/drop": rig.drop_board,
     }
 
 

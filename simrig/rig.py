@@ -23,7 +23,7 @@ from simrig.crsplus_emu import CrsPlusEmulator
 from simrig.labmate_emu import LabmateEmulator
 from simrig.models import ArmModel, ArmParams, BaseModel, BaseParams
 from simrig.pty_link import PtyLink
-from simrig.scene import Scene, SceneError
+from simrig.scene import CalibrationBoard, Scene, SceneError
 from simrig.world import World
 
 log = logging.getLogger(__name__)
@@ -283,6 +283,26 @@ class Rig:
         setattr(self.scene.arm, segment, float(mm))
         self.world.rebuild()
         self._show()
+
+    def hold_board(self, board: CalibrationBoard | None = None) -> None:
+        """Fix a calibration chessboard to the gripper (``CalibrationBoard()`` if none is given),
+        as a lab clamps one for a hand-eye calibration; ``drop_board`` takes it off again. It is a
+        visual only: it adds nothing to the physics, and the target and fingers work as before."""
+        board = board if board is not None else CalibrationBoard()
+        try:
+            board.validate()
+        except SceneError as exc:
+            raise RigError(str(exc)) from exc
+        self.world.board = board
+        self.world.rebuild()
+        self._show()
+
+    def drop_board(self) -> None:
+        """Take the calibration board off the gripper (the default rig has none)."""
+        if self.world.board is not None:
+            self.world.board = None
+            self.world.rebuild()
+            self._show()
 
     def move_target(self, x_mm: float, y_mm: float) -> None:
         self.world.move_target(x_mm, y_mm)

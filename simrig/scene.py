@@ -192,3 +192,54 @@ def _apply(obj: Any, data: dict[str, Any], prefix: str) -> None:
         if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
             raise SceneError(f"scene key {name!r} must be {expected.__name__}, got {type(value).__name__}")
         setattr(obj, key, value)
+
+
+@dataclass
+class CalibrationBoard:
+    """A chessboard the arm can hold for a camera calibration (off unless ``Rig.hold_board``).
+
+    The board is a white plate with black squares, fixed to the gripper link: its plane is
+    perpendicular to the gripper's axis (the gripper frame's x, from the wrist-pitch axis
+    towards the finger tips; y is the fingers' opening direction, z completes it, up when the
+    gripper points forward level), raised above the palm so the arm does not hide it from
+    cameras behind and above. The printed face (squares 1.5 mm proud of the plate) faces the
+    gripper's -x side, i.e. the cameras when the gripper points away from them.
+
+    ``columns`` x ``rows`` squares give ``(columns - 1) x (rows - 1)`` inner corners (one
+    even and one odd count, so the pattern has no symmetry OpenCV could confuse). Corner
+    ``k = row * (columns - 1) + col`` lies at ``center_mm + (face_x, (W/2 - col s), (H/2 - row s))``
+    in the gripper frame, ``W, H`` the inner corners' span: col 0 at +y (the robot's left,
+    the image's left seen from behind), row 0 at +z (the image's top).
+    """
+
+    columns: int = 7
+    rows: int = 6
+    square_mm: float = 30.0
+    margin_mm: float = 20.0
+    center_mm: tuple[float, float, float] = (150.0, 0.0, 140.0)  # plate centre, gripper frame
+    plate_mm: float = 4.0  # plate thickness
+    ink_mm: float = 2.0  # black squares' thickness (they stand out of the plate by ink - plate/2 + 0.5)
+
+    @property
+    def pattern_size(self) -> tuple[int, int]:
+        """Inner corners (per row, rows): what ``cv2.findChessboardCorners`` is given."""
+        return self.columns - 1, self.rows - 1
+
+    @property
+    def face_x_mm(self) -> float:
+        """The printed face's x in the gripper frame (the squares' front)."""
+        return self.center_mm[0] - self.plate_mm / 2 - (self.ink_mm - 0.5)
+
+    def corners_gripper_mm(self) -> list[tuple[float, float, float]]:
+        """The inner corners in the gripper frame, in the order documented above."""
+        ncol, nrow = self.pattern_size
+        s = self.square_mm
+        half_w, half_h = (ncol - 1) * s / 2, (nrow - 1) * s / 2
+        _, cy, cz = self.center_mm
+        return [(self.face_x_mm, cy + half_w - c * s, cz + half_h - r * s) for r in range(nrow) for c in range(ncol)]
+
+    def validate(self) -> None:
+        if self.columns < 3 or self.rows < 3 or (self.columns - self.rows) % 2 == 0:
+            raise SceneError("board: columns and rows must be >= 3, one odd and one even")
+        if not (self.square_mm > 0 and self.margin_mm >= 0 and self.plate_mm > 0 and self.ink_mm > 0):
+            raise SceneError("board: square_mm, plate_mm and ink_mm must be > 0, margin_mm >= 0")

@@ -27,7 +27,7 @@ import pybullet as p
 from simrig.camera_model import CameraModel
 from simrig.clock import SimClock
 from simrig.models import ArmModel, BaseModel
-from simrig.scene import Scene
+from simrig.scene import CalibrationBoard, Scene
 
 log = logging.getLogger(__name__)
 
@@ -72,8 +72,27 @@ def _inertial(mass: float = 0.5) -> str:
     return f'<inertial><mass value="{mass}"/><inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>'
 
 
-def robot_urdf(scene: Scene) -> str:
-    """The platform, mast, cameras and arm as one URDF (metres)."""
+def board_visuals(board: CalibrationBoard) -> str:
+    """A chessboard as visuals of the gripper link (metres): a white plate, black squares
+    standing out of its -x face (see ``CalibrationBoard``)."""
+    s = board.square_mm / 1000
+    cx, cy, cz = (v / 1000 for v in board.center_mm)
+    width, height = board.columns * s + 2 * board.margin_mm / 1000, board.rows * s + 2 * board.margin_mm / 1000
+    plate, ink = board.plate_mm / 1000, board.ink_mm / 1000
+    parts = [_box("board", (plate, width, height), (cx, cy, cz), (0.95, 0.95, 0.95, 1.0))]
+    ink_x = board.face_x_mm / 1000 + ink / 2
+    for r in range(board.rows):
+        for c in range(board.columns):
+            if (r + c) % 2 == 0:  # the top-left square is black, as OpenCV's printed patterns
+                y = cy + (board.columns / 2 - 0.5 - c) * s
+                z = cz + (board.rows / 2 - 0.5 - r) * s
+                parts.append(_box("ink", (ink, s, s), (ink_x, y, z), (0.05, 0.05, 0.05, 1.0)))
+    # One visual a line: PyBullet's URDF parser fails on very long lines.
+    return "\n" + "\n".join(parts) + "\n"
+
+
+def robot_urdf(scene: Scene, board: CalibrationBoard | None = None) -> str:
+    """The platform, mast, cameras and arm as one URDF (metres); ``board`` held in the gripper."""
     plat, arm, cams = scene.platform, scene.arm, scene.cameras
     L, W, H = plat.length_mm / 1000, plat.width_mm / 1000, plat.height_mm / 1000
     bx, hc, half_b = cams.baseline_x_mm / 1000, cams.height_mm / 1000, cams.baseline_mm / 2000
@@ -116,7 +135,8 @@ def robot_urdf(scene: Scene) -> str:
         link("upper_arm", _box("ua", (ua, 0.06, 0.06), (ua / 2, 0, 0), white)),
         link("forearm", _box("fa", (fa, 0.05, 0.05), (fa / 2, 0, 0), white)),
         link("wrist", _box("wr", (0.04, 0.05, 0.05), (0.0, 0, 0), metal), mass=0.2),
-        link("gripper", _box("palm", (palm, 0.09, 0.03), (palm / 2, 0, 0), metal),
+        link("gripper", _box("palm", (palm, 0.09, 0.03), (palm / 2, 0, 0), metal)
+             + (board_visuals(board) if board is not None else ""),
              _collision_box((palm, 0.09, 0.03), (palm / 2, 0, 0)), mass=0.3),
         link("finger_left", finger_visual(1), _collision_box((finger, 0.008, 0.025), (finger / 2, 0.004, 0)), 0.05),
         link("finger_right", finger_visual(-1), _collision_box((finger, 0.008, 0.025), (finger / 2, -0.004, 0)), 0.05),
@@ -139,6 +159,7 @@ class World:
                  publish: Callable[[str, np.ndarray], Any] | None = None, max_render_fps: float = 10.0,
                  seed: int = 0) -> None:
         self.scene = scene
+        self.board: CalibrationBoard | None = None  # a chessboard held in the gripper (Rig.hold_board)
         self.clock = clock
         self.arm = arm
         self.base = base
@@ -232,7 +253,7 @@ class World:
         # A new name per build: PyBullet caches files it has loaded by path.
         self._builds = getattr(self, "_builds", 0) + 1
         urdf = self.workdir / f"novice-robot-{self._builds}.urdf"
-        urdf.write_text(robot_urdf(self.scene))
+        urdf.write_text(robot_urdf(self.scene, getattr(self, "board", None)))
         pose = self.base.true_pose()
         self.robot = p.loadURDF(str(urdf), [pose[0] / 1000, pose[1] / 1000, 0],
                                 p.getQuaternionFromEuler([0, 0, pose[2]]), useFixedBase=True, physicsClientId=c)

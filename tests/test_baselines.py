@@ -486,3 +486,56 @@ def test_calibrated_reacher_on_the_rig(tmp_path: Path):
     assert mm.mean() < 3.0 and mm.max() < 5.0, exact
     # Stale calibration: ~95 mm off (measured), whether or not vision still sees the gripper.
     assert all(grasp > max(20.0, 5 * mm.mean()) for *_, grasp in panned), (exact, panned)
+
+
+# ---------------------------------------------------------------------------------------
+# The calibration measured from a held chessboard (no rig: corners projected by OpenCV)
+# ---------------------------------------------------------------------------------------
+
+
+def test_gripper_pose_matches_the_rigs_forward_kinematics():
+    from noviced.baselines import ArmCalibration, gripper_pose
+    from simrig.scene import ArmBuild
+
+    build = ArmBuild()
+    arm = ArmCalibration(build.waist_x_mm, build.shoulder_height_mm, build.upper_arm_mm, build.forearm_mm, 150.0)
+    for joints in ([0, 20, -40, 20, 0], [12, 70, -60, -100, 30], [-20, 5, 10, -15, -10]):
+        rotation, origin = gripper_pose(joints, arm)
+        grasp = origin + rotation @ np.array([GRASP_POINT_FROM_WRIST_MM, 0.0, 0.0])
+        expected = grasp_point_arm_mm(joints, build) + np.array([build.waist_x_mm, 0.0, build.shoulder_height_mm])
+        assert np.allclose(grasp, expected, atol=1e-9)
+
+
+def test_calibrate_from_board_recovers_the_cameras_from_projected_corners():
+    import cv2
+
+    from noviced.baselines import ArmCalibration, BoardView, calibrate_from_board, gripper_pose
+    from simrig.scene import ArmBuild, CalibrationBoard
+
+    exact = Calibration.from_dict(calibration_of(Scene()))
+    build, board = ArmBuild(), CalibrationBoard()
+    arm = ArmCalibration(build.waist_x_mm, build.shoulder_height_mm, build.upper_arm_mm, build.forearm_mm, 150.0)
+    corners = np.array(board.corners_gripper_mm())
+    views = []
+    for w, s, e, p, r in [(-10, 20, -40, 20, 0), (0, 10, -20, 25, 8), (10, 30, -60, 18, -8), (5, 0, 0, 25, 0),
+                          (0, 25, -30, 5, 0), (-8, 20, -40, 35, 5)]:
+        rotation, origin = gripper_pose([w, s, e, p, r], arm)
+        world = corners @ rotation.T + origin
+        seen = {}
+        for side in SIDES:
+            cam = exact.camera(side)
+            to_cam = cam.rotation().T
+            rvec = cv2.Rodrigues(to_cam)[0]
+            tvec = -to_cam @ np.array(cam.position_mm)
+            matrix = np.array([[cam.focal_px, 0, cam.cx], [0, cam.focal_px, cam.cy], [0, 0, 1.0]])
+            pixels, _ = cv2.projectPoints(world, rvec, tvec, matrix, np.array([cam.k1, 0, 0, 0, 0.0]))
+            seen[side] = pixels.reshape(-1, 2)
+        views.append(BoardView((w, s, e, p, r), seen["left"], seen["right"]))
+    measured, report = calibrate_from_board(views, corners, board.pattern_size, (256, 240), arm)
+    for side in SIDES:
+        got, want = measured.camera(side), exact.camera(side)
+        assert abs(got.focal_px - want.focal_px) < 1.0
+        assert np.linalg.norm(np.subtract(got.position_mm, want.position_mm)) < 2.0
+        assert abs(got.yaw_deg - want.yaw_deg) < 0.1 and abs(got.tilt_down_deg - want.tilt_down_deg) < 0.1
+        assert report[side]["pose_rms_px"] < 0.05
+    assert abs(report["stereo"]["baseline_mm"] - 600.0) < 2.0
