@@ -16,13 +16,19 @@ How it is measured
   and its Jacobian-probing fallback, exactly as the controller calls it.
 * The servo (``BroydenServo`` below; it uses only the robot's vision: ``robot.look()``,
   ``noviced.training.target_vector`` / ``gripper_vector``, ``noviced.skills.reaching_error``):
-  the target's image vector (uL, vL, uR, vR) is looked at once; then three exploratory moves,
+  the target's image vector (uL, vL, uR, vR) is looked at once. If the gripper is out of view
+  (the parked posture hides it) the arm is lifted (shoulder up, elbow down by
+  ``ControllerConfig.raise_deg``) and moved to a fixed ready posture, the middle of the
+  controller's joint bounds; if it is in view it is lifted the same way first, so the probes
+  never push a target the fingers stand around. Then three exploratory moves,
   one joint at a time by ``EXPLORE_DEG`` each, chained (each from the posture the last one
   left; the other sign if a move leaves the arm's limits or loses the gripper), give the
   initial 4x3 image Jacobian column by column; each iteration then takes the damped least
   squares step ``dq = (J'J + lambda^2 I)^-1 J' (t - s)`` (clipped to a trust radius that halves
   after a move that did not help and regrows after one that did), looks, and updates J by
-  Broyden's rank-one rule. A move that loses the gripper from view is undone (one more move)
+  Broyden's rank-one rule. The goal is first a hover point ``HOVER_PX`` above the target in
+  both images (rows; to within twice the threshold), then the target itself: the gripper comes
+  down onto the target, as NOVICE's reach arrives from above, instead of sweeping into it. A move that loses the gripper from view is undone (one more move)
   and the radius halved (more than ``MAX_LOST`` such moves in a row: "gripper lost from view"); a step leaving the arm's limits is shortened three times, then the
   run fails "joint limits". Stop: error under ``ControllerConfig().reach_threshold_px`` or
   after ``MAX_MOVES`` moves; the arm is left at the best posture seen (a move back if needed).
@@ -85,6 +91,7 @@ DAMPING = 1.0  # lambda of the damped least-squares step (px per deg scale)
 MAX_STEP_DEG = 8.0  # trust radius at the start (largest joint change of a step)
 MIN_STEP_DEG = 0.25
 MAX_MOVES = 25
+HOVER_PX = 12.0  # the first goal: this far above the target in both images (rows), then down onto it
 MAX_LOST = 3  # consecutive moves that lose the gripper from view before the servo gives up
 PERTURBATION = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
 SIDES = ("left", "right")
@@ -105,13 +112,15 @@ class BroydenServo:
 
     def __init__(self, robot: Any, threshold_px: float, max_moves: int = MAX_MOVES,
                  explore_deg: float = EXPLORE_DEG, damping: float = DAMPING, max_step_deg: float = MAX_STEP_DEG,
-                 observe: Callable[[int], None] | None = None, ready: list[float] | None = None) -> None:
+                 observe: Callable[[int], None] | None = None, ready: list[float] | None = None,
+                 hover_px: float = HOVER_PX) -> None:
         self.robot = robot
         self.threshold = threshold_px
         self.max_moves = max_moves
         self.explore = explore_deg
         self.damping = damping
         self.max_step = max_step_deg
+        self.hover_px = hover_px
         self.observe = observe or (lambda move: None)  # the bench's hook after each look (judging only)
         self.moves = 0
         # Where to go first when the gripper is not in view (the parked posture hides it):
@@ -130,20 +139,38 @@ class BroydenServo:
 
     def run(self, target: list[float]) -> dict[str, Any]:
         from noviced.skills import reaching_error
+        cfg = self.robot.config
         q = [float(v) for v in self.robot.arm_joints3()]
         s = self._gripper()
-        out: dict[str, Any] = {"ok": False, "reason": "", "errors_px": [], "explore_moves": 0, "ready_move": False}
+        out: dict[str, Any] = {"ok": False, "reason": "", "errors_px": [], "explore_moves": 0, "ready_move": False,
+                               "lift_move": False}
         if s is None and self.ready and self.robot.posture_allowed(self.ready):
+            # Out of view: lift first (as the reach arrives, never sweeping low across the table), then ready.
+            lifted = [q[0], q[1] + cfg.raise_deg, q[2] - cfg.raise_deg]
+            if self.robot.posture_allowed(lifted):
+                self._move(lifted)
             q = [float(v) for v in self.ready]
             self._move(q)
             out["ready_move"] = True
             s = self._gripper()
+        elif s is not None and self.hover_px > 0:
+            # Seen, maybe low at the target: lift before exploring, so the probes do not push it.
+            lifted = [q[0], q[1] + cfg.raise_deg, q[2] - cfg.raise_deg]
+            if self.robot.posture_allowed(lifted):
+                self._move(lifted)
+                seen = self._gripper()
+                if seen is not None:
+                    q, s = lifted, seen
+                    out["lift_move"] = True
+                else:
+                    self._move(q)
         if s is None:
             out["reason"] = "gripper not seen at start"
             return out
         t = np.asarray(target, float)
         errors = [reaching_error(s, target)]
         best = (errors[0], list(q), list(s))
+        before_explore = self.moves
         # Exploration: one chained move per joint gives J column by column.
         columns = []
         for k in range(3):
@@ -167,13 +194,28 @@ class BroydenServo:
                 break
             if column is None:
                 out.update(reason="gripper lost from view" if tried else "joint limits", errors_px=errors)
-                return self._finish(out, best, q)
+                return self._finish(out, best, q, target)
             columns.append(column)
-        out["explore_moves"] = self.moves - int(out["ready_move"])
+        out["explore_moves"] = self.moves - before_explore
         J = np.stack(columns, axis=1)
         radius, lost = self.max_step, 0
-        while best[0] > self.threshold and self.moves < self.max_moves:
-            e = t - np.asarray(s)
+        # Two goals: hover above the target in both images (rows smaller by hover_px), then the target.
+        hover = t - np.array([0.0, self.hover_px, 0.0, self.hover_px])
+        goals = [(hover, 2.0 * self.threshold)] if self.hover_px > 0 else []
+        goals.append((t, self.threshold))
+        phase = 0
+        goal, tolerance = goals[0]
+        held = reaching_error(s, goal.tolist())  # best error to the current goal
+        while self.moves < self.max_moves:
+            if held <= tolerance:
+                if phase + 1 == len(goals):
+                    break
+                phase += 1
+                goal, tolerance = goals[phase]
+                held = reaching_error(s, goal.tolist())
+                radius = self.max_step
+                continue
+            e = goal - np.asarray(s)
             dq = np.linalg.solve(J.T @ J + self.damping ** 2 * np.eye(3), J.T @ e)
             norm = float(np.max(np.abs(dq)))
             if norm > radius:
@@ -185,14 +227,14 @@ class BroydenServo:
                 proposed = [(c + p) / 2.0 for c, p in zip(q, proposed)]
             else:
                 out.update(reason="joint limits", errors_px=errors)
-                return self._finish(out, best, q)
+                return self._finish(out, best, q, target)
             self._move(proposed)
             seen = self._gripper()
             if seen is None:
                 lost += 1
                 if lost > MAX_LOST or self.moves >= self.max_moves:
                     out.update(reason="gripper lost from view", errors_px=errors)
-                    return self._finish(out, best, proposed)
+                    return self._finish(out, best, proposed, target)
                 self._move(q)
                 radius = max(radius / 2.0, MIN_STEP_DEG)
                 continue
@@ -204,6 +246,9 @@ class BroydenServo:
             errors.append(reaching_error(seen, target))
             if errors[-1] < best[0]:
                 best = (errors[-1], list(proposed), list(seen))
+            to_goal = reaching_error(seen, goal.tolist())
+            if to_goal < held:
+                held = to_goal
                 radius = min(radius * 1.5, self.max_step)
             else:
                 radius = max(radius / 2.0, MIN_STEP_DEG)
@@ -211,10 +256,10 @@ class BroydenServo:
         out["errors_px"] = errors
         out["ok"] = best[0] <= self.threshold
         out["reason"] = "" if out["ok"] else f"not under {self.threshold:g} px in {self.max_moves} moves"
-        return self._finish(out, best, q)
+        return self._finish(out, best, q, target)
 
     def _finish(self, out: dict[str, Any], best: tuple[float, list[float], list[float]],
-                current: list[float]) -> dict[str, Any]:
+                current: list[float], target: list[float]) -> dict[str, Any]:
         if list(best[1]) != list(current):
             self._move(best[1])
             self._gripper()

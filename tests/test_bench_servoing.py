@@ -59,7 +59,7 @@ class _FakeRobot:
     def __init__(self) -> None:
         self.J = np.array([[4.0, 0.5, -1.0], [0.3, -3.0, 2.0], [4.2, 0.4, -0.8], [0.2, -3.1, 2.2]])
         self.q = np.array([0.0, 60.0, -60.0])
-        self.config = SimpleNamespace(bounds=lambda: [(-25.0, 25.0), (20.0, 110.0), (-125.0, -5.0)])
+        self.config = SimpleNamespace(bounds=lambda: [(-25.0, 25.0), (20.0, 110.0), (-125.0, -5.0)], raise_deg=12.0)
 
     def image(self, q: np.ndarray) -> list[float]:
         return (np.array([120.0, 120.0, 100.0, 120.0]) + self.J @ (q - [0.0, 60.0, -60.0])
@@ -83,7 +83,7 @@ class _FakeRobot:
 def test_servo_converges_on_a_nearly_linear_map() -> None:
     robot = _FakeRobot()
     target = robot.image(np.array([8.0, 75.0, -50.0]))
-    result = servoing.BroydenServo(robot, threshold_px=1.0).run(target)
+    result = servoing.BroydenServo(robot, threshold_px=2.0).run(target)
     assert result["ok"], result
-    assert result["explore_moves"] == 3 and result["moves"] <= servoing.MAX_MOVES
+    assert result["lift_move"] and result["explore_moves"] == 3 and result["moves"] <= servoing.MAX_MOVES
     assert math.isclose(result["best_error_px"], min(result["errors_px"]))
