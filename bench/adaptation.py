@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import FINGERPRINT, ensure_trained
+from bench.plots import pyplot, save
 from noviced.master import Controller
 from noviced.robot import Robot, open_robot
 from simrig.rig import Rig
@@ -159,10 +160,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
 
 
 def _plot(scenes: list[dict[str, Any]], out_dir: Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 3.4))
     for scene in scenes:
@@ -175,8 +173,4 @@ def _plot(scenes: list[dict[str, Any]], out_dir: Path) -> str:
     ax.set_title("After the camera knock, online training on")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    name = "adaptation.png"
-    fig.savefig(out_dir / name, dpi=110)
-    plt.close(fig)
-    return name
+    return save(fig, out_dir, "adaptation.png")

@@ -69,6 +69,7 @@ from typing import Any, Callable
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from bench.plots import pyplot, save  # noqa: E402
 from noviced.bus import Client  # noqa: E402
 from noviced.daemon import LoopTiming  # noqa: E402
 from noviced.demo import _connect, _free_port, _RigControl, _stop_daemon  # noqa: E402
@@ -863,10 +864,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
 
 
 def _plot_estop(raw: dict[str, Any], out_dir: Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 3.4))
     labels, data = [], []
@@ -881,8 +879,4 @@ def _plot_estop(raw: dict[str, Any], out_dir: Path) -> str:
     ax.set_ylabel("ms from cmd/stop to the wire")
     ax.set_title("E-stop latency")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    name = "daemon-estop.png"
-    fig.savefig(out_dir / name, dpi=110)
-    plt.close(fig)
-    return name
+    return save(fig, out_dir, "daemon-estop.png")

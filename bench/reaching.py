@@ -106,6 +106,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 import numpy as np  # noqa: E402
 
+from bench.plots import pyplot, save  # noqa: E402
 from drivers import DriverError  # noqa: E402
 from drivers.camera import StereoCamera  # noqa: E402
 from drivers.crsplus import CrsPlusArm  # noqa: E402
@@ -623,10 +624,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
 
 
 def _plot_by_size(exp: "Experiment", sizes: list[int], out_dir: Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     def series(suffix: str, unit: str, method: str = "novice") -> tuple[list[float | None], list[float | None]]:
         found = {f.name: f for f in exp.figures if f.method == method and f.unit == unit}
@@ -652,8 +650,4 @@ def _plot_by_size(exp: "Experiment", sizes: list[int], out_dir: Path) -> str:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle("Reaching error by training-set size")
-    fig.tight_layout()
-    name = "reaching.png"
-    fig.savefig(out_dir / name, dpi=110)
-    plt.close(fig)
-    return name
+    return save(fig, out_dir, "reaching.png")

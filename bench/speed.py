@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from bench.nets import _filled_networks, _median_us
+from bench.plots import pyplot, save
 from bench.results import Experiment
 from bench.vision import measure, render_pairs
 from noviced.vision import VisionConfig
@@ -62,10 +63,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
 
 
 def _plot(raw: dict[str, Any], out_dir: Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (ax_v, ax_n) = plt.subplots(1, 2, figsize=(9, 3.4))
     scenes = raw["vision"]["per_scene_ms"]
@@ -80,11 +78,7 @@ def _plot(raw: dict[str, Any], out_dir: Path) -> str:
     ax_n.set_ylabel("µs (median)")
     ax_n.legend(fontsize=7)
     fig.suptitle("Vision and networks, one core")
-    fig.tight_layout()
-    name = "speed.png"
-    fig.savefig(out_dir / name, dpi=110)
-    plt.close(fig)
-    return name
+    return save(fig, out_dir, "speed.png")
 
 
 def main(argv: list[str] | None = None) -> int:

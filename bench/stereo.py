@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.plots import pyplot, save
 from simrig.camera_model import CameraModel
 from simrig.scene import Scene
 
@@ -345,10 +346,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
 
 
 def _plot(raw: dict[str, Any], out_dir: Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     depths = [s["depth_mm"] for s in raw["sweep"]]
@@ -369,11 +367,7 @@ def _plot(raw: dict[str, Any], out_dir: Path) -> str:
     ax.set_title("One pixel of image error, rig camera model")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    name = "stereo.png"
-    fig.savefig(out_dir / name, dpi=110)
-    plt.close(fig)
-    return name
+    return save(fig, out_dir, "stereo.png")
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import FINGERPRINT, copy_of, ensure_trained
+from bench.plots import pyplot, save
 
 NEAR_SIDE_SEEDS = (3, 4, 6, 7, 10, 12)  # tests/test_controller_hil.py
 NAVIGATION_SEEDS = (8, 9, 13, 14)
@@ -261,10 +262,7 @@ def _plots(docks: list[dict[str, Any]], out_dir: Path) -> list[str]:
     """``task-path.png``: one navigating dock's true path on the table's outline, drawn by
     ``make run``'s own ``noviced.demo._plot``; ``task-times.png``: robot time per dock with
     and without navigation, beside the paper's."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     names = []
     shown = next((d for d in docks if d["navigated"] and d.get("path")), None)
@@ -294,8 +292,5 @@ def _plots(docks: list[dict[str, Any]], out_dir: Path) -> list[str]:
     ax.set_title("Docking from the start pose (x: failed)")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(out_dir / "task-times.png", dpi=110)
-    plt.close(fig)
-    names.append("task-times.png")
+    names.append(save(fig, out_dir, "task-times.png"))
     return names

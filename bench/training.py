@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import COST_FILE, FINGERPRINT, ensure_trained, has_networks
+from bench.plots import pyplot
 
 PAPER_TRAINING_MIN = 20.0
 PAPER_QUOTE = ("\"A sequence of platform motions and arm manipulations is required to train the controller. "
@@ -136,10 +137,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
 
 
 def _plot(cost: dict[str, Any], out_dir: Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     collecting = cost.get("collecting", {})
     scale = float(cost.get("time_scale") or 0.0)

@@ -72,6 +72,7 @@ from typing import Any
 import numpy as np
 
 from bench.common import FINGERPRINT, TRAINING_SEED, copy_of, ensure_trained
+from bench.plots import pyplot, save
 from noviced.baselines import LinearTurning, linear_centering, linear_paralleling
 from noviced.master import Controller, TrainingPlan
 from noviced.nets import Network
@@ -493,10 +494,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
 
 
 def _plot(raw: dict[str, Any], out_dir: Path) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     trials = raw["trials"]
     fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.8), sharey=False)
@@ -521,11 +519,7 @@ def _plot(raw: dict[str, Any], out_dir: Path) -> str:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=6, ncol=2)
     fig.suptitle("One turn from each start heading (line style: near -, mid --, far :)")
-    fig.tight_layout()
-    name = "turning.png"
-    fig.savefig(out_dir / name, dpi=110)
-    plt.close(fig)
-    return name
+    return save(fig, out_dir, "turning.png")
 
 
 if __name__ == "__main__":
