@@ -258,7 +258,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
                         values, unit, method=method, headline=unit == "mm" and condition in ("unperturbed",
                                                                                             "cameras turned"),
                         note=note if values else (note or "no reaches"))
-            exp.add(f"motions per reach, {condition}", [t["motions"] for t in mine], "motions", method=method)
+            exp.add(f"motions per reach, {condition}", [t["motions"] for t in mine], "motions", method=method,
+                    note="Skills.reach() is one open-loop arm motion (by construction, not counted on the rig)")
     cal = raw.get("calibration", {})
     if "images" in cal:
         exp.add("calibration images taken", [cal["images"]], "images", method=PEER)
@@ -285,6 +286,15 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
                      "intrinsics (one radial term), cv2.solvePnP over all corners placed by nominal forward kinematics "
                      "for each camera's pose, cv2.stereoCalibrate as a check. The paper gives no figures for the "
                      "calibrated method.")
+    hidden = sum(t.get("reason") == "gripper not seen after reaching" for t in trials)
+    if hidden:
+        exp.notes.append(f"{hidden} of {len(trials)} reaches ended with the gripper's pads not found by vision "
+                         "(hidden behind the target); their rig-truth errors are counted.")
+    stereo = cal.get("stereo")
+    if stereo:
+        exp.notes.append(f"Stereo check: cv2.stereoCalibrate baseline {stereo['baseline_mm']:.0f} mm vs "
+                         f"{stereo['baseline_through_arm_mm']:.0f} mm between the two poses found through the arm "
+                         "(the rig's is 600 mm).")
     if "error" in cal:
         exp.notes.append(f"The calibration failed: {cal['error']}")
     exp.plots.append(_plot(raw, methods, out_dir))

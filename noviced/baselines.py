@@ -726,7 +726,9 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
       ``CameraCalibration`` holds);
     * each camera's pose on the platform: every corner of every view placed in the platform
       frame by the arm's nominal forward kinematics of the commanded joints (``gripper_pose``
-      with ``arm``, the data-sheet geometry) and ``cv2.solvePnP`` over all of them at once;
+      with ``arm``, the data-sheet geometry) and ``cv2.solvePnP`` over all of them at once,
+      then focal length, principal point and pose refined together on that one non-planar
+      target (``cv2.calibrateCamera`` with the planar intrinsics as the guess, k1 kept);
     * ``cv2.stereoCalibrate`` over the views both cameras found, as a check: its baseline and
       rotation against the two poses found through the arm.
 
@@ -752,7 +754,6 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
         guess = np.array([[1.0, 0.0, width / 2 - 0.5], [0.0, 1.0, height / 2 - 0.5], [0.0, 0.0, 1.0]])
         rms, matrix, dist, _, _ = cv2.calibrateCamera([planar] * len(seen), image_points, (width, height), guess,
                                                       None, flags=flags)
-        intrinsics[side] = (matrix, dist)
         # Every corner in the platform frame through the nominal arm, then one PnP for the camera's pose.
         world, pixels = [], []
         for v in seen:
@@ -764,6 +765,19 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
         if not ok:
             raise BaselineError(f"{side} camera: no pose fits the board's corners")
         rvec, tvec = cv2.solvePnPRefineLM(world_pts, pixel_pts, matrix, dist, rvec, tvec)
+        # The arm ties all the views into one non-planar target of known geometry, which pins the
+        # focal length and principal point far better than separate, nearly fronto-parallel boards:
+        # refine intrinsics and pose together on it (calibrateCamera from the planar fit as a guess;
+        # the lens's k1 stays the planar fit's, which the boards' straight rows of corners pin best).
+        planar_matrix = matrix.copy()
+        try:
+            _, refined, refined_dist, rvecs, tvecs = cv2.calibrateCamera(
+                [world_pts.astype(np.float32)], [pixel_pts.astype(np.float32).reshape(-1, 1, 2)], (width, height),
+                matrix.copy(), dist.copy(), flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K1)
+            matrix, dist, rvec, tvec = refined, refined_dist, rvecs[0], tvecs[0]
+        except cv2.error as exc:  # keep the planar intrinsics and the PnP pose
+            log.warning("%s camera: joint refinement through the arm failed (%s)", side, exc)
+        intrinsics[side] = (matrix, dist)
         projected, _ = cv2.projectPoints(world_pts, rvec, tvec, matrix, dist)
         pose_rms = float(np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - pixel_pts) ** 2, axis=1))))
         to_camera = cv2.Rodrigues(rvec)[0]
@@ -776,7 +790,8 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
             "k1": float(dist.reshape(-1)[0]), "position_mm": [float(v) for v in position],
             "yaw_deg": yaw, "tilt_down_deg": tilt, "roll_deg": roll,
         }
-        report[side] = {"views_found": len(seen), "intrinsics_rms_px": float(rms), "pose_rms_px": pose_rms}
+        report[side] = {"views_found": len(seen), "intrinsics_rms_px": float(rms), "pose_rms_px": pose_rms,
+                        "planar_focal_px": float((planar_matrix[0, 0] + planar_matrix[1, 1]) / 2)}
     both = [v for v in views if v.left is not None and v.right is not None]
     if len(both) >= 3:
         (ml, dl), (mr, dr) = intrinsics["left"], intrinsics["right"]
