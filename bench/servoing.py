@@ -38,8 +38,10 @@ How it is measured
   of NOVICE's first reach on that placement, put there by the bench from above as the reach
   does; those moves are not counted). NOVICE from parked counts the reach's motions; NOVICE
   from the rough start is the same run counted from after the reach (its adjusting alone).
+* The servo from the rough start is judged (mm, true px, target pushed) against the target as
+  it stands once the arm is at the rough start (NOVICE's reach can push it: ``start_pushed_mm``).
 * Moves: arm motions commanded (``Robot.set_arm`` calls, counted by wrapping the robot
-  object), exploratory ones and undo / return-to-best motions included. The reach counts its
+  object), the servo's lift / ready, exploratory, undo and return-to-best motions included. The reach counts its
   motions too (from above, then down: 2).
 * Errors: px (vision) = ``reaching_error`` of the gripper seen against the target seen before
   the run; px (true) = the same from the rig's true image points; mm = rig truth grasp point
@@ -411,6 +413,10 @@ def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str
         if robot.posture_allowed(above):
             robot.set_arm(above)
         robot.set_arm(list(rough_joints))
+        session.shown()
+        placed = before["target"]["position_mm"]
+        before = session.rig.truth()  # judged against the target as it stands at the rough start
+        run["start_pushed_mm"] = float(math.dist(before["target"]["position_mm"], placed))
     target = target_vector(robot.look())
     if target is None:
         run["reason"] = "target not seen in both images"
@@ -596,9 +602,12 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Any:
                      "corrections, so their move budgets differ. Camera knock: left 4 deg about y, right 4 deg "
                      "about x; NOVICE does not re-learn (learn=False), the servo needs no learning. Final errors "
                      "are means over all runs (failed ones at the posture they stopped in); moves over converged runs.")
-    exp.notes.append("The parked posture hides the gripper from both cameras, so the servo's first move from "
-                     "parked (and from any start where it is not seen) is to a fixed ready posture, the middle of "
-                     "the controller's joint bounds; with the cameras knocked NOVICE's first reach leaves the "
+    exp.notes.append("The parked posture hides the gripper from both cameras, so from parked (and from any start "
+                     "where it is not seen) the servo lifts the arm and moves to a fixed ready posture, the middle of "
+                     "the controller's joint bounds (2 moves); where it is seen it lifts first (1 move) so its probes "
+                     "do not push the target, and it servos to a hover point above the target before coming down. "
+                     "The target is re-placed before every run; 'target pushed' is how far a run moved it. With "
+                     "the cameras knocked NOVICE's first reach leaves the "
                      "gripper out of view, so its 'rough' start gives the servo that same detour and NOVICE's own "
                      "adjusting has nothing to start from (the controller would then run a re-learning sweep, "
                      "learn=True, measured in bench.adaptation, not here).")
