@@ -54,6 +54,7 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("stereo", "bench.stereo"),
     Spec("reaching", "bench.reaching"),
     Spec("calibrated", "bench.calibrated", needs_store=True),
+    Spec("servoing", "bench.servoing", needs_store=True),
     Spec("daemon", "bench.daemon"),
     Spec("speed", "bench.speed"),
 )
