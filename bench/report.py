@@ -53,6 +53,7 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("turning", "bench.turning", needs_store=True),
     Spec("stereo", "bench.stereo"),
     Spec("reaching", "bench.reaching"),
+    Spec("adjusting", "bench.adjusting", needs_store=True),
     Spec("calibrated", "bench.calibrated", needs_store=True),
     Spec("servoing", "bench.servoing", needs_store=True),
     Spec("daemon", "bench.daemon"),
