@@ -230,8 +230,13 @@ class Skills:
                 increment = list(np.clip(solved, -cfg.probe_max_step_deg, cfg.probe_max_step_deg))
                 scale = 1.0
             elif method == HEURISTIC:
+                # Paper eq. 8, Θ_D = Θ_C + (Θ_C − Θ_G), assumes Θ_C is the network's posture for
+                # the target (true on the first correction after a reach). The same reasoning
+                # (the map's error is nearly constant nearby) from any posture: Θ_D = Θ_C +
+                # (f(D) − f(C)), identical on that first step, still aimed at D on later ones.
                 guess = [float(v) for v in self.nets.reaching.predict(seen)]
-                increment, scale = [c - g for c, g in zip(joints, guess)], gain
+                aim = [float(v) for v in self.nets.reaching.predict(target)]
+                increment, scale = [a - g for a, g in zip(aim, guess)], gain
             else:
                 change = [d - s for d, s in zip(target, seen)]
                 increment, scale = [float(d) for d in self.nets.adjusting.predict(seen + change)], gain
