@@ -161,6 +161,15 @@ def publish(readme: Path, out: Path, experiments: list[Experiment], generated: s
     return True
 
 
+def _earlier_wall_times(results: Path) -> dict[str, float]:
+    """Each experiment's wall time in an earlier results.json (kept when its raw file is reused)."""
+    try:
+        return {e["key"]: e["wall_s"] for e in json.loads(results.read_text())["experiments"]
+                if e.get("wall_s") is not None}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.report", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer seeds and scenes (make bench-quick)")
@@ -176,11 +185,12 @@ def main(argv: list[str] | None = None) -> int:
     specs = [s for s in EXPERIMENTS if args.only is None or s.key in args.only]
     args.out.mkdir(parents=True, exist_ok=True)
     experiments, failed = [], []
+    earlier = _earlier_wall_times(args.out / "results.json") if args.reuse else {}
     for i, spec in enumerate(specs, 1):
         log.info("[%d/%d] %s (%s)", i, len(specs), spec.key, spec.module)
         try:
             reuse = args.reuse and (args.out / f"{spec.key}.json").exists()
-            wall = None if reuse else run(spec, args.quick, args.out, args.store or args.out / "store")
+            wall = earlier.get(spec.key) if reuse else run(spec, args.quick, args.out, args.store or args.out / "store")
             experiments.append(summarize(spec, args.out, wall))
         except Exception as exc:  # noqa: BLE001 - one failed experiment must not lose the others
             log.error("%s failed: %s", spec.key, exc)
