@@ -420,7 +420,7 @@ def test_close_finishes_an_inline_command_and_refuses_the_queued_one() -> None:
 
         def slow(args: dict, reply: Callable[[dict], None]) -> dict:
             started.set()
-            time.sleep(0.3)
+            time.sleep(1.0)
             return {"late": True}
 
         bus.serve("slow", slow)
@@ -431,7 +431,9 @@ def test_close_finishes_an_inline_command_and_refuses_the_queued_one() -> None:
         callers[0].start()
         assert started.wait(3.0)
         callers[1].start()  # queued behind the inline handler on the dispatcher's thread
-        time.sleep(0.1)
+        # Nothing shows when the query has reached the daemon's queue: leave it ample time
+        # (a loaded machine took more than 0.1 s), well inside the slow handler's second.
+        time.sleep(0.6)
         bus.close()
         for caller in callers:
             caller.join(3.0)
