@@ -9,6 +9,12 @@ process (one that crashes cannot skew the next); it writes its raw measurements 
 running one whose raw file exists (to rebuild the report), ``--readme`` copies the report and
 its plots to ``docs/bench/`` and rewrites the README's headline table between its
 ``<!-- bench:headline -->`` markers.
+
+Experiments run ``--jobs`` at a time (default 2: each keeps about 0.6 of a core busy, the rest
+of its time the rig's clock waits on robot time), each one's output going to
+``OUT/logs/<key>.log``; one that needs the trained networks starts once ``training`` has made
+them, and the ones that measure speed (``daemon``, ``speed``) run last and alone, so no other
+experiment's load is in their figures.
 """
 
 from __future__ import annotations
@@ -24,8 +30,12 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
+
+from tqdm import tqdm
 
 from bench.results import Experiment, Figure, document, validate
 
@@ -43,34 +53,79 @@ class Spec:
     quick_args: tuple[str, ...] = ("--quick",)
     full_args: tuple[str, ...] = ()
     needs_store: bool = False  # given --data-dir: the trained networks the run shares (bench.common)
+    alone: bool = False  # measures speed: runs last, with nothing else running
+    expected_s: float = 60.0  # rough --quick wall time: the longest start first, so the run ends sooner
 
 
-# In the order they run: the training first, since most of the others load what it trained.
+# In the report's order. They run as ``schedule`` decides: the training first (most of the
+# others load what it trained), beside it what needs no networks, the longest first.
 EXPERIMENTS: tuple[Spec, ...] = (
-    Spec("training", "bench.training", needs_store=True),  # trains the shared store (once) and reports its cost
-    Spec("task", "bench.task", needs_store=True),
-    Spec("adaptation", "bench.adaptation", needs_store=True),
-    Spec("turning", "bench.turning", needs_store=True),
-    Spec("stereo", "bench.stereo"),
-    Spec("reaching", "bench.reaching"),
-    Spec("adjusting", "bench.adjusting", needs_store=True),
-    Spec("calibrated", "bench.calibrated", needs_store=True),
-    Spec("servoing", "bench.servoing", needs_store=True),
-    Spec("daemon", "bench.daemon"),
-    Spec("speed", "bench.speed"),
+    Spec("training", "bench.training", needs_store=True, expected_s=135),  # trains the shared store (once)
+    Spec("task", "bench.task", needs_store=True, expected_s=35),
+    Spec("adaptation", "bench.adaptation", needs_store=True, expected_s=105),
+    Spec("turning", "bench.turning", needs_store=True, expected_s=50),
+    Spec("stereo", "bench.stereo", expected_s=1),
+    Spec("reaching", "bench.reaching", expected_s=225),
+    Spec("adjusting", "bench.adjusting", needs_store=True, expected_s=140),
+    Spec("calibrated", "bench.calibrated", needs_store=True, expected_s=80),
+    Spec("servoing", "bench.servoing", needs_store=True, expected_s=155),
+    Spec("daemon", "bench.daemon", alone=True, expected_s=140),
+    Spec("speed", "bench.speed", alone=True, expected_s=2),
 )
 
 
 def run(spec: Spec, quick: bool, out: Path, store: Path) -> float:
-    """Run one experiment's module; its wall time in seconds. Raises on a non-zero exit."""
+    """Run one experiment's module, its output to ``out/logs/<key>.log``; its wall time in
+    seconds. Raises on a non-zero exit, quoting the log's end."""
     args = [sys.executable, "-m", spec.module, *(spec.quick_args if quick else spec.full_args), "--out", str(out)]
     if spec.needs_store:
         args += ["--data-dir", str(store)]
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    log_file = logs / f"{spec.key}.log"
     started = time.monotonic()
-    code = subprocess.run(args, cwd=ROOT, check=False).returncode
+    with log_file.open("w") as sink:
+        code = subprocess.run(args, cwd=ROOT, check=False, stdout=sink, stderr=subprocess.STDOUT).returncode
     if code:
-        raise RuntimeError(f"{spec.module} exited with {code}")
+        tail = "".join(log_file.read_text(errors="replace").splitlines(keepends=True)[-15:])
+        raise RuntimeError(f"{spec.module} exited with {code}; {log_file} ends:\n{tail}")
     return time.monotonic() - started
+
+
+def schedule(specs: list[Spec], jobs: int, launch: Callable[[Spec], float | None],
+             on_done: Callable[[Spec, float | None, BaseException | None], None]) -> None:
+    """Run ``launch(spec)`` for every spec, up to ``jobs`` at once, the longest expected first:
+    a spec that needs the store waits for ``training`` (when it is among ``specs``) to
+    succeed, and is skipped with an error if it failed; ``alone`` specs run after every other
+    one, one at a time. Each outcome goes to ``on_done(spec, wall_s, error)`` as it comes."""
+    training_pending = any(s.key == "training" for s in specs)
+    training_failed = False
+    waiting = sorted((s for s in specs if not s.alone), key=lambda s: (s.key != "training", -s.expected_s))
+    last = [s for s in specs if s.alone]
+    running: dict[Future[float | None], Spec] = {}
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        while waiting or last or running:
+            for spec in list(waiting):
+                if len(running) >= max(1, jobs):
+                    break
+                if spec.needs_store and training_failed:
+                    waiting.remove(spec)
+                    on_done(spec, None, RuntimeError("skipped: training failed"))
+                elif not (spec.needs_store and training_pending) or spec.key == "training":
+                    waiting.remove(spec)
+                    running[pool.submit(launch, spec)] = spec
+            if not waiting and not running and last:
+                spec = last.pop(0)
+                running[pool.submit(launch, spec)] = spec
+            if not running:
+                continue
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                spec = running.pop(future)
+                error = future.exception()
+                if spec.key == "training":
+                    training_pending, training_failed = False, error is not None
+                on_done(spec, None if error else future.result(), error)
 
 
 def summarize(spec: Spec, out: Path, wall_s: float | None) -> Experiment:
@@ -180,18 +235,43 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--store", type=Path, help="the shared trained networks (default OUT/store; trained once "
                                                      "when empty)")
     parser.add_argument("--readme", type=Path, help="publish to docs/bench/ and rewrite this README's headline table")
+    parser.add_argument("--jobs", type=int, default=2, help="experiments run at once (default 2; the speed "
+                                                             "benchmarks always run alone)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     specs = [s for s in EXPERIMENTS if args.only is None or s.key in args.only]
     args.out.mkdir(parents=True, exist_ok=True)
-    experiments, failed = [], []
     earlier = _earlier_wall_times(args.out / "results.json") if args.reuse else {}
-    for i, spec in enumerate(specs, 1):
-        log.info("[%d/%d] %s (%s)", i, len(specs), spec.key, spec.module)
+    store = args.store or args.out / "store"
+    walls: dict[str, float | None] = {}
+    failed: list[str] = []
+    started = time.monotonic()
+
+    def launch(spec: Spec) -> float | None:
+        if args.reuse and (args.out / f"{spec.key}.json").exists():
+            return earlier.get(spec.key)
+        progress.write(f"{time.monotonic() - started:6.0f} s  start  {spec.key} ({spec.module}; log: "
+                       f"{args.out / 'logs' / (spec.key + '.log')})")
+        return run(spec, args.quick, args.out, store)
+
+    def on_done(spec: Spec, wall: float | None, error: BaseException | None) -> None:
+        if error is None:
+            walls[spec.key] = wall
+            progress.write(f"{time.monotonic() - started:6.0f} s  done   {spec.key}"
+                           + ("" if wall is None else f" in {wall:.0f} s"))
+        else:
+            failed.append(spec.key)
+            log.error("%s failed: %s", spec.key, error)
+        progress.update()
+
+    with tqdm(total=len(specs), unit="experiment", dynamic_ncols=True) as progress:
+        schedule(specs, args.jobs, launch, on_done)
+    experiments = []
+    for spec in specs:
+        if spec.key not in walls:
+            continue
         try:
-            reuse = args.reuse and (args.out / f"{spec.key}.json").exists()
-            wall = earlier.get(spec.key) if reuse else run(spec, args.quick, args.out, args.store or args.out / "store")
-            experiments.append(summarize(spec, args.out, wall))
+            experiments.append(summarize(spec, args.out, walls[spec.key]))
         except Exception as exc:  # noqa: BLE001 - one failed experiment must not lose the others
             log.error("%s failed: %s", spec.key, exc)
             failed.append(spec.key)
@@ -202,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "report.md").write_text(markdown(experiments, args.quick, generated))
     if args.readme is not None and not publish(args.readme, args.out, experiments, generated, args.quick):
         log.warning("%s has no %s ... %s markers: not updated", args.readme, HEADLINE_BEGIN, HEADLINE_END)
-    log.info("written: %s, %s", args.out / "results.json", args.out / "report.md")
+    log.info("written: %s, %s (%d experiments, %.0f s wall)", args.out / "results.json", args.out / "report.md",
+             len(experiments), time.monotonic() - started)
     if failed:
         log.error("failed: %s", ", ".join(failed))
     return 1 if failed else 0

@@ -1,12 +1,15 @@
 """bench.report on a tiny run: the stereo experiment (seconds, no rig) through the real runner
 gives a results.json that follows bench.results' schema, a report.md with our figures beside
-the paper's, the plot, and a README whose headline table is rewritten between its markers."""
+the paper's, the plot, and a README whose headline table is rewritten between its markers;
+the scheduler's order on fake experiments."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -31,6 +34,48 @@ def test_a_tiny_run_writes_results_that_follow_the_schema(tmp_path):
         assert (out / plot).stat().st_size > 1000
     text = (out / "report.md").read_text()
     assert "| figure | unit | NOVICE (ours) | paper |" in text and stereo["title"] in text
+    assert (out / "logs" / "stereo.log").read_text().strip()  # the experiment's own output, kept
+
+
+def _scheduled(specs, jobs, fail=()):
+    """Run report.schedule on fake experiments; each records who else ran beside it."""
+    lock, running, events, outcomes = threading.Lock(), set(), [], {}
+
+    def launch(spec):
+        with lock:
+            running.add(spec.key)
+            events.append((spec.key, frozenset(running)))
+        time.sleep(0.05 if spec.key != "training" else 0.15)
+        with lock:
+            running.discard(spec.key)
+        if spec.key in fail:
+            raise RuntimeError("boom")
+        return 1.0
+
+    def on_done(spec, wall, error):
+        outcomes[spec.key] = "ok" if error is None else str(error)
+
+    report.schedule(specs, jobs, launch, on_done)
+    return dict(events), outcomes
+
+
+def test_the_scheduler_keeps_dependencies_and_runs_speed_benchmarks_alone():
+    beside, outcomes = _scheduled(list(report.EXPERIMENTS), jobs=2)
+    assert set(outcomes) == {s.key for s in report.EXPERIMENTS} and set(outcomes.values()) == {"ok"}
+    assert max(len(others) for others in beside.values()) == 2  # two at a time, never more
+    for spec in report.EXPERIMENTS:
+        if spec.needs_store and spec.key != "training":  # started only after the training ended
+            assert "training" not in beside[spec.key]
+        if spec.alone:
+            assert beside[spec.key] == {spec.key}
+    assert "training" in beside["stereo"] or "training" in beside["reaching"]  # no store needed: ran beside it
+
+
+def test_a_failed_training_skips_what_needs_its_networks():
+    _, outcomes = _scheduled(list(report.EXPERIMENTS), jobs=3, fail=("training",))
+    for spec in report.EXPERIMENTS:
+        expected = "boom" if spec.key == "training" else "skipped: training failed" if spec.needs_store else "ok"
+        assert outcomes[spec.key] == expected, spec.key
 
 
 def test_the_readme_headline_is_rewritten_between_its_markers(tmp_path):
