@@ -21,7 +21,9 @@ from typing import Any, Callable, Collection
 import numpy as np
 
 from drivers import DeviceError
+from noviced.journal import Replay
 from noviced.nets import (
+    Network,
     adjusting_net,
     approaching_net,
     centering_gaussian_net,
@@ -134,10 +136,17 @@ class Controller:
         # Online refinement (paper 5): the trainer keeps fitting every set while the robot works.
         self.trainer = (BackgroundTrainer(self.nets.all(), duty=0.5, settle_steps=SETTLE_STEPS, seed=seed, start=False)
                         if learn else None)
+        self.recovered: Replay | None = None  # what the last load replayed from the sample journal
+        # Every sample is journaled as it is taken (noviced.journal). A journal left by an
+        # earlier run belongs to the stored state: ``load`` replays it and records from there.
+        if self.store is not None and not self.store.journal.has_records():
+            self.store.journal.attach(self.nets.all())
 
     def close(self) -> None:
         if self.trainer is not None:
             self.trainer.close()
+        if self.store is not None:
+            self.store.journal.close()
 
     def __enter__(self) -> "Controller":
         return self
@@ -211,23 +220,28 @@ class Controller:
             self.store.save(self.nets.all(), self.fingerprint)
 
     def load(self, adopt: bool = False) -> bool:
-        """Load stored networks; False if there are none. A fingerprint mismatch raises."""
+        """Load the stored networks, then replay the sample journal on top of them (the
+        samples taken since the last save; onto fresh networks when nothing was saved).
+        True if stored networks were loaded. A fingerprint mismatch or a damaged store
+        raises, and leaves the networks in memory as they were."""
         if self.store is None:
             return False
+        journal = self.store.journal
         try:
-            loaded = self.store.load(self.fingerprint, adopt=adopt)
+            loaded: dict[str, Network] | None = self.store.load(self.fingerprint, adopt=adopt)
         except NoStoredState:
-            return False
-        by_name = dict(loaded) if isinstance(loaded, dict) else {net.name: net for net in loaded}
-        for role in ("approaching", "centering", "paralleling", "reaching", "adjusting"):
-            if role in by_name:
-                setattr(self.nets, role, by_name[role])
-        for name in list(self.nets.extra):
-            if name in by_name:
-                self.nets.extra[name] = by_name[name]
+            loaded = None
+        journal.detach(self.nets.all())
+        for name, net in (loaded or {}).items():
+            if name in self.nets.extra:
+                self.nets.extra[name] = net
+            elif name in NETWORKS:
+                setattr(self.nets, name, net)
+        self.recovered = journal.replay(self.nets.all())
+        journal.attach(self.nets.all())
         self.skills.nets = self.nets
         self._refresh_trainer()
-        return True
+        return loaded is not None
 
     # -- the task ----------------------------------------------------------------------------
     def dock(self, max_steps: int = 60, on_step: Callable[[dict[str, Any]], None] | None = None) -> DockResult:

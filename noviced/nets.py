@@ -74,7 +74,7 @@ import math
 import threading
 import time
 from dataclasses import asdict, dataclass
-from typing import Any, Mapping, Protocol, Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -567,14 +567,18 @@ class TrainingSet:
         self.evicted = 0
         self.discarded = 0  # dropped by discard_near (contradicted by a newer observation)
         self._lock = threading.Lock()
+        # Told of every change (with the lock held, so in order): the sample journal's hook.
+        self.on_change: Callable[[dict[str, Any]], None] | None = None
 
     def __len__(self) -> int:
         return self._count
 
-    def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "") -> str:
+    def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "",
+            when: float | None = None) -> str:
         """Store one sample; returns what happened: "added", "superseded" or "evicted" (a neighbour).
 
-        ``source`` says where the sample came from (e.g. "sweep", "online"); up to 32 characters are kept.
+        ``source`` says where the sample came from (e.g. "sweep", "online"); up to 32 characters
+        are kept. ``when``: its time of collection (default now; a journal replay passes it).
         """
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         y = np.asarray(y, dtype=np.float64).reshape(-1)
@@ -589,9 +593,12 @@ class TrainingSet:
             self._y[slot] = y
             self._source[slot] = source
             self._stamp[slot] = self._next_stamp
-            self._time[slot] = time.time()
+            self._time[slot] = time.time() if when is None else when
             self._next_stamp += 1
             self.version += 1
+            if self.on_change is not None:
+                self.on_change({"v": self.version, "op": "add", "x": x, "y": y, "src": source,
+                                "t": float(self._time[slot])})
         return action
 
     def _slot_for(self, x: np.ndarray) -> tuple[int, str]:
@@ -625,12 +632,18 @@ class TrainingSet:
             if not n or radius <= 0:
                 return 0
             d2 = np.sum(((self._x[:n] - x) / self.input_scale) ** 2, axis=1)
-            return self._keep_only(np.flatnonzero(d2 > radius**2))
+            dropped = self._keep_only(np.flatnonzero(d2 > radius**2))
+            if dropped and self.on_change is not None:
+                self.on_change({"v": self.version, "op": "discard_near", "x": x, "r": float(radius)})
+            return dropped
 
     def discard_older_than(self, stamp: int) -> int:
         """Drop every sample stored before insertion stamp ``stamp``; returns how many."""
         with self._lock:
-            return self._keep_only(np.flatnonzero(self._stamp[: self._count] >= stamp))
+            dropped = self._keep_only(np.flatnonzero(self._stamp[: self._count] >= stamp))
+            if dropped and self.on_change is not None:
+                self.on_change({"v": self.version, "op": "discard_older_than", "stamp": int(stamp)})
+            return dropped
 
     def _keep_only(self, keep: np.ndarray) -> int:
         """Compact the set to the samples at indices ``keep`` (ascending); the lock is held."""

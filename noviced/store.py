@@ -8,6 +8,8 @@ Layout of a data directory::
     <name>-<sha256[:16]>.npz   one file per network (numpy .npz, no pickles): a JSON
                                metadata entry plus the arrays of ``Network.state()``
     .lock                      advisory lock held while saving (one writer at a time)
+    samples.journal            every training-set change since the last save, appended and
+                               fsynced as it happens (``noviced.journal``)
 
 Atomicity: network files are content-addressed, so a save never overwrites a file the
 current manifest refers to. A save writes each new network file (temporary file in the
@@ -15,7 +17,9 @@ same directory, flush, ``os.fsync``, ``os.replace``), fsyncs the directory, then
 ``manifest.json`` the same way — that rename is the commit point — fsyncs the directory
 again, and only then deletes files no manifest refers to. A crash at any moment leaves
 either the old manifest with all its (untouched) files, or the new one with all of its
-files complete on disk. Temporary files are never read.
+files complete on disk. Temporary files are never read. After the commit the journal
+drops the records the new state holds; the samples collected between two saves are in
+the journal, so a crash loses at most the one being written.
 
 Loading verifies the manifest's own checksum and every file's size and SHA-256 before
 parsing anything; any problem raises a ``StoreError`` naming the file and what is wrong,
@@ -46,6 +50,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from noviced import NovicedError
+from noviced.journal import SampleJournal
 from noviced.nets import Network
 
 log = logging.getLogger(__name__)
@@ -224,6 +229,7 @@ class Store:
     def __init__(self, data_dir: str | os.PathLike[str], fingerprint: str | None = None) -> None:
         self.data_dir = Path(data_dir)
         self.fingerprint = fingerprint
+        self.journal = SampleJournal(self.data_dir, fingerprint)
 
     @property
     def manifest_path(self) -> Path:
@@ -248,10 +254,17 @@ class Store:
             if not self.data_dir.is_dir():
                 self.data_dir.mkdir(parents=True, exist_ok=True)
                 _fsync_dir(self.data_dir.parent)  # the new directory's own entry must survive a crash too
+            # Versions before serializing: the snapshot holds at least every change up to them.
+            saved_versions = {net.name: net.training_set.version for net in nets}
             with open(self.data_dir / ".lock", "a+b") as lock:
                 fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
                 try:
-                    return self._save_locked(nets, fp)
+                    body = self._save_locked(nets, fp)
+                    try:
+                        self.journal.after_save(nets, saved_versions)
+                    except OSError as exc:  # committed all the same: replay skips what the save holds
+                        log.warning("%s: the journal was not compacted after the save (%s)", self.data_dir, exc)
+                    return body
                 finally:
                     fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
         except StoreError:
