@@ -15,7 +15,8 @@ the rig's HTTP control interface (``/wire``: when the emulators received stop co
    one lateness window (below) so its loop figures describe idleness only; CPU and RSS of the
    daemon (``/proc/<pid>``, the rig child separately) over the whole phase.
 2. training: ``cmd/train {"reaching": 8}`` — loop lateness, overruns, CPU and RSS while it
-   runs; ``--quick`` e-stops it after one lateness window (then ``cmd/reset``).
+   runs; ``--quick`` e-stops it after one lateness window (then ``cmd/reset``). The window is
+   the daemon's ``loop.timing_window``: 1000 ticks (50 s at 20 Hz), ``--quick`` 200 (10 s).
 3. after training: no command for half of ``--move-s`` — what runs by itself once networks
    exist (the background trainer refines them), so that its share can be told apart from
    the next phase's.
@@ -83,6 +84,7 @@ ARM_SWING = ([-120.0, 90.0, 0.0, 0.0, 0.0], [120.0, 90.0, 0.0, 0.0, 0.0])  # upr
 TRAIN_ARGS = {"reaching": 8}
 # The daemon's lateness window (ticks): LoopTiming's own default, read rather than retyped.
 LOOP_WINDOW_TICKS = int(inspect.signature(LoopTiming.__init__).parameters["window"].default)
+QUICK_WINDOW_TICKS = 200  # --quick: the daemon's loop.timing_window (10 s at 20 Hz), so each phase can be short
 
 
 def percentile(samples: list[float], fraction: float) -> float:
@@ -105,7 +107,7 @@ class DaemonUnderTest:
     """``noviced --sim`` as a subprocess on a free loopback port, its log in a file; close()
     stops it with SIGTERM (then SIGKILL) and makes sure its rig child is gone too."""
 
-    def __init__(self, workdir: Path, time_scale: float, seed: int | None) -> None:
+    def __init__(self, workdir: Path, time_scale: float, seed: int | None, window_ticks: int) -> None:
         self.workdir = workdir
         self.port = _free_port()
         self.config = workdir / "noviced.toml"
@@ -113,7 +115,7 @@ class DaemonUnderTest:
         # The daemon sets scouting/multicast/enabled=false itself (no key can enable it).
         self.config.write_text(f'robot = "{ROBOT}"\ndata_dir = "{workdir / "data"}"\n'
                                f'[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{self.port}"]\n'
-                               f"[sim]\n{sim}")
+                               f"[loop]\ntiming_window = {int(window_ticks)}\n[sim]\n{sim}")
         self.log_path = workdir / "noviced.log"
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen(
@@ -358,6 +360,7 @@ class LoopPhase:
     def __init__(self, client: Client) -> None:
         self.client = client
         self.start = self._loop()
+        self.window_ticks = int(self.start["recent_window_ticks"])  # the daemon's loop.timing_window
         self.samples: list[dict[str, float]] = []
 
     def _loop(self) -> dict[str, float]:
@@ -374,11 +377,12 @@ class LoopPhase:
         end = self.samples[-1] if self.samples else self.sample()
         start = self.start
         ticks = end["iterations"] - start["iterations"]
-        whole = [s for s in self.samples if s["iterations"] - start["iterations"] >= LOOP_WINDOW_TICKS]
+        window = self.window_ticks
+        whole = [s for s in self.samples if s["iterations"] - start["iterations"] >= window]
         out: dict[str, Any] = {
             "phase_s": end["at"] - start["at"], "iterations": ticks,
             "overruns": end["overruns"] - start["overruns"],
-            "window_ticks": LOOP_WINDOW_TICKS, "window_in_phase": min(1.0, ticks / LOOP_WINDOW_TICKS),
+            "window_ticks": window, "window_in_phase": min(1.0, ticks / window),
             "late_p50_ms": end["recent_late_p50_s"] * 1e3, "late_p99_ms": end["recent_late_p99_s"] * 1e3,
             "late_max_ms": end["recent_late_max_s"] * 1e3,
             "lifetime_max_late_ms": end["max_late_s"] * 1e3,
@@ -427,10 +431,10 @@ def idle_phase(client: Client, pids: dict[str, int], configured: dict[str, float
     watch = ProcWatch(pids).start()
     started = time.monotonic()
     rates = measure_rates(client, configured, rate_s)
-    need = max(min_s, LOOP_WINDOW_TICKS * loop.start["period_s"] + 2.0)
+    need = max(min_s, loop.window_ticks * loop.start["period_s"] + 2.0)
     _phase_until(client, loop, lambda: time.monotonic() - started >= need
                  and (not loop.samples or loop.samples[-1]["iterations"] - loop.start["iterations"]
-                      >= LOOP_WINDOW_TICKS))
+                      >= loop.window_ticks))
     loop.sample()
     return {"rates": rates, "loop": loop.result(), "process": watch.stop()}
 
@@ -639,7 +643,8 @@ def run(quick: bool, repeats: int, rate_s: float, idle_s: float, move_s: float, 
         seed: int | None, workdir: Path) -> dict[str, Any]:
     after_s = move_s / 2
     rng = random.Random(1)
-    daemon = DaemonUnderTest(workdir, time_scale, seed)
+    window_ticks = QUICK_WINDOW_TICKS if quick else LOOP_WINDOW_TICKS
+    daemon = DaemonUnderTest(workdir, time_scale, seed, window_ticks)
     results: dict[str, Any] = {"mode": "quick" if quick else "full", "time_scale": time_scale,
                                "machine": {"cpus": os.cpu_count(), "loadavg_start": os.getloadavg()}}
     started = time.monotonic()
@@ -667,10 +672,10 @@ def run(quick: bool, repeats: int, rate_s: float, idle_s: float, move_s: float, 
         log.info("idle: state topics for %.0f s, loop and CPU for at least one lateness window", rate_s)
         results["idle"] = phase(lambda: idle_phase(client, pids, configured, rate_s, idle_s))
         results["command_rtt"] = command_rtt(client, 200 if quick else 1000)
-        window_s = LOOP_WINDOW_TICKS / config["loop"]["rate_hz"]
-        log.info("training %s%s", TRAIN_ARGS, f" (e-stopped after {max(40.0, window_s + 3):.0f} s)" if quick else "")
-        results["training"] = phase(lambda: train_phase(
-            client, pids, max(40.0, window_s + 3) if quick else None, 1800.0))
+        window_s = window_ticks / config["loop"]["rate_hz"]
+        stop_after_s = max(20.0, window_s + 3) if quick else None
+        log.info("training %s%s", TRAIN_ARGS, f" (e-stopped after {stop_after_s:.0f} s)" if quick else "")
+        results["training"] = phase(lambda: train_phase(client, pids, stop_after_s, 1800.0))
         log.info("after training: %.0f s without a command", after_s)
         results["after_training"] = phase(lambda: quiet_phase(client, pids, after_s))
         log.info("moving: back-and-forth %.0f mm moves for %.0f s", MOVE_MM, move_s)
@@ -746,7 +751,7 @@ def report(results: dict[str, Any]) -> None:
             print(f"   {'':<14} ({'; '.join(extra)})")
 
     print("\n3. control loop lateness (ms past the tick's schedule; p50/p99/max over the daemon's last "
-          f"{LOOP_WINDOW_TICKS} ticks, read at the phase's end) and overruns in the phase")
+          f"{idle['loop']['window_ticks']} ticks, read at the phase's end) and overruns in the phase")
     print(f"   {'phase':<10} {'s':>5} {'ticks':>6} {'window':>7} {'p50':>7} {'p99':>7} {'max':>7} "
           f"{'worst p99':>9} {'overruns':>8}")
     for name, phase in phases:
@@ -792,7 +797,8 @@ def _link_note(links: dict[str, Any] | None) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.daemon", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true",
-                        help="5 e-stop repeats each, 10 s of rates, training e-stopped after one window (~2.5 min)")
+                        help="5 e-stop repeats each, 10 s of rates, a 200-tick lateness window, training "
+                             "e-stopped after 20 s (~1.5 min)")
     parser.add_argument("--repeats", type=int, help="e-stop repeats per device (default 20, quick 5)")
     parser.add_argument("--rate-s", type=float, help="seconds of state topics (default 30, quick 10)")
     parser.add_argument("--idle-s", type=float, help="least idle phase, s (default 60; at least one window)")

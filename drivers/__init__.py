@@ -43,6 +43,11 @@ class Disconnected(DriverError):
     """The device's link is gone (unplugged, port closed, stream ended)."""
 
 
+class MotionInhibited(DriverError):
+    """A motion was refused before reaching the wire: the device is held by a protective
+    stop (``inhibit``) until it is released."""
+
+
 __all__ = [
     "DriverError",
     "ProtocolError",
@@ -50,4 +55,5 @@ __all__ = [
     "DeviceError",
     "LimitViolation",
     "Disconnected",
+    "MotionInhibited",
 ]

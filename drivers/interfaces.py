@@ -3,7 +3,10 @@
 Each public method validates its arguments, then calls a private backend hook
 (``_move``, ``_read_odometry`` ...) that a concrete driver implements, in the
 style of python-can's ``BusABC``: limits are checked here, once, for every
-backend, so an out-of-limit command never reaches any wire.
+backend, so an out-of-limit command never reaches any wire. The same goes for a
+protective stop: ``inhibit(reason)`` latches, and every motion command raises
+``MotionInhibited`` before the wire until ``release()`` (stop, halt and reads
+still work).
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from drivers import LimitViolation
+from drivers import LimitViolation, MotionInhibited
 
 JOINT_NAMES = ("waist", "shoulder", "elbow", "wrist_pitch", "wrist_roll")
 
@@ -119,9 +122,18 @@ class MobileBase(abc.ABC):
 
     def __init__(self, limits: BaseLimits | None = None) -> None:
         self.limits = limits or BaseLimits()
+        self.inhibited: str | None = None  # why motion is held (protective stop), or None
+
+    def inhibit(self, reason: str) -> None:
+        """Refuse every motion command from now on, until ``release()``."""
+        self.inhibited = reason
+
+    def release(self) -> None:
+        self.inhibited = None
 
     def move(self, distance_mm: float, speed_mm_s: float | None = None, wait: bool = True) -> None:
         """Drive straight ``distance_mm`` (negative is backwards)."""
+        _check_held("platform", self.inhibited)
         _check_magnitude("distance", distance_mm, self.limits.max_distance_mm, "mm")
         if speed_mm_s is not None:
             _check_magnitude("speed", speed_mm_s, self.limits.max_linear_mm_s, "mm/s")
@@ -129,12 +141,15 @@ class MobileBase(abc.ABC):
 
     def turn(self, angle_deg: float, speed_deg_s: float | None = None, wait: bool = True) -> None:
         """Turn in place by ``angle_deg`` (counter-clockwise positive)."""
+        _check_held("platform", self.inhibited)
         _check_magnitude("turn angle", angle_deg, self.limits.max_turn_deg, "deg")
         if speed_deg_s is not None:
             _check_magnitude("turn speed", speed_deg_s, self.limits.max_angular_deg_s, "deg/s")
         self._turn(angle_deg, speed_deg_s, wait)
 
     def set_velocity(self, linear_mm_s: float, angular_deg_s: float) -> None:
+        if linear_mm_s or angular_deg_s:  # a zero velocity stops: allowed while held
+            _check_held("platform", self.inhibited)
         _check_magnitude("linear velocity", linear_mm_s, self.limits.max_linear_mm_s, "mm/s")
         _check_magnitude("angular velocity", angular_deg_s, self.limits.max_angular_deg_s, "deg/s")
         self._set_velocity(linear_mm_s, angular_deg_s)
@@ -185,6 +200,14 @@ class Arm(abc.ABC):
     def __init__(self, limits: JointLimits | None = None) -> None:
         self.limits = limits or JointLimits()
         self.gripper_command_mm: float | None = None  # the last opening commanded, None until one is
+        self.inhibited: str | None = None  # why motion is held (protective stop), or None
+
+    def inhibit(self, reason: str) -> None:
+        """Refuse every motion command (the gripper's too) from now on, until ``release()``."""
+        self.inhibited = reason
+
+    def release(self) -> None:
+        self.inhibited = None
 
     def known_posture(self) -> list[float] | None:
         """The commanded posture as the driver last knew it, without a round trip to the arm
@@ -193,12 +216,14 @@ class Arm(abc.ABC):
 
     def move_to(self, joints_deg: Sequence[float]) -> None:
         """Absolute move of all joints; returns once motion has stopped."""
+        _check_held("arm", self.inhibited)
         target = [float(a) for a in joints_deg]
         self.limits.check(target)
         self._move_absolute(target)
 
     def move_by(self, deltas_deg: Sequence[float]) -> None:
         """Incremental move of all joints; the resulting posture is checked against the limits."""
+        _check_held("arm", self.inhibited)
         deltas = [float(a) for a in deltas_deg]
         current = self.commanded()
         if len(deltas) != len(current):
@@ -208,6 +233,7 @@ class Arm(abc.ABC):
 
     def move_joint(self, joint: int, delta_deg: float) -> None:
         """Relative move of one joint (1..5)."""
+        _check_held("arm", self.inhibited)
         if not 1 <= joint <= len(self.limits.bounds_deg):
             raise LimitViolation(f"joint number {joint} outside 1..{len(self.limits.bounds_deg)}")
         target = self.commanded()
@@ -216,6 +242,7 @@ class Arm(abc.ABC):
         self._move_joint(joint, float(delta_deg))
 
     def grip(self, width_mm: float) -> None:
+        _check_held("arm", self.inhibited)
         low, high = self.limits.gripper_mm
         if not math.isfinite(width_mm) or not low <= width_mm <= high:
             raise LimitViolation(f"gripper width {width_mm!r} mm outside [{low}, {high}]")
@@ -236,14 +263,17 @@ class Arm(abc.ABC):
         return self._read_actual()
 
     def open_gripper(self) -> None:
+        _check_held("arm", self.inhibited)
         self._open()
         self.gripper_command_mm = self.limits.gripper_mm[1]
 
     def close_gripper(self) -> None:
+        _check_held("arm", self.inhibited)
         self._close()
         self.gripper_command_mm = self.limits.gripper_mm[0]
 
     def ready(self) -> None:
+        _check_held("arm", self.inhibited)
         self._ready()
 
     def halt(self) -> None:
@@ -324,6 +354,11 @@ class StereoPair(abc.ABC):
 
     @abc.abstractmethod
     def close(self) -> None: ...
+
+
+def _check_held(device: str, reason: str | None) -> None:
+    if reason is not None:
+        raise MotionInhibited(f"{device}: motion refused, held by {reason} (reset to release)")
 
 
 def _check_magnitude(what: str, value: float, limit: float, unit: str) -> None:

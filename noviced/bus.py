@@ -333,6 +333,7 @@ def _check_suffix(suffix: str, wildcards: bool) -> None:
 class _Verb:
     handler: Handler
     worker: bool
+    any_payload: bool = False
 
 
 class Bus:
@@ -423,13 +424,15 @@ class Bus:
 
     # --- commands ---------------------------------------------------------------------------
 
-    def serve(self, verb: str, handler: Handler, *, worker: bool = False) -> None:
+    def serve(self, verb: str, handler: Handler, *, worker: bool = False, any_payload: bool = False) -> None:
         """Answer ``novice/<robot>/cmd/<verb>`` with ``handler(args, reply) -> dict | None``.
 
         ``reply(dict)`` sends a progress reply; the returned dict is the final reply (None
         means ``{}``). ``worker=False`` runs the handler on the command dispatcher's thread
         (keep it short: it holds up every other command); ``worker=True`` gives each call its
-        own thread, for jobs that take seconds or more.
+        own thread, for jobs that take seconds or more. ``any_payload=True``: a payload that
+        is not a JSON object is logged and the handler runs with no arguments (the e-stop:
+        a garbled stop must still stop).
         """
         if not isinstance(verb, str) or not _CHUNK.fullmatch(verb):
             raise BusConfigError(f"verb {verb!r}: use letters, digits, '_', '.', '-'")
@@ -438,7 +441,7 @@ class Bus:
                 raise BusClosed("bus is closed")
             if verb in self._verbs:
                 raise BusConfigError(f"verb {verb!r} is already served")
-            self._verbs[verb] = _Verb(handler, worker)
+            self._verbs[verb] = _Verb(handler, worker, any_payload)
 
     def _on_query(self, query: zenoh.Query) -> None:
         # Runs on zenoh-python's callback thread: never raise out of it, always finish the
@@ -457,6 +460,9 @@ class Bus:
                 self._send(query, _error("unknown_verb", f"unknown verb {verb!r}"))
                 return
             args = self._parse_args(query)
+            if isinstance(args, str) and entry.any_payload:
+                log.warning("cmd/%s: %s; acted on with no arguments", verb, args)
+                args = {}
             if isinstance(args, str):
                 self._send(query, _error("bad_payload", args))
                 return
@@ -501,6 +507,10 @@ class Bus:
             args = json.loads(raw)
         except (UnicodeDecodeError, ValueError) as exc:
             return f"payload is not JSON: {exc}"
+        except RecursionError:
+            # json.loads raises this, not a ValueError, on deep nesting ("[" * 100000); left
+            # to the dispatcher's catch-all, the query went unanswered ("no daemon answered").
+            return "payload is not JSON this daemon reads: nested too deeply"
         if not isinstance(args, dict):
             return f"arguments must be a JSON object, got {type(args).__name__}"
         return args
@@ -632,7 +642,7 @@ class Subscription:
                     value: Any = json.loads(raw)
                 else:
                     value = raw
-            except ValueError as exc:
+            except (ValueError, RecursionError) as exc:  # RecursionError: nested too deeply
                 log.warning("dropped a sample on %s: %s", sample.key_expr, exc)
                 continue
             try:
@@ -752,7 +762,7 @@ class Client:
         raw = (sample.payload if sample is not None else reply.err.payload).to_bytes()
         try:
             message = json.loads(raw)
-        except (UnicodeDecodeError, ValueError):
+        except (UnicodeDecodeError, ValueError, RecursionError):
             message = None
         if isinstance(message, dict) and isinstance(message.get("ok"), bool):
             return message

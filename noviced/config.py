@@ -615,6 +615,8 @@ class ControllerSettings:
 class LoopSettings:
     rate_hz: float = _key(20.0, _float(1.0, 200.0), "control loop rate (timing measured: period, jitter, overruns)",
                           "Hz")
+    timing_window: int = _key(1000, _int(10, 100000), "status loop.recent_late_*: lateness over this many latest "
+                              "ticks", "ticks")
 
 
 def _rate(default: float, what: str) -> Any:

@@ -129,7 +129,7 @@ class LoopTiming:
                 "mean_late_s": self._late_sum / n, "max_late_s": self.max_late_s,
                 "recent_late_p50_s": recent[len(recent) // 2],
                 "recent_late_p99_s": recent[min(len(recent) - 1, int(0.99 * len(recent)))],
-                "recent_late_max_s": recent[-1]}
+                "recent_late_max_s": recent[-1], "recent_window_ticks": self._recent_late.maxlen or 0}
 
 
 class Daemon:
@@ -148,7 +148,7 @@ class Daemon:
         self._job_lock = threading.Lock()
         self._job: dict[str, Any] = {"name": None, "state": "idle"}
         self._stop = stop or threading.Event()
-        self.timing = LoopTiming(1.0 / cfg.loop.rate_hz)
+        self.timing = LoopTiming(1.0 / cfg.loop.rate_hz, window=cfg.loop.timing_window)
         self._auth_dir: Path | None = None
         self.devices = Devices(cfg)
         self.robot: Robot | None = None
@@ -221,7 +221,7 @@ class Daemon:
             "reach": self._cmd_reach, "adjust": self._cmd_adjust,
         }
         for verb, handler in quick.items():
-            self.bus.serve(verb, handler)
+            self.bus.serve(verb, handler, any_payload=verb == "stop")
         for verb, handler in jobs.items():
             self.bus.serve(verb, self._as_job(verb, handler), worker=True)
 
@@ -252,7 +252,15 @@ class Daemon:
                 if not answered(exc):
                     self.devices.check_soon()
                 raise CommandError("device", str(exc)) from exc
+            except Exception as exc:
+                # The bus answers "internal" and logs it; the job must not stay "running".
+                self._job = {"name": verb, "state": "failed", "error": f"internal: {type(exc).__name__}: {exc}"}
+                raise
             finally:
+                if self.estopped:
+                    # A motion command the job sent just as the stop went out could still
+                    # have reached a device after it: stop both again now the job is over.
+                    self.devices.stop_all()
                 self._job_lock.release()
         return run
 
@@ -297,6 +305,7 @@ class Daemon:
     def _cmd_stop(self, args: dict, reply: Callable) -> dict:
         self.estopped = True
         started = time.monotonic()
+        self.devices.hold("the e-stop")  # a running job's next motion is refused before the wire
         errors = self.devices.stop_all()
         log.warning("e-stop (%.1f ms to both devices)%s", (time.monotonic() - started) * 1000,
                     f": {errors}" if errors else "")
@@ -304,7 +313,10 @@ class Daemon:
 
     def _cmd_reset(self, args: dict, reply: Callable) -> dict:
         _no_args("reset", args, set())
+        if self.estopped and self._job_lock.locked():
+            raise CommandError("busy", f"the stopped job ({self._job.get('name')}) is still ending: reset once it has")
         self.estopped = False
+        self.devices.release()
         if self.devices.base is not None:
             try:
                 self.devices.base.clear_faults()
@@ -425,7 +437,7 @@ class Daemon:
         _no_args("adjust", args, {"method", "threshold_px", "max_steps"})
         method = args.get("method", HEURISTIC)
         if method not in (HEURISTIC, NETWORK):
-            raise CommandError("bad_args", f"adjust: method must be {HEURISTIC!r} or {NETWORK!r}, got {method!r}")
+            raise CommandError("bad_args", f"adjust: method must be {HEURISTIC!r} or {NETWORK!r}, got {_shown(method)}")
         threshold = (_number(args, "threshold_px", 0.5, 50.0) if "threshold_px" in args
                      else self.cfg.controller.reach_threshold_px)
         max_steps = _integer(args, "max_steps", 1, 50, 12)
@@ -545,13 +557,24 @@ class Daemon:
 
 
 def _finite(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer beyond any float
+        return False
+
+
+def _shown(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut short: an error names what was wrong without echoing a megabyte."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 3]}..."
 
 
 def _number(args: dict, key: str, lo: float, hi: float) -> float:
     value = args.get(key)
     if not _finite(value):
-        raise CommandError("bad_args", f"{key} must be a number, got {value!r}")
+        raise CommandError("bad_args", f"{key} must be a number, got {_shown(value)}")
     if not lo <= value <= hi:
         raise CommandError("out_of_range", f"{key} {value} is out of range {lo:g}..{hi:g}")
     return float(value)
@@ -560,7 +583,7 @@ def _number(args: dict, key: str, lo: float, hi: float) -> float:
 def _integer(args: dict, key: str, lo: int, hi: int, default: int) -> int:
     value = args.get(key, default)
     if not isinstance(value, int) or isinstance(value, bool):
-        raise CommandError("bad_args", f"{key} must be an integer, got {value!r}")
+        raise CommandError("bad_args", f"{key} must be an integer, got {_shown(value)}")
     if not lo <= value <= hi:
         raise CommandError("out_of_range", f"{key} {value} is out of range {lo}..{hi}")
     return value

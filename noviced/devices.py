@@ -92,6 +92,7 @@ class Devices:
         self.base_status: BaseStatus | None = None
         self.arm_actual_deg: list[float] | None = None
         self.arm_actual_time: float | None = None
+        self.held: str | None = None  # a protective stop holds both devices' motion (``hold``)
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
@@ -129,17 +130,43 @@ class Devices:
             stop.wait(min(1.0, max(0.05, soonest - time.monotonic())))
         return False
 
+    # Opening stops each device first: whatever an earlier run (killed, say) left moving.
     def _open_base(self) -> None:
-        self.base = LabmateBase.open(self.cfg.devices.base.port, **configuration.labmate_options(self.cfg))
+        base = LabmateBase.open(self.cfg.devices.base.port, **configuration.labmate_options(self.cfg))
+        try:
+            base.stop()
+        except BaseException:
+            base.close()
+            raise
+        if self.held is not None:
+            base.inhibit(self.held)
+        self.base = base
 
     def _open_arm(self) -> None:
         arm = CrsPlusArm.open(self.cfg.devices.arm.port, **configuration.crsplus_options(self.cfg))
         try:
+            arm.halt()
             arm.set_speed(self.cfg.devices.arm.speed_pct)
         except BaseException:
             arm.close()
             raise
+        if self.held is not None:
+            arm.inhibit(self.held)
         self.arm = arm
+
+    def hold(self, reason: str) -> None:
+        """Latch a protective stop: every motion command to either device is refused before
+        its wire (``MotionInhibited``) until ``release``, across reconnections too."""
+        self.held = reason
+        for device in (self.base, self.arm):
+            if device is not None:
+                device.inhibit(reason)
+
+    def release(self) -> None:
+        self.held = None
+        for device in (self.base, self.arm):
+            if device is not None:
+                device.release()
 
     def _open_cameras(self) -> None:
         cams = self.cfg.devices.cameras

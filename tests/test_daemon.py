@@ -7,6 +7,7 @@ whose address the daemon reports in ``status``.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -353,6 +354,37 @@ def test_move_then_e_stop_during_a_move_holds_until_reset(daemon):
     assert client.call("move", {"mm": 10})["error"]["code"] == "estopped"
     assert client.call("reset")["ok"]
     assert client.call("move", {"mm": 10}, timeout=30)["ok"]
+
+
+def test_e_stop_during_training_ends_the_job_and_nothing_moves_after_it(daemon):
+    """A job of many motions (training) must not carry on with its next motion after a stop:
+    the devices hold every motion command until reset. (Approaching: platform moves, which a
+    STOP ends without an error, so only the hold keeps the job from its next move.)"""
+    client = daemon.connect()
+    status = client.call("status")
+    progress: list[dict[str, Any]] = []
+    outcome: dict[str, Any] = {}
+    trainer = threading.Thread(target=lambda: outcome.update(client.call(
+        "train", {"networks": ["approaching"]}, timeout=300, on_progress=progress.append)))
+    trainer.start()
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(progress) < 3:  # a few approach steps done
+        time.sleep(0.05)
+    assert len(progress) >= 3, (progress, outcome)
+    assert client.call("stop")["ok"]
+    stopped = daemon.truth(status)
+    trainer.join(60)
+    assert not trainer.is_alive() and outcome["error"]["code"] == "estopped", outcome
+    time.sleep(1.0)  # robot time 10 s: any motion the job still sent would show
+    after = daemon.truth(status)
+    assert after["platform"]["moving"] is False and after["arm"]["moving"] is False
+    travelled = math.dist((after["platform"]["pose"]["x_mm"], after["platform"]["pose"]["y_mm"]),
+                          (stopped["platform"]["pose"]["x_mm"], stopped["platform"]["pose"]["y_mm"]))
+    assert travelled < 30, (travelled, stopped["platform"], after["platform"])  # braking only, no new move
+    assert after["arm"]["link_deg"] == pytest.approx(stopped["arm"]["link_deg"], abs=1.0)
+    assert client.call("joints", {"deg": [5, 80, -70, -100, 0]})["error"]["code"] == "estopped"
+    assert client.call("reset")["ok"]
+    assert client.call("joints", {"deg": [5, 80, -70, -100, 0]}, timeout=60)["ok"]
 
 
 def test_sigterm_exits_0_within_5_s_with_state_saved_and_the_rig_gone(daemon):
