@@ -69,6 +69,7 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("adjusting", "bench.adjusting", needs_store=True, expected_s=140),
     Spec("calibrated", "bench.calibrated", needs_store=True, expected_s=80),
     Spec("servoing", "bench.servoing", needs_store=True, expected_s=155),
+    Spec("reliability", "bench.reliability", needs_store=True, expected_s=90),
     Spec("daemon", "bench.daemon", alone=True, expected_s=140),
     Spec("speed", "bench.speed", alone=True, expected_s=2),
 )

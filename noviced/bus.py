@@ -711,12 +711,15 @@ class Client:
         on_progress: Callable[[dict], None] | None = None,
         *,
         check: bool = False,
+        raw: bytes | None = None,
     ) -> dict:
         """Run a command and return its final reply (``{"ok": true, ...}`` or the error dict).
 
         ``timeout`` bounds the whole call, progress included: give long jobs a long one.
         ``on_progress`` gets each progress reply on this thread, in order. ``check=True``
         raises the daemon's error as :class:`CommandError` instead of returning it.
+        ``raw``: send these bytes as the payload instead of ``args`` (tools probing the
+        daemon with malformed commands).
         Raises :class:`BusUnavailable` when no daemon answers (not running, or this user may
         not use the verb), :class:`BusTimeout`, :class:`BusProtocolError`.
         """
@@ -725,7 +728,7 @@ class Client:
         if not isinstance(verb, str) or not _CHUNK.fullmatch(verb):
             raise BusConfigError(f"verb {verb!r}: use letters, digits, '_', '.', '-'")
         key = f"{self.prefix}/cmd/{verb}"
-        payload = _dumps(dict(args or {}))
+        payload = _dumps(dict(args or {})) if raw is None else bytes(raw)
         final: dict | None = None
         finals = progress = 0
         # Consolidation NONE: the default would keep only the latest reply per key and

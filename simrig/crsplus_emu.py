@@ -43,6 +43,7 @@ HELP_HINT = "TYPE HELP FOR A LIST OF COMMANDS."
 CONTINUOUS_PERIOD_S = 0.2  # wall seconds between rows of W1/W3/W5: meant for a person
 _SEND_PIECE = 8  # bytes written between looks at the receiver
 RECEIPTS_KEPT = 32  # halt receipts remembered (newest last)
+MOTIONS_KEPT = 100_000  # motion targets remembered (motion_log)
 
 ERROR_TEXT = {
     12: "COMMAND ERROR",
@@ -106,6 +107,9 @@ class CrsPlusEmulator:
         self.chars_dropped_overrun = 0
         self.commands_executed: Counter[str] = Counter()
         self.motions_started = 0
+        # The target of every motion started (degrees, joints 1..5): the ground truth for
+        # "no wrong motion".
+        self.motion_log: deque[tuple[float, ...]] = deque(maxlen=MOTIONS_KEPT)
         self.halts = 0
         self.halt_receipts: deque[tuple[float, str]] = deque(maxlen=RECEIPTS_KEPT)
         self._receipts_lock = threading.Lock()
@@ -318,6 +322,7 @@ class CrsPlusEmulator:
                 raise _Refused(E_LIMIT)
         self.arm.move_to(target)
         self.motions_started += 1
+        self.motion_log.append(tuple(float(a) for a in target))
         if self._await_settle(self.arm.time_to_settle, self.arm.halt):
             raise _Refused(E_HALTED)
         return []

@@ -27,6 +27,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 from simrig.clock import SimClock
 from simrig.models import BaseModel
@@ -75,6 +76,7 @@ POWER_UP_WATCHDOG_MS = 1000
 
 POLL_S = 0.005  # receive loop period: the watchdog's resolution
 RECEIPTS_KEPT = 32  # STOP receipt times remembered (newest last)
+MOTIONS_KEPT = 100_000  # motions remembered (motion_log)
 
 
 def crc_ccitt_false(data: bytes) -> int:
@@ -212,6 +214,9 @@ class LabmateEmulator:
         self.naks_sent: collections.Counter[str] = collections.Counter()
         # When each recent STOP frame (repeats included) had fully arrived: time.monotonic().
         self.stop_receipts: collections.deque[float] = collections.deque(maxlen=RECEIPTS_KEPT)
+        # Every motion the platform carried out, as the host would have asked for it: ("move",
+        # mm), ("turn", deg), ("velocity", mm/s, deg/s). The ground truth for "no wrong motion".
+        self.motion_log: collections.deque[tuple[Any, ...]] = collections.deque(maxlen=MOTIONS_KEPT)
         self._memory: tuple[int, int, bytes, bytes] | None = None  # seq, command, data, reply frame
         self._last_valid_frame = time.monotonic()
         self._generation = link.generation
@@ -363,6 +368,7 @@ class LabmateEmulator:
         _in_range(speed_mm_s, 1, self.base.params.max_linear_mm_s, argument=2)
         self._motion_allowed()
         duration = self.base.move(distance_tenth_mm / 10.0, float(speed_mm_s))
+        self.motion_log.append(("move", distance_tenth_mm / 10.0))
         return struct.pack("<I", min(0xFFFFFFFF, int(math.ceil(duration * 1000))))
 
     def _turn(self, angle_centideg: int, rate_centideg_s: int) -> bytes:
@@ -370,6 +376,7 @@ class LabmateEmulator:
         _in_range(rate_centideg_s, 1, self.base.params.max_angular_deg_s * 100, argument=2)
         self._motion_allowed()
         duration = self.base.turn(math.radians(angle_centideg / 100.0), math.radians(rate_centideg_s / 100.0))
+        self.motion_log.append(("turn", angle_centideg / 100.0))
         return struct.pack("<I", min(0xFFFFFFFF, int(math.ceil(duration * 1000))))
 
     def _set_velocity(self, linear_mm_s: int, angular_centideg_s: int) -> bytes:
@@ -379,6 +386,7 @@ class LabmateEmulator:
         _in_range(angular_centideg_s, -max_angular, max_angular, argument=2)
         self._motion_allowed()
         self.base.set_velocity(float(linear_mm_s), math.radians(angular_centideg_s / 100.0))
+        self.motion_log.append(("velocity", float(linear_mm_s), angular_centideg_s / 100.0))
         return b""
 
     def _stop(self) -> bytes:

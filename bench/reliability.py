@@ -1,0 +1,548 @@
+"""Reliability bench (issue 6): whole jobs on noisy serial lines, the daemon killed with
+SIGKILL at random moments, and bad input thrown at the parsers, counted into the report's
+reliability table.
+
+Run ``python -m bench.reliability [--quick] [--out DIR] [--data-dir STORE]``.
+
+1. Line noise. One rig and the real drivers, the networks trained by ``bench.common``; for
+   each rate (0.1 %, 1 %, 5 % of bytes corrupted and as many dropped, both directions, both
+   lines) whole dock-and-grasp jobs (``Controller.dock``) from seeded scenes. Counted: jobs
+   completed (target held and lifted), the drivers' retransmits, timeouts, CRC and echo
+   errors, and **wrong motions**: every motion the emulators carried out (their
+   ``motion_log``) is matched in order against the motions the drivers were asked for; one
+   the controller never asked for (a duplicate platform move, a damaged number, an arm target
+   nobody commanded) is wrong. Re-running the arm's last target after a damaged line is not
+   (the arm is already there). After every job, failed or not: whether either device still
+   moves once the job has returned.
+2. kill -9. ``noviced`` (the real daemon, no ``--sim``) against a rig this process runs, on a
+   data directory with trained networks. Each cycle starts the daemon, waits for it to be
+   ready, gives it a job (reaching training, a dock, or a series of saves, in turn), kills it
+   with SIGKILL at a random moment and reads the data directory as the next start will: the
+   saved state must load with every checksum verifying, and the sample journal must replay
+   with no problem. Samples: every reaching-training sample the daemon acknowledged (a
+   progress reply, sent after the sample is journaled) must be in the store; samples lost =
+   acknowledged but missing. The robot: both devices must be still once the next daemon is
+   ready (it stops them when it opens them). Commands with bad payloads are thrown at each
+   daemon between jobs (below).
+3. Bad input: random bytes through the Labmate frame decoder, random text through the
+   RAPL-II reply parsers, random edits of the example configuration through the config
+   loader, and junk command payloads to the live daemon; counted: tried, refused with the
+   package's own error (or an error reply), anything else (must be 0).
+
+Output ``DIR/reliability.json``; ``summarize`` makes the report's table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench.common import FINGERPRINT, copy_of, ensure_trained  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+KEY = "reliability"
+TIME_SCALE = 10.0
+RATES = (0.001, 0.01, 0.05)
+NOISE_SEEDS = (1, 5, 3, 6, 8)  # near-side scenes (bench.task): no navigation, ~10 s of wall each
+FULL_JOBS, QUICK_JOBS = 5, 1
+FULL_KILLS, QUICK_KILLS = 50, 8
+ACTIONS = ("train", "dock", "save")
+ROBOT = "reliability"
+MM_TOL, DEG_TOL = 0.11, 0.011  # the Labmate codec's 0.1 mm / 0.01 deg steps
+ARM_TOL = 0.006  # RAPL-II's 0.01 deg arguments
+
+
+# --- line noise on whole jobs --------------------------------------------------------------------
+
+
+class MotionRecorder:
+    """The motions the drivers were asked for (after their limit checks), by wrapping the
+    public motion methods of one robot's base and arm."""
+
+    def __init__(self, robot: Any) -> None:
+        self.platform: list[tuple[Any, ...]] = []
+        self.arm: list[tuple[float, ...]] = []
+        base, arm = robot.base, robot.arm
+        self._wrap(base, "move", lambda mm, *a, **k: ("move", float(mm)), self.platform)
+        self._wrap(base, "turn", lambda deg, *a, **k: ("turn", float(deg)), self.platform)
+        self._wrap(base, "set_velocity", lambda lin, ang: ("velocity", float(lin), float(ang)), self.platform)
+        self._wrap(arm, "move_to", lambda joints: tuple(float(j) for j in joints), self.arm)
+        self._wrap(arm, "move_by", lambda deltas: tuple(c + float(d) for c, d in zip(self._arm_now(arm), deltas)),
+                   self.arm)
+
+        def joint_target(joint: int, delta: float) -> tuple[float, ...]:
+            target = list(self._arm_now(arm))
+            target[joint - 1] += float(delta)
+            return tuple(target)
+
+        self._wrap(arm, "move_joint", joint_target, self.arm)
+
+    @staticmethod
+    def _arm_now(arm: Any) -> list[float]:
+        return list(arm.known_posture() or arm.commanded())
+
+    @staticmethod
+    def _wrap(device: Any, name: str, describe: Callable[..., tuple[Any, ...]], into: list[tuple[Any, ...]]) -> None:
+        from drivers import LimitViolation, MotionInhibited
+
+        method = getattr(device, name)
+
+        def recorded(*args: Any, **kwargs: Any) -> Any:
+            entry = describe(*args, **kwargs)
+            into.append(entry)
+            try:
+                return method(*args, **kwargs)
+            except (LimitViolation, MotionInhibited):
+                into.remove(entry)  # refused before the wire: never asked of the device
+                raise
+
+        setattr(device, name, recorded)
+
+
+def _same(a: tuple[Any, ...], b: tuple[Any, ...], tol: float) -> bool:
+    return len(a) == len(b) and all(x == y if isinstance(x, str) else abs(float(x) - float(y)) <= tol
+                                    for x, y in zip(a, b))
+
+
+def wrong_motions(asked: list[tuple[Any, ...]], done: list[tuple[Any, ...]], tol: float,
+                  repeat_ok: bool) -> int:
+    """Motions in ``done`` (what the device carried out, in order) that do not match the next
+    of ``asked`` (what the host asked for, in order; some may never have arrived). With
+    ``repeat_ok`` a repeat of the last matched target is no motion at all (an arm already there)."""
+    wrong, i, last = 0, 0, None
+    for motion in done:
+        if repeat_ok and last is not None and _same(motion, last, tol):
+            continue
+        j = next((k for k in range(i, len(asked)) if _same(motion, asked[k], tol)), None)
+        if j is None:
+            wrong += 1
+            continue
+        i, last = j + 1, motion
+    return wrong
+
+
+def _stats_delta(before: Any, after: Any) -> dict[str, int]:
+    keys = ("frames_sent", "retransmits", "crc_errors", "timeouts", "echo_errors", "duplicates")
+    return {k: int(getattr(after, k) - getattr(before, k)) for k in keys}
+
+
+def _wait_still(rig: Any, seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        truth = rig.truth()
+        if not truth["platform"]["moving"] and not truth["arm"]["moving"]:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int) -> list[dict[str, Any]]:
+    from noviced.master import Controller
+    from noviced.robot import open_robot
+    from simrig.rig import Rig
+    from simrig.scene import Scene
+
+    rows: list[dict[str, Any]] = []
+    data_dir = copy_of(store)
+    with Rig(Scene.from_seed(NOISE_SEEDS[0]), time_scale=TIME_SCALE) as rig:
+        with open_robot(rig.info(), speed_pct=100) as robot:
+            recorder = MotionRecorder(robot)
+            with Controller(robot, data_dir, fingerprint=FINGERPRINT, seed=0) as controller:
+                if not controller.load():
+                    raise RuntimeError(f"{data_dir}: no networks to load")
+                for rate in rates:
+                    for job in range(jobs):
+                        rows.append(_noisy_dock(rig, robot, controller, recorder, rate, NOISE_SEEDS[job % len(
+                            NOISE_SEEDS)], Scene))
+                        r = rows[-1]
+                        log.info("noise %.1f %%, seed %d: %s, %d wrong motions, retransmits %s, %.0f s",
+                                 rate * 100, r["seed"], "grasped" if r["completed"] else f"failed ({r['reason']})",
+                                 r["wrong_motions"], r["retransmits"], r["wall_s"])
+    return rows
+
+
+def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder, rate: float, seed: int,
+                scene_type: Any) -> dict[str, Any]:
+    from drivers import DriverError
+
+    for device in ("labmate", "crsplus"):
+        rig.set_line_faults(device, corrupt=0.0, drop=0.0)
+    rig.reset_scene(scene_type.from_seed(seed))
+    robot.base.clear_faults()
+    controller.robot.park()
+    emulators = rig.emulators
+    platform_done = len(emulators["labmate"].motion_log)
+    arm_done = len(emulators["crsplus"].motion_log)
+    recorder.platform.clear()
+    recorder.arm.clear()
+    base_before, arm_before = robot.base.link_stats(), robot.arm.link_stats()
+    crc_before = emulators["labmate"].crc_errors
+    injected_before = {name: dict(vars(link.faults)) for name, link in rig.links.items()}
+    for device in ("labmate", "crsplus"):
+        rig.set_line_faults(device, corrupt=rate, drop=rate, direction="both")
+    started = time.monotonic()
+    reason, ok = "", False
+    try:
+        result = controller.dock()
+        ok, reason = bool(result.ok), result.reason
+    except DriverError as exc:
+        reason = f"{type(exc).__name__}: {exc}"
+    wall = time.monotonic() - started
+    for device in ("labmate", "crsplus"):
+        rig.set_line_faults(device, corrupt=0.0, drop=0.0)
+    still = _wait_still(rig, 5.0)
+    held = bool(rig.truth()["target"]["held_and_lifted"])
+    base_delta = _stats_delta(base_before, robot.base.link_stats())
+    arm_delta = _stats_delta(arm_before, robot.arm.link_stats())
+    injected = {name: {k: v - injected_before[name].get(k, 0) for k, v in vars(link.faults).items()}
+                for name, link in rig.links.items()}
+    platform_log = list(emulators["labmate"].motion_log)[platform_done:]
+    arm_log = list(emulators["crsplus"].motion_log)[arm_done:]
+    wrong_platform = sum(wrong_motions([m for m in recorder.platform if m[0] == kind],
+                                       [m for m in platform_log if m[0] == kind],
+                                       MM_TOL if kind != "turn" else DEG_TOL, repeat_ok=False)
+                         for kind in ("move", "turn", "velocity"))
+    wrong_arm = wrong_motions(recorder.arm, arm_log, ARM_TOL, repeat_ok=True)
+    return {"rate": rate, "seed": seed, "completed": ok and held, "ok": ok, "held": held, "reason": reason,
+            "wall_s": wall, "still_after_job": still,
+            "platform_motions": {"asked": len(recorder.platform), "done": len(platform_log)},
+            "arm_motions": {"asked": len(recorder.arm), "done": len(arm_log)},
+            "wrong_motions": wrong_platform + wrong_arm, "wrong_platform": wrong_platform, "wrong_arm": wrong_arm,
+            "retransmits": base_delta["retransmits"] + arm_delta["retransmits"],
+            "corruptions_detected": base_delta["crc_errors"] + arm_delta["crc_errors"] + arm_delta["echo_errors"]
+            + emulators["labmate"].crc_errors - crc_before,
+            "timeouts": base_delta["timeouts"] + arm_delta["timeouts"],
+            "links": {"labmate": base_delta, "crsplus": arm_delta}, "injected": injected}
+
+
+# --- kill -9 -------------------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+class KilledDaemon:
+    """``noviced`` on a rig's devices and a data directory, as a subprocess to be killed."""
+
+    def __init__(self, info: dict[str, Any], data_dir: Path, workdir: Path, port: int) -> None:
+        self.port = port
+        config = workdir / "noviced.toml"
+        config.write_text(
+            f'robot = "{ROBOT}"\ndata_dir = "{data_dir}"\n'
+            f'[devices.base]\nport = "{info["labmate"]}"\n[devices.arm]\nport = "{info["crsplus"]}"\n'
+            f'[devices.cameras]\nleft = "{info["cameras"]["left"]}"\nright = "{info["cameras"]["right"]}"\n'
+            f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
+        self.log = (workdir / "noviced.log").open("a")
+        self.proc = subprocess.Popen([sys.executable, "-m", "noviced.daemon", "--config", str(config)],
+                                     stdout=subprocess.DEVNULL, stderr=self.log, start_new_session=True)
+        self.client: Any = None
+
+    def ready(self, timeout_s: float) -> Any:
+        from noviced.bus import BusError, Client
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"noviced exited with {self.proc.returncode} before it was ready")
+            try:
+                if self.client is None:
+                    self.client = Client(ROBOT, connect=f"tcp/127.0.0.1:{self.port}")
+                if self.client.call("status", timeout=2.0).get("phase") == "ready":
+                    return self.client
+            except BusError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError(f"noviced not ready after {timeout_s:.0f} s")
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.wait()
+        self.close()
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self.log.close()
+
+
+def _reaching_stamps(data_dir: Path) -> tuple[int, list[str]]:
+    """What the next start will load: (reaching samples ever added, problems)."""
+    from noviced.master import NETWORKS  # noqa: F401 - the daemon's own network names
+    from noviced.store import NoStoredState, Store, StoreError
+
+    store = Store(data_dir, FINGERPRINT)
+    try:
+        nets = store.load()
+    except NoStoredState:
+        return 0, ["no stored state"]
+    except StoreError as exc:
+        return 0, [f"store: {exc}"]
+    replay = store.journal.replay(list(nets.values()))
+    store.journal.close()
+    return nets["reaching"].training_set.next_stamp - 1, list(replay.problems)
+
+
+def _junk_payloads(client: Any, rng: random.Random, count: int) -> dict[str, int]:
+    """Bad payloads and arguments to motion verbs of a live daemon; each must be refused."""
+    from noviced.bus import BusError
+
+    junk = [b"\xff\xfe", b"{", b"[1, 2]", b'"move"', b'{"mm": "far"}', b'{"mm": NaN}', b'{"mm": 1e999}',
+            b'{"mm": 99999999}', b'{"deg": [1, 2]}', b'{"mm": 10, "extra": 1}', b"[" * 10000]
+    tried = refused = other = 0
+    for _ in range(count):
+        verb = rng.choice(("move", "turn", "joints", "grip", "adjust", "train"))
+        raw = rng.choice(junk) if rng.random() < 0.7 else bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40)))
+        tried += 1
+        try:
+            reply = client.call(verb, timeout=5.0, raw=raw)
+        except BusError:
+            other += 1
+            continue
+        if reply.get("ok") is False and reply.get("error", {}).get("code") in ("bad_payload", "bad_args",
+                                                                               "out_of_range"):
+            refused += 1
+        else:
+            other += 1
+    return {"tried": tried, "refused": refused, "other": other}
+
+
+def kill_cycles(store: Path, kills: int, seed: int = 0) -> list[dict[str, Any]]:
+    from simrig.rig import Rig
+    from simrig.scene import Scene
+
+    rng = random.Random(seed)
+    rows: list[dict[str, Any]] = []
+    data_dir = copy_of(store)
+    with tempfile.TemporaryDirectory(prefix="bench-reliability-") as tmp, \
+            Rig(Scene.from_seed(1), time_scale=TIME_SCALE) as rig:
+        info = rig.info()
+        stamps, _ = _reaching_stamps(data_dir)
+        for cycle in range(kills):
+            action = ACTIONS[cycle % len(ACTIONS)]
+            daemon = KilledDaemon(info, data_dir, Path(tmp), _free_port())
+            row: dict[str, Any] = {"cycle": cycle, "action": action}
+            job: threading.Thread | None = None
+            acked: list[int] = []
+            try:
+                started = time.monotonic()
+                client = daemon.ready(120.0)
+                row["ready_s"] = time.monotonic() - started
+                truth = rig.truth()
+                row["still_at_ready"] = not truth["platform"]["moving"] and not truth["arm"]["moving"]
+                row["bad_commands"] = _junk_payloads(client, rng, 6)
+                rig.reset_scene(Scene.from_seed(1))
+                job = threading.Thread(target=_job, args=(client, action, acked), name=f"reliability-{action}",
+                                       daemon=True)
+                job.start()
+                # Training: late enough, often, for acknowledged samples to be at stake.
+                time.sleep(rng.uniform(2.0, 12.0) if action == "train" else rng.uniform(0.5, 6.0))
+                row["job_running_at_kill"] = job.is_alive()
+            except Exception as exc:  # noqa: BLE001 - a cycle that failed is a measurement
+                row["error"] = f"{type(exc).__name__}: {exc}"
+            finally:
+                daemon.kill()
+                if job is not None:
+                    job.join(30.0)  # its call ends once the daemon is gone and the client closed
+            found, problems = _reaching_stamps(data_dir)
+            row.update(problems=problems, reaching_samples_acked=max(acked, default=0),
+                       reaching_samples_found=found - stamps)
+            row["samples_lost"] = max(0, row["reaching_samples_acked"] - row["reaching_samples_found"])
+            stamps = found
+            rows.append(row)
+            log.info("kill %d/%d during %s: ready in %.1f s, still %s, %d acked / %d stored samples, problems %s",
+                     cycle + 1, kills, action, row.get("ready_s", float("nan")), row.get("still_at_ready"),
+                     row["reaching_samples_acked"], row["reaching_samples_found"], problems or "none")
+        # One more start: the robot still and the store loaded after the last kill.
+        daemon = KilledDaemon(info, data_dir, Path(tmp), _free_port())
+        try:
+            daemon.ready(120.0)
+            truth = rig.truth()
+            rows.append({"cycle": kills, "action": "final start", "problems": [],
+                         "still_at_ready": not truth["platform"]["moving"] and not truth["arm"]["moving"]})
+        finally:
+            daemon.kill()
+    return rows
+
+
+def _job(client: Any, action: str, acked: list[int]) -> None:
+    """Runs until the daemon dies under it."""
+    from noviced.bus import BusError
+
+    def progress(message: dict[str, Any]) -> None:
+        if message.get("procedure") == "reaching":
+            acked.append(int(message.get("done", 0)))
+
+    try:
+        if action == "train":
+            client.call("train", {"networks": ["reaching"], "reaching": 30}, timeout=600.0, on_progress=progress)
+        elif action == "dock":
+            client.call("dock", {}, timeout=600.0)
+        else:
+            while True:
+                client.call("save", {}, timeout=30.0)
+    except BusError:
+        pass
+
+
+# --- bad input to the parsers --------------------------------------------------------------------
+
+
+def bad_inputs(count: int, seed: int = 0) -> dict[str, dict[str, int]]:
+    """Random input through each parser; ``refused`` = the package's own error (or, for the
+    decoder, nothing decoded), ``other`` = anything else escaped (must be 0)."""
+    from drivers import DriverError
+    from drivers.crsplus import rapl
+    from drivers.labmate import codec
+    from noviced import config as configuration
+
+    rng = random.Random(seed)
+    out: dict[str, dict[str, int]] = {}
+
+    def tally(name: str, attempt: Callable[[], bool], errors: tuple[type[BaseException], ...]) -> None:
+        row = out.setdefault(name, {"tried": 0, "refused": 0, "accepted": 0, "other": 0})
+        row["tried"] += 1
+        try:
+            row["accepted" if attempt() else "refused"] += 1
+        except errors:
+            row["refused"] += 1
+        except Exception:  # noqa: BLE001 - counted: this is what must never happen
+            row["other"] += 1
+
+    decoder = codec.FrameDecoder()
+    for _ in range(count):
+        junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 64)))
+        tally("Labmate frame decoder (random bytes)", lambda: bool(decoder.feed(junk)), (DriverError,))
+    parsers = (rapl.parse_error_line, rapl.parse_pulses_row, rapl.parse_joints_row, rapl.parse_world_row,
+               rapl.parse_status, rapl.parse_speed)
+    alphabet = "0123456789 .-+ABCDEFGHIJKLMNOPQRSTUVWXYZ>:\r\n\t"
+    for _ in range(count):
+        parser = rng.choice(parsers)
+        text = "".join(rng.choice(alphabet) for _ in range(rng.randrange(0, 60)))
+        tally("RAPL-II reply parsers (random text)", lambda: parser(text) is not None, (DriverError,))
+    example = (Path(__file__).resolve().parent.parent / "systemd" / "noviced.example.toml").read_text()
+    lines = example.splitlines()
+    with tempfile.TemporaryDirectory(prefix="bench-config-") as tmp:
+        path = Path(tmp) / "noviced.toml"
+        for _ in range(max(1, count // 10)):
+            edited = list(lines)
+            for _ in range(rng.randrange(1, 4)):
+                i = rng.randrange(len(edited))
+                line = edited[i]
+                if line and rng.random() < 0.5:
+                    j = rng.randrange(len(line))
+                    edited[i] = line[:j] + rng.choice("=[]\"'#x9-.") + line[j + 1:]
+                else:
+                    edited[i] = rng.choice(["rate_hz = -1", "port = 7", "[nonsense]", "mode = \"peer", "x = 1",
+                                            "listen = [\"tcp/0.0.0.0:7447\"]", ""])
+            path.write_text("\n".join(edited))
+            tally("configuration loader (edited example)", lambda: configuration.load(path) is not None,
+                  (configuration.ConfigError,))
+    return out
+
+
+# --- the whole run -------------------------------------------------------------------------------
+
+
+def run(quick: bool, store: Path) -> dict[str, Any]:
+    started = time.monotonic()
+    ensure_trained(store)
+    jobs, kills = (QUICK_JOBS, QUICK_KILLS) if quick else (FULL_JOBS, FULL_KILLS)
+    raw: dict[str, Any] = {"bench": KEY, "schema": 1, "quick": quick, "seeds": [0], "rates": list(RATES),
+                           "time_scale": TIME_SCALE}
+    log.info("line noise: %d dock job(s) at each of %s", jobs, ", ".join(f"{r:.1%}" for r in RATES))
+    raw["noise"] = noise_jobs(store, RATES, jobs)
+    log.info("kill -9: %d cycles", kills)
+    raw["kills"] = kill_cycles(store, kills)
+    raw["bad_inputs"] = bad_inputs(2000 if quick else 10000)
+    raw["wall_s"] = time.monotonic() - started
+    return raw
+
+
+def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+    """The report's reliability table."""
+    from bench.results import Experiment
+
+    exp = Experiment(KEY, "Reliability: line noise on whole jobs, kill -9, bad input", "- (issue 6)", raw["seeds"])
+    for rate in raw["rates"]:
+        rows = [r for r in raw["noise"] if r["rate"] == rate]
+        name = f"line noise {rate:.1%} corrupt + {rate:.1%} drop, both lines"
+        exp.add(f"{name}: dock jobs run", [len(rows)], "jobs")
+        exp.add(f"{name}: jobs completed (target held)", [sum(r["completed"] for r in rows)], "jobs")
+        exp.add(f"{name}: wrong motions", [sum(r["wrong_motions"] for r in rows)], "motions",
+                headline=rate == max(raw["rates"]))
+        exp.add(f"{name}: retransmits", [sum(r["retransmits"] for r in rows)], "frames or lines")
+        exp.add(f"{name}: corruptions detected (CRC, echo)", [sum(r["corruptions_detected"] for r in rows)], "count")
+        exp.add(f"{name}: a device still moving after its job ended", [sum(not r["still_after_job"] for r in rows)],
+                "jobs")
+        for r in rows:
+            if not r["completed"]:
+                exp.notes.append(f"noise {rate:.1%}, scene {r['seed']}: not completed: {r['reason'] or 'not held'}")
+    kills = [r for r in raw["kills"] if r["action"] != "final start"]
+    starts = [r for r in raw["kills"] if "still_at_ready" in r]
+    exp.add("kill -9 of the daemon: restarts", [len(kills)], "kills", note=", ".join(
+        f"{a}: {sum(r['action'] == a for r in kills)}" for a in ACTIONS))
+    exp.add("kill -9: restarts whose store or journal did not load cleanly", [sum(bool(r["problems"]) for r in kills)],
+            "restarts", headline=True)
+    exp.add("kill -9: acknowledged training samples lost", [sum(r.get("samples_lost", 0) for r in kills)], "samples",
+            headline=True, note=f"{sum(r.get('reaching_samples_acked', 0) for r in kills)} acknowledged")
+    exp.add("kill -9: a device moving once the next daemon was ready", [sum(not r["still_at_ready"] for r in starts)],
+            "starts")
+    errors = [r["error"] for r in kills if r.get("error")]
+    if errors:
+        exp.notes.append(f"{len(errors)} cycle(s) did not get as far as their job: {errors[0]}")
+    commands = [r["bad_commands"] for r in kills if "bad_commands" in r]
+    exp.add("bad command payloads to the live daemon: tried", [sum(c["tried"] for c in commands)], "commands")
+    exp.add("bad command payloads: not refused with an error reply", [sum(c["other"] for c in commands)], "commands")
+    for parser, row in raw["bad_inputs"].items():
+        exp.add(f"{parser}: tried", [row["tried"]], "inputs",
+                note=f"{row['refused']} refused, {row['accepted']} parsed as valid")
+        exp.add(f"{parser}: anything but the package's own error", [row["other"]], "inputs")
+    return exp
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.reliability", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true",
+                        help=f"{QUICK_JOBS} dock per noise rate, {QUICK_KILLS} kills (full: {FULL_JOBS}, {FULL_KILLS})")
+    parser.add_argument("--out", type=Path, default=Path("bench/out"))
+    parser.add_argument("--data-dir", type=Path, help="the shared trained store (default OUT/store)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    raw = run(args.quick, args.data_dir or args.out / "store")
+    args.out.mkdir(parents=True, exist_ok=True)
+    where = args.out / f"{KEY}.json"
+    where.write_text(json.dumps(raw, indent=2, default=str))
+    experiment = summarize(raw, args.out)
+    for figure in experiment.figures:
+        sys.stdout.write(f"{figure.name}: {figure.value:g} {figure.unit}\n" if figure.value is not None
+                         else f"{figure.name}: - ({figure.note})\n")
+    sys.stdout.write(f"written: {where}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
