@@ -291,7 +291,7 @@ class Daemon:
 
     def _cmd_status(self, args: dict, reply: Callable) -> dict:
         _no_args("status", args, set())
-        return {"robot": self.cfg.robot, "phase": self._phase(), "estopped": self.estopped, "job": self._job,
+        return {"robot": self.cfg.robot, "phase": self._phase(), "estopped": self.estopped, "held": self.devices.held, "job": self._job,
                 "devices": self.devices.as_dict(), "networks_loaded": self.loaded,
                 "loop": self.timing.as_dict(), "rig": getattr(self.rig, "info", None)}
 
@@ -316,7 +316,7 @@ class Daemon:
         if self.estopped and self._job_lock.locked():
             raise CommandError("busy", f"the stopped job ({self._job.get('name')}) is still ending: reset once it has")
         self.estopped = False
-        self.devices.release()
+        self.devices.release("the e-stop")
         if self.devices.base is not None:
             try:
                 self.devices.base.clear_faults()
@@ -516,7 +516,7 @@ class Daemon:
         if topic == "job":
             return {"time": now, **self._job, "estopped": self.estopped}
         status = devices.base_status
-        return {"time": now, "phase": self._phase(), "loop": self.timing.as_dict(), "estopped": self.estopped,
+        return {"time": now, "phase": self._phase(), "loop": self.timing.as_dict(), "estopped": self.estopped, "held": self.devices.held,
                 "devices": devices.as_dict(),
                 "links": {"labmate": vars(devices.base.link_stats()) if devices.base else None,
                           "crsplus": vars(devices.arm.link_stats()) if devices.arm else None},

@@ -92,7 +92,7 @@ class Devices:
         self.base_status: BaseStatus | None = None
         self.arm_actual_deg: list[float] | None = None
         self.arm_actual_time: float | None = None
-        self.held: str | None = None  # a protective stop holds both devices' motion (``hold``)
+        self._holds: list[str] = []  # why both devices' motion is held (``hold``), oldest first
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
@@ -154,19 +154,35 @@ class Devices:
             arm.inhibit(self.held)
         self.arm = arm
 
-    def hold(self, reason: str) -> None:
-        """Latch a protective stop: every motion command to either device is refused before
-        its wire (``MotionInhibited``) until ``release``, across reconnections too."""
-        self.held = reason
-        for device in (self.base, self.arm):
-            if device is not None:
-                device.inhibit(reason)
+    @property
+    def held(self) -> str | None:
+        """Why motion is held, or None."""
+        with self._lock:
+            return "; ".join(self._holds) or None
 
-    def release(self) -> None:
-        self.held = None
+    def hold(self, reason: str) -> None:
+        """Latch a protective stop for ``reason``: every motion command to either device is
+        refused before its wire (``MotionInhibited``) until each reason is released, across
+        reconnections too."""
+        with self._lock:
+            if reason not in self._holds:
+                self._holds.append(reason)
+        self._apply_holds()
+
+    def release(self, reason: str) -> None:
+        with self._lock:
+            if reason in self._holds:
+                self._holds.remove(reason)
+        self._apply_holds()
+
+    def _apply_holds(self) -> None:
+        held = self.held
         for device in (self.base, self.arm):
             if device is not None:
-                device.release()
+                if held is None:
+                    device.release()
+                else:
+                    device.inhibit(held)
 
     def _open_cameras(self) -> None:
         cams = self.cfg.devices.cameras
@@ -275,6 +291,7 @@ class Devices:
             changed = self.states[name].went_up()
         if changed:
             log.warning("%s is back", name)
+            self.release(_lost(name))
 
     def _mark_down(self, name: str, error: str, stop_others: bool = True) -> None:
         with self._lock:
@@ -287,6 +304,8 @@ class Devices:
             return
         log.error("%s is down (retrying with backoff, next in %.1f s): %s", name, retry, error)
         if stop_others:
+            # The job that was using it must not go on moving the other device either.
+            self.hold(_lost(name))
             self.stop_all(except_=name)
 
     def stop_all(self, except_: str | None = None) -> list[str]:
@@ -311,3 +330,8 @@ class Devices:
         for helper in helpers:
             helper.join()
         return errors
+
+
+def _lost(name: str) -> str:
+    """The hold a lost device puts on motion."""
+    return f"the {name} being down"

@@ -251,6 +251,45 @@ def test_a_lost_arm_degrades_the_daemon_until_it_returns(daemon):
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
 
 
+def _job_in_background(client: Client, verb: str, args: dict[str, Any]) -> tuple[threading.Thread, dict]:
+    outcome: dict[str, Any] = {}
+    worker = threading.Thread(target=lambda: outcome.update(client.call(verb, args, timeout=60)))
+    worker.start()
+    return worker, outcome
+
+
+def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes_back(daemon):
+    client = daemon.connect()
+    status = client.call("status")
+    # The platform, unplugged while a move job drives it.
+    worker, outcome = _job_in_background(client, "move", {"mm": -3000})
+    time.sleep(0.5)
+    _rig_post(status, "/fault/unplug", {"device": "labmate"})
+    worker.join(60)
+    assert outcome["ok"] is False and outcome["error"]["code"] == "device", outcome
+    assert "labmate" in outcome["error"]["message"], outcome
+    down = _wait_for_device(client, "base", "down", 10)
+    assert down["phase"] == "degraded" and "base" in down["held"], down
+    assert daemon.truth(status)["arm"]["moving"] is False
+    assert client.call("joints", {"deg": [5, 88, -5, 0, 0]})["error"]["code"] == "device_down"
+    _rig_post(status, "/fault/replug", {"device": "labmate"})
+    back = _wait_for_device(client, "base", "up", 40)
+    assert back["phase"] == "ready" and back["held"] is None, back
+    assert client.call("move", {"mm": 20}, timeout=30)["ok"]
+    # The arm, unplugged while a joints job swings it: the job fails, the platform is held.
+    worker, outcome = _job_in_background(client, "joints", {"deg": [-170, 60, -40, 0, 0]})
+    time.sleep(0.3)
+    _rig_post(status, "/fault/unplug", {"device": "crsplus"})
+    worker.join(60)
+    assert outcome["ok"] is False and outcome["error"]["code"] == "device", outcome
+    down = _wait_for_device(client, "arm", "down", 10)
+    assert "arm" in down["held"] and daemon.truth(status)["platform"]["moving"] is False
+    _rig_post(status, "/fault/replug", {"device": "crsplus"})
+    back = _wait_for_device(client, "arm", "up", 40)
+    assert back["phase"] == "ready" and back["held"] is None, back
+    assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
+
+
 def test_a_stalled_camera_is_reported_and_its_stale_frame_never_shown(daemon):
     client = daemon.connect()
     status = client.call("status")

@@ -16,7 +16,19 @@ from noviced import config as configuration
 from noviced.devices import BACKOFF_MAX_S, Devices, DeviceState, answered, backoff_s
 
 
-class FakeBase:
+class Holdable:
+    """The drivers' protective-stop latch (drivers.interfaces), recorded."""
+
+    inhibited: str | None = None
+
+    def inhibit(self, reason: str) -> None:
+        self.inhibited = reason
+
+    def release(self) -> None:
+        self.inhibited = None
+
+
+class FakeBase(Holdable):
     def __init__(self) -> None:
         self.stops = 0
         self.lost = False
@@ -38,7 +50,7 @@ class FakeBase:
         pass
 
 
-class FakeArm:
+class FakeArm(Holdable):
     def __init__(self) -> None:
         self.halts = 0
         self.reads = 0
@@ -149,3 +161,7 @@ def test_a_lost_base_halts_the_arm(supervised):
     devices.base.lost = True
     assert _until(lambda: devices.down() == ["base"])
     assert _until(lambda: devices.arm.halts == 1)
+    assert devices.arm.inhibited == "the base being down" == devices.held  # the job may not go on moving it
+    devices.base.lost = False
+    assert _until(lambda: devices.down() == [], timeout_s=10)
+    assert devices.arm.inhibited is None and devices.held is None
