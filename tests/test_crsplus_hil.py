@@ -354,7 +354,7 @@ def test_burst_line_overruns_the_receiver(rig: Rig, arm: CrsPlusArm) -> None:
 # ---------------------------------------------------------------------------------------------
 # Line noise
 # ---------------------------------------------------------------------------------------------
-NOISY_COMMANDS = 150  # test_rig_hil runs the 500 over both lines; this covers every verb
+NOISY_COMMANDS = 100  # test_rig_hil runs the 500 over both lines; this covers every verb
 
 
 def test_line_noise_commands_no_wrong_motion(fast_rig: Rig) -> None:

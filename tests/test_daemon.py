@@ -290,7 +290,7 @@ def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
 
 
-def test_a_stalled_camera_is_reported_and_its_stale_frame_never_shown(daemon):
+def test_a_stalled_or_missing_camera_is_reported_and_its_stale_frame_never_shown(daemon):
     client = daemon.connect()
     status = client.call("status")
     _rig_post(status, "/fault/camera/freeze", {"camera": "left", "mode": "stall"})
@@ -302,6 +302,13 @@ def test_a_stalled_camera_is_reported_and_its_stale_frame_never_shown(daemon):
     _wait_for_device(client, "cameras", "up", 20)
     vision = _collect(client, 1.5)["state/vision"]
     assert "error" not in vision[-1] and vision[-1]["left"]["age_s"] < 1.0
+    # A camera gone altogether (its stream refused): reported the same way, and back after.
+    _rig_post(status, "/fault/camera/disconnect", {"camera": "right"})
+    down = _wait_for_device(client, "cameras", "down", 15)
+    assert "right" in down["devices"]["cameras"]["error"], down["devices"]["cameras"]
+    assert client.call("reach")["error"]["code"] == "device_down"  # no decision on what it cannot see
+    _rig_post(status, "/fault/camera/reconnect", {"camera": "right"})
+    _wait_for_device(client, "cameras", "up", 30)
 
 
 def test_absent_devices_are_awaited_with_backoff_and_sigterm_still_exits_0(tmp_path):

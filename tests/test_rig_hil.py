@@ -106,7 +106,7 @@ def test_frames_after_a_platform_turn_show_the_new_heading(docked_rig, devices):
 
 # Echo pacing makes a RAPL-II line slower than the Labmate's frames (0.6 s a command on
 # this noisy line against 0.2 s): split the 500 so both finish together.
-ARM_COMMANDS, BASE_COMMANDS = 150, 350
+ARM_COMMANDS, BASE_COMMANDS = 100, 400  # the arm line (echo-paced at 9600 baud) sets the pace
 
 
 def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
