@@ -65,7 +65,7 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
     for seed in scenes:
         controller = Controller(robot, store_dir, fingerprint=FINGERPRINT, seed=seed)
         controller.load()
-        controller.store = None  # adapt in memory: each scene starts from the trained state
+        controller.keep_in_memory()  # each scene starts from the trained state
         rig.reset_cameras()
         rig.rotate_camera("left", "y", 4.0)
         rig.rotate_camera("right", "x", 4.0)

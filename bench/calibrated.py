@@ -63,7 +63,7 @@ PEER = "calibrated (OpenCV)"
 CONDITIONS = ("unperturbed", "cameras turned", "forearm changed")
 FOREARM_CHANGED_MM = 280.0
 REGIONS = ("centre", "left", "right", "top", "bottom", "top-left", "bottom-right")
-QUICK_REGIONS = ("centre", "left", "right", "top-left", "bottom-right")
+QUICK_REGIONS = ("centre", "left", "bottom-right")
 # Board postures (waist, shoulder, elbow, wrist pitch, wrist roll; deg): the board in front of
 # the cameras at several depths, turned about the vertical (waist), tilted (pitch) and rolled.
 _BASE = [(0.0, 20.0, -40.0, 20.0), (0.0, 10.0, -20.0, 10.0), (0.0, 30.0, -60.0, 30.0), (0.0, 0.0, 0.0, 0.0),

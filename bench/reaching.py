@@ -125,7 +125,7 @@ from simrig.scene import Scene  # noqa: E402
 
 SIZES = (8, 22, 63, 143)
 REGIONS = ("centre", "left", "right", "top", "bottom", "top-left", "bottom-right")
-QUICK_REGIONS = REGIONS  # all seven fit in --quick's budget (measured); trim here if not
+QUICK_REGIONS = REGIONS[:5]  # --quick: centre, left, right, top, bottom (make bench-quick under 10 min)
 # Anchor of each region as fractions (column, row) of the reachable area's box in image space.
 ANCHORS = {"centre": (0.5, 0.5), "left": (0.15, 0.5), "right": (0.85, 0.5), "top": (0.5, 0.15),
            "bottom": (0.5, 0.85), "top-left": (0.15, 0.15), "bottom-right": (0.85, 0.85)}

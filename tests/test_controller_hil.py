@@ -201,7 +201,7 @@ def test_adapts_to_knocked_cameras_within_three_sequences(trained):
     reasons: list[str] = []
     try:
         assert adapting.load()
-        adapting.store = None  # adapt in memory: the stored, unperturbed state stays for the other tests
+        adapting.keep_in_memory()  # the stored, unperturbed state stays for the other tests
         rig.rotate_camera("left", "y", 4.0)
         rig.rotate_camera("right", "x", 4.0)
         for _ in range(4):

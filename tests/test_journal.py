@@ -242,3 +242,24 @@ def test_kill_9_at_random_moments_loses_at_most_the_sample_being_written(tmp_pat
         # nothing acknowledged is lost; beyond that only the change being written when it died
         assert acked <= stored and sum(stored) - sum(acked) <= 1, (attempt, acked, stored)
     assert restarts_from_a_save > 40  # saves happened between the kills: snapshot + journal exercised
+
+
+def test_the_controller_loads_replays_and_can_keep_a_trial_out_of_the_store(tmp_path):
+    """Controller.load = saved state + journal; keep_in_memory stops journaling, so a trial
+    (a perturbed camera, say) leaves the stored state for the next loader as it was."""
+    from noviced.master import Controller
+    from noviced.robot import Robot
+    from noviced.vision import Vision
+
+    robot = Robot(base=None, arm=None, cameras=None, vision=Vision())  # type: ignore[arg-type]
+    with Controller(robot, tmp_path, fingerprint=FP, seed=0, learn=False) as first:
+        first.nets.reaching.add([10, 20, 30, 40], [0, 60, -80], source="sweep")
+        first.save()
+        first.nets.reaching.add([110, 120, 130, 140], [1, 61, -79], source="online")  # journaled only
+    with Controller(robot, tmp_path, fingerprint=FP, seed=0, learn=False) as trial:
+        assert trial.load() and len(trial.nets.reaching.training_set) == 2
+        assert trial.recovered is not None and trial.recovered.applied == 1
+        trial.keep_in_memory()
+        trial.nets.reaching.add([200, 100, 210, 100], [20, 40, -50], source="online")
+    with Controller(robot, tmp_path, fingerprint=FP, seed=0, learn=False) as later:
+        assert later.load() and len(later.nets.reaching.training_set) == 2
