@@ -56,6 +56,8 @@ from noviced.robot import ControllerConfig, Robot
 from noviced.skills import HEURISTIC, NETWORK, Networks, Skills
 from noviced.vision import ImageFeatures, StereoFeatures
 
+from test_bus import raw_replies
+
 ROBOT = "fuzzbot"
 WIDTH, HEIGHT = 256, 240
 
@@ -294,15 +296,7 @@ class Offline:
     def ask(self, verb: str, payload: bytes) -> list[dict[str, Any]]:
         """Every reply to one query with exactly this payload, decoded (no client-side JSON
         encoding in the way: NaN and Infinity reach the daemon as text)."""
-        replies = self.client.session.get(
-            f"novice/{ROBOT}/cmd/{verb}", payload=payload, timeout=5.0,
-            consolidation=zenoh.ConsolidationMode.NONE)
-        out = []
-        for reply in replies:
-            sample = reply.ok
-            raw = (sample.payload if sample is not None else reply.err.payload).to_bytes()
-            out.append({"zenoh_error": sample is None, **json.loads(raw)})
-        return out
+        return raw_replies(self.client, verb, payload, timeout=5.0)
 
     def final(self, verb: str, payload: bytes) -> dict[str, Any]:
         """The one final reply; it must be in the command envelope."""

@@ -84,10 +84,11 @@ def bus_client() -> Iterator[tuple[Bus, Client]]:
         yield bus, client
 
 
-def raw_replies(client: Client, verb: str, payload: bytes | None) -> list[dict]:
-    """Every reply to one query, decoded, bypassing Client.call's envelope logic."""
+def raw_replies(client: Client, verb: str, payload: bytes | None, timeout: float = 2.0) -> list[dict]:
+    """Every reply to one query, decoded, bypassing Client.call's envelope logic (and its
+    JSON encoding: the payload goes as given)."""
     replies = client.session.get(
-        f"novice/{ROBOT}/cmd/{verb}", payload=payload, timeout=2.0,
+        f"{client.prefix}/cmd/{verb}", payload=payload, timeout=timeout,
         consolidation=zenoh.ConsolidationMode.NONE)
     out = []
     for reply in replies:
