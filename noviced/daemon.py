@@ -291,7 +291,8 @@ class Daemon:
 
     def _cmd_status(self, args: dict, reply: Callable) -> dict:
         _no_args("status", args, set())
-        return {"robot": self.cfg.robot, "phase": self._phase(), "estopped": self.estopped, "held": self.devices.held, "job": self._job,
+        return {"robot": self.cfg.robot, "phase": self._phase(), "estopped": self.estopped,
+                "held": self.devices.held, "job": self._job,
                 "devices": self.devices.as_dict(), "networks_loaded": self.loaded,
                 "loop": self.timing.as_dict(), "rig": getattr(self.rig, "info", None)}
 
@@ -516,8 +517,8 @@ class Daemon:
         if topic == "job":
             return {"time": now, **self._job, "estopped": self.estopped}
         status = devices.base_status
-        return {"time": now, "phase": self._phase(), "loop": self.timing.as_dict(), "estopped": self.estopped, "held": self.devices.held,
-                "devices": devices.as_dict(),
+        return {"time": now, "phase": self._phase(), "loop": self.timing.as_dict(), "estopped": self.estopped,
+                "held": self.devices.held, "devices": devices.as_dict(),
                 "links": {"labmate": vars(devices.base.link_stats()) if devices.base else None,
                           "crsplus": vars(devices.arm.link_stats()) if devices.arm else None},
                 "platform": None if status is None else {"moving": status.moving, "faults": list(status.faults),
@@ -576,7 +577,7 @@ def _number(args: dict, key: str, lo: float, hi: float) -> float:
     if not _finite(value):
         raise CommandError("bad_args", f"{key} must be a number, got {_shown(value)}")
     if not lo <= value <= hi:
-        raise CommandError("out_of_range", f"{key} {value} is out of range {lo:g}..{hi:g}")
+        raise CommandError("out_of_range", f"{key} {_shown(value)} is out of range {lo:g}..{hi:g}")
     return float(value)
 
 
@@ -585,7 +586,7 @@ def _integer(args: dict, key: str, lo: int, hi: int, default: int) -> int:
     if not isinstance(value, int) or isinstance(value, bool):
         raise CommandError("bad_args", f"{key} must be an integer, got {_shown(value)}")
     if not lo <= value <= hi:
-        raise CommandError("out_of_range", f"{key} {value} is out of range {lo}..{hi}")
+        raise CommandError("out_of_range", f"{key} {_shown(value)} is out of range {lo}..{hi}")
     return value
 
 
