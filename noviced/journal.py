@@ -22,7 +22,8 @@ version) is skipped, so saving needs no pause in sample collection. A torn last 
 what a crash in the middle of an append leaves: it is the in-flight sample, the one change
 that may be lost, and it is dropped with a warning. A damaged line anywhere else stops the
 replay there; the journal is kept aside as ``samples.journal.damaged-<time>`` (nothing is
-deleted) and the error names the line.
+deleted) and the error names the line. Saving networks the journal was not replayed into
+(a controller that never loaded) sets it aside as ``.superseded-<time>``.
 """
 
 from __future__ import annotations
@@ -131,8 +132,11 @@ class SampleJournal:
             self._attached.pop(net.name, None)
 
     def has_records(self) -> bool:
+        """True if the journal holds anything past its header line."""
         try:
-            return self.path.stat().st_size > 0
+            with open(self.path, "rb") as f:
+                f.readline()
+                return bool(f.readline())
         except FileNotFoundError:
             return False
 
@@ -145,7 +149,8 @@ class SampleJournal:
             self.compact(saved_versions)
         elif self.has_records():
             with self._lock:
-                self._set_aside("the journal's records were not loaded into the networks just saved")
+                self._set_aside("the journal's records were not loaded into the networks just saved",
+                                kind="superseded")
 
     def _open(self) -> Any:
         if self._file is None:
@@ -273,10 +278,11 @@ class SampleJournal:
             log.info("%s", result)
         return result
 
-    def _set_aside(self, why: str) -> None:
-        """Keep a journal that cannot be fully replayed (never delete it); start a new one."""
+    def _set_aside(self, why: str, kind: str = "damaged") -> None:
+        """Keep a journal that cannot be (fully) replayed, as ``samples.journal.<kind>-<time>``
+        (never delete it); the next record starts a new one."""
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-        target = self.path.with_name(f"{JOURNAL}.damaged-{stamp}")
+        target = self.path.with_name(f"{JOURNAL}.{kind}-{stamp}")
         if self._file is not None:
             self._file.close()
             self._file = None

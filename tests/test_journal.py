@@ -159,7 +159,7 @@ def test_saving_networks_the_journal_was_not_replayed_into_sets_it_aside(tmp_pat
     others = _nets()  # never replayed: the journal's records are not theirs
     _take_samples(others, np.random.default_rng(9), 2)
     other.save(others)
-    assert not (tmp_path / JOURNAL).exists() and len(list(tmp_path.glob(f"{JOURNAL}.damaged-*"))) == 1
+    assert not (tmp_path / JOURNAL).exists() and len(list(tmp_path.glob(f"{JOURNAL}.superseded-*"))) == 1
     again, replay = _recovered(tmp_path)
     assert replay.applied == 0
     _same_sets(others, again)
@@ -239,8 +239,9 @@ def test_kill_9_at_random_moments_loses_at_most_the_sample_being_written(tmp_pat
         nets, replay = _recovered(directory)
         assert not replay.problems, replay.problems
         stored = (nets[0].training_set.version, nets[1].training_set.version)
-        # nothing acknowledged is lost; beyond that only the change being written when it died
-        assert acked <= stored and sum(stored) - sum(acked) <= 1, (attempt, acked, stored)
+        # Nothing acknowledged is lost; beyond that only the sample in flight when it died
+        # (each step changes both sets, then acknowledges: one change per set at most).
+        assert all(0 <= s - a <= 1 for a, s in zip(acked, stored)), (attempt, acked, stored)
     assert restarts_from_a_save > 40  # saves happened between the kills: snapshot + journal exercised
 
 
