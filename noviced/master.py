@@ -137,9 +137,10 @@ class Controller:
         self.trainer = (BackgroundTrainer(self.nets.all(), duty=0.5, settle_steps=SETTLE_STEPS, seed=seed, start=False)
                         if learn else None)
         self.recovered: Replay | None = None  # what the last load replayed from the sample journal
-        # Every sample is journaled as it is taken (noviced.journal). A journal left by an
-        # earlier run belongs to the stored state: ``load`` replays it and records from there.
-        if self.store is not None and not self.store.journal.has_records():
+        # Every sample is journaled as it is taken (noviced.journal). Saved networks and a
+        # journal left by an earlier run belong together: ``load`` replays it onto them and
+        # records from there; only an empty data directory is recorded into from the start.
+        if self.store is not None and not self.store.exists() and not self.store.journal.has_records():
             self.store.journal.attach(self.nets.all())
 
     def close(self) -> None:
