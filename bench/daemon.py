@@ -51,7 +51,6 @@ daemon and the rig; it polls lightly (``/proc`` once a second, status every 2 s)
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import logging
 import os
@@ -72,7 +71,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 from bench.plots import pyplot, save  # noqa: E402
 from noviced.bus import Client  # noqa: E402
-from noviced.daemon import LoopTiming  # noqa: E402
+from noviced import config as configuration  # noqa: E402
 from noviced.demo import _connect, _free_port, _RigControl, _stop_daemon  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -82,8 +81,8 @@ STATE_TOPICS = ("pose", "arm", "vision", "job", "health")  # publish.* keys that
 MOVE_MM = 3000.0
 ARM_SWING = ([-120.0, 90.0, 0.0, 0.0, 0.0], [120.0, 90.0, 0.0, 0.0, 0.0])  # upright arm, waist swing
 TRAIN_ARGS = {"reaching": 8}
-# The daemon's lateness window (ticks): LoopTiming's own default, read rather than retyped.
-LOOP_WINDOW_TICKS = int(inspect.signature(LoopTiming.__init__).parameters["window"].default)
+# The daemon's lateness window (ticks): loop.timing_window's default, read rather than retyped.
+LOOP_WINDOW_TICKS = configuration.default().loop.timing_window
 QUICK_WINDOW_TICKS = 200  # --quick: the daemon's loop.timing_window (10 s at 20 Hz), so each phase can be short
 
 

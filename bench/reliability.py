@@ -168,8 +168,8 @@ def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int) -> list[dict[st
                     raise RuntimeError(f"{data_dir}: no networks to load")
                 for rate in rates:
                     for job in range(jobs):
-                        rows.append(_noisy_dock(rig, robot, controller, recorder, rate, NOISE_SEEDS[job % len(
-                            NOISE_SEEDS)], Scene))
+                        rows.append(_noisy_dock(rig, robot, controller, recorder, rate,
+                                                NOISE_SEEDS[job % len(NOISE_SEEDS)]))
                         r = rows[-1]
                         log.info("noise %.1f %%, seed %d: %s, %d wrong motions, retransmits %s, %.0f s",
                                  rate * 100, r["seed"], "grasped" if r["completed"] else f"failed ({r['reason']})",
@@ -177,13 +177,14 @@ def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int) -> list[dict[st
     return rows
 
 
-def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder, rate: float, seed: int,
-                scene_type: Any) -> dict[str, Any]:
+def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder, rate: float,
+                seed: int) -> dict[str, Any]:
     from drivers import DriverError
+    from simrig.scene import Scene
 
     for device in ("labmate", "crsplus"):
         rig.set_line_faults(device, corrupt=0.0, drop=0.0)
-    rig.reset_scene(scene_type.from_seed(seed))
+    rig.reset_scene(Scene.from_seed(seed))
     robot.base.clear_faults()
     controller.robot.park()
     emulators = rig.emulators
@@ -291,7 +292,6 @@ class KilledDaemon:
 
 def _reaching_stamps(data_dir: Path) -> tuple[int, list[str]]:
     """What the next start will load: (reaching samples ever added, problems)."""
-    from noviced.master import NETWORKS  # noqa: F401 - the daemon's own network names
     from noviced.store import NoStoredState, Store, StoreError
 
     store = Store(data_dir, FINGERPRINT)

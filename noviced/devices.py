@@ -130,29 +130,26 @@ class Devices:
             stop.wait(min(1.0, max(0.05, soonest - time.monotonic())))
         return False
 
-    # Opening stops each device first: whatever an earlier run (killed, say) left moving.
     def _open_base(self) -> None:
         base = LabmateBase.open(self.cfg.devices.base.port, **configuration.labmate_options(self.cfg))
-        try:
-            base.stop()
-        except BaseException:
-            base.close()
-            raise
-        if self.held is not None:
-            base.inhibit(self.held)
-        self.base = base
+        self.base = self._prepared(base, base.stop)
 
     def _open_arm(self) -> None:
         arm = CrsPlusArm.open(self.cfg.devices.arm.port, **configuration.crsplus_options(self.cfg))
+        self.arm = self._prepared(arm, arm.halt, lambda: arm.set_speed(self.cfg.devices.arm.speed_pct))
+
+    def _prepared(self, device: Any, *steps: Callable[[], None]) -> Any:
+        """A device just opened, after ``steps`` (stopping it first: whatever an earlier run,
+        killed say, left moving), closed again if one fails; held if motion is held."""
         try:
-            arm.halt()
-            arm.set_speed(self.cfg.devices.arm.speed_pct)
+            for step in steps:
+                step()
         except BaseException:
-            arm.close()
+            device.close()
             raise
         if self.held is not None:
-            arm.inhibit(self.held)
-        self.arm = arm
+            device.inhibit(self.held)
+        return device
 
     @property
     def held(self) -> str | None:

@@ -32,6 +32,7 @@ import datetime as _dt
 import json
 import logging
 import os
+import secrets
 import threading
 import zlib
 from dataclasses import dataclass, field
@@ -47,6 +48,7 @@ log = logging.getLogger(__name__)
 JOURNAL = "samples.journal"
 HEADER = "novice-journal 1"
 MAX_LINE_BYTES = 64 * 1024  # far above any record; a longer line is damage, not a sample
+TMP_PREFIX = ".tmp-"  # temporary files of atomic writes (never read; the store removes leftovers)
 
 
 @dataclass
@@ -63,6 +65,31 @@ class Replay:
         if self.torn:
             text += ", 1 torn record dropped"
         return text + "".join(f"; {p}" for p in self.problems)
+
+
+def fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Temp file in the same directory, flush, fsync, rename over ``path``. Caller fsyncs the dir."""
+    tmp = path.with_name(f"{TMP_PREFIX}{path.name}-{os.getpid()}-{secrets.token_hex(4)}")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
 
 
 def _line(record: Mapping[str, Any]) -> bytes:
@@ -314,18 +341,9 @@ class SampleJournal:
             if stored_fp is None and not kept:
                 return 0
             data = f"{HEADER} {self.fingerprint}\n".encode() + b"".join(line + b"\n" for line in kept)
-            tmp = self.path.with_name(f".tmp-{JOURNAL}")
-            with open(tmp, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            if self._file is not None:
+            if self._file is not None:  # appends (none meanwhile: the lock is held) go to the new file
                 self._file.close()
                 self._file = None
-            os.replace(tmp, self.path)
-            fd = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
+            atomic_write(self.path, data)
+            fsync_dir(self.path.parent)
             return len(kept)

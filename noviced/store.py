@@ -43,14 +43,13 @@ import logging
 import math
 import os
 import re
-import secrets
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 
 from noviced import NovicedError
-from noviced.journal import SampleJournal
+from noviced.journal import TMP_PREFIX, SampleJournal, atomic_write, fsync_dir
 from noviced.nets import Network
 
 log = logging.getLogger(__name__)
@@ -59,7 +58,6 @@ MANIFEST = "manifest.json"
 STORE_FORMAT = "novice-store"
 STORE_FORMAT_VERSION = 1
 MAX_FILE_BYTES = 256 * 1024 * 1024  # far above any network; refuses absurd files before reading them
-_TMP_PREFIX = ".tmp-"
 _NETWORK_FILE = re.compile(r"^([A-Za-z0-9][A-Za-z0-9_-]*)-([0-9a-f]{16})\.npz$")
 _ARRAY_KEY = "__array__"
 _META_KEY = "meta"
@@ -128,31 +126,6 @@ def fingerprint(config: Mapping[str, Any]) -> str:
 
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
-
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Temp file in the same directory, flush, fsync, rename over ``path``. Caller fsyncs the dir."""
-    tmp = path.with_name(f"{_TMP_PREFIX}{path.name}-{os.getpid()}-{secrets.token_hex(4)}")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def _manifest_digest(body: Mapping[str, Any]) -> str:
@@ -253,7 +226,7 @@ class Store:
         try:
             if not self.data_dir.is_dir():
                 self.data_dir.mkdir(parents=True, exist_ok=True)
-                _fsync_dir(self.data_dir.parent)  # the new directory's own entry must survive a crash too
+                fsync_dir(self.data_dir.parent)  # the new directory's own entry must survive a crash too
             # Versions before serializing: the snapshot holds at least every change up to them.
             saved_versions = {net.name: net.training_set.version for net in nets}
             with open(self.data_dir / ".lock", "a+b") as lock:
@@ -282,7 +255,7 @@ class Store:
             digest = hashlib.sha256(data).hexdigest()
             path = self.data_dir / f"{net.name}-{digest[:16]}.npz"
             if not self._file_matches(path, digest):
-                _atomic_write(path, data)
+                atomic_write(path, data)
             old = (previous or {}).get("networks", {}).get(net.name, {})
             entries[net.name] = {
                 "file": path.name,
@@ -295,7 +268,7 @@ class Store:
                 "saved_at": saved_at if old.get("sha256") != digest else old.get("saved_at", saved_at),
             }
         # Every new network file must be durable before the manifest that names it.
-        _fsync_dir(self.data_dir)
+        fsync_dir(self.data_dir)
         body = {
             "format": STORE_FORMAT,
             "format_version": STORE_FORMAT_VERSION,
@@ -305,8 +278,8 @@ class Store:
             "networks": entries,
         }
         manifest = {"body": body, "sha256": _manifest_digest(body)}
-        _atomic_write(self.manifest_path, json.dumps(manifest, indent=1, sort_keys=True).encode("ascii"))
-        _fsync_dir(self.data_dir)
+        atomic_write(self.manifest_path, json.dumps(manifest, indent=1, sort_keys=True).encode("ascii"))
+        fsync_dir(self.data_dir)
         self._remove_unreferenced({e["file"] for e in entries.values()})
         log.info("saved %d networks to %s (generation %d)", len(entries), self.data_dir, generation)
         return body
@@ -328,7 +301,7 @@ class Store:
         # Only after the commit: files of the previous generation and leftovers of crashed saves.
         for entry in self.data_dir.iterdir():
             name = entry.name
-            stale = name.startswith(_TMP_PREFIX) or (_NETWORK_FILE.match(name) is not None and name not in keep)
+            stale = name.startswith(TMP_PREFIX) or (_NETWORK_FILE.match(name) is not None and name not in keep)
             if stale:
                 try:
                     entry.unlink()
