@@ -681,9 +681,18 @@ class VisionSettings:
     min_target_fill: float = _key(0.35, _float(0.0, 1.0), "a red cluster filling less of its bounding box is not "
                                   "the target")
     target_merge_gap_px: int = _key(6, _int(0, 50), "red blobs this close are one target split by an occluder", "px")
+    target_fringe_hsv_low: tuple[int, int, int] = _key((150, 170, 30), _Hsv(),
+                                                       "colours beside the target's (crimson, orange), lower [H, S, V]: "
+                                                       "a red cluster ringed by them is a seam of mixed pixels")
+    target_fringe_hsv_high: tuple[int, int, int] = _key((22, 255, 255), _Hsv(), "colours beside the target's, upper "
+                                                        "[H, S, V]")
+    max_fringe_fraction: float = _key(0.25, _float(0.0, 1.0), "a red cluster whose surrounding ring is more than this "
+                                      "of target_fringe colours is not the target; 1: rule off", "of ring")
     ambiguity_area_ratio: float = _key(0.3, _float(0.0, 1.0, lo_open=True),
                                        "a second target-like cluster this big (of the largest) makes T ambiguous")
     min_pad_area_px: int = _key(4, _int(1, 10000), "smaller green blobs are noise", "px")
+    min_pad_px: int = _key(30, _int(1, 10000), "a green cluster (fragments joined) smaller than this is no pad (a "
+                           "colour seam along a teal edge)", "px")
     max_pad_area_frac: float = _key(0.0065, _float(0.0, 1.0, lo_open=True),
                                     "a green cluster covering more of the image is no finger pad", "of image")
     pad_closing_px: int = _key(5, _OddInt(True, 1, 15), "closing that joins a pad's fragments; 1: none", "px")
@@ -890,7 +899,7 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
             not vis.min_pad_separation < vis.max_pad_separation:
         problems.add("vision.min_pad_separation", f"{_num(vis.min_pad_separation)} must be below "
                      f"vision.max_pad_separation ({_num(vis.max_pad_separation)})")
-    for cue in ("target", "gripper", "edge"):
+    for cue in ("target", "gripper", "edge", "target_fringe"):
         low_key, high_key = f"vision.{cue}_hsv_low", f"vision.{cue}_hsv_high"
         low, high = getattr(vis, f"{cue}_hsv_low"), getattr(vis, f"{cue}_hsv_high")
         # The hue may wrap (red: 172..6); saturation and value may not.

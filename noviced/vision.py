@@ -127,6 +127,21 @@ class VisionConfig:
     max_target_area_frac: float = 0.025
     max_target_aspect: float = 2.5
     min_target_fill: float = 0.35
+    # Colour fringes. Where a saturated thing of a hue just beside the target's meets
+    # something else (a crimson locker's foot on the brown table top, an orange cup's rim),
+    # JPEG's chroma subsampling and the renderer's (or a lens's) blur leave a seam of mixed
+    # pixels that fall in the target's range: a compact red speck. A red cluster whose
+    # surroundings (a ring fringe_ring_px wide, fringe_gap_px off its bounding box, past its
+    # own mixed boundary pixels) are more than max_fringe_fraction pixels of that neighbouring
+    # colour (target_fringe_hsv, less the target's own range) is such a seam and is ignored.
+    # A target seen against the table top or the floor has none of it round it (its own
+    # boundary, mixed with the table, is less saturated); one mostly hidden behind the cup is
+    # lost with it (its visible centroid would be biased anyway). max_fringe_fraction 1
+    # disables the rule.
+    target_fringe_hsv: HsvRange = HsvRange((150, 170, 30), (22, 255, 255))
+    max_fringe_fraction: float = 0.25
+    fringe_gap_px: int = 2
+    fringe_ring_px: int = 3
     # Gripper. Green blobs smaller than min_pad_area_px are noise. The rig's pads show dark
     # speckle where the finger's face shows through them, splitting a pad: a closing of
     # pad_closing_px (ellipse) and merging blobs within pad_merge_gap_px join the fragments.
@@ -138,6 +153,11 @@ class VisionConfig:
     # root of the larger pad's area apart (both scale alike with distance; the fragments of
     # one pad lie closer, two unrelated green things farther).
     min_pad_area_px: int = 4
+    # A green cluster (fragments joined) smaller than min_pad_px is no pad: a finger pad in the
+    # controller's workspace covers 108-330 px of a 256 x 240 image (measured on the rig over
+    # random postures in the reaching bounds), while the seams of mixed pixels along a teal
+    # book's edge, which JPEG and blur put in the pads' range, cover 4-21.
+    min_pad_px: int = 30
     pad_closing_px: int = 5
     pad_merge_gap_px: int = 2
     max_pad_area_ratio: float = 4.0
@@ -191,6 +211,8 @@ class VisionConfig:
             raise ValueError("max_pad_area_ratio must be >= 1")
         if self.max_target_aspect < 1.0 or not 0.0 <= self.min_target_fill <= 1.0 or self.max_edge_slope <= 0.0:
             raise ValueError("max_target_aspect must be >= 1, min_target_fill in 0..1, max_edge_slope > 0")
+        if not 0.0 <= self.max_fringe_fraction <= 1.0 or self.fringe_ring_px < 1 or self.fringe_gap_px < 0:
+            raise ValueError("max_fringe_fraction must be in 0..1, fringe_ring_px >= 1 and fringe_gap_px >= 0")
         if self.gripper_point not in ("midpoint", "union"):
             raise ValueError(f"gripper_point must be 'midpoint' or 'union', got {self.gripper_point!r}")
 
@@ -542,7 +564,8 @@ class Vision:
 
         others = [b for b in blobs if not shaped(b)]
         blobs = [b for b in blobs if shaped(b) and all(b.gap(o) > cfg.target_merge_gap_px for o in others)]
-        clusters = [c for c in _cluster(blobs, cfg.target_merge_gap_px, shaped) if shaped(c)]
+        clusters = [c for c in _cluster(blobs, cfg.target_merge_gap_px, shaped)
+                    if shaped(c) and not self._fringe(image, c, cfg.target_fringe_hsv, cfg.target_hsv)]
         if not clusters:
             absent[TARGET] = NOT_SEEN
             return None
@@ -558,6 +581,25 @@ class Vision:
             return None
         return largest.u, largest.v
 
+    def _fringe(self, image: np.ndarray, blob: _Blob, neighbour: HsvRange, cue: HsvRange) -> bool:
+        """Whether a cue cluster is a colour seam along something of a neighbouring hue: more
+        than ``max_fringe_fraction`` of the ring round its bounding box is that colour (and
+        not the cue's)."""
+        cfg = self.config
+        if cfg.max_fringe_fraction >= 1.0:
+            return False
+        height, width = image.shape[:2]
+        gap = cfg.fringe_gap_px
+        reach = cfg.fringe_ring_px + gap
+        x0, y0 = max(0, blob.x0 - reach), max(0, blob.y0 - reach)
+        x1, y1 = min(width, blob.x1 + reach + 1), min(height, blob.y1 + reach + 1)
+        hsv = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2HSV)
+        near = cv2.bitwise_and(neighbour.mask(hsv), cv2.bitwise_not(cue.mask(hsv)))
+        ring = np.ones(near.shape, dtype=bool)
+        ring[max(0, blob.y0 - gap - y0):blob.y1 + gap + 1 - y0, max(0, blob.x0 - gap - x0):blob.x1 + gap + 1 - x0] = False
+        total = int(ring.sum())
+        return total > 0 and int(np.count_nonzero(near[ring])) > cfg.max_fringe_fraction * total
+
     def _target_shaped(self, blob: _Blob, pixels: int) -> bool:
         """Compact and of bounded size, as a target is (not a big or elongated red thing)."""
         cfg = self.config
@@ -571,7 +613,8 @@ class Vision:
         height, width = image.shape[:2]
         closing = self._pad_kernel if cfg.pad_closing_px > 1 else None
         blobs = self._blobs(self._regions(image, rects, cfg.gripper_hsv, closing), cfg.min_pad_area_px)
-        clusters = [c for c in _cluster(blobs, cfg.pad_merge_gap_px) if c.area <= cfg.max_pad_area_frac * width * height]
+        clusters = [c for c in _cluster(blobs, cfg.pad_merge_gap_px)
+                    if cfg.min_pad_px <= c.area <= cfg.max_pad_area_frac * width * height]
         if not clusters:
             absent[GRIPPER] = NOT_SEEN
             return None

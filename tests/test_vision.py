@@ -460,7 +460,7 @@ def test_implausible_green_blobs_are_not_a_gripper(vision):
     # A green fragment far smaller than the pad beside it is no second pad: the pad is alone.
     unequal = canvas()
     unequal[80:84, 60:63] = GREEN  # 12 px (8 after the clean-up rounds its corners)
-    unequal[80:110, 90:115] = GREEN  # 750 px
+    unequal[80:100, 90:100] = GREEN  # 200 px, a pad (750 px, as here once, is more than max_pad_area_frac allows)
     assert vision.features(unequal).absent[GRIPPER] == ONE_PAD
     fragment = canvas()
     pads(fragment, (60, 90), (100, 90))
@@ -691,6 +691,36 @@ def test_a_small_green_speck_is_not_a_pad(vision):
     assert features.gripper is None and features.absent[GRIPPER] == ONE_PAD
     image[85:101, 137:148] = GREEN  # the other pad, centre (142, 92.5): the speck is not counted
     assert vision.features(image).gripper == pytest.approx((122.0, 92.5), abs=1e-6)
+
+
+def test_two_green_seams_along_a_teal_edge_are_not_a_gripper(vision):
+    """Along a teal book's edge on the table, JPEG leaves thin seams of pad-green pixels (4-21 px
+    measured on the rig): a pair of them spaced like pads is still no gripper (min_pad_px)."""
+    image = canvas()
+    image[60:90, 40:140] = (110, 128, 0)  # a teal book, BGR
+    image[90:93, 60:68] = GREEN  # 24 px seams along its lower edge
+    image[90:93, 90:98] = GREEN
+    features = vision.features(image)
+    assert features.gripper is None and features.absent[GRIPPER] == NOT_SEEN
+    pads(image, (150, 150), (190, 150))  # a real gripper below it is found as ever
+    assert vision.features(image).gripper == pytest.approx((173.0, 155.5), abs=1e-6)
+
+
+def test_a_red_seam_at_the_foot_of_a_crimson_locker_is_not_the_target(vision):
+    """Where a crimson thing meets the brown table top, mixed pixels make a compact red speck
+    (21 px at the rig's locker). Ringed by crimson it is a seam, not a target; the same speck on
+    the table top alone is a (small, far) target."""
+    crimson = (60, 10, 100)  # BGR: H 163, S 230, V 100
+    image = canvas()
+    image[10:60, 100:160] = crimson  # the locker, its foot hidden behind the table's far edge at row 60
+    image[56:61, 150:155] = RED  # the seam at its corner
+    features = vision.features(image)
+    assert features.target is None and features.absent[TARGET] == NOT_SEEN, features.target
+    speck = canvas()
+    speck[56:61, 150:155] = RED
+    assert vision.features(speck).target == pytest.approx((152.0, 58.0), abs=0.05)
+    disc(image, (60.0, 170.0), 8.0, RED)  # the real target elsewhere on the table: T, not the seam
+    assert vision.features(image).target == pytest.approx((60.0, 170.0), abs=0.05)
 
 
 def test_a_steep_yellow_stripe_is_not_the_table_edge(vision):
