@@ -452,30 +452,43 @@ class Controller:
         """Square up to the edge in view, then side-step along it (turn 90°, drive, turn back,
         look) until the target is within ``accept_offset_px`` of the middle of the view, as
         the navigation's last leg does; True once it is. The steps are the navigation's
-        search steps, halved on each overshoot: no table or camera geometry is needed."""
+        search steps, halved on each overshoot: no table or camera geometry is needed.
+
+        Squaring up can turn the target out of both views (the platform had centred it while
+        askew to the edge): it then lies on the side the platform turned away from, so the
+        robot steps along the edge that way, looking after each step, until it shows again.
+        If it never does, or a step goes past it, the steps and turns are undone back to where
+        it was last seen."""
         nav = self.navigation
         step = nav.search_step_mm / 2.0
-        last: float | None = None  # the last side-step's direction (+1 right) and length
-        last_move = 0.0
+        last: float | None = None  # the last side-step's direction (+1 right) once the target was seen
+        taken: list[tuple[float, float]] = []  # side-steps (direction, mm) since the target was last seen
+        turned = 0.0  # squaring turns since then
         for attempt in range(max_steps + 1):
             squared = self._parallel_guarded(record)
             if squared.data.get("turns") or not squared.ok:
                 record(squared)
+            turned += float(squared.data.get("rotation_deg", 0.0))
             offset = _target_offset(self.robot.look())
             if offset is None:
-                # Squaring turned the target out of both views (with a table corner in view
-                # the slopes can be another edge's), or a step went too far: undo both, back
-                # to where it was last seen.
-                turned = float(squared.data.get("rotation_deg", 0.0))
+                if last is None and abs(turned) > 0.0 and attempt < max_steps:
+                    # Squaring turned it out of view: it is on the side turned away from (a
+                    # turn to the left, +, leaves it on the right).
+                    right = 1.0 if turned > 0 else -1.0
+                    self._side_step(step, right, record)
+                    taken.append((right, step))
+                    record(Result("line_up", True, "stepping towards the target turned out of view",
+                                  {"towards": "right" if right > 0 else "left", "step_mm": step}))
+                    continue
+                # Not found that way, or a step went past it: undo, back to where it was seen.
+                for right, distance in reversed(taken):
+                    self._side_step(-distance, right, record)
                 if turned:
                     self._nav_turn(-turned, record)
-                if last is not None:
-                    self._nav_turn(-90.0 * last, record)
-                    self.robot.base.move(-last_move, speed_mm_s=nav.speed_mm_s)
-                    self._nav_turn(90.0 * last, record)
                 record(Result("line_up", False, "target out of view while lining up",
-                              {"turned_back_deg": -turned, "stepped_back_mm": last_move if last is not None else 0.0}))
+                              {"turned_back_deg": -turned, "stepped_back_mm": sum(d for _, d in taken)}))
                 return False
+            taken, turned = [], 0.0
             if abs(offset) <= nav.accept_offset_px:
                 record(Result("line_up", True, data={"target_offset_px": offset, "steps": attempt}))
                 return True
@@ -485,13 +498,19 @@ class Controller:
             if last is not None and right != last:
                 step /= 2.0  # went past it
             last = right
-            move = last_move = step if abs(offset) > 2 * nav.accept_offset_px else step / 2.0
-            # Facing the edge, a step to the right leaves the table on the left: away is right (-1).
-            self._nav_turn(-90.0 * right, record)
-            self._nav_drive(move, -right, record)
-            self._nav_turn(90.0 * right, record)
+            move = step if abs(offset) > 2 * nav.accept_offset_px else step / 2.0
+            self._side_step(move, right, record)
+            taken = [(right, move)]
         record(Result("line_up", False, "target not brought near the middle of the view", {"target_offset_px": offset}))
         return False
+
+    def _side_step(self, distance_mm: float, right: float, record: Callable) -> None:
+        """Facing an edge, move ``distance_mm`` along it to the right (``right`` +1) or left
+        (-1), keeping the heading: turn 90°, drive, turn back (a negative distance goes back)."""
+        # Facing the edge, a step to the right leaves the table on the left: away is right (-1).
+        self._nav_turn(-90.0 * right, record)
+        self._nav_drive(distance_mm, -right, record)
+        self._nav_turn(90.0 * right, record)
 
     def _back_off_bumper_room(self, record: Callable) -> None:
         """Back away from an edge just touched, far enough to turn a little in place."""

@@ -165,13 +165,10 @@ def test_dock_and_grasp_on_ten_seeded_scenes_navigating_round_the_table_where_ne
         trained.robot.arm.open_gripper()
         trained.robot.park()
     print("\ndock outcomes (seed, ok, reason, navigated, held, reach attempts):", outcomes, "collisions:", struck)
-    # Issue 11 asks for every target grasped. With the realistic rig (slip, ramps, bumper
-    # travel, cameras on their own clock, imperfect images) seed 8 grasps, but one navigating
-    # scene docked after it (9 or 13) has ended 'target lost after centering' or 'target not
-    # seen by either camera' in two runs of three, and grasps when docked alone: not yet
-    # understood, so one miss in ten (with its reason) passes, as before this change.
+    # Issue 11: every target grasped and held by rig truth, on the realistic rig (slip, ramps,
+    # bumper travel, cameras on their own clock, imperfect images with distractors).
     missed = [(seed, reason) for seed, ok, reason, _, held, _ in outcomes if not (ok and held)]
-    assert len(missed) <= 1 and all(reason for _, reason in missed), outcomes
+    assert missed == [], outcomes
     assert struck == [], struck  # rig truth: no link touched the table or the platform during a dock
     assert [navigated for seed, _, _, navigated, _, _ in outcomes] == [seed in NAVIGATION_SEEDS
                                                                       for seed, *_ in outcomes], outcomes
