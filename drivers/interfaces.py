@@ -445,6 +445,12 @@ class FrameGrabber(abc.ABC):
     def grab(self, after: float | None = None, timeout: float = 2.0) -> Frame:
         """The newest frame, or, with ``after``, the first frame captured after that host time."""
 
+    def check_current(self, frame: Frame) -> None:
+        """Raise a :class:`drivers.DriverError` if ``frame``, handed out by a plain ``grab()``
+        earlier, would no longer be handed out as current now (its camera has since stalled,
+        or the frame has grown older than the freshness limit). A grabber without such a
+        limit accepts every frame."""
+
     @property
     @abc.abstractmethod
     def size(self) -> tuple[int, int]:
@@ -457,6 +463,10 @@ class FrameGrabber(abc.ABC):
 class StereoPair(abc.ABC):
     @abc.abstractmethod
     def grab(self, after: float | None = None, timeout: float = 2.0) -> StereoFrame: ...
+
+    def check_current(self, pair: StereoFrame) -> None:
+        """Raise a :class:`drivers.DriverError` naming the camera if either frame of ``pair``
+        (from a plain ``grab()``) is no longer current (see :meth:`FrameGrabber.check_current`)."""
 
     @abc.abstractmethod
     def close(self) -> None: ...

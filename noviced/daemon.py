@@ -204,7 +204,7 @@ class Daemon:
         self.controller = controller
         devices.start(idle=lambda: not self._job_lock.locked(), period_s=1.0 / cfg.publish.pose)
         self.feed = VisionFeed(devices.cameras, self.bus, cfg.publish.vision, cfg.publish.camera,
-                               cfg.publish.camera_jpeg_quality, vision=vision)
+                               cfg.publish.camera_jpeg_quality, vision=vision, guard=devices.camera_report_lock)
         self.feed.start()
         self.phase = "ready"
         return True

@@ -93,6 +93,8 @@ class Devices:
         self.arm_actual_deg: list[float] | None = None
         self.arm_actual_time: float | None = None
         self._holds: list[str] = []  # why both devices' motion is held (``hold``), oldest first
+        # Held while the cameras are reported down and while the vision feed publishes (``VisionFeed.guard``).
+        self.camera_report_lock = threading.Lock()
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
@@ -275,12 +277,16 @@ class Devices:
     def _watch_cameras(self) -> None:
         if self.cameras is None:
             return
-        links = {side: stats.get("link") for side, stats in self.cameras.stats().items()}
-        bad = {side: link for side, link in links.items() if link != "up"}
-        if bad:
-            self._mark_down("cameras", ", ".join(f"{side} camera link {link}" for side, link in bad.items()),
-                            stop_others=False)
-        else:
+        # Under the vision feed's publishing lock: once the cameras read as down here, the feed's
+        # last check of a pair it is about to publish sees the same stalled link, so nothing
+        # grabbed before the stall is published after it is reported.
+        with self.camera_report_lock:
+            links = {side: stats.get("link") for side, stats in self.cameras.stats().items()}
+            bad = {side: link for side, link in links.items() if link != "up"}
+            if bad:
+                self._mark_down("cameras", ", ".join(f"{side} camera link {link}" for side, link in bad.items()),
+                                stop_others=False)
+        if not bad:
             self._mark_up("cameras")
 
     def _mark_up(self, name: str) -> None:

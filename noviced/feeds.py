@@ -4,6 +4,10 @@ annotated JPEG frames on ``camera/left`` and ``camera/right``, each at its confi
 They are computed on a thread of their own from the newest stereo pair, so vision never
 costs the control loop a deadline; a camera that stops delivering fresh frames is reported
 (the grabber hands out no frame older than its freshness limit) rather than shown stale.
+The pair is checked again just before its features and frames are published, under the
+same lock under which the device supervisor reports the cameras down (``guard``): vision
+takes a while, and a frame grabbed just before its camera stalled must not be shown once
+the stall has been reported.
 These feeds show any recent frame (``age_s`` counts from its exposure); they decide nothing:
 decisions and training samples take their frames through ``Robot.look``, which waits for
 frames exposed after the last motion ended.
@@ -38,11 +42,15 @@ def features_dict(features: ImageFeatures) -> dict[str, Any]:
 
 class VisionFeed:
     """Publishes ``state/vision`` at ``vision_hz`` and ``camera/{left,right}`` at ``camera_hz``
-    (0: no frames) from ``cameras`` on its own thread."""
+    (0: no frames) from ``cameras`` on its own thread. ``guard`` is held while a pair is
+    checked for the last time and published; whoever reports the cameras down holds it
+    too (``noviced.devices.Devices.camera_report_lock``)."""
 
     def __init__(self, cameras: StereoPair, bus: Bus, vision_hz: float, camera_hz: float,
-                 jpeg_quality: int = 70, vision: Vision | None = None) -> None:
+                 jpeg_quality: int = 70, vision: Vision | None = None,
+                 guard: threading.Lock | None = None) -> None:
         self.cameras = cameras
+        self.guard = guard if guard is not None else threading.Lock()
         self.bus = bus
         self.vision = vision or Vision()
         self.intervals = {"vision": 1.0 / vision_hz, "camera": 1.0 / camera_hz if camera_hz > 0 else None}
@@ -83,20 +91,31 @@ class VisionFeed:
         try:
             pair = self.cameras.grab(timeout=0.5)
         except DriverError as exc:
-            self.latest = {"time": time.time(), "error": str(exc)}
+            self._publish_error(wanted, exc)
+            return
+        features = self.vision.stereo(pair)
+        jpegs = {side: self.jpeg(pair, features, side) for side in SIDES} if "camera" in wanted else {}
+        with self.guard:
+            try:
+                # Vision and encoding took a while: a camera may have stalled since the grab.
+                self.cameras.check_current(pair)
+            except DriverError as exc:
+                self._publish_error(wanted, exc)
+                return
+            self.latest = self.state(pair, features)
             if "vision" in wanted:
                 self.bus.publish_json("state/vision", self.latest)
                 self.published["vision"] += 1
-            return
-        features = self.vision.stereo(pair)
-        self.latest = self.state(pair, features)
+            if jpegs:
+                for side in SIDES:
+                    self.bus.publish_bytes(f"camera/{side}", jpegs[side], "image/jpeg")
+                self.published["camera"] += 1
+
+    def _publish_error(self, wanted: list[str], exc: DriverError) -> None:
+        self.latest = {"time": time.time(), "error": str(exc)}
         if "vision" in wanted:
             self.bus.publish_json("state/vision", self.latest)
             self.published["vision"] += 1
-        if "camera" in wanted:
-            for side in SIDES:
-                self.bus.publish_bytes(f"camera/{side}", self.jpeg(pair, features, side), "image/jpeg")
-            self.published["camera"] += 1
 
     def state(self, pair: StereoFrame, features: StereoFeatures) -> dict[str, Any]:
         now = time.monotonic()

@@ -189,6 +189,19 @@ def test_long_stall_reopens_and_recovers(server, open_grabber):
     assert grabber.stats()["reconnects"] >= 1
 
 
+def test_a_frame_grabbed_before_a_stall_is_no_longer_current_once_the_link_stalls(server, open_grabber):
+    # A freshness limit far beyond the test, so only the stalled link can make the frame stale.
+    grabber = open_grabber(server.url("left"), name="left", read_timeout_s=0.3, max_frame_age_s=60.0)
+    frame = grabber.grab()
+    grabber.check_current(frame)  # just handed out as current: still current
+    server.freeze("left", "stall")
+    wait_until(lambda: grabber.stats()["link"] == LINK_STALLED, what="the read timeout")
+    with pytest.raises(DriverTimeout, match=r"left.*no longer current.*stalled"):
+        grabber.check_current(frame)
+    with pytest.raises(DriverTimeout, match="left"):
+        grabber.grab(timeout=0.2)
+
+
 def test_stale_camera_keeps_sending_the_old_image(server, open_grabber):
     grabber = open_grabber(server.url("left"), name="left")
     frozen = publish_next(server, "left")
@@ -405,6 +418,38 @@ def test_stereo_waits_for_the_next_frame_of_the_earlier_camera():
     pair = StereoCamera(left, right, frame_period_s=0.033).grab()
     assert (pair.left.capture_time, pair.right.capture_time) == (10.100, 10.080)
     assert pair.skew_s == pytest.approx(0.020)
+
+
+class StallingGrabber(ScriptedGrabber):
+    """Its newest frame is old and nothing newer comes: the link stalls while the pair waits for it."""
+
+    def __init__(self, times: list[float]) -> None:
+        super().__init__(times)
+        self.stalled = False
+
+    def grab(self, after: float | None = None, timeout: float = 2.0) -> Frame:
+        try:
+            return super().grab(after, timeout)
+        except DriverTimeout:
+            self.stalled = True
+            raise
+
+    def check_current(self, frame: Frame) -> None:
+        if self.stalled:
+            raise DriverTimeout("scripted left camera: link stalled, frame no longer current")
+
+
+def test_stereo_never_pairs_a_camera_that_stalled_while_the_pair_was_assembled():
+    left = StallingGrabber([9.100])  # cached, current when grabbed; no newer frame ever comes
+    right = ScriptedGrabber([10.000, 10.066])
+    stereo = StereoCamera(left, right, frame_period_s=0.033)
+    with pytest.raises(DriverTimeout, match="left.*no longer current"):
+        stereo.grab()
+    assert left.stalled  # the re-read of the camera that was behind is what found the stall
+    # A pair taken after a given time is checked by its frames' own times, not by freshness.
+    left.stalled = False
+    pair = stereo.grab(after=9.0)
+    assert (pair.left.capture_time, pair.right.capture_time) == (9.100, 10.000)
 
 
 def test_stereo_keeps_the_closest_pair_when_phases_never_match():

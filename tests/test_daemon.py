@@ -290,9 +290,6 @@ def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
 
 
-@pytest.mark.xfail(strict=False, reason="regression of the cameras on their own clock (issue 11, not found): after "
-                   "the stalled left camera is reported down, state/vision still carries left features from a "
-                   "pair 0.93 s apart; the stall is detected and reported as before")
 def test_a_stalled_or_missing_camera_is_reported_and_its_stale_frame_never_shown(daemon):
     client = daemon.connect()
     status = client.call("status")

@@ -219,11 +219,7 @@ class VideoCaptureGrabber(FrameGrabber):
                 now = time.monotonic()
                 frame = self._latest
                 if frame is not None:
-                    if after is None:
-                        # A stalled link's last frame is what it was when the link fell silent: not current.
-                        usable = self._link == LINK_UP and now - frame.capture_time <= self.max_frame_age_s
-                    else:
-                        usable = frame.capture_time > after
+                    usable = self._is_current(frame, now) if after is None else frame.capture_time > after
                     if usable:
                         self._latest_taken = True
                         self._frames_grabbed += 1
@@ -242,6 +238,28 @@ class VideoCaptureGrabber(FrameGrabber):
                         f"({age}; link {self._link}: {self._link_reason})"
                     )
                 self._cond.wait(remaining)
+
+    def check_current(self, frame: Frame) -> None:
+        """Raise DriverTimeout if a plain ``grab()`` would no longer hand out ``frame`` now.
+
+        A frame taken as current a moment ago stops being current when the link stalls or
+        the frame outgrows ``max_frame_age_s``: a caller that works on a frame for a while
+        (the daemon's vision feed) checks it again before showing its result, so a frame
+        grabbed just before a stall never reaches anyone after the stall is reported.
+        """
+        with self._cond:
+            now = time.monotonic()
+            if self._closed:
+                raise Disconnected(f"{self._label}: grabber is closed")
+            if not self._is_current(frame, now):
+                raise DriverTimeout(
+                    f"{self._label}: frame no longer current (exposed {now - frame.capture_time:.2f} s ago, "
+                    f"limit {self.max_frame_age_s:.2f} s; link {self._link}: {self._link_reason})"
+                )
+
+    def _is_current(self, frame: Frame, now: float) -> bool:
+        # A stalled link's last frame is what it was when the link fell silent: not current. Called with _cond held.
+        return self._link == LINK_UP and now - frame.capture_time <= self.max_frame_age_s
 
     def stats(self) -> dict[str, Any]:
         """Reader counters: frames read, overwritten unread and grabbed, reconnects, last frame age."""

@@ -6,6 +6,12 @@ and, if they are more
 than one frame period apart, the earlier camera is read again until the
 closest pair is found (or the time budget runs out). The skew is reported in
 ``StereoFrame.skew_s`` so the caller can refuse a pair taken while moving.
+Without ``after``, the pair is checked once more as it is handed out: a frame
+that was current when it was grabbed but went stale while the pair was being
+assembled (re-reading the camera that is behind waits up to a few frame periods;
+its link may stall meanwhile, or the frame outgrow its grabber's freshness limit)
+fails the grab rather than reaching the caller beside a fresh frame of the other
+camera.
 """
 
 from __future__ import annotations
@@ -82,7 +88,16 @@ class StereoCamera(StereoPair):
             best = candidate
         if best.skew_s > self.frame_period_s:
             log.debug("stereo pair skew %.1f ms exceeds one frame period", best.skew_s * 1e3)
+        if after is None:
+            # Re-reading the camera that was behind can take a few frame periods; a stall of that
+            # camera meanwhile makes its cached frame stale, and it must not pass for current.
+            self.check_current(best)
         return best
+
+    def check_current(self, pair: StereoFrame) -> None:
+        """Raise (DriverTimeout naming the camera) if either frame of ``pair`` is no longer current."""
+        self.left.check_current(pair.left)
+        self.right.check_current(pair.right)
 
     def stats(self) -> dict[str, Any]:
         """Each grabber's own stats (when it has any)."""
