@@ -237,6 +237,9 @@ def test_disconnect_then_reconnect(server, open_grabber):
     with pytest.raises(Disconnected):
         grabber.grab(after=time.monotonic(), timeout=1.0)  # raised at once, not after the timeout
     assert not grabber.connected
+    # The reader reopens at once after the loss; reconnecting before that attempt was refused
+    # would leave nothing refused to count (it raced: 1 run in 3 on a loaded machine).
+    wait_until(lambda: grabber.stats()["open_failures"] >= 1, what="a reopen refused while disconnected")
     publish_next(server, "left")  # the world keeps rendering meanwhile
     server.reconnect("left")
     t = time.monotonic()
