@@ -451,6 +451,10 @@ class FrameGrabber(abc.ABC):
         or the frame has grown older than the freshness limit). A grabber without such a
         limit accepts every frame."""
 
+    def fresh_for(self, frame: Frame) -> float:
+        """Seconds until ``frame`` stops being current (0: it is not); without a limit, for ever."""
+        return math.inf
+
     @property
     @abc.abstractmethod
     def size(self) -> tuple[int, int]:

@@ -424,13 +424,17 @@ def test_stereo_waits_for_the_next_frame_of_the_earlier_camera():
 
 
 class StallingGrabber(ScriptedGrabber):
-    """Its newest frame is old and nothing newer comes: the link stalls while the pair waits for it."""
+    """Its newest frame is old and nothing newer comes: the link stalls while the pair waits for it
+    (and then, as a real grabber, it has no current frame to hand out)."""
 
     def __init__(self, times: list[float]) -> None:
         super().__init__(times)
         self.stalled = False
 
     def grab(self, after: float | None = None, timeout: float = 2.0) -> Frame:
+        if after is None and self.stalled:
+            self.calls += 1
+            raise DriverTimeout("scripted left camera: no fresh frame (link stalled)")
         try:
             return super().grab(after, timeout)
         except DriverTimeout:
@@ -446,7 +450,7 @@ def test_stereo_never_pairs_a_camera_that_stalled_while_the_pair_was_assembled()
     left = StallingGrabber([9.100])  # cached, current when grabbed; no newer frame ever comes
     right = ScriptedGrabber([10.000, 10.066])
     stereo = StereoCamera(left, right, frame_period_s=0.033)
-    with pytest.raises(DriverTimeout, match="left.*no longer current"):
+    with pytest.raises(DriverTimeout, match="left.*stalled"):
         stereo.grab()
     assert left.stalled  # the re-read of the camera that was behind is what found the stall
     # A pair taken after a given time is checked by its frames' own times, not by freshness.

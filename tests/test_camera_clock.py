@@ -187,6 +187,7 @@ def test_a_slow_reader_with_a_full_ring_still_gets_a_frame_of_the_final_pose(tmp
         with open_robot(rig.info()) as robot:
             robot.arm.set_speed(100)
             robot.arm.move_to(IN_VIEW)
+            in_view = robot.arm.settled_since()
             monkeypatch.setattr(grabber_module._MjpegHttpCapture, "read", slow_read)
             # Let the queue build up: on a loaded host fewer captures are made, and filling the
             # ring takes longer than the 1.5 s it takes here alone.
@@ -194,7 +195,9 @@ def test_a_slow_reader_with_a_full_ring_still_gets_a_frame_of_the_final_pose(tmp
             while rig.cameras.stats()["cameras"]["left"]["ring_dropped"] == 0 and time.monotonic() < deadline:
                 time.sleep(0.1)
             time.sleep(0.5)
-            before = robot.cameras.grab(timeout=5.0)
+            # By exposure time, as a decision takes it: the lagging reader's frames arrive about a
+            # second old, past what a plain grab() hands out as current.
+            before = robot.cameras.grab(after=in_view, timeout=5.0)
             robot.arm.move_to(TURNED)
             after = robot.arm.settled_since()
             pair = robot.cameras.grab(after=after, timeout=10.0)

@@ -257,6 +257,14 @@ class VideoCaptureGrabber(FrameGrabber):
                     f"limit {self.max_frame_age_s:.2f} s; link {self._link}: {self._link_reason})"
                 )
 
+    def fresh_for(self, frame: Frame) -> float:
+        """Seconds until ``frame`` outgrows ``max_frame_age_s``; 0 if it is not current now."""
+        with self._cond:
+            now = time.monotonic()
+            if self._closed or not self._is_current(frame, now):
+                return 0.0
+            return self.max_frame_age_s - (now - frame.capture_time)
+
     def _is_current(self, frame: Frame, now: float) -> bool:
         # A stalled link's last frame is what it was when the link fell silent: not current. Called with _cond held.
         return self._link == LINK_UP and now - frame.capture_time <= self.max_frame_age_s

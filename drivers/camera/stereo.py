@@ -6,12 +6,12 @@ and, if they are more
 than one frame period apart, the earlier camera is read again until the
 closest pair is found (or the time budget runs out). The skew is reported in
 ``StereoFrame.skew_s`` so the caller can refuse a pair taken while moving.
-Without ``after``, the pair is checked once more as it is handed out: a frame
-that was current when it was grabbed but went stale while the pair was being
-assembled (re-reading the camera that is behind waits up to a few frame periods;
-its link may stall meanwhile, or the frame outgrow its grabber's freshness limit)
-fails the grab rather than reaching the caller beside a fresh frame of the other
-camera.
+Without ``after``, re-reading the camera that is behind never waits past the
+moment the pair in hand would outgrow its grabbers' freshness limit, and the
+pair is checked once more as it is handed out: a frame that was current when
+it was grabbed but went stale meanwhile (its link stalled during the re-read)
+never reaches the caller beside a fresh frame of the other camera; the pair is
+assembled again, or the grab fails with that camera's error.
 """
 
 from __future__ import annotations
@@ -58,23 +58,46 @@ class StereoCamera(StereoPair):
         return cls(left, right)
 
     def grab(self, after: float | None = None, timeout: float = 2.0) -> StereoFrame:
-        """Both frames exposed after ``after`` (if given), as close together in time as possible."""
+        """Both frames exposed after ``after`` (if given), as close together in time as possible.
+
+        Without ``after`` both frames are current (see the grabbers' ``check_current``) as the
+        pair is handed out: a pair that went stale while it was assembled is assembled again
+        while ``timeout`` lasts; a camera that has no current frame raises its own error.
+        """
         deadline = time.monotonic() + timeout
-        left = self.left.grab(after, timeout)
+        while True:
+            pair = self._assemble(after, deadline)
+            if after is not None:
+                return pair
+            try:
+                # A stall of the camera that was re-read makes its cached frame stale: never current.
+                self.check_current(pair)
+            except DriverTimeout:
+                if time.monotonic() >= deadline:
+                    raise
+                log.debug("stereo pair went stale while assembled; assembling another")
+                continue
+            return pair
+
+    def _assemble(self, after: float | None, deadline: float) -> StereoFrame:
+        left = self.left.grab(after, max(0.0, deadline - time.monotonic()))
         right = self.right.grab(after, max(0.0, deadline - time.monotonic()))
         best = StereoFrame(left, right)
         for _ in range(_MAX_RESYNC_READS):
             if best.skew_s <= self.frame_period_s:
                 break
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
+            # Its next frame is about one frame period away on a live camera.
+            wait = min(deadline - time.monotonic(), 3 * self.frame_period_s + 0.25)
+            if after is None:
+                # Not so long that the pair in hand outgrows its freshness (a frame period to spare).
+                wait = min(wait, self.fresh_for(best) - self.frame_period_s)
+            if wait <= 0:
                 break
             # Advance the camera that is behind; keep the closest pair seen (both stay after `after`).
             left_behind = left.capture_time <= right.capture_time
             grabber, behind = (self.left, left) if left_behind else (self.right, right)
             try:
-                # Its next frame is about one frame period away on a live camera.
-                newer = grabber.grab(after=behind.capture_time, timeout=min(remaining, 3 * self.frame_period_s + 0.25))
+                newer = grabber.grab(after=behind.capture_time, timeout=wait)
             except DriverTimeout:
                 break  # that camera is slow right now: the best pair so far will do
             if left_behind:
@@ -88,11 +111,11 @@ class StereoCamera(StereoPair):
             best = candidate
         if best.skew_s > self.frame_period_s:
             log.debug("stereo pair skew %.1f ms exceeds one frame period", best.skew_s * 1e3)
-        if after is None:
-            # Re-reading the camera that was behind can take a few frame periods; a stall of that
-            # camera meanwhile makes its cached frame stale, and it must not pass for current.
-            self.check_current(best)
         return best
+
+    def fresh_for(self, pair: StereoFrame) -> float:
+        """Seconds until the first frame of ``pair`` stops being current (0: one is not)."""
+        return min(self.left.fresh_for(pair.left), self.right.fresh_for(pair.right))
 
     def check_current(self, pair: StereoFrame) -> None:
         """Raise (DriverTimeout naming the camera) if either frame of ``pair`` is no longer current."""
