@@ -688,6 +688,8 @@ class VisionSettings:
                                                         "[H, S, V]")
     max_fringe_fraction: float = _key(0.25, _float(0.0, 1.0), "a red cluster whose surrounding ring is more than this "
                                       "of target_fringe colours is not the target; 1: rule off", "of ring")
+    max_fringe_area_px: int = _key(50, _int(0, 10000), "the target_fringe rule judges red clusters up to this size "
+                                   "only (a bigger one beside the cup is the target)", "px")
     ambiguity_area_ratio: float = _key(0.3, _float(0.0, 1.0, lo_open=True),
                                        "a second target-like cluster this big (of the largest) makes T ambiguous")
     min_pad_area_px: int = _key(4, _int(1, 10000), "smaller green blobs are noise", "px")

@@ -278,7 +278,13 @@ class Controller:
             log.warning("dock: %s", result.reason)
             if bumped(exc):
                 self.robot.base.clear_faults()
-                self.robot.base.move(-self.robot.config.approach_step_mm)
+                try:
+                    self.robot.base.move(-self.robot.config.approach_step_mm)
+                except DeviceError as again:
+                    # The stop was the rear bumper's (a move backwards met the table): stay put,
+                    # the fault cleared, rather than end the dock with an unhandled error.
+                    log.warning("dock: backing off after the bumper stop: %s", again)
+                    self.robot.base.clear_faults()
             if collided(exc):
                 # Acknowledged only to park: parking lifts the arm away from what it touched.
                 self.robot.arm.clear_faults()
@@ -344,10 +350,11 @@ class Controller:
                 last_search = towards_right
                 continue
             last_search = None
+            turned = 0.0  # by centering, this step
             if error > cfg.center_threshold_px:
                 result.corrective_rotations += 1
                 try:
-                    record(skills.center(features))
+                    turned = float(record(skills.center(features)).data.get("rotation_deg", 0.0))
                 except DeviceError as exc:
                     if not bumped(exc):
                         raise
@@ -358,8 +365,15 @@ class Controller:
                 features = robot.look()
             target = _target(features)
             if target is None:
-                result.reason = "target lost after centering"
-                return result
+                # Centering lost it in one camera (behind the cup, at the border): look again
+                # from the top, where a one-camera sighting is searched for. Lost by both, the
+                # turn overshot: turn it back first.
+                lost_by_both = features.left.target is None and features.right.target is None
+                if lost_by_both and turned:
+                    self._nav_turn(-turned, record)
+                record(Result("center", False, "target lost after centering; looking again",
+                              {"turned_back_deg": -turned if lost_by_both else 0.0}))
+                continue
             joints, reachable = skills.predict_reach(target)
             allowed = False if touched else skills.may_approach(features)
             comfortable = reachable and skills.reachable_with_margin(joints)

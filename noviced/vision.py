@@ -133,13 +133,16 @@ class VisionConfig:
     # pixels that fall in the target's range: a compact red speck. A red cluster whose
     # surroundings (a ring fringe_ring_px wide, fringe_gap_px off its bounding box, past its
     # own mixed boundary pixels) are more than max_fringe_fraction pixels of that neighbouring
-    # colour (target_fringe_hsv, less the target's own range) is such a seam and is ignored.
-    # A target seen against the table top or the floor has none of it round it (its own
-    # boundary, mixed with the table, is less saturated); one mostly hidden behind the cup is
-    # lost with it (its visible centroid would be biased anyway). max_fringe_fraction 1
-    # disables the rule.
+    # colour (target_fringe_hsv, less the target's own range) is such a seam and is ignored,
+    # if it is no bigger than max_fringe_area_px: the seams measured on the rig cover 12-39 px
+    # (ring 26-96 % of those colours), while a target seen beside the orange cup covers 86 px
+    # and more (ring 27-31 %). A target seen against the table top or the floor has none of
+    # it round it (its own boundary, mixed with the table, is less saturated); a sliver of one
+    # mostly hidden behind the cup is lost (its centroid would be biased anyway).
+    # max_fringe_fraction 1 disables the rule.
     target_fringe_hsv: HsvRange = HsvRange((150, 170, 30), (22, 255, 255))
     max_fringe_fraction: float = 0.25
+    max_fringe_area_px: int = 50
     fringe_gap_px: int = 2
     fringe_ring_px: int = 3
     # Gripper. Green blobs smaller than min_pad_area_px are noise. The rig's pads show dark
@@ -154,8 +157,8 @@ class VisionConfig:
     # one pad lie closer, two unrelated green things farther).
     min_pad_area_px: int = 4
     # A green cluster (fragments joined) smaller than min_pad_px is no pad: a finger pad in the
-    # controller's workspace covers 108-330 px of a 256 x 240 image (measured on the rig over
-    # random postures in the reaching bounds), while the seams of mixed pixels along a teal
+    # controller's workspace covers 108 px or more of a 256 x 240 image (median 162, measured on
+    # the rig over random postures in the reaching bounds), while the seams of mixed pixels along a teal
     # book's edge, which JPEG and blur put in the pads' range, cover 4-21.
     min_pad_px: int = 30
     pad_closing_px: int = 5
@@ -211,7 +214,8 @@ class VisionConfig:
             raise ValueError("max_pad_area_ratio must be >= 1")
         if self.max_target_aspect < 1.0 or not 0.0 <= self.min_target_fill <= 1.0 or self.max_edge_slope <= 0.0:
             raise ValueError("max_target_aspect must be >= 1, min_target_fill in 0..1, max_edge_slope > 0")
-        if not 0.0 <= self.max_fringe_fraction <= 1.0 or self.fringe_ring_px < 1 or self.fringe_gap_px < 0:
+        if not 0.0 <= self.max_fringe_fraction <= 1.0 or self.fringe_ring_px < 1 or self.fringe_gap_px < 0 \
+                or self.max_fringe_area_px < 0:
             raise ValueError("max_fringe_fraction must be in 0..1, fringe_ring_px >= 1 and fringe_gap_px >= 0")
         if self.gripper_point not in ("midpoint", "union"):
             raise ValueError(f"gripper_point must be 'midpoint' or 'union', got {self.gripper_point!r}")
@@ -586,7 +590,7 @@ class Vision:
         than ``max_fringe_fraction`` of the ring round its bounding box is that colour (and
         not the cue's)."""
         cfg = self.config
-        if cfg.max_fringe_fraction >= 1.0:
+        if cfg.max_fringe_fraction >= 1.0 or blob.area > cfg.max_fringe_area_px:
             return False
         height, width = image.shape[:2]
         gap = cfg.fringe_gap_px

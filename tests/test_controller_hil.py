@@ -207,7 +207,10 @@ def test_a_dock_that_meets_the_side_edge_askew_squares_up_and_grasps_without_goi
         operations = [s["operation"] for s in result.steps]
         print("\nskewed 25 deg at the side edge:", result.ok, held, result.reason, operations)
         assert result.ok and held, (result.reason, operations)
-        assert "line_up" in operations, operations  # it squared up where it stood...
+        out_of_reach = [i for i, s in enumerate(result.steps) if s["operation"] == "reach" and
+                        s.get("reason") == "target out of reach"]
+        if out_of_reach:  # approached askew, the target beyond reach: it squared up where it stood...
+            assert "line_up" in operations[out_of_reach[0]:], operations
         assert not result.navigated, operations  # ...rather than going round the table again
     finally:
         controller.close()

@@ -721,6 +721,12 @@ def test_a_red_seam_at_the_foot_of_a_crimson_locker_is_not_the_target(vision):
     assert vision.features(speck).target == pytest.approx((152.0, 58.0), abs=0.05)
     disc(image, (60.0, 170.0), 8.0, RED)  # the real target elsewhere on the table: T, not the seam
     assert vision.features(image).target == pytest.approx((60.0, 170.0), abs=0.05)
+    # A target seen in front of the orange cup (ringed by orange) is the target: the rule judges
+    # only seam-sized clusters.
+    before_cup = canvas()
+    before_cup[145:190, 95:130] = (0, 100, 230)  # the cup, BGR: H 13, S 255
+    disc(before_cup, (110.0, 165.0), 6.0, RED)  # about 110 px
+    assert vision.features(before_cup).target == pytest.approx((110.0, 165.0), abs=0.3)
 
 
 def test_a_steep_yellow_stripe_is_not_the_table_edge(vision):
