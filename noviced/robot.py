@@ -57,7 +57,11 @@ class ControllerConfig:
     # centre in both images (Skills.descent_fraction): the centre is 20 mm above the table top,
     # about 7 px at the docked distance; 5 px keeps the finger pads out of the top.
     table_clearance_px: float = 5.0
-    raise_deg: float = 12.0  # shoulder up (and elbow down as much) to lift a grasped target
+    raise_deg: float = 12.0  # shoulder up (and elbow down as much): the posture a reach arrives from
+    # The lift after a grasp, the same way: more than raise_deg, whose mostly backward motion at a
+    # high shoulder lifted a held target only 18 mm (seed 101, rig truth); down to raise_deg where
+    # the arm's limits allow no more.
+    lift_deg: float = 20.0
     held_rise_px: float = 5.0  # a held target moves at least this much in both images when raised
     grasp_tolerance_px: float = 6.0  # grasp anyway if adjusting stops short of the threshold but within this
     # Adaptation (paper 7): an observation a network misses by more than this replaces the

@@ -386,11 +386,16 @@ class Skills:
         return Result("grasp", True)
 
     def raise_arm(self, before: StereoFeatures | None = None) -> Result:
-        """Lift the gripper: the upper arm turns up, the forearm keeps its direction (so the
-        wrist rule keeps the gripper down). With ``before``, checks the target rose with it."""
+        """Lift the gripper by ``lift_deg``: the upper arm turns up, the forearm keeps its
+        direction (so the wrist rule keeps the gripper down). With ``before``, checks the target
+        rose with it."""
         rotor, shoulder, elbow = self.robot.arm_joints3()
-        lift = self.robot.config.raise_deg
-        self.robot.set_arm([rotor, shoulder + lift, elbow - lift])
+        cfg = self.robot.config
+        for lift in (cfg.lift_deg, (cfg.lift_deg + cfg.raise_deg) / 2.0, cfg.raise_deg):
+            raised = [rotor, shoulder + lift, elbow - lift]
+            if self.robot.posture_allowed(raised):
+                break
+        self.robot.set_arm(raised)
         if before is None:
             return Result("raise", True)
         after = self.robot.look()
