@@ -560,13 +560,15 @@ class Vision:
         height, width = image.shape[:2]
         blobs = self._blobs(self._regions(image, rects, cfg.target_hsv), cfg.min_target_area_px)
         # A blob too big, elongated or sparse to be the target is another red thing: dropped
-        # before clustering, so it cannot swallow the target; blobs beside one (within
+        # before clustering, so it cannot swallow the target; blobs beside a solid one (within
         # target_merge_gap_px) are pieces of it cut by something in front (the arm before a red
-        # cabinet), not targets.
+        # cabinet), not targets. A sparse one (a seam of mixed pixels along a crimson locker's
+        # foot, a hoop) has no pieces: the target just below the locker's seam is the target.
         def shaped(blob: _Blob) -> bool:
             return self._target_shaped(blob, width * height)
 
-        others = [b for b in blobs if not shaped(b)]
+        others = [b for b in blobs if not shaped(b) and
+                  b.area >= cfg.min_target_fill * (b.x1 - b.x0 + 1) * (b.y1 - b.y0 + 1)]
         blobs = [b for b in blobs if shaped(b) and all(b.gap(o) > cfg.target_merge_gap_px for o in others)]
         clusters = [c for c in _cluster(blobs, cfg.target_merge_gap_px, shaped)
                     if shaped(c) and not self._fringe(image, c, cfg.target_fringe_hsv, cfg.target_hsv)]

@@ -676,6 +676,17 @@ def test_pieces_of_a_red_thing_cut_by_an_occluder_are_not_targets(vision):
     assert vision.features(image).target == pytest.approx((70.0, 170.0), abs=0.05)
 
 
+def test_a_target_just_below_a_sparse_red_seam_is_the_target(vision):
+    """Along a crimson locker's foot, seen beyond the table's far edge, JPEG leaves a thin
+    diagonal seam of red pixels (148 px over a 52 x 17 box at seed 117): sparse, it is no solid
+    red thing whose cut-off pieces could look like targets, so a target touching it stays."""
+    image = canvas()
+    for k in range(50):
+        image[40 + k // 3:42 + k // 3, 78 + k] = RED  # a 2 px line falling 17 rows over 50 columns
+    disc(image, (87.0, 63.0), 6.0, RED)  # its top touches the seam's lower side
+    assert vision.features(image).target == pytest.approx((87.0, 63.0), abs=0.6)
+
+
 def test_a_big_green_thing_is_not_a_pad(vision):
     image = canvas()
     pads(image, (97, 85), (137, 89))
