@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(PY) -m noviced.demo --out run-output
 
+# Two workers (pytest-xdist): much of the suite waits on the rig's robot clock, not the CPU.
+# loadgroup keeps each xdist_group-marked module on one worker.
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=12
+	$(PY) -m pytest -q --durations=12 -n 2 --dist loadgroup
 
 # The experiments and the report (bench/out/results.json, report.md, plots; README headline).
 bench: $(STAMP)

@@ -3,15 +3,21 @@
 ``trained_store`` (session scope) trains the five networks from nothing once per run and
 hands out the data directory it stored them in: the controller HIL tests and the daemon's
 dock test each work on their own copy of it, so the two minutes of training are paid once.
+Under pytest-xdist (``make test`` runs ``-n 2``) each worker is a session of its own: the
+first worker to need the store trains it under a file lock in the run's shared temporary
+directory, and the others wait for it and load the same store, so it is still trained once.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import fcntl
 import os
+import pickle
 import shutil
+import tempfile
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -79,7 +85,7 @@ TRAINING_SEED = 1  # the scene trained on: the standard table, the target in vie
 TRAINING_REACHING_SAMPLES = 63  # the paper's middle size (8, 22, 63, 143)
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class TrainedStore:
     """A data directory holding all five networks trained from nothing on the rig.
 
@@ -106,7 +112,33 @@ def trained_store(tmp_path_factory) -> TrainedStore:
     minutes of wall time: the expensive part of the HIL suite), on an in-process rig through
     the real drivers. The rig, the drivers and the controller are closed again before the
     first test that asked for this starts, so no thread, child process or PTY of theirs
-    outlives this fixture's set-up (the leak check snapshots after session fixtures)."""
+    outlives this fixture's set-up (the leak check snapshots after session fixtures).
+
+    Under xdist every worker has its own session, so the store lives in the directory all
+    workers share (the parent of each worker's base temporary directory, pytest-xdist's
+    documented pattern) and an exclusive ``flock`` makes one worker train while the others
+    wait; they then load the trained store's description the trainer left there."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        return _train_store(tmp_path_factory.mktemp("trained-store"), tmp_path_factory.mktemp("training-rig"))
+    shared = tmp_path_factory.getbasetemp().parent / "trained-store"
+    shared.mkdir(exist_ok=True)
+    described = shared / "store.pickle"
+    with open(shared / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if described.is_file():
+            with open(described, "rb") as fh:
+                return TrainedStore(**pickle.load(fh))
+        # A fresh directory each try: a worker whose training failed may have left one half full.
+        store = _train_store(Path(tempfile.mkdtemp(prefix="store-", dir=shared)),
+                             tmp_path_factory.mktemp("training-rig"))
+        partial = described.with_suffix(".partial")
+        with open(partial, "wb") as fh:
+            pickle.dump({f.name: getattr(store, f.name) for f in dataclasses.fields(store)}, fh)
+        partial.rename(described)  # whole or absent, for a worker that reads it later
+        return store
+
+
+def _train_store(where: Path, rig_dir: Path) -> TrainedStore:
     # Imported here: most test modules need neither PyBullet nor the networks.
     from noviced import config as configuration
     from noviced.daemon import store_fingerprint
@@ -115,9 +147,9 @@ def trained_store(tmp_path_factory) -> TrainedStore:
     from simrig.rig import Rig
     from simrig.scene import Scene
 
-    data_dir = tmp_path_factory.mktemp("trained-store") / "data"
+    data_dir = where / "data"
     fingerprint = store_fingerprint(configuration.default())
-    with Rig(Scene.from_seed(TRAINING_SEED), time_scale=10.0, workdir=tmp_path_factory.mktemp("training-rig")) as rig:
+    with Rig(Scene.from_seed(TRAINING_SEED), time_scale=10.0, workdir=rig_dir) as rig:
         with open_robot(rig.info(), speed_pct=100) as robot:
             with Controller(robot, data_dir, fingerprint=fingerprint, seed=0) as controller:
                 started_empty = not controller.load()

@@ -26,7 +26,9 @@ from noviced.vision import Vision
 from simrig.rig import Rig
 from simrig.scene import Scene
 
-pytestmark = pytest.mark.hil
+# One worker runs the whole module under xdist (make test): its tests share the module's
+# rig and a controller that keeps learning from one test to the next.
+pytestmark = [pytest.mark.hil, pytest.mark.xdist_group("controller-hil")]
 
 class Session:
     def __init__(self, rig: Rig, data_dir, fingerprint: str) -> None:
