@@ -53,6 +53,15 @@ def _pty_fds() -> set[str]:
     return found
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under xdist the tests marked ``slow`` (tens of seconds each) are handed out first, so
+    that no worker is left running one of them alone at the end of the run. Xdist already
+    runs a module's ungrouped tests in no fixed order across workers, so this reorders
+    nothing that a serial run's order could be relied on for."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is not None:
+        items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable
+
+
 @pytest.fixture(autouse=True)
 def no_leaks():
     threads_before = set(threading.enumerate())

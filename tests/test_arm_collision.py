@@ -39,6 +39,7 @@ def docked_rig(tmp_path: Path):
 
 
 @pytest.mark.hil
+@pytest.mark.slow
 def test_a_move_into_the_table_stops_where_it_touched_and_holds_until_cleared(docked_rig: Rig) -> None:
     table_mm = docked_rig.scene.table.height_mm
     with CrsPlusArm.open(docked_rig.info()["crsplus"]) as arm:

@@ -657,6 +657,7 @@ def test_a_client_survives_a_reply_or_a_sample_nested_past_the_parsers_depth() -
             subscription.close()
 
 
+@pytest.mark.slow
 def test_fuzzed_arguments_of_every_verb_are_refused_naming_the_key_or_do_exactly_what_was_asked() -> None:
     with offline_daemon() as offline:
 

@@ -440,6 +440,7 @@ GRIPPER_HIDDEN = "gripper not seen after reaching"
 
 
 @pytest.mark.hil
+@pytest.mark.slow
 def test_calibrated_reacher_on_the_rig(tmp_path: Path):
     from noviced.robot import open_robot  # noqa: PLC0415 - only the HIL test needs the drivers
     from simrig.rig import Rig  # noqa: PLC0415

@@ -357,6 +357,7 @@ def test_burst_line_overruns_the_receiver(rig: Rig, arm: CrsPlusArm) -> None:
 NOISY_COMMANDS = 100  # test_rig_hil runs the issue's 500 over both lines; this covers every verb
 
 
+@pytest.mark.slow
 def test_line_noise_commands_no_wrong_motion(fast_rig: Rig) -> None:
     """1 % corruption and 1 % loss per byte, both ways: 2 % of bytes damaged each way.
 

@@ -405,6 +405,7 @@ def test_move_then_e_stop_during_a_move_holds_until_reset(daemon):
     assert client.call("move", {"mm": 10}, timeout=30)["ok"]
 
 
+@pytest.mark.slow
 def test_e_stop_during_training_ends_the_job_and_nothing_moves_after_it(daemon):
     """A job of many motions (training) must not carry on with its next motion after a stop:
     the devices hold every motion command until reset. (Approaching: platform moves, which a

@@ -207,6 +207,7 @@ _SAMPLING_LOOP = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_kill_9_at_random_moments_loses_at_most_the_sample_being_written(tmp_path):
     directory = tmp_path / "data"
     rng = np.random.default_rng(11)

@@ -447,6 +447,7 @@ def test_a_reply_that_never_comes_is_retransmitted_but_never_re_executed(lab: La
     assert base.odometry().x_mm == pytest.approx(10.0, abs=0.1)
 
 
+@pytest.mark.slow
 def test_500_commands_on_a_lossy_line_all_complete_and_move_exactly_once(lab: Lab) -> None:
     """1 % of bytes corrupted and 1 % dropped, both directions: about every other
     exchange loses a frame. Every command must complete, every MOVE/TURN must

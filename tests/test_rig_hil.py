@@ -120,6 +120,7 @@ def test_frames_after_a_platform_turn_show_the_new_heading(docked_rig, devices):
 ARM_COMMANDS, BASE_COMMANDS = 100, 400  # the arm line (echo-paced at 9600 baud) sets the pace
 
 
+@pytest.mark.slow
 def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
     """1 % of bytes corrupted and 1 % dropped, both directions, both lines: 500 commands."""
     rig = Rig(Scene(), time_scale=20.0, workdir=tmp_path / "rig", frame_sync=False)

@@ -314,6 +314,7 @@ _SAVE_LOOP = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_a_crash_mid_save_always_leaves_a_consistent_store(tmp_path):
     directory = tmp_path / "data"
     rng = np.random.default_rng(20)
