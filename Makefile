@@ -18,9 +18,10 @@ run: $(STAMP)
 	$(PY) -m noviced.demo --out run-output
 
 # Two workers (pytest-xdist): much of the suite waits on the rig's robot clock, not the CPU.
-# loadgroup keeps each xdist_group-marked module on one worker.
+# loadgroup keeps each xdist_group-marked module on one worker. `make test XDIST=` runs serially.
+XDIST ?= -n 2 --dist loadgroup
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=12 -n 2 --dist loadgroup
+	$(PY) -m pytest -q --durations=12 $(XDIST)
 
 # The experiments and the report (bench/out/results.json, report.md, plots; README headline).
 bench: $(STAMP)
