@@ -146,11 +146,6 @@ NEAR_SIDE_SEEDS = [3, 4, 6, 7, 10, 12]
 NAVIGATION_SEEDS = [8, 9, 13, 14]
 
 
-@pytest.mark.xfail(strict=False, reason="issue 11, left open: on the realistic rig seed 9 docked right after seed 8 "
-                   "ended 'target not seen by either camera' (or 'target lost after centering') in 3 of the last 4 "
-                   "suite runs, and seed 12 once 'gripper not seen after reaching', though seed 9 grasps docked "
-                   "alone; not yet understood. Every other assertion here held in those runs: no table or "
-                   "platform collision, navigation where needed")
 def test_dock_and_grasp_on_ten_seeded_scenes_navigating_round_the_table_where_needed(trained):
     rig = trained.rig
     outcomes = []
@@ -180,9 +175,6 @@ def _heading_error_deg(heading_deg: float, wanted_deg: float) -> float:
     return abs((heading_deg - wanted_deg + 180.0) % 360.0 - 180.0)
 
 
-@pytest.mark.xfail(strict=False, reason="on the realistic rig the dock started 25 deg askew at seed 8's side edge "
-                   "grasped without lining up once and ended 'target out of reach from this side too' after "
-                   "lining up once (issue 11, left open)")
 def test_a_dock_that_meets_the_side_edge_askew_squares_up_and_grasps_without_going_round_again(
         trained, trained_store, tmp_path):
     """Seed 8's dock ended "target out of reach from this side too" (make run, 2026-12-18)
@@ -243,9 +235,6 @@ def test_a_bumper_stop_during_a_navigation_turn_is_backed_off_and_the_turn_finis
         trained.robot.park()
 
 
-@pytest.mark.xfail(strict=False, reason="on the realistic rig this dock ended after the navigation's bumper "
-                   "back-offs were used up ('TURN ended by fault: bumper', six back-offs) in one run of four; "
-                   "the single-turn case is test_a_bumper_stop_during_a_navigation_turn... (issue 11, left open)")
 def test_a_dock_whose_navigation_turns_meet_the_table_backs_off_and_grasps(trained):
     """The issue's report, tried as a new user would after changing the robot: backing off
     too little before the corner turns (10 mm here), the dock ended as a device fault
