@@ -619,7 +619,11 @@ class Controller:
                 result.reason = f"adjusting failed: {adjust.reason}"
                 return result
         record(self.skills.grasp())
-        raised = record(self.skills.raise_arm(before=features))
+        # Judged from the target as the closed fingers left it: fingers that close beside it
+        # push it sideways (seen: 6-7 px in both images at seeds 141 and 143), which the raise
+        # check would take for the target rising with the gripper.
+        closed = self.robot.look()
+        raised = record(self.skills.raise_arm(before=closed if _target(closed) is not None else features))
         if not raised.ok:
             result.reason = raised.reason
             return result

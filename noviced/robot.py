@@ -58,9 +58,9 @@ class ControllerConfig:
     # about 7 px at the docked distance; 5 px keeps the finger pads out of the top.
     table_clearance_px: float = 5.0
     raise_deg: float = 12.0  # shoulder up (and elbow down as much): the posture a reach arrives from
-    # The lift after a grasp, the same way: more than raise_deg, whose mostly backward motion at a
-    # high shoulder lifted a held target only 18 mm (seed 101, rig truth); down to raise_deg where
-    # the arm's limits allow no more.
+    # The lift after a grasp: the forearm up by this about the elbow (Skills.raise_arm), down to
+    # raise_deg where the arm's limits allow no more. (The raise_deg shoulder move lifted a held
+    # target only 18 mm at seed 101's far reach, and lowered it past a vertical upper arm.)
     lift_deg: float = 20.0
     held_rise_px: float = 5.0  # a held target moves at least this much in both images when raised
     grasp_tolerance_px: float = 6.0  # grasp anyway if adjusting stops short of the threshold but within this

@@ -386,15 +386,25 @@ class Skills:
         return Result("grasp", True)
 
     def raise_arm(self, before: StereoFeatures | None = None) -> Result:
-        """Lift the gripper by ``lift_deg``: the upper arm turns up, the forearm keeps its
-        direction (so the wrist rule keeps the gripper down). With ``before``, checks the target
-        rose with it."""
+        """Lift the gripper: the forearm turns up by ``lift_deg`` about the elbow, the upper arm
+        stays (the wrist rule keeps the gripper pointing down). With ``before``, checks the
+        target rose with it.
+
+        The forearm, not the upper arm: at a grasp the forearm points forward and a little
+        down (shoulder + elbow, its angle from the horizontal, between about -60 and +30 deg),
+        so turning it up lifts the gripper nearly straight; the upper arm of a near grasp
+        stands close to vertical (shoulder 70-90 deg), and turning it further moves the gripper
+        back and, past the vertical, down (seed 143: a held target ended 9 mm below where it
+        stood, and the images read it as dropped)."""
         rotor, shoulder, elbow = self.robot.arm_joints3()
         cfg = self.robot.config
-        for lift in (cfg.lift_deg, (cfg.lift_deg + cfg.raise_deg) / 2.0, cfg.raise_deg):
-            raised = [rotor, shoulder + lift, elbow - lift]
-            if self.robot.posture_allowed(raised):
-                break
+        # Less where the wrist's limit stops the forearm turning up so far; the shoulder move
+        # (the forearm keeping its direction) where it cannot turn up at all.
+        candidates = [[rotor, shoulder, elbow + cfg.lift_deg * f] for f in (1.0, 0.75, 0.5)]
+        candidates.append([rotor, shoulder + cfg.raise_deg, elbow - cfg.raise_deg])
+        raised = next((c for c in candidates if self.robot.posture_allowed(c)), None)
+        if raised is None:
+            return Result("raise", False, "no lift within the arm's joint limits", {"joints_deg": [rotor, shoulder, elbow]})
         self.robot.set_arm(raised)
         if before is None:
             return Result("raise", True)
