@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, Sequence
 
-from drivers import ArmCollision, DeviceError, LimitViolation
+from drivers import ArmCollision, DeviceError, DriverTimeout, LimitViolation
 from drivers.camera import StereoCamera
 from drivers.crsplus import CrsPlusArm
 from drivers.interfaces import Arm, MobileBase, StereoPair
@@ -23,6 +23,8 @@ from drivers.labmate import LabmateBase
 from noviced.vision import StereoFeatures, Vision
 
 log = logging.getLogger(__name__)
+# The second wait of a look whose first grab timed out (wall seconds).
+LATE_CAMERA_WAIT_S = 5.0
 
 
 @dataclass
@@ -142,7 +144,15 @@ class Robot:
         and the platform's last motions, so no frame taken before or during the motion
         a look follows is ever used; a queued or late frame is skipped, not used.
         """
-        pair = self.cameras.grab(after=self.settled_since())
+        since = self.settled_since()
+        try:
+            pair = self.cameras.grab(after=since)
+        except DriverTimeout as exc:
+            # A camera late by more than the grab's timeout (a frame grabber's hiccup, or the
+            # rig's renderer starved on a loaded host) is waited for once more before the
+            # look fails: a late frame is no reason to abandon the task.
+            log.warning("look: %s; waiting once more", exc)
+            pair = self.cameras.grab(after=since, timeout=LATE_CAMERA_WAIT_S)
         self.looks += 1
         return self.vision.stereo(pair)
 
