@@ -14,6 +14,7 @@ import dataclasses
 import fcntl
 import os
 import pickle
+import re
 import shutil
 import tempfile
 import threading
@@ -62,6 +63,30 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable
 
 
+def _family(thread: threading.Thread) -> str:
+    return re.sub(r"[-_]?\d+$", "", thread.name)
+
+
+def _new_threads(before: set[threading.Thread]) -> list[threading.Thread]:
+    """Threads started since ``before`` and still alive, less those that replaced one of
+    ``before`` of the same family (name without its counter) that has ended since: a module's
+    rig whose camera server got a new client connection in this test (a grabber reconnecting
+    after a stall, its old connection's thread gone) has leaked nothing."""
+    ended: dict[str, int] = {}
+    for t in before:
+        if not t.is_alive():
+            ended[_family(t)] = ended.get(_family(t), 0) + 1
+    leaked = []
+    for t in threading.enumerate():
+        if t in before or not t.is_alive():
+            continue
+        if ended.get(_family(t), 0) > 0:
+            ended[_family(t)] -= 1
+            continue
+        leaked.append(t)
+    return leaked
+
+
 @pytest.fixture(autouse=True)
 def no_leaks():
     threads_before = set(threading.enumerate())
@@ -70,7 +95,7 @@ def no_leaks():
     yield
     deadline = time.monotonic() + 3.0
     while True:
-        threads = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
+        threads = _new_threads(threads_before)
         children = _child_pids() - children_before
         ptys = _pty_fds() - ptys_before
         if not (threads or children or ptys) or time.monotonic() > deadline:
