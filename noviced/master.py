@@ -306,6 +306,7 @@ class Controller:
         last_search: bool | None = None  # the last search turn's direction (True: right)
         explored = False  # a mini reaching sweep was made in this dock
         squared_here = False  # squared up to this side's edge after touching it out of reach
+        lost_centering = 0  # centering turns that lost the target in a camera
         for _ in range(max_steps):
             features = robot.look()
             error = skills.center_error(features)
@@ -367,7 +368,12 @@ class Controller:
             if target is None:
                 # Centering lost it in one camera (behind the cup, at the border): look again
                 # from the top, where a one-camera sighting is searched for. Lost by both, the
-                # turn overshot: turn it back first.
+                # turn overshot: turn it back first. Lost again and again, centering and the
+                # search undo each other (seeds 152, 153: 90 operations, no progress): give up.
+                lost_centering += 1
+                if lost_centering > MAX_LOST_CENTERING:
+                    result.reason = f"target lost after centering ({lost_centering} times)"
+                    return result
                 lost_by_both = features.left.target is None and features.right.target is None
                 if lost_by_both and turned:
                     self._nav_turn(-turned, record)
@@ -746,6 +752,9 @@ class Controller:
                 self._nav_turn(90.0 * away, record)
                 base.move(nav.bumper_backoff_mm, speed_mm_s=nav.speed_mm_s)
                 self._nav_turn(-90.0 * away, record)
+
+
+MAX_LOST_CENTERING = 3  # centering turns that lose the target, per dock, before it ends
 
 
 def _nearer_corner(squared: StereoFeatures, squaring_turn_deg: float, margin_px: float) -> tuple[float, str]:
