@@ -10,6 +10,11 @@ running one whose raw file exists (to rebuild the report), ``--readme`` copies t
 its plots to ``docs/bench/`` and rewrites the README's headline table between its
 ``<!-- bench:headline -->`` markers.
 
+The report compares every figure with the published run (``--baseline``, by default the
+committed ``docs/bench/results.json`` as it is before this run publishes over it): a figure
+that got worse in its own direction (``bench.results.direction``) is marked in its table and
+listed, with both values, in the section "Worse than the published run".
+
 Experiments run ``--jobs`` at a time (default 2: each keeps about 0.6 of a core busy, the rest
 of its time the rig's clock waits on robot time), each one's output going to
 ``OUT/logs/<key>.log``; one that needs the trained networks starts once ``training`` has made
@@ -37,12 +42,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from bench.results import Experiment, Figure, document, validate
+from bench.results import WHAT_WORSE_MEANS, Change, Experiment, Figure, compare, document, validate
 
 log = logging.getLogger(__name__)
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = ROOT / "bench" / "out"
+PUBLISHED = ROOT / "docs" / "bench" / "results.json"
 HEADLINE_BEGIN, HEADLINE_END = "<!-- bench:headline -->", "<!-- /bench:headline -->"
 
 
@@ -138,19 +144,36 @@ def summarize(spec: Spec, out: Path, wall_s: float | None) -> Experiment:
     return experiment
 
 
-def _cell(figure: Figure | None) -> str:
+def _number(value: float) -> str:
+    return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
+
+
+Worse = dict[tuple[str, str, str, str], Change]  # (experiment, method, name, unit) -> a figure that got worse
+
+
+def _cell(figure: Figure | None, worse: Change | None = None) -> str:
     if figure is None:
         return ""
     if figure.value is None:
-        return f"— ({figure.note})" if figure.note else "—"
-    text = f"{figure.value:.3g}" if abs(figure.value) < 1000 else f"{figure.value:.0f}"
-    if figure.spread is not None:
-        text += f" ± {figure.spread:.2g}"
+        text = f"— ({figure.note})" if figure.note else "—"
+    else:
+        text = _number(figure.value)
+        if figure.spread is not None:
+            text += f" ± {figure.spread:.2g}"
+    if worse is not None and worse.before is not None:
+        text += f" **(worse; published {_number(worse.before)})**"
     return text
 
 
-def table(experiment: Experiment, names: list[str] | None = None) -> list[str]:
-    """Markdown rows: one per figure name, NOVICE and the paper, then one column per peer."""
+def worse_than(changes: list[Change]) -> Worse:
+    """The changes that are worse, by figure."""
+    return {(c.experiment, c.method, c.name, c.unit): c for c in changes if c.worse}
+
+
+def table(experiment: Experiment, names: list[str] | None = None, worse: Worse | None = None) -> list[str]:
+    """Markdown rows: one per figure name, NOVICE and the paper, then one column per peer; a
+    figure in ``worse`` carries its published value."""
+    worse = worse or {}
     rows: dict[tuple[str, str], dict[str, Figure]] = {}
     peers: list[str] = []
     for figure in experiment.figures:
@@ -164,39 +187,84 @@ def table(experiment: Experiment, names: list[str] | None = None) -> list[str]:
     for (name, unit), by_method in rows.items():
         ours = by_method.get("novice")
         paper = next((f.paper for f in by_method.values() if f.paper is not None), None)
-        cells = [name, unit, _cell(ours), "" if paper is None else f"{paper:.3g}"]
-        cells += [_cell(by_method.get(peer)) for peer in peers]
+        def mark(method: str) -> Change | None:
+            return worse.get((experiment.key, method, name, unit))
+
+        cells = [name, unit, _cell(ours, mark("novice")), "" if paper is None else f"{paper:.3g}"]
+        cells += [_cell(by_method.get(peer), mark(peer)) for peer in peers]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
-def headline(experiments: list[Experiment]) -> list[str]:
+def headline(experiments: list[Experiment], worse: Worse | None = None) -> list[str]:
     """The figures marked headline, across experiments."""
     chosen = Experiment("headline", "Headline", "-", [])
     chosen.figures = [f for e in experiments for f in e.figures if f.headline]
-    return table(chosen) if chosen.figures else []
+    # The headline table is one pseudo-experiment: re-key the worse figures to it.
+    by_figure = {(key[1], key[2], key[3]): c for key, c in (worse or {}).items()
+                 if any(f.headline and f.method == key[1] and f.name == key[2] and f.unit == key[3]
+                        for e in experiments if e.key == key[0] for f in e.figures)}
+    marks = {("headline", *key): c for key, c in by_figure.items()}
+    return table(chosen, worse=marks) if chosen.figures else []
 
 
-def markdown(experiments: list[Experiment], quick: bool, generated: str) -> str:
+def worse_section(changes: list[Change], missing: list[tuple[str, str, str, str]], baseline: dict | None,
+                  baseline_name: str) -> list[str]:
+    """The section "Worse than the published run": every figure that got worse, both values."""
+    lines = ["## Worse than the published run", ""]
+    if baseline is None:
+        return lines + [f"No published run to compare with ({baseline_name} not found).", ""]
+    worse = [c for c in changes if c.worse]
+    judged = [c for c in changes if c.better and c.before is not None]
+    run = "quick" if baseline.get("quick") else "full"
+    lines += [f"Compared with the published {run} run of {baseline.get('generated_utc', '?')} (`{baseline_name}`): "
+              f"{len(changes)} figures in both, {len(judged)} of them judged (the others are counts of trials "
+              f"or settings, not results), {len(worse)} worse. Worse means: "
+              + "; ".join(f"{k}: {v}" for k, v in WHAT_WORSE_MEANS.items())
+              + "; or no longer measurable. Every difference is listed, however small: the spread column of "
+              "each experiment's table says which are within the noise.", ""]
+    if worse:
+        lines += ["| experiment | figure | method | unit | better | published | now | change |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for c in worse:
+            now = "— (not measured)" if c.now is None else _number(c.now)
+            change = "" if c.relative is None else f"{100 * c.relative:+.0f} %"
+            lines.append(f"| {c.experiment} | {c.name} | {c.method} | {c.unit} | {c.better} | "
+                         f"{_number(c.before) if c.before is not None else '—'} | {now} | {change} |")
+        lines.append("")
+    if missing:
+        lines += [f"{len(missing)} published figures of these experiments are not in this run (renamed, or "
+                  "measured only in the other kind of run): "
+                  + "; ".join(f"{k[0]}: {k[2]} ({k[1]}, {k[3]})" for k in missing[:40])
+                  + (" ..." if len(missing) > 40 else ""), ""]
+    return lines
+
+
+def markdown(experiments: list[Experiment], quick: bool, generated: str, changes: list[Change] | None = None,
+             missing: list[tuple[str, str, str, str]] | None = None, baseline: dict | None = None,
+             baseline_name: str = "docs/bench/results.json") -> str:
     lines = [f"# NOVICE benchmark report ({'quick' if quick else 'full'} run, {generated})", "",
              "Every figure is measured on the PyBullet rig through the real drivers; the paper's figures are",
              "quoted from `../shared/paper/novice-paper.txt`. Raw measurements: the `*.json` beside this file;",
              "the schema: `bench/results.py`.", ""]
-    head = headline(experiments)
+    worse = worse_than(changes or [])
+    head = headline(experiments, worse)
     if head:
         lines += ["## Headline", "", *head, ""]
+    lines += worse_section(changes or [], missing or [], baseline, baseline_name)
     for experiment in experiments:
         seeds = ", ".join(map(str, experiment.seeds)) or "-"
         wall = f", {experiment.wall_s:.0f} s wall" if experiment.wall_s is not None else ""
         lines += [f"## {experiment.title}", "", f"Paper: {experiment.paper_section}. Seeds: {seeds}{wall}. "
-                  f"Raw: `{experiment.source}`.", "", *table(experiment), ""]
+                  f"Raw: `{experiment.source}`.", "", *table(experiment, worse=worse), ""]
         lines += [f"- {note}" for note in experiment.notes]
         lines += [f"![{plot}]({plot})" for plot in experiment.plots]
         lines.append("")
     return "\n".join(lines)
 
 
-def publish(readme: Path, out: Path, experiments: list[Experiment], generated: str, quick: bool) -> bool:
+def publish(readme: Path, out: Path, experiments: list[Experiment], generated: str, quick: bool,
+            worse: Worse | None = None) -> bool:
     """Copy the report, results.json and the plots to ``docs/bench/`` beside ``readme`` (the
     committed copy: ``bench/out`` is not) and rewrite the README's headline table and plot
     list between its markers; False if the README has no markers."""
@@ -211,7 +279,7 @@ def publish(readme: Path, out: Path, experiments: list[Experiment], generated: s
     run = "make bench-quick" if quick else "make bench"
     plots = [f"![{p}](docs/bench/{p})" for e in experiments for p in e.plots[:1]]
     body = "\n".join([HEADLINE_BEGIN, f"*From `{run}` ({generated}); the whole report with every figure: "
-                      "[docs/bench/report.md](docs/bench/report.md).*", "", *headline(experiments), "", *plots,
+                      "[docs/bench/report.md](docs/bench/report.md).*", "", *headline(experiments, worse), "", *plots,
                       HEADLINE_END])
     readme.write_text(pattern.sub(lambda _: body, text))
     return True
@@ -236,10 +304,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--store", type=Path, help="the shared trained networks (default OUT/store; trained once "
                                                      "when empty)")
     parser.add_argument("--readme", type=Path, help="publish to docs/bench/ and rewrite this README's headline table")
+    parser.add_argument("--baseline", type=Path, default=PUBLISHED,
+                        help="the published results.json to compare with (default docs/bench/results.json, read "
+                             "before this run publishes over it)")
     parser.add_argument("--jobs", type=int, default=2, help="experiments run at once (default 2; the speed "
                                                              "benchmarks always run alone)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:  # read now: --readme overwrites it at the end
+        baseline = json.loads(args.baseline.read_text())
+    except (OSError, ValueError) as exc:
+        log.warning("no published run to compare with (%s): %s", args.baseline, exc)
+        baseline = None
     specs = [s for s in EXPERIMENTS if args.only is None or s.key in args.only]
     args.out.mkdir(parents=True, exist_ok=True)
     earlier = _earlier_wall_times(args.out / "results.json") if args.reuse else {}
@@ -280,8 +356,18 @@ def main(argv: list[str] | None = None) -> int:
     doc = document(experiments, args.quick, generated, os.cpu_count())
     validate(doc)
     (args.out / "results.json").write_text(json.dumps(doc, indent=2))
-    (args.out / "report.md").write_text(markdown(experiments, args.quick, generated))
-    if args.readme is not None and not publish(args.readme, args.out, experiments, generated, args.quick):
+    changes, missing = compare(baseline, doc) if baseline is not None else ([], [])
+    try:
+        baseline_name = str(args.baseline.resolve().relative_to(ROOT))
+    except ValueError:
+        baseline_name = str(args.baseline)
+    (args.out / "report.md").write_text(markdown(experiments, args.quick, generated, changes, missing, baseline,
+                                                 baseline_name))
+    worse = worse_than(changes)
+    if worse:
+        log.warning("%d figures worse than the published run (report.md: \"Worse than the published run\")",
+                    len(worse))
+    if args.readme is not None and not publish(args.readme, args.out, experiments, generated, args.quick, worse):
         log.warning("%s has no %s ... %s markers: not updated", args.readme, HEADLINE_BEGIN, HEADLINE_END)
     log.info("written: %s, %s (%d experiments, %.0f s wall)", args.out / "results.json", args.out / "report.md",
              len(experiments), time.monotonic() - started)

@@ -12,13 +12,17 @@ the seeds it was measured over, and the paper's value beside it where the paper 
         "figures": [
           {"name": "first-reach error, 63 samples, mean of the regions", "method": "novice",
            "value": 2.7, "unit": "px", "seeds": [0], "n": 7, "spread": null, "paper": 12.6,
-           "note": "", "headline": true}]}]}
+           "note": "", "headline": true, "better": "lower"}]}]}
 
 A figure's ``method`` is ``novice`` (ours) or the peer that produced it (``calibrated``,
 ``broyden``, ``linear``, ...); ``value`` is null when nothing could be measured (``note``
 says why); ``spread`` is the standard deviation over seeds (null with one seed); ``n`` how
 many measurements the value summarises; ``paper`` the paper's figure for the same quantity;
-``headline`` puts it in the report's headline table.
+``headline`` puts it in the report's headline table; ``better`` which way is an improvement:
+``"lower"``, ``"higher"``, ``"nearer 1"`` (a ratio whose ideal is 1) or ``""`` (not judged:
+a count of trials, a setting, an injected fault's count). ``Experiment.add`` fills it from
+``direction`` when the experiment does not say; ``compare`` uses it to find the figures that
+got worse than in an earlier (the published) document.
 Plots and sources are file names relative to the results file.
 """
 
@@ -49,6 +53,7 @@ class Figure:
     paper: float | None = None
     note: str = ""
     headline: bool = False  # shown in the report's (and the README's) headline table
+    better: str = ""  # "lower", "higher", "nearer 1" or "" (not judged); see direction()
 
 
 @dataclass
@@ -65,15 +70,118 @@ class Experiment:
 
     def add(self, name: str, values: Iterable[float | None], unit: str, seeds: list[int] | None = None,
             method: str = "novice", paper: float | None = None, note: str = "",
-            headline: bool = False) -> Figure:
-        """A figure from measurements: their mean, their spread over seeds, how many."""
+            headline: bool = False, better: str | None = None) -> Figure:
+        """A figure from measurements: their mean, their spread over seeds, how many; which way
+        is better from ``direction`` unless ``better`` says."""
         measured = [float(v) for v in values if v is not None and math.isfinite(float(v))]
         figure = Figure(name=name, value=statistics.fmean(measured) if measured else None, unit=unit,
                         seeds=list(self.seeds if seeds is None else seeds), method=method, n=len(measured),
                         spread=statistics.stdev(measured) if len(measured) > 1 else None, paper=paper,
-                        note=note or ("" if measured else "nothing measurable"), headline=headline)
+                        note=note or ("" if measured else "nothing measurable"), headline=headline,
+                        better=direction(name, unit) if better is None else better)
         self.figures.append(figure)
         return figure
+
+
+BETTER = ("lower", "higher", "nearer 1", "")
+WHAT_WORSE_MEANS = {"lower": "higher than published (lower is better)",
+                    "higher": "lower than published (higher is better)",
+                    "nearer 1": "further from 1 than published (1 is ideal)"}
+
+# Which way a figure improves, from its name and unit, for the figures whose experiment does not
+# say (the first rule that matches wins). Not judged: what the experiment sets or counts rather
+# than achieves (trials run, faults injected, retransmits caused by them, samples collected).
+_NOT_JUDGED = ("tried", "dock jobs run", "restarts", "kill -9 of the daemon", "training samples", "images taken",
+               "estimated z", "start error", "retransmits", "corruptions detected", "rate (configured",
+               "angle per pixel", "samples kept")
+_LOWER_FIRST = ("lost", "did not load")  # in a figure whose name also has a not-judged word
+_HIGHER = ("grasped", "converged", "completed", "navigated exactly", "runs under", "found", "success")
+_LOWER = ("error", "time", "jitter", "lateness", "overrun", "p99", "p50", "median", "max", "cpu", "rss",
+          "failures", "lost", "collision", "pushed", "wrong", "not refused", "anything but", "still moving",
+          "did not load", "moving once", "moves", "motions", "reach attempts", "adjusting steps", "rotations",
+          "operations", "distance driven", "sequences before", "rms", "unseen", "not seen", "fell back",
+          "closest", "steps to", "refused", "missed", "failed", "predict", "training step", "frame age",
+          "stale", "late", "dropped", "back-offs", "bumper", "residual", "first reach")
+
+
+def direction(name: str, unit: str) -> str:
+    """Which way the figure ``name`` (in ``unit``) improves: ``"lower"``, ``"higher"``,
+    ``"nearer 1"`` or ``""`` (not judged), by the rules above."""
+    text = name.lower()
+    if "turn made / turn needed" in text:
+        return "nearer 1"
+    if any(word in text for word in _LOWER_FIRST):
+        return "lower"
+    if any(word in text for word in _NOT_JUDGED):
+        return ""
+    if any(word in text for word in _HIGHER):
+        return "higher"
+    if any(word in text for word in _LOWER):
+        return "lower"
+    if unit in ("ms", "µs", "s", "min", "px", "mm"):  # a duration, or a distance from where it should be
+        return "lower"
+    return ""
+
+
+@dataclass(frozen=True)
+class Change:
+    """A figure measured both now and in an earlier document."""
+
+    experiment: str
+    name: str
+    method: str
+    unit: str
+    better: str
+    before: float | None
+    now: float | None
+
+    @property
+    def worse(self) -> bool:
+        """Worse than before in the figure's own direction, or no longer measurable."""
+        if self.before is None or not self.better:
+            return False
+        if self.now is None:
+            return True
+        # A relative tolerance of 1e-9 so that a figure re-read from JSON never counts as changed.
+        tol = 1e-9 * max(abs(self.before), abs(self.now), 1e-12)
+        if self.better == "lower":
+            return self.now > self.before + tol
+        if self.better == "higher":
+            return self.now < self.before - tol
+        return abs(self.now - 1.0) > abs(self.before - 1.0) + tol
+
+    @property
+    def relative(self) -> float | None:
+        """(now - before) / |before|, None when either is missing or before is 0."""
+        if self.before is None or self.now is None or self.before == 0:
+            return None
+        return (self.now - self.before) / abs(self.before)
+
+
+def _figure_key(experiment: str, figure: dict[str, Any]) -> tuple[str, str, str, str]:
+    return experiment, figure["method"], figure["name"], figure["unit"]
+
+
+def compare(before: dict[str, Any], now: dict[str, Any]) -> tuple[list[Change], list[tuple[str, str, str, str]]]:
+    """Every figure of ``now`` also in ``before`` (same experiment, method, name and unit), as a
+    Change, in ``now``'s order; and the keys of the figures ``before`` has that ``now`` lacks.
+    A figure's direction is the one it carries now, else the one it carried before, else
+    ``direction``'s."""
+    earlier = {_figure_key(e["key"], f): f for e in before.get("experiments", []) for f in e.get("figures", [])}
+    changes, seen = [], set()
+    for exp in now.get("experiments", []):
+        for fig in exp.get("figures", []):
+            key = _figure_key(exp["key"], fig)
+            old = earlier.get(key)
+            if old is None or key in seen:
+                continue
+            seen.add(key)
+            better = fig.get("better") or old.get("better") or direction(fig["name"], fig["unit"])
+            changes.append(Change(exp["key"], fig["name"], fig["method"], fig["unit"], better,
+                                  old.get("value"), fig.get("value")))
+    measured_now = {e["key"] for e in now.get("experiments", [])}
+    missing = [k for k in earlier if k not in seen and k[0] in measured_now]
+    return changes, missing
 
 
 def document(experiments: list[Experiment], quick: bool, generated_utc: str, cpus: int | None) -> dict[str, Any]:
@@ -136,6 +244,7 @@ def validate(doc: Any) -> None:
                 for key in ("spread", "paper"):
                     need(fig.get(key) is None or _number(fig[key]), f"{at}.{key}", "must be a number or null")
                 need(isinstance(fig.get("headline"), bool), f"{at}.headline", "must be true or false")
+                need(fig.get("better", "") in BETTER, f"{at}.better", f"must be one of {BETTER}")
                 need(fig.get("n") is None or (isinstance(fig["n"], int) and fig["n"] >= 0), f"{at}.n",
                      "must be a count or null")
     if problems:
