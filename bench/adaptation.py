@@ -8,7 +8,8 @@ each scene: the left camera is turned 4 degrees about its y axis and the right 4
 about its x axis (the issue's perturbation; the paper turned one camera), online training
 on, and the same scene is docked ``N`` times in a row. Per sequence: grasped (rig truth),
 first-attempt reaching error (px, vision), adjusting steps, reach attempts, corrective
-rotations, re-learning sweeps, wall and robot time. The paper: no corrective rotation or
+rotations, re-learning sweeps, wall and robot time, arm collisions (rig truth; a stop latched
+between docks is acknowledged before the next). The paper: no corrective rotation or
 adjusting after three sequences; the issue's target: one.
 
 Writes ``bench/out/adaptation.json``: ``{"scenes": [{"seed", "sequences": [{...}]}],
@@ -27,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import FINGERPRINT, ensure_trained
+from bench.common import FINGERPRINT, ensure_trained, take_collisions
 from bench.plots import pyplot, save
 from noviced.master import Controller
 from noviced.robot import Robot, open_robot
@@ -73,16 +74,21 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
         try:
             for k in range(sequences):
                 rig.reset_scene(Scene.from_seed(seed))
+                # A stop latched while parking after the last dock is acknowledged, as an operator would.
                 base.clear_faults()
+                arm.clear_faults()
+                parked = take_collisions(rig)  # the bench's parking after the last dock, not a dock's
                 wall, robot_time = time.monotonic(), rig.clock.now()
                 result = controller.dock()
                 held = bool(rig.truth()["target"]["held_and_lifted"])
+                collisions = take_collisions(rig)
                 rows.append({"sequence": k + 1, "ok": result.ok, "held": held, "reason": result.reason,
                              "first_reach_error_px": result.first_reach_error_px,
                              "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
                              "corrective_rotations": result.corrective_rotations,
                              "sweeps": sum(1 for s in result.steps if s["operation"] == "explore"),
-                             "wall_s": time.monotonic() - wall, "robot_s": rig.clock.now() - robot_time})
+                             "wall_s": time.monotonic() - wall, "robot_s": rig.clock.now() - robot_time,
+                             "collisions": collisions, "park_collisions_before": parked})
                 _say(f"scene {seed} sequence {k + 1}: {rows[-1]}")
                 arm.open_gripper()
                 robot.park()
@@ -136,7 +142,7 @@ if __name__ == "__main__":
 def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     """The report's view (``bench.report``): per sequence, corrective rotations, adjusting
     steps and reach attempts over the scenes; sequences needed before a clean one (paper: 3)."""
-    from bench.results import Experiment
+    from bench.results import Experiment, collisions_with
 
     scenes = raw["scenes"]
     exp = Experiment("adaptation", "Adaptation with online training after a camera knock (left 4° about y, "
@@ -153,6 +159,15 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     exp.add("sequences before one with no adjusting step and one reach", after, "sequences", paper=3.0,
             headline=True, note=f"{never} scene(s) never adapted" if never else "")
     exp.add("re-learning sweep and training, wall time", [raw.get("training_wall_s")], "s")
+    docks = [r for s in scenes for r in s["sequences"]]
+    if any("collisions" in r for r in docks):
+        counts = [collisions_with(r.get("collisions")) for r in docks]
+        exp.add("arm collisions with the table or the platform per dock (rig truth)", counts, "collisions",
+                note=f"{sum(counts)} in {len(docks)} docks")
+    failed = [f"scene {s['seed']} sequence {r['sequence']}: {r['reason'] or 'not held'}" for s in scenes
+              for r in s["sequences"] if not (r["ok"] and r["held"])]
+    if failed:
+        exp.notes.append("Failed: " + "; ".join(failed) + ".")
     exp.notes.append("Every sequence starts from the scene's start pose (up to 8° off the target), so corrective "
                      "rotations do not fall to zero; the paper's sequences continued from where the last ended.")
     exp.plots.append(_plot(scenes, out_dir))

@@ -44,10 +44,14 @@ How it is measured
   ``ControllerConfig().reach_threshold_px`` (4 px), at most ``max_adjust_steps`` (8). The
   target is put back before every run; each method gets its own reach (the same net and
   target give the same first reach). When the reach leaves the gripper unseen (after the
-  camera turn it lands beyond the target with the fingers in the table top) adjusting cannot
+  camera turn it lands beyond the target, low, the fingers at the table top) adjusting cannot
   start; the bench then raises that posture as the reach's own approach from above does
   (shoulder up, elbow down by ``raise_deg``, up to ``MAX_LIFTS`` times) until both cameras see
-  the gripper, and both methods start there (``start`` says which).
+  the gripper, and both methods start there (``start`` says which). A raise that meets
+  something ends in a collision stop, acknowledged (the run is then unmeasurable).
+* Collisions: every arm collision of a run (reach, raise, adjusting) is recorded from rig
+  truth (``bench.common.take_collisions``) and reported per run; a stop the skills do not
+  handle themselves is acknowledged (``acknowledge_stop``) and ends that run.
 * Per-step errors: ``Skills.adjust``'s result carries ``errors_px`` (the error after each
   correction it observed), which is what the summary's vision-px rows use; a step after which
   the gripper was not seen has no entry there. To also have millimetres and the rig's true
@@ -111,7 +115,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 import numpy as np  # noqa: E402
 
-from bench.common import FINGERPRINT, copy_of, ensure_trained  # noqa: E402
+from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions  # noqa: E402
 from bench.reaching import DOCKED_X_MM, REGIONS, SIDES, Session, find_placements, halton_order  # noqa: E402
 from drivers import DriverError  # noqa: E402
 from noviced.master import Controller, TrainingPlan, build_networks  # noqa: E402
@@ -295,11 +299,12 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
                            "final_px_true": None,
                            "final_mm": None, "steps_to_threshold": None, "target_displaced_mm": None}
     watch.clear()
+    take_collisions(session.rig)  # placing the target (parking) is not the run's
     try:
         reach = skills.reach()
     except DriverError as exc:
-        run["reach_reason"] = f"device error: {exc}"
-        return _done(run, started)
+        run["reach_reason"] = (f"collision stop: {exc}" if acknowledge_stop(robot, exc) else f"device error: {exc}")
+        return _done(run, started, session)
     run["reach_ok"], run["reach_reason"] = reach.ok, reach.reason
     target, joints = reach.data.get("target_px"), reach.data.get("joints_deg")
     if reach.ok or reach.reason == GRIPPER_HIDDEN:  # the arm moved: judge where it went
@@ -321,6 +326,7 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
             run["start"] = "reach"
             run["steps_to_threshold"] = 0 if run["final_px"] <= cfg.reach_threshold_px else None
         return _done(run, started, session, before)
+    run["reach_contact"] = bool(reach.data.get("contact"))
     if reach.ok:
         run["start"] = "reach"
     elif reach.reason == GRIPPER_HIDDEN and joints is not None:
@@ -331,7 +337,8 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
     try:
         adjust = skills.adjust(target, method)
     except DriverError as exc:
-        run["adjust_ok"], run["adjust_reason"] = False, f"device error: {exc}"
+        run["adjust_ok"] = False
+        run["adjust_reason"] = (f"collision stop: {exc}" if acknowledge_stop(robot, exc) else f"device error: {exc}")
         return _done(run, started, session, before)
     data = adjust.data
     run.update(adjust_ok=adjust.ok, adjust_reason=adjust.reason, steps=int(data.get("steps", 0)),
@@ -360,7 +367,12 @@ def lift_into_view(robot: Any, joints: list[float]) -> str | None:
         raised = [rotor, shoulder + m * lift, elbow - m * lift]
         if not robot.posture_allowed(raised):
             break
-        robot.set_arm(raised)
+        try:
+            robot.set_arm(raised)
+        except DriverError as exc:
+            if not acknowledge_stop(robot, exc):
+                raise
+            return None  # the raise met something: adjusting does not start (counted by the run)
         if gripper_vector(robot.look()) is not None:
             return f"raised {m * lift:g} deg"
     return None
@@ -418,6 +430,8 @@ def _per_step(run: dict[str, Any], watch: Watch, target: list[float], before: di
 
 def _done(run: dict[str, Any], started: float, session: Session | None = None,
           before: dict[str, Any] | None = None) -> dict[str, Any]:
+    if session is not None:
+        run["collisions"] = take_collisions(session.rig)  # rig truth, the reach's and the adjusting's
     if session is not None and before is not None:
         now = session.rig.truth()["target"]["position_mm"]
         run["target_displaced_mm"] = float(math.dist(now, before["target"]["position_mm"]))
@@ -651,7 +665,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     """The report's view: per experiment and method, the held error after each step (mean and
     spread over placements and seeds), steps to the threshold, final px and mm; one plot per
     experiment (error vs step, a line per method)."""
-    from bench.results import Experiment
+    from bench.results import Experiment, collisions_with
 
     seeds = [int(s) for s in raw["seeds"]]
     trials, max_steps, threshold = raw["trials"], int(raw["max_steps"]), float(raw["threshold_px"])
@@ -692,6 +706,15 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
                     "fraction", seeds=used)
             exp.add(f"{name}, closest any correction came, seen or not",
                     [min(v for v in t["step_mm"] if v is not None) for t in corrections], "mm", seeds=used)
+            if any("collisions" in t for t in mine):
+                counts = [collisions_with(t.get("collisions")) for t in mine]
+                exp.add(f"{name}, arm collisions with the table or the platform per run (rig truth)", counts,
+                        "collisions", seeds=used, note=f"{sum(counts)} in {len(mine)} runs (reach and adjusting; "
+                        "each stop handled by the skills: lifted clear and carried on)")
+                contact = sum(1 for t in mine if t.get("reach_contact"))
+                if contact:
+                    exp.notes.append(f"{title}, {label}: {contact} of {len(mine)} first reaches ended on a collision "
+                                     "stop (fingers on the table) and were lifted clear by the reach itself.")
             unmeasured = len(mine) - len(measured)
             if unmeasured:
                 exp.notes.append(f"{title}, {label}: {unmeasured} of {len(mine)} runs unmeasurable "
@@ -750,11 +773,13 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     hidden = [t for t in camera if t["reach_reason"] == GRIPPER_HIDDEN]
     if hidden:
         below = statistics.fmean(t["reach_below_target_mm"] for t in camera)
+        contact = sum(1 for t in hidden if t.get("reach_contact"))
         exp.notes.append(
             f"After the camera turn, {len(hidden)} of {len(camera)} first reaches left the gripper unseen: the grasp "
-            f"point landed {below:.0f} mm below the target centre on average (the table top is "
-            f"{raw.get('table_top_below_target_mm', 20):g} mm below it) and beyond the target, the fingers in "
-            "the table top (the rig's free arm is kinematic: it passes through the table), hidden from the cameras. "
+            f"point ended {below:.0f} mm below the target centre on average (the table top is "
+            f"{raw.get('table_top_below_target_mm', 20):g} mm below it), beyond the target and low, hidden from the "
+            f"cameras ({contact} of them ended on a collision stop with the fingers on the table top and were lifted "
+            "clear by the reach; the arm collides on this rig, it does not pass through the table). "
             "With online training off "
             "NOVICE cannot adjust from there, so the bench raised that posture (shoulder up and elbow down by "
             f"raise_deg, up to {MAX_LIFTS} times) until both cameras saw the gripper and started both methods there; "

@@ -6,8 +6,10 @@ How it is measured (everything on the rig through the real drivers):
 
 1. Calibration, once, unperturbed: the rig clamps a chessboard to the gripper
    (``Rig.hold_board``, a ``simrig.scene.CalibrationBoard`` at a known offset in the gripper
-   frame, rendered by PyBullet like the rest). The arm is commanded through a fixed set of
-   postures (``POSES``); at each the two images are grabbed and the board's inner corners
+   frame, rendered by PyBullet like the rest). With the robot backed off from the table
+   (``training_backoff_mm``: docked, the lower postures put the board into the table top) the
+   arm is commanded through a fixed set of postures (``POSES``; one that still ends in a
+   collision stop is acknowledged, counted and left out); at each the two images are grabbed and the board's inner corners
    found (``cv2.findChessboardCorners`` + ``cornerSubPix``, ``noviced.baselines.find_board``).
    ``noviced.baselines.calibrate_from_board`` then fits each camera's intrinsics
    (``cv2.calibrateCamera``), places every corner in the platform frame by the arm's
@@ -47,8 +49,9 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 import numpy as np  # noqa: E402
 
-from bench.common import FINGERPRINT, copy_of, ensure_trained  # noqa: E402
-from bench.reaching import SIDES, Session, find_placements, reach_once  # noqa: E402
+from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions  # noqa: E402
+from bench.reaching import DOCKED_X_MM, SIDES, Session, find_placements, reach_once  # noqa: E402
+from drivers import DriverError  # noqa: E402
 from noviced.baselines import (  # noqa: E402
     ArmCalibration, BaselineError, BoardView, CalibratedReacher, Calibration, calibrate_from_board, find_board,
 )
@@ -89,24 +92,48 @@ def nominal_arm() -> ArmCalibration:
 
 
 def calibrate(session: Session, poses: list[tuple[float, ...]]) -> tuple[Calibration, dict[str, Any]]:
-    """Show the held board in every pose, find it in the images, fit the calibration."""
+    """Show the held board in every pose, find it in the images, fit the calibration.
+
+    As a lab would, the board is shown with the robot backed off from the table
+    (``training_backoff_mm``, as the controller trains): docked, the lower poses put the board
+    and the gripper into the table top. The camera poses are fitted in the platform frame, so
+    where the platform stands does not matter. A pose whose motion still ends in a collision
+    stop is acknowledged, counted and left out (its commanded joints are not where the board is)."""
     rig, robot = session.rig, session.robot
     board = CalibrationBoard()
     wall0, robot0 = time.monotonic(), rig.clock.now()
+    session.carry_robot(DOCKED_X_MM - robot.config.training_backoff_mm)
+    take_collisions(rig)
     rig.hold_board(board)
-    views, images = [], 0
-    for joints in poses:
-        robot.arm.move_to(list(joints))
-        pair = robot.cameras.grab(after=time.monotonic())
-        images += 2
-        found = {side: find_board(getattr(pair, side).image, board.pattern_size) for side in SIDES}
-        views.append(BoardView(tuple(joints), found["left"], found["right"]))
-    robot.park()
-    rig.drop_board()
+    views, images, stopped = [], 0, []
+    pair = None
+    try:
+        for joints in poses:
+            try:
+                robot.arm.move_to(list(joints))
+            except DriverError as exc:
+                if not acknowledge_stop(robot, exc):
+                    raise
+                stopped.append({"pose_deg": list(joints), "error": str(exc), "collisions": take_collisions(rig)})
+                say(f"board pose {list(joints)}: collision stop, acknowledged, pose left out")
+                continue
+            pair = robot.cameras.grab(after=time.monotonic())
+            images += 2
+            found = {side: find_board(getattr(pair, side).image, board.pattern_size) for side in SIDES}
+            views.append(BoardView(tuple(joints), found["left"], found["right"]))
+    finally:
+        robot.park()
+        rig.drop_board()
+        session.carry_robot(DOCKED_X_MM)
+    collisions = [c for s in stopped for c in s["collisions"]] + take_collisions(rig)
+    if pair is None:
+        raise BaselineError(f"every one of the {len(poses)} board poses ended in a collision stop")
     size = (pair.left.image.shape[1], pair.left.image.shape[0])
     calibration, report = calibrate_from_board(views, board.corners_gripper_mm(), board.pattern_size, size,
                                                nominal_arm())
     report.update({"images": images, "poses": len(poses), "wall_s": round(time.monotonic() - wall0, 1),
+                   "collision_stops": stopped, "collisions": len(collisions),
+                   "platform_x_mm": DOCKED_X_MM - robot.config.training_backoff_mm,
                    "robot_s": round(rig.clock.now() - robot0, 1),
                    "found": {side: sum(v.corners(side) is not None for v in views) for side in SIDES},
                    "board": {"columns": board.columns, "rows": board.rows, "square_mm": board.square_mm,
@@ -240,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     """Final reaching error by condition for both methods, the calibration's cost; one plot."""
-    from bench.results import Experiment
+    from bench.results import Experiment, collisions_with
 
     seeds = [int(s) for s in raw.get("seeds", [0])]
     exp = Experiment(KEY, "Calibrated peer (OpenCV stereo calibration + inverse kinematics) vs NOVICE reaching",
@@ -260,9 +287,18 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
                         note=note if values else (note or "no reaches"))
             exp.add(f"motions per reach, {condition}", [t["motions"] for t in mine], "motions", method=method,
                     note="Skills.reach() is one open-loop arm motion (by construction, not counted on the rig)")
+            if any("collisions" in t for t in mine):
+                counts = [collisions_with(t.get("collisions")) for t in mine]
+                exp.add(f"arm collisions with the table or the platform per reach, {condition} (rig truth)", counts,
+                        "collisions", method=method, note=f"{sum(counts)} in {len(mine)} reaches")
     cal = raw.get("calibration", {})
     if "images" in cal:
         exp.add("calibration images taken", [cal["images"]], "images", method=PEER)
+        if "collisions" in cal:
+            exp.add("calibration board poses ended by a collision stop", [len(cal.get("collision_stops", []))],
+                    "poses", method=PEER, better="lower",
+                    note=f"of {cal['poses']}, shown with the robot {cal.get('platform_x_mm')} mm from the origin "
+                         f"(backed off the table); {cal['collisions']} collisions recorded in all")
         exp.add("calibration robot time", [cal["robot_s"]], "s", method=PEER)
         exp.add("calibration wall time", [cal["wall_s"]], "s", method=PEER)
         for side in SIDES:

@@ -3,6 +3,11 @@ about two minutes of wall time (20 of robot time at the rig's time scale 10), so
 ``bench.report`` trains once into ``--data-dir`` (by default ``bench/out/store``) and every
 experiment that needs trained networks loads a copy from there; ``ensure_trained`` trains
 only when the directory holds none, and records what the training cost next to the store.
+
+They also share how a collision stop of the arm is handled, as in a lab: the rig records
+every collision (``take_collisions`` counts them per trial, from rig truth, for the report)
+and the arm holds until the stop is acknowledged (``acknowledge_stop``). Nothing here makes
+the rig forgive a collision.
 """
 
 from __future__ import annotations
@@ -84,3 +89,25 @@ def copy_of(data_dir: Path) -> Path:
     atexit.register(shutil.rmtree, target.parent, True)
     shutil.copytree(data_dir, target)
     return target
+
+
+def take_collisions(rig: Any) -> list[dict[str, Any]]:
+    """The arm collisions the rig recorded since the last call (rig truth: time, link, what it
+    hit, depth), forgotten there so that the next call counts only new ones. Judging only: the
+    robot's decisions never see them."""
+    found = list(rig.collisions())
+    rig.clear_collisions()
+    return found
+
+
+def acknowledge_stop(robot: Any, exc: BaseException) -> bool:
+    """If ``exc`` is the arm's collision stop (``drivers.ArmCollision``), acknowledge it as an
+    operator would (``arm.clear_faults()``; the arm stays where it stopped) and return True;
+    False for anything else (left to the caller)."""
+    from drivers import ArmCollision
+
+    if not isinstance(exc, ArmCollision):
+        return False
+    log.warning("arm collision stop: %s (acknowledged)", exc)
+    robot.arm.clear_faults()
+    return True

@@ -105,6 +105,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 import numpy as np  # noqa: E402
 
+from bench.common import acknowledge_stop, take_collisions  # noqa: E402
 from bench.plots import pyplot, save  # noqa: E402
 from drivers import DriverError  # noqa: E402
 from drivers.camera import StereoCamera  # noqa: E402
@@ -353,11 +354,16 @@ def reach_once(session: Session, skills: Skills, reacher: Any, place: tuple[floa
     trial: dict[str, Any] = {"ok": False, "reason": "", "px_vision": None, "px_true": None, "mm": None,
                              "target_displaced_mm": None, "joints_deg": None,
                              "target_image_px": {side: before["image"][side]["target"] for side in SIDES}}
+    take_collisions(session.rig)  # placing the target (parking) is not the reach's
     try:
         result = skills.reach()
     except DriverError as exc:
         trial["reason"] = f"device error: {exc}"
+        if acknowledge_stop(session.robot, exc):
+            trial["reason"] = f"collision stop: {exc}"
+        trial["collisions"] = take_collisions(session.rig)
         return trial
+    trial["collisions"] = take_collisions(session.rig)  # rig truth; the reach handles its own stops
     trial["ok"], trial["reason"] = result.ok, result.reason
     joints = result.data.get("joints_deg")
     trial["joints_deg"] = None if joints is None else [round(float(j), 2) for j in joints]
@@ -572,7 +578,7 @@ if __name__ == "__main__":
 def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     """The report's view (``bench.report``): error by training-set size, per seed (spread over
     seeds) and per region, beside the paper's Table 1, and the calibrated peer; one plot."""
-    from bench.results import Experiment
+    from bench.results import Experiment, collisions_with
 
     seeds = [int(s) for s in raw["seeds"]]
     sizes = [int(s) for s in raw["sizes"]]
@@ -610,6 +616,12 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
             values = [t["px_true"] for t in trials if t["method"] == "network" and t.get("size") == size
                       and t["region"] == region and t.get("px_true") is not None]
             exp.add(f"{size} samples, {region} (true image points)", values, "px", paper=paper[str(size)][region])
+    for method, label in (("network", "novice"), ("calibrated", "calibrated (exact calibration)")):
+        mine = [t for t in trials if t["method"] == method]
+        if mine and any("collisions" in t for t in mine):
+            counts = [collisions_with(t.get("collisions")) for t in mine]
+            exp.add("arm collisions with the table or the platform per reach (rig truth)", counts, "collisions",
+                    method=label, note=f"{sum(counts)} in {len(mine)} reaches")
     unmeasured = raw.get("unmeasurable", {})
     exp.notes.append("px are the rig's pixels: about 3 mm per px at the target here, the paper's about 0.7 mm "
                      "(15 px for 10 mm), so the mm rows are the physical comparison; the paper's mm are its px "

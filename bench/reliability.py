@@ -52,7 +52,7 @@ from typing import Any, Callable
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import FINGERPRINT, copy_of, ensure_trained  # noqa: E402
+from bench.common import FINGERPRINT, copy_of, ensure_trained, take_collisions  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -186,7 +186,9 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
         rig.set_line_faults(device, corrupt=0.0, drop=0.0)
     rig.reset_scene(Scene.from_seed(seed))
     robot.base.clear_faults()
+    robot.arm.clear_faults()  # a collision stop latched after the last job, acknowledged as an operator would
     controller.robot.park()
+    take_collisions(rig)  # parking is the bench's, not the job's
     emulators = rig.emulators
     platform_done = len(emulators["labmate"].motion_log)
     arm_done = len(emulators["crsplus"].motion_log)
@@ -208,6 +210,7 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
     for device in ("labmate", "crsplus"):
         rig.set_line_faults(device, corrupt=0.0, drop=0.0)
     still = _wait_still(rig, 5.0)
+    collisions = take_collisions(rig)
     held = bool(rig.truth()["target"]["held_and_lifted"])
     base_delta = _stats_delta(base_before, robot.base.link_stats())
     arm_delta = _stats_delta(arm_before, robot.arm.link_stats())
@@ -221,7 +224,7 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
                          for kind in ("move", "turn", "velocity"))
     wrong_arm = wrong_motions(recorder.arm, arm_log, ARM_TOL, repeat_ok=True)
     return {"rate": rate, "seed": seed, "completed": ok and held, "ok": ok, "held": held, "reason": reason,
-            "wall_s": wall, "still_after_job": still,
+            "wall_s": wall, "still_after_job": still, "collisions": collisions,
             "platform_motions": {"asked": len(recorder.platform), "done": len(platform_log)},
             "arm_motions": {"asked": len(recorder.arm), "done": len(arm_log)},
             "wrong_motions": wrong_platform + wrong_arm, "wrong_platform": wrong_platform, "wrong_arm": wrong_arm,
@@ -484,7 +487,7 @@ def run(quick: bool, store: Path) -> dict[str, Any]:
 
 def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     """The report's reliability table."""
-    from bench.results import Experiment
+    from bench.results import Experiment, collisions_with
 
     exp = Experiment(KEY, "Reliability: line noise on whole jobs, kill -9, bad input", "- (issue 6)", raw["seeds"])
     for rate in raw["rates"]:
@@ -498,6 +501,9 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
         exp.add(f"{name}: corruptions detected (CRC, echo)", [sum(r["corruptions_detected"] for r in rows)], "count")
         exp.add(f"{name}: a device still moving after its job ended", [sum(not r["still_after_job"] for r in rows)],
                 "jobs")
+        if any("collisions" in r for r in rows):
+            exp.add(f"{name}: arm collisions with the table or the platform (rig truth)",
+                    [sum(collisions_with(r.get("collisions")) for r in rows)], "collisions")
         for r in rows:
             if not r["completed"]:
                 exp.notes.append(f"noise {rate:.1%}, scene {r['seed']}: not completed: {r['reason'] or 'not held'}")

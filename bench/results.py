@@ -249,3 +249,11 @@ def validate(doc: Any) -> None:
                      "must be a count or null")
     if problems:
         raise SchemaError("; ".join(problems))
+
+
+STRUCK = ("table", "platform")  # what the arm must never hit (issue 11); the rest: a distractor, itself
+
+
+def collisions_with(collisions: Iterable[dict[str, Any]] | None, struck: tuple[str, ...] = STRUCK) -> int:
+    """How many of a trial's recorded arm collisions (rig truth, ``Rig.collisions()``) hit one of ``struck``."""
+    return sum(1 for c in collisions or () if c.get("other") in struck)

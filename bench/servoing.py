@@ -49,6 +49,11 @@ How it is measured
   gripper is seen) gives the curves; finals are measured at the posture the arm is left in.
 * Failures are counted, never dropped: "gripper not seen at start", "gripper lost from view",
   "joint limits", "target out of reach" (NOVICE's reach refused), not converged in N moves.
+* Collisions: the arm stops on contact (the rig's collision stop). NOVICE's skills handle their
+  own stops (lift clear, carry on); the servo treats a move that ends in one like a move that
+  loses the gripper: acknowledged (``arm.clear_faults()``), undone, the trust radius halved
+  (``collision_stops``). Every collision of a run is recorded from rig truth (``collisions``)
+  and reported per run; any other stop is acknowledged and ends the run.
 * Camera perturbation: left camera 4 deg about y, right 4 deg about x (``rig.rotate_camera``),
   everything above repeated, ``rig.reset_cameras()`` after. NOVICE does not re-learn here
   (``learn=False``: its first reach uses the networks trained before the knock); the servo
@@ -125,6 +130,7 @@ class BroydenServo:
         self.hover_px = hover_px
         self.observe = observe or (lambda move: None)  # the bench's hook after each look (judging only)
         self.moves = 0
+        self.collision_stops = 0  # moves ended by the arm's collision stop (each undone, like a lost gripper)
         # Where to go first when the gripper is not in view (the parked posture hides it):
         # a fixed posture, the middle of the controller's joint bounds unless given.
         self.ready = ready if ready is not None else [(lo + hi) / 2.0 for lo, hi in robot.config.bounds()]
@@ -135,9 +141,19 @@ class BroydenServo:
         self.observe(self.moves)
         return seen
 
-    def _move(self, joints: list[float]) -> None:
-        self.robot.set_arm(joints)
+    def _move(self, joints: list[float]) -> bool:
+        """One arm motion; False if a collision stop ended it (acknowledged, as the servo's
+        operator would: the arm stays where it touched, and the caller undoes the move)."""
+        from drivers import ArmCollision
+
         self.moves += 1
+        try:
+            self.robot.set_arm(joints)
+        except ArmCollision:
+            self.robot.arm.clear_faults()
+            self.collision_stops += 1
+            return False
+        return True
 
     def run(self, target: list[float]) -> dict[str, Any]:
         from noviced.skills import reaching_error
@@ -183,10 +199,9 @@ class BroydenServo:
                 if not self.robot.posture_allowed(probe):
                     continue
                 tried = True
-                self._move(probe)
-                seen = self._gripper()
+                seen = self._gripper() if self._move(probe) else None
                 if seen is None:
-                    self._move(q)  # undo: back where it was seen
+                    self._move(q)  # undo (lost from view, or stopped on a collision): back where it was seen
                     continue
                 column = (np.subtract(seen, s)) / (sign * self.explore)
                 q, s = probe, seen
@@ -230,9 +245,8 @@ class BroydenServo:
             else:
                 out.update(reason="joint limits", errors_px=errors)
                 return self._finish(out, best, q, target)
-            self._move(proposed)
-            seen = self._gripper()
-            if seen is None:
+            seen = self._gripper() if self._move(proposed) else None
+            if seen is None:  # lost from view, or the move met the table: undone the same way
                 lost += 1
                 if lost > MAX_LOST or self.moves >= self.max_moves:
                     out.update(reason="gripper lost from view", errors_px=errors)
@@ -265,7 +279,7 @@ class BroydenServo:
         if list(best[1]) != list(current):
             self._move(best[1])
             self._gripper()
-        out.update(moves=self.moves, best_error_px=best[0], joints_deg=best[1])
+        out.update(moves=self.moves, best_error_px=best[0], joints_deg=best[1], collision_stops=self.collision_stops)
         return out
 
 
@@ -339,10 +353,12 @@ def _blank(**fields: Any) -> dict[str, Any]:
 def run_novice(session: Any, skills: Any, meter: Meter, place: tuple[float, float], threshold: float,
                labels: dict[str, Any]) -> tuple[list[dict[str, Any]], list[float] | None]:
     """Reach + adjust once; two runs: counted from parked, and from after the reach (rough)."""
+    from bench.common import acknowledge_stop, take_collisions
     from drivers import DriverError
     from noviced.training import target_vector
     started = time.monotonic()
     before = session.place_target(place)
+    take_collisions(session.rig)  # placing the target (parking) is not the run's
     target = target_vector(session.robot.look())
     parked = _blank(method=NOVICE, start="parked", **labels)
     rough = _blank(method=NOVICE, start="rough", **labels)
@@ -370,14 +386,20 @@ def run_novice(session: Any, skills: Any, meter: Meter, place: tuple[float, floa
                 parked["moves"] = reach_moves
                 parked["curve"] = list(meter.curve)
                 _finals(meter, parked, None, threshold)
+            parked["collisions"] = take_collisions(session.rig)
             return [parked, rough], reach_joints
         adjust = skills.adjust(target)
         ok, reason = adjust.ok, adjust.reason
     except DriverError as exc:
-        ok, reason, adjust = False, f"device error: {exc}", None
+        stop = acknowledge_stop(session.robot, exc)
+        ok, reason, adjust = False, f"{'collision stop' if stop else 'device error'}: {exc}", None
+        if "reach_moves" not in locals():
+            reach_moves = meter.moves
     finally:
         skills._observe_gripper = observe
         meter.counting = False
+    collisions = take_collisions(session.rig)  # rig truth: the reach's and the adjusting's (all counted once)
+    parked["collisions"], rough["collisions"] = collisions, []
     best = None if adjust is None else adjust.data.get("best_error_px")
     for r, offset in ((parked, 0), (rough, reach_moves)):
         r.update(ok=ok, reason=reason if ok else _reason(reason), converged=ok, moves=meter.moves - offset,
@@ -398,11 +420,13 @@ def _reason(reason: str) -> str:
 
 def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str, threshold: float,
               rough_joints: list[float] | None, labels: dict[str, Any]) -> dict[str, Any]:
+    from bench.common import acknowledge_stop, take_collisions
     from drivers import DriverError
     from noviced.training import target_vector
     started = time.monotonic()
     run = _blank(method=SERVO, start=start, **labels)
     before = session.place_target(place)  # parks the arm, gripper open
+    take_collisions(session.rig)  # placing the target (parking) is not the run's
     robot = session.robot
     if start == "rough":
         if rough_joints is None:
@@ -410,9 +434,12 @@ def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str
             return run
         rotor, shoulder, elbow = rough_joints
         above = [rotor, shoulder + robot.config.raise_deg, elbow - robot.config.raise_deg]
-        if robot.posture_allowed(above):
-            robot.set_arm(above)
-        robot.set_arm(list(rough_joints))
+        stopped = robot.set_arm_until_contact(above) if robot.posture_allowed(above) else None
+        if stopped is None:
+            stopped = robot.set_arm_until_contact(list(rough_joints))
+        if stopped is not None:  # the bench's own placing met something: the servo starts where it stopped
+            run["start_contact"] = True
+        run["start_collisions"] = take_collisions(session.rig)  # the bench's, not the servo's
         session.shown()
         placed = before["target"]["position_mm"]
         before = session.rig.truth()  # judged against the target as it stands at the rough start
@@ -434,10 +461,14 @@ def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str
     try:
         result = servo.run(target)
     except DriverError as exc:
-        result = {"ok": False, "reason": f"device error: {exc}", "moves": servo.moves, "best_error_px": None}
+        stop = acknowledge_stop(robot, exc)
+        result = {"ok": False, "reason": f"{'collision stop' if stop else 'device error'}: {exc}",
+                  "moves": servo.moves, "best_error_px": None}
     finally:
         robot.look = look  # type: ignore[method-assign]
         meter.counting = False
+    run["collisions"] = take_collisions(session.rig)  # rig truth, the servo's own moves
+    run["collision_stops"] = servo.collision_stops
     run.update(ok=bool(result["ok"]), reason=result["reason"], converged=bool(result["ok"]),
                moves=int(result.get("moves", servo.moves)), explore_moves=result.get("explore_moves"),
                ready_move=result.get("ready_move"),
@@ -563,7 +594,7 @@ def print_table(raw: dict[str, Any]) -> None:
 
 
 def summarize(raw: dict[str, Any], out_dir: Path) -> Any:
-    from bench.results import Experiment
+    from bench.results import Experiment, collisions_with
     seeds = list(raw.get("seeds", [0]))
     exp = Experiment(key=KEY, title="Uncalibrated visual servoing (Broyden) beside NOVICE's reach + adjust",
                      paper_section="issue 5 peers (paper 5.3 set-up; no paper figure)", seeds=seeds,
@@ -590,6 +621,11 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Any:
                 for reason in ("gripper lost from view", "joint limits"):
                     exp.add(f"failures: {reason}, {label}", [sum(1 for r in mine if r["reason"] == reason)],
                             "runs", method=method)
+                # NOVICE's "rough" run is its parked run counted after the reach: its collisions are there.
+                if any("collisions" in r for r in mine) and not (method == NOVICE and start == "rough"):
+                    counts = [collisions_with(r.get("collisions")) for r in mine]
+                    exp.add(f"arm collisions with the table or the platform per run, {label} (rig truth)", counts,
+                            "collisions", method=method, note=f"{sum(counts)} in {len(mine)} runs")
     exp.notes.append(f"Same placements as bench.reaching (find_placements; regions {', '.join(raw['regions'])}); "
                      f"robot docked; threshold {raw['threshold_px']} px (ControllerConfig.reach_threshold_px). "
                      "Moves are arm motions: the servo's 3 exploratory moves and undo/return-to-best motions "

@@ -34,6 +34,7 @@ Writes ``DIR/task.json``: ``{"bench": "task", "quick", "seeds", "near_seeds",
 "ok", "held", "reason", "robot_s", "wall_s", "distance_mm", "operations", "by_operation",
 "reach_attempts", "adjust_steps", "corrective_rotations", "first_reach_error_px",
 "final_error_px", "collisions": [rig truth: {"time_s", "link", "other", "depth_mm", ...}],
+"park_collisions": [the same, while the bench parked the arm after the dock], "park_error",
 "path": [{"t", "x", "y", "heading", "odo_x", "odo_y"}], "scene",
 "start": {"pose", "odometry"}}],
 "wall_s", "unit"}``.
@@ -145,7 +146,10 @@ def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any
 
     scene = Scene.from_seed(seed)
     rig.reset_scene(scene)
+    # A stop latched while parking after the last dock is acknowledged (and was counted there),
+    # as an operator would before the next job; the rig forgives nothing by itself.
     robot.base.clear_faults()
+    robot.arm.clear_faults()
     rig.clear_collisions()
     path: list[dict[str, float]] = []
     stop = threading.Event()
@@ -180,11 +184,14 @@ def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any
            "final_error_px": result.final_error_px if result is not None else None,
            "collisions": truth["collisions"], "path": path, "scene": scene.to_dict(),
            "start": {"pose": before["pose"], "odometry": before["odometry"]}}
+    rig.clear_collisions()
     try:
         robot.arm.open_gripper()
         robot.park()
     except Exception as exc:  # noqa: BLE001
         _say(f"seed {seed}: parking after the dock failed: {exc}")
+        row["park_error"] = f"{type(exc).__name__}: {exc}"
+    row["park_collisions"] = rig.collisions()  # not the dock's: the bench's own parking
     return row
 
 
@@ -262,6 +269,10 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
         counts = [sum(1 for c in d.get("collisions", []) if struck(c["other"])) for d in docks]
         exp.add(f"arm collisions with {label} per dock (rig truth)", counts, "collisions",
                 headline=label.startswith("the table"), note=f"{sum(counts)} in all {len(docks)} docks")
+    parked = [len(d.get("park_collisions", [])) for d in docks]
+    if sum(parked):
+        exp.notes.append(f"Parking the arm after a dock (the bench's move, not the controller's) met something "
+                         f"{sum(parked)} times; each stop was acknowledged before the next dock.")
     exp.add("navigated exactly where the scene needs it", [1.0 if d["navigated"] == d["expected_navigation"] else 0.0
                                                            for d in docks], "fraction")
     failed = [f"seed {d['seed']}: {d['reason']}" for d in docks if not (d["ok"] and d["held"])]
