@@ -61,21 +61,22 @@ class Spec:
     needs_store: bool = False  # given --data-dir: the trained networks the run shares (bench.common)
     alone: bool = False  # measures speed: runs last, with nothing else running
     expected_s: float = 60.0  # rough --quick wall time: the longest start first, so the run ends sooner
+    full_s: float | None = None  # rough full-run wall time where its order differs (task: 50 docks); else expected_s
 
 
 # In the report's order. They run as ``schedule`` decides: the training first (most of the
 # others load what it trained), beside it what needs no networks, the longest first.
 EXPERIMENTS: tuple[Spec, ...] = (
     Spec("training", "bench.training", needs_store=True, expected_s=135),  # trains the shared store (once)
-    Spec("task", "bench.task", needs_store=True, expected_s=35),
-    Spec("adaptation", "bench.adaptation", needs_store=True, expected_s=105),
-    Spec("turning", "bench.turning", needs_store=True, expected_s=50),
+    Spec("task", "bench.task", needs_store=True, expected_s=35, full_s=900),  # 50 docks in the full run
+    Spec("adaptation", "bench.adaptation", needs_store=True, expected_s=105, full_s=430),
+    Spec("turning", "bench.turning", needs_store=True, expected_s=50, full_s=100),
     Spec("stereo", "bench.stereo", expected_s=1),
-    Spec("reaching", "bench.reaching", expected_s=225),
-    Spec("adjusting", "bench.adjusting", needs_store=True, expected_s=140),
-    Spec("calibrated", "bench.calibrated", needs_store=True, expected_s=80),
-    Spec("servoing", "bench.servoing", needs_store=True, expected_s=155),
-    Spec("reliability", "bench.reliability", needs_store=True, expected_s=90),
+    Spec("reaching", "bench.reaching", expected_s=225, full_s=690),
+    Spec("adjusting", "bench.adjusting", needs_store=True, expected_s=140, full_s=880),
+    Spec("calibrated", "bench.calibrated", needs_store=True, expected_s=80, full_s=120),
+    Spec("servoing", "bench.servoing", needs_store=True, expected_s=155, full_s=290),
+    Spec("reliability", "bench.reliability", needs_store=True, expected_s=90, full_s=490),
     Spec("daemon", "bench.daemon", alone=True, expected_s=140),
     Spec("speed", "bench.speed", alone=True, expected_s=2),
 )
@@ -100,14 +101,18 @@ def run(spec: Spec, quick: bool, out: Path, store: Path) -> float:
 
 
 def schedule(specs: list[Spec], jobs: int, launch: Callable[[Spec], float | None],
-             on_done: Callable[[Spec, float | None, BaseException | None], None]) -> None:
+             on_done: Callable[[Spec, float | None, BaseException | None], None], quick: bool = True) -> None:
     """Run ``launch(spec)`` for every spec, up to ``jobs`` at once, the longest expected first:
     a spec that needs the store waits for ``training`` (when it is among ``specs``) to
     succeed, and is skipped with an error if it failed; ``alone`` specs run after every other
-    one, one at a time. Each outcome goes to ``on_done(spec, wall_s, error)`` as it comes."""
+    one, one at a time. Each outcome goes to ``on_done(spec, wall_s, error)`` as it comes.
+    "Longest" is ``expected_s`` for a quick run, ``full_s`` (where given) for a full one."""
     training_pending = any(s.key == "training" for s in specs)
     training_failed = False
-    waiting = sorted((s for s in specs if not s.alone), key=lambda s: (s.key != "training", -s.expected_s))
+    def expected(spec: Spec) -> float:
+        return spec.expected_s if quick or spec.full_s is None else spec.full_s
+
+    waiting = sorted((s for s in specs if not s.alone), key=lambda s: (s.key != "training", -expected(s)))
     last = [s for s in specs if s.alone]
     running: dict[Future[float | None], Spec] = {}
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
@@ -342,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         progress.update()
 
     with tqdm(total=len(specs), unit="experiment", dynamic_ncols=True) as progress:
-        schedule(specs, args.jobs, launch, on_done)
+        schedule(specs, args.jobs, launch, on_done, quick=args.quick)
     experiments = []
     for spec in specs:
         if spec.key not in walls:
