@@ -249,9 +249,11 @@ def markdown(experiments: list[Experiment], quick: bool, generated: str, changes
              missing: list[tuple[str, str, str, str]] | None = None, baseline: dict | None = None,
              baseline_name: str = "docs/bench/results.json") -> str:
     lines = [f"# NOVICE benchmark report ({'quick' if quick else 'full'} run, {generated})", "",
-             "Every figure is measured on the PyBullet rig through the real drivers; the paper's figures are",
-             "quoted from `../shared/paper/novice-paper.txt`. Raw measurements: the `*.json` beside this file;",
-             "the schema: `bench/results.py`.", ""]
+             "Every figure is measured on the PyBullet rig through the real drivers, with all of its realism on",
+             "(`simrig.scene.Realism`'s defaults: the arm stops on a collision until cleared, the cameras run on",
+             "their own clock, the images have lighting, gains, noise, JPEG and distractors, the platform slips",
+             "and its bumper has travel); the paper's figures are quoted from `../shared/paper/novice-paper.txt`.",
+             "Raw measurements: the `*.json` beside this file; the schema: `bench/results.py`.", ""]
     worse = worse_than(changes or [])
     head = headline(experiments, worse)
     if head:
