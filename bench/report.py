@@ -272,12 +272,14 @@ def markdown(experiments: list[Experiment], quick: bool, generated: str, changes
 
 def publish(readme: Path, out: Path, experiments: list[Experiment], generated: str, quick: bool,
             worse: Worse | None = None) -> bool:
-    """Copy the report, results.json and the plots to ``docs/bench/`` beside ``readme`` (the
-    committed copy: ``bench/out`` is not) and rewrite the README's headline table and plot
-    list between its markers; False if the README has no markers."""
+    """Copy the report, results.json, each experiment's raw measurements (the report cites
+    them beside it) and the plots to ``docs/bench/`` beside ``readme`` (the committed copy:
+    ``bench/out`` is not) and rewrite the README's headline table and plot list between its
+    markers; False if the README has no markers."""
     docs = readme.parent / "docs" / "bench"
     docs.mkdir(parents=True, exist_ok=True)
-    for name in ("report.md", "results.json", *(p for e in experiments for p in e.plots)):
+    raw = [e.source for e in experiments if e.source and (out / e.source).is_file()]
+    for name in ("report.md", "results.json", *raw, *(p for e in experiments for p in e.plots)):
         shutil.copyfile(out / name, docs / name)
     text = readme.read_text()
     pattern = re.compile(re.escape(HEADLINE_BEGIN) + ".*?" + re.escape(HEADLINE_END), re.S)
