@@ -108,3 +108,21 @@ def test_the_schema_names_what_is_wrong():
     with pytest.raises(SchemaError) as bad:
         validate(doc)
     assert "experiments[x].figures[0].unit" in str(bad.value) and "experiments[x].seeds" in str(bad.value)
+
+
+def test_publish_copies_the_report_its_raw_measurements_and_plots(tmp_path):
+    out, root = tmp_path / "out", tmp_path / "repo"
+    out.mkdir()
+    root.mkdir()
+    exp = Experiment("task", "The task", "6", [0], plots=["task-times.png"], source="task.json")
+    exp.add("grasped and held (rig truth), all scenes", [1.0], "fraction", headline=True)
+    for name, text in (("report.md", "# report"), ("results.json", "{}"), ("task.json", '{"docks": []}'),
+                       ("task-times.png", "png")):
+        (out / name).write_text(text)
+    readme = root / "README.md"
+    readme.write_text(f"intro\n{report.HEADLINE_BEGIN}\nold\n{report.HEADLINE_END}\nrest\n")
+    assert report.publish(readme, out, [exp], "now", quick=False)
+    docs = root / "docs" / "bench"
+    assert sorted(p.name for p in docs.iterdir()) == ["report.md", "results.json", "task-times.png", "task.json"]
+    text = readme.read_text()
+    assert "old" not in text and "grasped and held (rig truth), all scenes" in text and text.endswith("rest\n")
