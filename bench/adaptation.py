@@ -30,7 +30,7 @@ from typing import Any
 
 from bench.common import FINGERPRINT, ensure_trained, take_collisions
 from bench.plots import pyplot, save
-from noviced.master import Controller
+from noviced.master import Controller, DockResult
 from noviced.robot import Robot, open_robot
 from simrig.rig import Rig
 from simrig.scene import Scene
@@ -79,7 +79,10 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
                 arm.clear_faults()
                 parked = take_collisions(rig)  # the bench's parking after the last dock, not a dock's
                 wall, robot_time = time.monotonic(), rig.clock.now()
-                result = controller.dock()
+                try:
+                    result = controller.dock()
+                except Exception as exc:  # noqa: BLE001 - a dock that raised is a failed sequence, not the end
+                    result = DockResult(ok=False, reason=f"{type(exc).__name__}: {exc}", steps=[])
                 held = bool(rig.truth()["target"]["held_and_lifted"])
                 collisions = take_collisions(rig)
                 rows.append({"sequence": k + 1, "ok": result.ok, "held": held, "reason": result.reason,
@@ -90,8 +93,11 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
                              "wall_s": time.monotonic() - wall, "robot_s": rig.clock.now() - robot_time,
                              "collisions": collisions, "park_collisions_before": parked})
                 _say(f"scene {seed} sequence {k + 1}: {rows[-1]}")
-                arm.open_gripper()
-                robot.park()
+                try:
+                    arm.open_gripper()
+                    robot.park()
+                except Exception as exc:  # noqa: BLE001 - the next sequence acknowledges and parks again
+                    _say(f"scene {seed} sequence {k + 1}: parking failed: {exc}")
         finally:
             controller.close()
         clean = [r["sequence"] for r in rows

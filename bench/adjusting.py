@@ -330,7 +330,11 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
     if reach.ok:
         run["start"] = "reach"
     elif reach.reason == GRIPPER_HIDDEN and joints is not None:
-        run["start"] = lift_into_view(robot, joints)
+        try:
+            run["start"] = lift_into_view(robot, joints)
+        except DriverError as exc:  # a camera that timed out while looking: this run is unmeasurable, counted
+            acknowledge_stop(robot, exc)
+            run["adjust_ok"], run["adjust_reason"] = False, f"device error while raising into view: {exc}"
     if run["start"] is None:
         return _done(run, started, session, before)
     watch.clear()
