@@ -17,9 +17,9 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(PY) -m noviced.demo --out run-output
 
-# Two workers (pytest-xdist): much of the suite waits on the rig's robot clock, not the CPU.
-# loadgroup keeps each xdist_group-marked module on one worker. `make test XDIST=` runs serially.
-XDIST ?= -n 2 --dist loadgroup
+# Serial. XDIST="-n 2 --dist loadgroup" runs two workers (pytest-xdist; loadgroup keeps each
+# xdist_group-marked module on one worker): faster, but not yet reliable on 2 cores (README).
+XDIST ?=
 test: $(STAMP)
 	$(PY) -m pytest -q --durations=12 $(XDIST)
 
