@@ -567,8 +567,7 @@ class Vision:
         def shaped(blob: _Blob) -> bool:
             return self._target_shaped(blob, width * height)
 
-        others = [b for b in blobs if not shaped(b) and
-                  b.area >= cfg.min_target_fill * (b.x1 - b.x0 + 1) * (b.y1 - b.y0 + 1)]
+        others = [b for b in blobs if not shaped(b) and self._target_solid(b)]
         blobs = [b for b in blobs if shaped(b) and all(b.gap(o) > cfg.target_merge_gap_px for o in others)]
         clusters = [c for c in _cluster(blobs, cfg.target_merge_gap_px, shaped)
                     if shaped(c) and not self._fringe(image, c, cfg.target_fringe_hsv, cfg.target_hsv)]
@@ -611,7 +610,11 @@ class Vision:
         cfg = self.config
         w, h = blob.x1 - blob.x0 + 1, blob.y1 - blob.y0 + 1
         return (blob.area <= cfg.max_target_area_frac * pixels and max(w, h) <= cfg.max_target_aspect * min(w, h)
-                and blob.area >= cfg.min_target_fill * w * h)
+                and self._target_solid(blob))
+
+    def _target_solid(self, blob: _Blob) -> bool:
+        """Filling at least ``min_target_fill`` of its bounding box (not a seam or a hoop)."""
+        return blob.area >= self.config.min_target_fill * (blob.x1 - blob.x0 + 1) * (blob.y1 - blob.y0 + 1)
 
     # -- gripper ------------------------------------------------------------------------------
     def _gripper(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]) -> tuple[float, float] | None:
