@@ -200,6 +200,8 @@ class Rig:
         ox, oy, oheading, _ = self.base.odometry()
         return {
             "time_s": self.clock.now(),
+            # Wall seconds robot time stood still while the physics caught up (a slow host).
+            "clock": {"holds": self.clock.holds, "held_wall_s": self.clock.held_wall_s},
             "platform": {
                 "pose": {"x_mm": x, "y_mm": y, "heading_deg": math.degrees(heading)},
                 "odometry": {"x_mm": ox, "y_mm": oy, "heading_deg": math.degrees(oheading)},

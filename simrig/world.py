@@ -50,7 +50,7 @@ log = logging.getLogger(__name__)
 
 PHYSICS_DT = 1.0 / 240.0
 PHYSICS_RADIUS_M = 0.15  # contact dynamics run while a finger is this close to the target
-MAX_PHYSICS_LAG_S = 2.0  # robot seconds
+MAX_PHYSICS_LAG_S = 0.5  # robot seconds the physics may lag before it holds the clock
 PAD_LENGTH_MM = 20.0
 # Wall seconds without a capture after which a physics that lags the clock is interrupted for
 # one: the cameras never stall (a grabber's read timeout is 1 s), and the physics keeps most
@@ -603,11 +603,12 @@ class World:
             self._physics_time = now
             self._apply_kinematics(now, teleport=True)
             return moving
-        behind = now - self._physics_time
-        if behind > MAX_PHYSICS_LAG_S:
-            # Too far behind to catch up (the host is overloaded): jump, and say so.
-            log.warning("physics %.2f s behind the sim clock: skipping ahead", behind)
-            self._physics_time = now - MAX_PHYSICS_LAG_S
+        if now - self._physics_time > MAX_PHYSICS_LAG_S:
+            # The host is too slow for the contact dynamics: robot time waits for them (never
+            # a jump, which would tear a held target out of the fingers), so the robot runs
+            # slower than the time scale for a while; the clock counts how much.
+            self.clock.hold()
+            now = self.clock.now()
         while self._physics_time + PHYSICS_DT <= now:
             self._physics_time += PHYSICS_DT
             self._apply_kinematics(self._physics_time)
@@ -621,6 +622,7 @@ class World:
                     or time.monotonic() - self._last_frame_wall > STARVED_CAPTURE_S) \
                     and self._due_slot(self._physics_time) is not None:
                 self._capture(self._physics_time)
+        self.clock.release()
         return True
 
     def _apply_kinematics(self, t: float, reset_fingers: bool = False, teleport: bool = False) -> None:

@@ -127,6 +127,38 @@ def test_gripper_grasps_and_lifts_the_target_by_contact(harness):
     assert state["lift_mm"] == pytest.approx(100.0, abs=10.0)
 
 
+def test_a_host_too_slow_for_the_physics_holds_robot_time_and_the_grasp_holds(tmp_path, monkeypatch):
+    """Each contact step made to cost 3 ms of wall time: at time scale 10 the physics needs
+    about seven times the wall time the clock gives it. Robot time waits for it (the clock is
+    held) rather than the world jumping ahead, which tore a held target out of the fingers
+    (the grasp-and-lift test lifted 86 mm for 100 on a loaded host)."""
+    from simrig import world as world_module
+
+    step = world_module.p.stepSimulation
+
+    def slow_step(*args, **kwargs):
+        time.sleep(0.003)
+        return step(*args, **kwargs)
+
+    monkeypatch.setattr(world_module.p, "stepSimulation", slow_step)
+    h = WorldHarness(tmp_path)
+    try:
+        target = np.array(h.world.target_state()["position_mm"])
+        local = world_to_arm(target, h.base.true_pose(), h.scene.arm)
+        h.arm.grip(75.0)
+        h.move_arm(grasp_posture(local + [0, 0, 60], h.scene.arm))
+        h.move_arm(grasp_posture(local, h.scene.arm))
+        h.grip(0.0)
+        h.move_arm(grasp_posture(local + [0, 0, 100], h.scene.arm))
+        state = h.world.target_state()
+        assert state["held_and_lifted"], state
+        assert state["lift_mm"] == pytest.approx(100.0, abs=10.0)
+        assert h.clock.holds > 0 and h.clock.held_wall_s > 0.5, (h.clock.holds, h.clock.held_wall_s)
+        assert h.clock.now() - h.world.physics_time < 1.0  # it caught up: nothing was skipped
+    finally:
+        h.close()
+
+
 def test_closing_beside_the_target_does_not_pick_it_up(harness):
     target = np.array(harness.world.target_state()["position_mm"])
     local = world_to_arm(target, harness.base.true_pose(), harness.scene.arm)
