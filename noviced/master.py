@@ -52,10 +52,10 @@ log = logging.getLogger(__name__)
 
 Progress = Callable[[str, int, int], None]
 NETWORKS = ("approaching", "centering", "paralleling", "reaching", "adjusting")
-SEARCH_TURN_DEG = 6.0
+SEARCH_TURN_DEG = 6.0  # a look-around turn when only one camera sees the target
 # Background refinement after a training set changes (about 1.5 s of one core at duty 0.5),
 # then none until it changes again: an idle robot costs no CPU.
-SETTLE_STEPS = 20000  # a look-around turn when only one camera sees the target
+SETTLE_STEPS = 20000
 
 
 @dataclass
@@ -303,20 +303,41 @@ class Controller:
 
         robot.park()
         touched = False  # the bumper met the table: as close as it gets from this side
-        last_search: bool | None = None  # the last search turn's direction (True: right)
+        last_search: tuple[bool, bool] | None = None  # the last search turn: (towards the right, seen by the left camera)
+        committed: tuple[bool, bool] | None = None  # a search direction kept after the same camera reversed it
+        committed_turns = 0
         explored = False  # a mini reaching sweep was made in this dock
         squared_here = False  # squared up to this side's edge after touching it out of reach
         lost_centering = 0  # centering turns that lost the target in a camera
         for _ in range(max_steps):
             features = robot.look()
+            skills.disparity.observe(features)
             error = skills.center_error(features)
             if error is None:
                 seen = features.left if features.left.target is not None else features.right
-                if seen.target is None:
+                towards_right = skills.search_direction(features)
+                if towards_right is None:
                     result.reason = "target not seen by either camera"
                     return result
-                towards_right = seen.target[0] > seen.centre_x
-                if last_search is not None and towards_right != last_search:
+                search = (towards_right, seen is features.left)
+                if committed is not None and committed[1] != search[1]:
+                    committed = None  # the other camera has it now: decide afresh
+                if committed is not None:
+                    search = committed
+                elif last_search is not None and search[1] == last_search[1] and search[0] != last_search[0]:
+                    # The same camera, the turn reversed: the target crossed that image's middle
+                    # and the other camera still misses it, so it lies on the far side of the
+                    # other's view (seed 124, before the disparity was known): keep turning
+                    # this way rather than back and forth.
+                    committed, committed_turns = search, 0
+                if committed is not None:
+                    committed_turns += 1
+                    if committed_turns > MAX_COMMITTED_SEARCH_TURNS:
+                        result.reason = (f"target seen by the {'left' if search[1] else 'right'} camera only, "
+                                         f"after {MAX_COMMITTED_SEARCH_TURNS} more search turns")
+                        return result
+                towards_right = search[0]
+                if last_search is not None and search[0] != last_search[0] and search[1] != last_search[1]:
                     # Each camera in turn sees it and the other not: not a matter of direction
                     # but of distance. High in the image it is far (step closer), low it is near.
                     forward = seen.target[1] < seen.height / 2.0
@@ -335,7 +356,7 @@ class Controller:
                         last_search = None
                         continue
                     record(Result("search", True, data={"moved_mm": step}))
-                    last_search = None
+                    last_search = committed = None
                     continue
                 # Seen by one camera only: turn towards the side of the image it is on, look again.
                 try:
@@ -347,10 +368,11 @@ class Controller:
                     touched = False
                     continue
                 result.corrective_rotations += 1
-                record(Result("search", True, data={"towards": "right" if towards_right else "left"}))
-                last_search = towards_right
+                record(Result("search", True, data={"towards": "right" if towards_right else "left",
+                                                    "seen_by": "left" if search[1] else "right"}))
+                last_search = search
                 continue
-            last_search = None
+            last_search = committed = None
             turned = 0.0  # by centering, this step
             if error > cfg.center_threshold_px:
                 result.corrective_rotations += 1
@@ -754,6 +776,7 @@ class Controller:
                 self._nav_turn(-90.0 * away, record)
 
 
+MAX_COMMITTED_SEARCH_TURNS = 5  # turns of SEARCH_TURN_DEG kept in one direction after a reversal
 MAX_LOST_CENTERING = 3  # centering turns that lose the target, per dock, before it ends
 
 

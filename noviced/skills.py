@@ -63,6 +63,50 @@ class Networks:
                 *self.extra.values()]
 
 
+class TargetDisparity:
+    """How far apart the two images show the target, by its row: learned from every look
+    that sees it in both, to tell where a camera that has lost it would see it.
+
+    On the table the target's row tells its distance, and the toed-in cameras' disparity
+    (left u minus right u) follows from the distance: on the rig about -160 px at 1.2 m
+    from the table (row 30), -45 at row 90, near 0 where the optical axes cross, +40 at the
+    docked distance (row 130). So a target one camera sees to one side can be on the other
+    side of the stereo middle that centering aims for (seed 124: right image u = 167, right
+    of its centre, left image u = 5; turning right lost it in both). No geometry is
+    assumed: the relation is what the robot has seen.
+    """
+
+    def __init__(self, max_samples: int = 400, neighbours: int = 5, max_row_gap_px: float = 12.0) -> None:
+        self._rows: list[float] = []
+        self._disparities: list[float] = []
+        self.max_samples, self.neighbours, self.max_row_gap_px = max_samples, neighbours, max_row_gap_px
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def observe(self, features: StereoFeatures) -> None:
+        left, right = features.left.target, features.right.target
+        if left is None or right is None:
+            return
+        self._rows.append((left[1] + right[1]) / 2.0)
+        self._disparities.append(left[0] - right[0])
+        if len(self._rows) > self.max_samples:
+            del self._rows[0], self._disparities[0]
+
+    def at_row(self, row: float) -> float | None:
+        """The median disparity of the sightings nearest in row, or None without enough of
+        them within ``max_row_gap_px`` (no extrapolation)."""
+        if not self._rows:
+            return None
+        rows = np.asarray(self._rows)
+        gaps = np.abs(rows - row)
+        nearest = np.argsort(gaps)[: self.neighbours]
+        nearest = nearest[gaps[nearest] <= self.max_row_gap_px]
+        if len(nearest) < min(3, self.neighbours):
+            return None
+        return float(np.median(np.asarray(self._disparities)[nearest]))
+
+
 class Skills:
     """The operations, bound to one robot and its networks."""
 
@@ -70,8 +114,30 @@ class Skills:
         self.robot = robot
         self.nets = nets
         self.learn = learn
+        self.disparity = TargetDisparity()
 
     # -- turning ---------------------------------------------------------------------
+    def search_direction(self, features: StereoFeatures) -> bool | None:
+        """For a target seen by one camera only: True to turn right (clockwise), False left,
+        None if neither camera sees it.
+
+        Where the other camera would see it is estimated from the disparity learned at its
+        row (``TargetDisparity``), and the turn goes towards the side of the stereo middle
+        that centering aims for. Without sightings at that row, towards the side of the
+        image it is on (right in 172 of 173 sampled one-camera views, by bearing)."""
+        left, right = features.left, features.right
+        seen = left if left.target is not None else right
+        if seen.target is None:
+            return None
+        disparity = self.disparity.at_row(seen.target[1])
+        if disparity is None:
+            return seen.target[0] > seen.centre_x
+        if seen is left:
+            u_left, u_right = seen.target[0], seen.target[0] - disparity
+        else:
+            u_left, u_right = seen.target[0] + disparity, seen.target[0]
+        return (u_left - left.centre_x) + (u_right - right.centre_x) > 0
+
     def center(self, features: StereoFeatures | None = None) -> Result:
         """Rotate the platform so the target's horizontal positions move to the image centres."""
         features = features or self.robot.look()

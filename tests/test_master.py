@@ -1,8 +1,10 @@
-"""Decisions of the master controller that need no rig: which way round the table."""
+"""Decisions of the master controller that need no rig: which way round the table, which way
+to turn for a target one camera has lost."""
 
 from __future__ import annotations
 
 from noviced.master import _nearer_corner, _target_offset
+from noviced.skills import Skills, TargetDisparity
 from noviced.vision import ImageFeatures, StereoFeatures
 
 WIDTH, HEIGHT = 256, 240
@@ -50,3 +52,38 @@ def test_target_offset_uses_the_cameras_that_see_it():
     assert _target_offset(pair(view(CENTRE + 10), view(CENTRE + 30))) == 20.0
     assert _target_offset(pair(view(None), view(CENTRE - 8))) == -8.0
     assert _target_offset(pair(view(None), view(None))) is None
+
+
+def at(u: float | None, v: float = 40.0) -> ImageFeatures:
+    return ImageFeatures(None, (u, v) if u is not None else None, None, None, WIDTH, HEIGHT, {}, None)
+
+
+def test_a_one_camera_search_turns_towards_the_stereo_middle_by_the_learned_disparity():
+    skills = Skills(robot=None, nets=None)  # type: ignore[arg-type]  # the decision needs neither
+    # Seed 124's first look: the right camera sees the target right of its centre, the left
+    # one has lost it. Without sightings to go by, towards the side of the image it is on.
+    first = pair(at(None), at(167.0, 27.0))
+    assert skills.search_direction(first) is True
+    # Far from the table (high in the images) the toed-in cameras see it ~160 px apart, the
+    # left image further left: the left camera's view would be near its left border, so the
+    # stereo middle is to the left.
+    for v, disparity in ((25.0, -162.0), (28.0, -158.0), (31.0, -160.0), (120.0, 20.0), (123.0, 18.0), (118.0, 22.0)):
+        skills.disparity.observe(pair(at(CENTRE + disparity / 2, v), at(CENTRE - disparity / 2, v)))
+    assert skills.disparity.at_row(27.0) == -160.0
+    assert skills.search_direction(first) is False
+    # Near (low in the images) the disparity is small: the image side decides again.
+    assert skills.search_direction(pair(at(None), at(160.0, 121.0))) is True
+    assert skills.search_direction(pair(at(100.0, 121.0), at(None))) is False
+    # A row no sighting was near: no extrapolation, the image side.
+    assert skills.disparity.at_row(70.0) is None
+    assert skills.search_direction(pair(at(None), at(140.0, 70.0))) is True
+    assert skills.search_direction(pair(at(None), at(None))) is None
+
+
+def test_the_disparity_memory_ignores_one_camera_looks_and_forgets_the_oldest():
+    memory = TargetDisparity(max_samples=4)
+    memory.observe(pair(at(None), at(100.0)))
+    assert len(memory) == 0
+    for disparity in (10.0, 10.0, 10.0, 50.0, 50.0, 50.0):
+        memory.observe(pair(at(100.0 + disparity), at(100.0)))
+    assert len(memory) == 4 and memory.at_row(40.0) == 50.0
