@@ -277,9 +277,8 @@ class Controller:
             result.reason = f"stopped by a device fault: {exc}"
             log.warning("dock: %s", result.reason)
             if bumped(exc):
-                self.robot.base.clear_faults()
                 try:
-                    self.robot.base.move(-self.robot.config.approach_step_mm)
+                    self._reverse(self.robot.config.approach_step_mm)
                 except DeviceError as again:
                     # The stop was the rear bumper's (a move backwards met the table): stay put,
                     # the fault cleared, rather than end the dock with an unhandled error.
@@ -477,10 +476,35 @@ class Controller:
         return result
 
     def _back_off_bumper(self, record: Callable, during: str, distance_mm: float) -> None:
-        self.robot.base.clear_faults()
-        self.robot.base.move(-distance_mm)
+        self._reverse(distance_mm)
         record(Result("bumper", False, f"bumper touched the table during the {during}; backed off",
                       {"backed_off_mm": distance_mm}))
+
+    def _reverse(self, distance_mm: float, speed_mm_s: float | None = None) -> None:
+        """Back ``distance_mm`` away from the table, a latched bumper fault acknowledged first.
+
+        The bumper's switch can close as the platform comes to rest against the table, after
+        the motion was reported complete: its fault then latches a moment later, and the
+        first motion after an acknowledgement sent too early is refused for it (bench seeds
+        100 and 101: the back-off after an approach step's bumper stop). A refused back-off
+        (the platform has not moved) is acknowledged and sent once more; one that a bumper
+        ended part way (the rear met something) raises, as any other fault does."""
+        base = self.robot.base
+        for attempt in range(2):
+            base.clear_faults()
+            before = base.odometry()
+            try:
+                if speed_mm_s is None:
+                    base.move(-distance_mm)
+                else:
+                    base.move(-distance_mm, speed_mm_s=speed_mm_s)
+                return
+            except DeviceError as exc:
+                after = base.odometry()
+                moved = math.hypot(after.x_mm - before.x_mm, after.y_mm - before.y_mm)
+                if not bumped(exc) or moved > 1.0 or attempt:
+                    raise
+                log.warning("backing off: %s; acknowledged again", exc)
 
     def _skewed(self, features: StereoFeatures) -> bool:
         """Whether the edge in view says the platform is not square to it (the two images'
@@ -557,7 +581,7 @@ class Controller:
     def _back_off_bumper_room(self, record: Callable) -> None:
         """Back away from an edge just touched, far enough to turn a little in place."""
         distance = self.navigation.bumper_backoff_mm
-        self.robot.base.move(-distance, speed_mm_s=self.navigation.speed_mm_s)
+        self._reverse(distance, speed_mm_s=self.navigation.speed_mm_s)
         record(Result("back_off", True, "room to square up", {"backed_off_mm": distance}))
 
     def _creep(self, features: StereoFeatures, record: Callable) -> bool:
@@ -680,7 +704,7 @@ class Controller:
         here: back off, re-plan the rest of the motion, go on (``_nav_turn``, ``_nav_drive``).
         """
         robot, nav = self.robot, self.navigation
-        robot.base.move(-nav.backoff_mm, speed_mm_s=nav.speed_mm_s)
+        self._reverse(nav.backoff_mm, speed_mm_s=nav.speed_mm_s)
         squared_up = record(self._parallel_guarded(record))
         squared = robot.look()
         side, reason = _nearer_corner(squared, squared_up.data.get("rotation_deg", 0.0), nav.corner_margin_px)
@@ -772,7 +796,14 @@ class Controller:
                     raise
                 self._back_off_bumper(record, "navigation drive", nav.bumper_backoff_mm)
                 self._nav_turn(90.0 * away, record)
-                base.move(nav.bumper_backoff_mm, speed_mm_s=nav.speed_mm_s)
+                try:
+                    base.move(nav.bumper_backoff_mm, speed_mm_s=nav.speed_mm_s)
+                except DeviceError as again:
+                    # Driving away from the edge met it again (at a corner, the platform still
+                    # touching): back off that too and drive the leg on from here.
+                    if not bumped(again):
+                        raise
+                    self._back_off_bumper(record, "side-step away from the edge", nav.bumper_backoff_mm / 2.0)
                 self._nav_turn(-90.0 * away, record)
 
 

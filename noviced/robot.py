@@ -58,7 +58,7 @@ class ControllerConfig:
     # A reach's descent stops before the grasp point ends this many pixels below the target's
     # centre in both images (Skills.descent_fraction): the centre is 20 mm above the table top,
     # about 7 px at the docked distance; 5 px keeps the finger pads out of the top.
-    table_clearance_px: float = 5.0
+    table_clearance_px: float = 3.0
     raise_deg: float = 12.0  # shoulder up (and elbow down as much): the posture a reach arrives from
     # The lift after a grasp: the forearm up by this about the elbow (Skills.raise_arm), down to
     # raise_deg where the arm's limits allow no more. (The raise_deg shoulder move lifted a held

@@ -358,7 +358,15 @@ class Skills:
                 proposed = [(c + p) / 2.0 for c, p in zip(joints, proposed)]
             else:
                 return stop("correction leaves the arm's joint limits", proposed_deg=proposed)
-            stopped = self.robot.set_arm_until_contact(proposed)
+            stopped = None
+            if all(target[row] > seen[row] for row in (1, 3)):
+                # A correction that takes the gripper down is watched half way, as a reach's
+                # descent is, and shortened before the fingers would go below the target into
+                # the table top (bench seeds 107, 115, 125: both fingers touched the table in
+                # the adjusting of otherwise good grasps).
+                proposed, stopped = self._guarded_correction(joints, seen, proposed, target)
+            if stopped is None:
+                stopped = self.robot.set_arm_until_contact(proposed)
             if stopped is not None:
                 # The correction drove a finger into the table: as bad as a worse error.
                 # Back to the best posture (lifted clear first) and a shorter or measured step.
@@ -401,6 +409,25 @@ class Skills:
         if best[0] <= threshold:
             return Result("adjust", True, data=data)
         return Result("adjust", False, f"error {best[0]:.1f} px after {step} corrections", data)
+
+    def _guarded_correction(self, joints: list[float], seen: list[float], proposed: list[float],
+                            target: list[float]) -> tuple[list[float], list[float] | None]:
+        """A downward correction from ``joints`` (the gripper seen at ``seen``) to ``proposed``,
+        made half way and looked at; the rest is extrapolated (``descent_fraction``) and the
+        correction shortened where the grasp point would pass ``table_clearance_px`` below the
+        target in both images. Returns the posture to finish at and, if the half-way move met
+        something, the contact it stopped at (else None)."""
+        middle = [j + 0.5 * (q - j) for j, q in zip(joints, proposed)]
+        stopped = self.robot.set_arm_until_contact(middle)
+        if stopped is not None:
+            return proposed, stopped
+        half = self._observe_gripper(middle)
+        if half is None:
+            return proposed, None
+        fraction = descent_fraction(seen, half, target, self.robot.config.table_clearance_px)
+        if fraction < 1.0:
+            log.info("adjust: the correction would take the grasp point below the target; %.2f of it", fraction)
+        return [j + fraction * (q - j) for j, q in zip(joints, proposed)], None
 
     def _probe_jacobian(self, joints: list[float], seen: list[float]) -> np.ndarray | None:
         """How the gripper's image position (4 values) moves per degree of each joint, by a

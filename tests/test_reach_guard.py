@@ -96,3 +96,51 @@ def test_a_collision_stop_is_acknowledged_and_the_arm_lifted_clear_of_it():
     lift = CONTACT_LIFT_FRACTION * robot.config.raise_deg
     assert lifted == [2.0, 40.0 + lift, -70.0 - lift]  # upper arm up, forearm's direction kept
     assert robot.set_arm_until_contact(lifted) is None and arm.position[:3] == lifted
+
+
+class _ScriptedArm:
+    """Postures moved to, and a gripper whose image rows follow the posture linearly: the
+    correction from START to END takes the grasp point ``drop`` rows down in both images."""
+
+    START, END = [0.0, 40.0, -70.0], [0.0, 30.0, -60.0]
+
+    def __init__(self, high: list[float], drop: float) -> None:
+        self.high, self.drop = high, drop
+        self.moves: list[list[float]] = []
+
+    def set_arm_until_contact(self, joints: list[float]) -> list[float] | None:
+        self.moves.append(list(joints))
+        return None
+
+    def seen_at(self, joints: list[float]) -> list[float]:
+        fraction = (joints[1] - self.START[1]) / (self.END[1] - self.START[1])
+        u1, v1, u2, v2 = self.high
+        return [u1, v1 + fraction * self.drop, u2, v2 + fraction * self.drop]
+
+
+def _guarded(high: list[float], drop: float, clearance_px: float = 3.0):
+    from types import SimpleNamespace
+
+    from noviced.skills import Skills
+
+    arm = _ScriptedArm(high, drop)
+    robot = SimpleNamespace(set_arm_until_contact=arm.set_arm_until_contact,
+                            config=SimpleNamespace(table_clearance_px=clearance_px))
+    skills = Skills(robot, nets=None, learn=False)  # type: ignore[arg-type]
+    skills._observe_gripper = arm.seen_at  # type: ignore[method-assign]
+    finish, stopped = skills._guarded_correction(arm.START, arm.seen_at(arm.START), arm.END, TARGET)
+    return arm, finish, stopped
+
+
+def test_a_downward_correction_that_would_pass_below_the_target_is_shortened_after_a_look_half_way():
+    # Starting 6 rows above T, the correction would end 14 rows below it: past T + 3 in both images.
+    arm, finish, stopped = _guarded([128.0, 124.0, 100.0, 125.0], drop=20.0)
+    assert stopped is None
+    assert arm.moves == [[0.0, 35.0, -65.0]]  # made half way and looked at; the rest is the caller's
+    assert finish == pytest.approx([0.0, 40.0 - 10.0 * 9.0 / 20.0, -70.0 + 10.0 * 9.0 / 20.0])
+    assert arm.seen_at(finish)[1] == pytest.approx(TARGET[1] + 3.0)
+
+
+def test_a_downward_correction_that_stays_above_the_line_is_made_whole():
+    arm, finish, stopped = _guarded([128.0, 124.0, 100.0, 125.0], drop=8.0)
+    assert stopped is None and finish == arm.END and len(arm.moves) == 1
