@@ -666,7 +666,7 @@ class VisionSettings:
     README "Tuning vision on real cameras" and ``python -m noviced.vision_tune`` fit them to
     real ones."""
 
-    target_hsv_low: tuple[int, int, int] = _key((172, 150, 50), _Hsv(),
+    target_hsv_low: tuple[int, int, int] = _key((176, 150, 50), _Hsv(),
                                                 "target (red) colour, lower [H, S, V]; H above high wraps through 180")
     target_hsv_high: tuple[int, int, int] = _key((6, 255, 255), _Hsv(), "target colour, upper [H, S, V]")
     gripper_hsv_low: tuple[int, int, int] = _key((45, 100, 40), _Hsv(), "finger pads (green), lower [H, S, V]")
@@ -905,7 +905,7 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
     for cue in ("target", "gripper", "edge", "target_fringe"):
         low_key, high_key = f"vision.{cue}_hsv_low", f"vision.{cue}_hsv_high"
         low, high = getattr(vis, f"{cue}_hsv_low"), getattr(vis, f"{cue}_hsv_high")
-        # The hue may wrap (red: 172..6); saturation and value may not.
+        # The hue may wrap (red: 176..6); saturation and value may not.
         if ok(low_key, high_key) and not (low[1] <= high[1] and low[2] <= high[2]):
             problems.add(low_key, f"{_shown(list(low))}: S and V must not exceed {high_key}'s "
                          f"{_shown(list(high))}")

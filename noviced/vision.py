@@ -77,7 +77,7 @@ def ambiguous(blobs: int, detail: str = "") -> str:
 @dataclass(frozen=True)
 class HsvRange:
     """An OpenCV HSV box (H 0..179, S and V 0..255). A hue range whose lower bound exceeds its
-    upper bound wraps through 180 (red: 172..6 means 172..179 or 0..6)."""
+    upper bound wraps through 180 (red: 176..6 means 176..179 or 0..6)."""
 
     lower: tuple[int, int, int]
     upper: tuple[int, int, int]
@@ -99,9 +99,13 @@ class VisionConfig:
     flat/diffuse shading and 2 grey levels of noise: target H 0..2 / 178..179, S >= 214,
     V >= 133; pads H 56..67, S >= 120, V >= 49; band H 22..28, S >= 138 (mixed boundary
     pixels), V >= 128. The nearest other colour is the table top's: H 8..25, S <= 140.
+    On the realistic rig (per-scene light, camera gains and white balance, JPEG) the target's
+    pixels measure H 178..185 in 5..95 % of 420 views (180 + H below 90), the crimson locker
+    H 170..174: a lower bound of 172 let the locker's pixels form target-like blobs (seed 125:
+    'ambiguous: 2 blobs' in every look from one place); 176 keeps them out.
     """
 
-    target_hsv: HsvRange = HsvRange((172, 150, 50), (6, 255, 255))
+    target_hsv: HsvRange = HsvRange((176, 150, 50), (6, 255, 255))
     gripper_hsv: HsvRange = HsvRange((45, 100, 40), (74, 255, 255))
     edge_hsv: HsvRange = HsvRange((20, 150, 60), (34, 255, 255))
     # A median (majority) filter of this aperture on each mask removes isolated noise pixels
