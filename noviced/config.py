@@ -710,6 +710,12 @@ class VisionSettings:
     min_edge_columns: int = _key(12, _int(2, 4096), "shortest edge band", "px")
     edge_outlier_px: float = _key(2.0, _float(0.1, 50.0),
                                   "band columns farther than this off its line are occluded or another edge", "px")
+    corner_slope_margin: float = _key(0.2, _float(0.0, 10.0),
+                                      "at a table corner, the band meeting the middle one and flatter by this "
+                                      "(abs dv/du) is the edge faced", "rows/col")
+    max_edge_extrapolation_px: float = _key(40.0, _float(0.0, 256.0),
+                                            "the faced edge's E_Y is its line extrapolated at most this far to M_X",
+                                            "px")
 
 
 @dataclass(frozen=True)
@@ -1106,6 +1112,7 @@ def vision_config(cfg: Config) -> "VisionConfig":
         min_pad_separation=v.min_pad_separation, max_pad_separation=v.max_pad_separation,
         max_pad_area_ratio=v.max_pad_area_ratio,
         max_edge_slope=v.max_edge_slope, min_edge_columns=v.min_edge_columns, edge_outlier_px=v.edge_outlier_px,
+        corner_slope_margin=v.corner_slope_margin, max_edge_extrapolation_px=v.max_edge_extrapolation_px,
     )
 
 

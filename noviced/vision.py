@@ -202,6 +202,11 @@ class VisionConfig:
     # steeper than max_edge_slope (|dv/du|) is something else (tape on the floor running
     # towards the robot, a pole) and is ignored.
     max_edge_slope: float = 1.2
+    # At a corner, the band meeting the middle one that is flatter by corner_slope_margin
+    # (|dv/du|) is the edge the robot faces; its E_Y at M_X is extrapolated over at most
+    # max_edge_extrapolation_px beyond its end.
+    corner_slope_margin: float = 0.2
+    max_edge_extrapolation_px: float = 40.0
 
     def __post_init__(self) -> None:
         if self.coarse_step < 1 or self.edge_column_step < 1:
@@ -678,8 +683,42 @@ class Vision:
         edge_y = self._edge_at_centre(image, band)
         if edge_y is None:
             absent[EDGE_Y] = OCCLUDED_AT_CENTRE
+        facing = self._facing_partner(band, bands)
+        if facing is not None:
+            # At a table corner the band across the middle can be the side edge running away
+            # from the robot, the edge it faces ending at the corner short of the middle (seed
+            # 106: slopes -0.57 there and +0.26 for the facing edge, whose band ended at column
+            # 96; paralleling on the side edge's slope turned the platform 35 deg back and forth).
+            # The facing edge gives the slope and the span (its end is the corner); E_Y is its
+            # line at M_X when that is a short extrapolation, else the middle band's.
+            band = facing
+            gap = max(float(facing.u[0]) - mx, mx - float(facing.u[-1]), 0.0)
+            if gap <= self.config.max_edge_extrapolation_px:
+                edge_y = float(facing.at(mx))
+                absent.pop(EDGE_Y, None)
         span = (max(0.0, float(band.u[0]) - reach), min(image.shape[1] - 1.0, float(band.u[-1]) + reach))
         return edge_y, band.slope, span
+
+    def _facing_partner(self, band: _Band, bands: list[_Band]) -> _Band | None:
+        """The band meeting ``band`` at a table corner that the robot faces more squarely
+        (flatter in the image by ``corner_slope_margin`` at least), or None.
+
+        Seen from outside the table, the edge the robot faces (within 45 deg of square) runs
+        across the image flatter than the edge meeting it at the corner, which runs away from
+        the robot. The two meet: their ends within two sampled columns and their lines
+        within 2 x edge_outlier_px of each other there."""
+        cfg = self.config
+        step = cfg.edge_column_step
+        best = None
+        for other in bands:
+            if other is band or abs(other.slope) + cfg.corner_slope_margin > abs(band.slope):
+                continue
+            for end_a, end_b in ((float(band.u[0]), float(other.u[-1])), (float(band.u[-1]), float(other.u[0]))):
+                joint = (end_a + end_b) / 2.0
+                if abs(end_a - end_b) <= 2 * step and abs(band.at(joint) - other.at(joint)) <= 2 * cfg.edge_outlier_px:
+                    if best is None or abs(other.slope) < abs(best.slope):
+                        best = other
+        return best
 
     def _bands(self, regions: list[_Region]) -> list[_Band]:
         """Yellow band pieces with their top boundaries in every edge_column_step-th column,

@@ -527,6 +527,24 @@ def test_a_table_corner_next_to_the_centre_column_splits_the_two_edges(vision):
     assert features.edge_slope == pytest.approx(0.24, abs=0.01)
 
 
+def test_at_a_corner_left_of_the_centre_the_flatter_edge_the_robot_faces_gives_the_slope(vision):
+    """Seed 106's right image near the table's corner: the edge the robot faces descends
+    onto the corner at column 96 (slope +0.26) and the side edge runs away from it across
+    the middle column (slope -0.57). The middle band is the side edge; the facing edge's
+    slope, span and line at M_X are reported (paralleling on -0.57 turned 35 deg to and fro)."""
+    image = canvas()
+    corner = (96.5, 170.0)
+    near_start, side_end = (-0.5, 170.0 - 0.26 * 97.0), (255.5, 170.0 - 0.57 * 159.0)
+    convex(image, YELLOW, [near_start, corner, (corner[0], corner[1] + 10.0), (near_start[0], near_start[1] + 10.0)])
+    convex(image, YELLOW, [corner, side_end, (side_end[0], side_end[1] + 6.0), (corner[0], corner[1] + 10.0)])
+    features = vision.features(image)
+    assert features.edge_slope == pytest.approx(0.26, abs=0.02)
+    assert features.edge_y == pytest.approx(170.0 + 0.26 * 31.0, abs=1.0)
+    first, last = features.edge_span
+    step = vision.config.edge_column_step
+    assert first <= step and 96.0 - step <= last <= 96.0 + step  # ends at the corner: the corner is to the right
+
+
 def test_an_edge_hidden_at_the_centre_column_has_no_height(vision):
     image = canvas()
     band(image, 170.0, 0.1, 10.0)
