@@ -421,23 +421,24 @@ def test_close_finishes_an_inline_command_and_refuses_the_queued_one() -> None:
 
         def slow(args: dict, reply: Callable[[dict], None]) -> dict:
             started.set()
-            time.sleep(1.0)
+            time.sleep(2.5)
             return {"late": True}
 
         bus.serve("slow", slow)
         bus.serve("job", lambda args, reply: {}, worker=True)
         results: dict[str, dict] = {}
         callers = [threading.Thread(target=lambda v=verb: results.__setitem__(
-            v, client.call(v, timeout=3.0))) for verb in ("slow", "job")]
+            v, client.call(v, timeout=6.0))) for verb in ("slow", "job")]
         callers[0].start()
         assert started.wait(3.0)
         callers[1].start()  # queued behind the inline handler on the dispatcher's thread
         # Nothing shows when the query has reached the daemon's queue: leave it ample time
-        # (a loaded machine took more than 0.1 s), well inside the slow handler's second.
-        time.sleep(0.6)
+        # (a loaded machine took more than 0.1 s, and once on two test workers more than
+        # 0.6 s), well inside the slow handler's 2.5 s.
+        time.sleep(2.0)
         bus.close()
         for caller in callers:
-            caller.join(3.0)
+            caller.join(6.0)
         assert results["slow"] == {"ok": True, "late": True}
         assert results["job"]["error"]["code"] == "shutting_down"
 
