@@ -155,7 +155,8 @@ def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any
     stop = threading.Event()
     # rig.truth() has the shape of the control interface's GET /truth that make run follows.
     follower = threading.Thread(target=_follow, args=(rig, path, stop), name="task-path-follower", daemon=True)
-    before = rig.truth()["platform"]
+    start_truth = rig.truth()
+    before, held_before = start_truth["platform"], start_truth["clock"]["held_wall_s"]
     wall, robot_time = time.monotonic(), rig.clock.now()
     follower.start()
     result = None
@@ -183,7 +184,11 @@ def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any
            "first_reach_error_px": result.first_reach_error_px if result is not None else None,
            "final_error_px": result.final_error_px if result is not None else None,
            "collisions": truth["collisions"], "path": path, "scene": scene.to_dict(),
-           "start": {"pose": before["pose"], "odometry": before["odometry"]}}
+           "start": {"pose": before["pose"], "odometry": before["odometry"]},
+           # Wall seconds robot time stood still while the rig's physics caught up (a slow host).
+           "clock_held_wall_s": truth["clock"]["held_wall_s"] - held_before}
+    if not (row["ok"] and held) or truth["collisions"]:
+        row["steps"] = steps  # every operation of a failed (or colliding) dock, to tell why
     rig.clear_collisions()
     try:
         robot.arm.open_gripper()

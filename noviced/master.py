@@ -376,7 +376,9 @@ class Controller:
             if error > cfg.center_threshold_px:
                 result.corrective_rotations += 1
                 try:
-                    turned = float(record(skills.center(features)).data.get("rotation_deg", 0.0))
+                    # After a centering turn lost the target, the next ones turn less.
+                    gain = 0.5 ** lost_centering
+                    turned = float(record(skills.center(features, gain=gain)).data.get("rotation_deg", 0.0))
                 except DeviceError as exc:
                     if not bumped(exc):
                         raise
@@ -387,19 +389,22 @@ class Controller:
                 features = robot.look()
             target = _target(features)
             if target is None:
-                # Centering lost it in one camera (behind the cup, at the border): look again
-                # from the top, where a one-camera sighting is searched for. Lost by both, the
-                # turn overshot: turn it back first. Lost again and again, centering and the
-                # search undo each other (seeds 152, 153: 90 operations, no progress): give up.
+                # Centering lost it in one camera (behind the cup, at the border): turn back half
+                # the turn (all of it if both lost it: it overshot) and look again from the top,
+                # where a one-camera sighting is searched for; later centering turns are halved
+                # each time. Lost again and again, centering and the search undo each other
+                # (seeds 152, 153: 90 operations, no progress; bench seeds 134, 145, 152 lost it
+                # 4 times from their start): give up.
                 lost_centering += 1
                 if lost_centering > MAX_LOST_CENTERING:
                     result.reason = f"target lost after centering ({lost_centering} times)"
                     return result
                 lost_by_both = features.left.target is None and features.right.target is None
-                if lost_by_both and turned:
-                    self._nav_turn(-turned, record)
+                back = -turned if lost_by_both else -turned / 2.0
+                if turned:
+                    self._nav_turn(back, record)
                 record(Result("center", False, "target lost after centering; looking again",
-                              {"turned_back_deg": -turned if lost_by_both else 0.0}))
+                              {"turned_back_deg": back if turned else 0.0}))
                 continue
             joints, reachable = skills.predict_reach(target)
             allowed = False if touched else skills.may_approach(features)

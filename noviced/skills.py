@@ -138,14 +138,15 @@ class Skills:
             u_left, u_right = seen.target[0] + disparity, seen.target[0]
         return (u_left - left.centre_x) + (u_right - right.centre_x) > 0
 
-    def center(self, features: StereoFeatures | None = None) -> Result:
-        """Rotate the platform so the target's horizontal positions move to the image centres."""
+    def center(self, features: StereoFeatures | None = None, gain: float = 1.0) -> Result:
+        """Rotate the platform so the target's horizontal positions move to the image centres
+        (``gain`` < 1: that fraction of the network's rotation)."""
         features = features or self.robot.look()
         left, right = features.left.target, features.right.target
         if left is None or right is None:
             return Result("center", False, "target not seen in both images")
         errors = [left[0] - features.left.centre_x, right[0] - features.right.centre_x]
-        rotation = float(self.nets.centering.predict(errors)[0])
+        rotation = gain * float(self.nets.centering.predict(errors)[0])
         self.robot.base.turn(rotation)
         after = self.robot.look()
         data = {"center_error_px": errors, "rotation_deg": rotation}

@@ -179,10 +179,6 @@ def _heading_error_deg(heading_deg: float, wanted_deg: float) -> float:
     return abs((heading_deg - wanted_deg + 180.0) % 360.0 - 180.0)
 
 
-@pytest.mark.xfail(strict=False, reason="issue 11, left open: on the realistic rig this dock grasped and held in "
-                   "every run this session, but in one it reached from the askew pose without lining up, so the "
-                   "check that it squared up where it stood failed; the scenario does not yet force the target "
-                   "out of reach from the askew pose")
 def test_a_dock_that_meets_the_side_edge_askew_squares_up_and_grasps_without_going_round_again(
         trained, trained_store, tmp_path):
     """Seed 8's dock ended "target out of reach from this side too" (make run, 2026-12-18)
@@ -240,10 +236,6 @@ def test_a_bumper_stop_during_a_navigation_turn_is_backed_off_and_the_turn_finis
         trained.robot.park()
 
 
-@pytest.mark.xfail(strict=False, reason="issue 11, left open: passed in 3 of 4 runs on the realistic rig; in the "
-                   "fourth (serial make test) a move after the navigation drive's bumper back-off met the table "
-                   "again and ended the dock 'stopped by a device fault: labmate: device error 004: MOVE ended by "
-                   "fault: bumper' before navigating (an unguarded move, not yet found)")
 def test_a_dock_whose_navigation_turns_meet_the_table_backs_off_and_grasps(trained):
     """The issue's report, tried as a new user would after changing the robot: backing off
     too little before the corner turns (10 mm here), the dock ended as a device fault
