@@ -360,11 +360,11 @@ class Skills:
             else:
                 return stop("correction leaves the arm's joint limits", proposed_deg=proposed)
             stopped = None
-            if all(target[row] > seen[row] for row in (1, 3)):
-                # A correction that takes the gripper down is watched half way, as a reach's
-                # descent is, and shortened before the fingers would go below the target into
-                # the table top (bench seeds 107, 115, 125: both fingers touched the table in
-                # the adjusting of otherwise good grasps).
+            if all(target[row] > seen[row] - cfg.table_clearance_px for row in (1, 3)):
+                # A correction that may take the gripper down (not clearly up in both images)
+                # is watched half way, as a reach's descent is, and shortened before the fingers
+                # would go below the target into the table top (bench seeds 107, 115, 125: both
+                # fingers touched the table in the adjusting of otherwise good grasps).
                 proposed, stopped = self._guarded_correction(joints, seen, proposed, target)
             if stopped is None:
                 stopped = self.robot.set_arm_until_contact(proposed)
@@ -423,8 +423,8 @@ class Skills:
         if stopped is not None:
             return proposed, stopped
         half = self._observe_gripper(middle)
-        if half is None:
-            return proposed, None
+        if half is None or not all(half[row] > seen[row] for row in (1, 3)):
+            return proposed, None  # unseen, or not going down in both images: made whole
         fraction = descent_fraction(seen, half, target, self.robot.config.table_clearance_px)
         if fraction < 1.0:
             log.info("adjust: the correction would take the grasp point below the target; %.2f of it", fraction)

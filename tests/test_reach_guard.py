@@ -144,3 +144,9 @@ def test_a_downward_correction_that_would_pass_below_the_target_is_shortened_aft
 def test_a_downward_correction_that_stays_above_the_line_is_made_whole():
     arm, finish, stopped = _guarded([128.0, 124.0, 100.0, 125.0], drop=8.0)
     assert stopped is None and finish == arm.END and len(arm.moves) == 1
+
+
+def test_a_correction_that_rises_from_below_the_line_is_made_whole():
+    # Already 5 rows below T (past T + 3) and rising: nothing to shorten.
+    arm, finish, stopped = _guarded([128.0, 136.0, 100.0, 137.0], drop=-6.0)
+    assert stopped is None and finish == arm.END
