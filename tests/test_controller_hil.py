@@ -184,17 +184,21 @@ def test_a_dock_that_meets_the_side_edge_askew_squares_up_and_grasps_without_goi
     """Seed 8's dock ended "target out of reach from this side too" (make run, 2026-12-18)
     facing the table's side edge 17 deg off square after navigating, the target straight
     ahead: approached askew, a front corner of the platform meets the edge with the target
-    beyond the arm's reach (481 mm from the waist by rig truth). Here the robot starts 25 deg
+    beyond the arm's reach (481 mm from the waist by rig truth). Here the robot starts 35 deg
     off square there, the target straight ahead; the dock squares up to the edge, steps along
     it towards the target and comes up again, and grasps from this side. The networks are the
-    stored ones as trained (the module's controller has learned on from its own docks)."""
+    stored ones as trained (the module's controller has learned on from its own docks).
+
+    35 deg, not 25: at 25 deg the dock once approached without touching and reached the target
+    from the askew pose (a front corner 320 x sin 25 = 135 mm from the edge left it in reach);
+    at 35 deg the corner keeps the waist 184 mm further back than square on."""
     rig = trained.rig
     data_dir = trained_store.copy_to(tmp_path / "data")
     controller = Controller(trained.robot, data_dir, fingerprint=trained_store.fingerprint, seed=0)
     scene = Scene.from_seed(8)
     rig.reset_scene(scene)
     trained.base.clear_faults()
-    heading = scene.table.yaw_deg + 90.0 + 25.0  # squarely facing the side edge would be yaw + 90
+    heading = scene.table.yaw_deg + 90.0 + 35.0  # squarely facing the side edge would be yaw + 90
     back = 1131.0  # the platform's centre this far behind the target (the waist 931 mm from it)
     rig.move_robot(scene.target.x_mm - back * math.cos(math.radians(heading)),
                    scene.target.y_mm - back * math.sin(math.radians(heading)), heading)
@@ -203,7 +207,7 @@ def test_a_dock_that_meets_the_side_edge_askew_squares_up_and_grasps_without_goi
         result = controller.dock()
         held = bool(rig.truth()["target"]["held_and_lifted"])
         operations = [s["operation"] for s in result.steps]
-        print("\nskewed 25 deg at the side edge:", result.ok, held, result.reason, operations)
+        print("\nskewed 35 deg at the side edge:", result.ok, held, result.reason, operations)
         assert result.ok and held, (result.reason, operations)
         assert "line_up" in operations, operations  # it squared up where it stood...
         assert not result.navigated, operations  # ...rather than going round the table again
