@@ -652,7 +652,7 @@ class ControllerSettings:
                                    "deg")
     max_adjust_steps: int = _key(8, _int(0, 100), "adjusting steps per reach")
     max_reach_attempts: int = _key(3, _int(1, 20), "reach-adjust-grasp attempts in one dock")
-    table_clearance_px: float = _key(3.0, _float(0.0, 50.0),
+    table_clearance_px: float = _key(1.5, _float(0.0, 50.0),
                                      "a reach's descent, or a downward adjusting correction, stops before the grasp "
                                      "point is this far below the target in both images (the fingertips reach 10 mm "
                                      "below it)", "px")

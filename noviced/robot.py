@@ -55,10 +55,12 @@ class ControllerConfig:
     probe_max_step_deg: float = 3.0  # largest joint change of one Jacobian step
     max_reach_attempts: int = 3  # reach-adjust-grasp attempts in one dock before giving up
     hover_px: float = 14.0  # reach first to this many pixels above the target, then descend
-    # A reach's descent stops before the grasp point ends this many pixels below the target's
-    # centre in both images (Skills.descent_fraction): the centre is 20 mm above the table top,
-    # about 7 px at the docked distance; 5 px keeps the finger pads out of the top.
-    table_clearance_px: float = 3.0
+    # A reach's descent, and every adjusting correction, stops before the grasp point ends this
+    # many pixels below the target's centre in both images (Skills.descent_fraction): the centre
+    # is 20 mm above the table top and the fingertips 10 mm below the grasp point, so they touch
+    # the top 10 mm (about 3.3 px at the docked distance) below the centre. 1.5 px leaves ~5 mm
+    # (bench seed 107 ended a reach at 3.3 px and touched the table while adjusting).
+    table_clearance_px: float = 1.5
     raise_deg: float = 12.0  # shoulder up (and elbow down as much): the posture a reach arrives from
     # The lift after a grasp: the forearm up by this about the elbow (Skills.raise_arm), down to
     # raise_deg where the arm's limits allow no more. (The raise_deg shoulder move lifted a held

@@ -140,13 +140,21 @@ class Skills:
 
     def center(self, features: StereoFeatures | None = None, gain: float = 1.0) -> Result:
         """Rotate the platform so the target's horizontal positions move to the image centres
-        (``gain`` < 1: that fraction of the network's rotation)."""
+        (``gain`` < 1: that fraction of the network's rotation).
+
+        The stereo middle is the aim (the two errors' mean to zero, as ``center_error``
+        judges), and the network is given that mean in both inputs, as paralleling is given
+        the mean slope: a rotation shifts the target by nearly the same in both images, so
+        every training sample lies near the diagonal, while the errors themselves differ by
+        the disparity, up to 160 px far from the table. Given (-105, +53) there (bench seed
+        152), the network extrapolated a turn the wrong way, four times in a row."""
         features = features or self.robot.look()
         left, right = features.left.target, features.right.target
         if left is None or right is None:
             return Result("center", False, "target not seen in both images")
         errors = [left[0] - features.left.centre_x, right[0] - features.right.centre_x]
-        rotation = gain * float(self.nets.centering.predict(errors)[0])
+        mean = (errors[0] + errors[1]) / 2.0
+        rotation = gain * float(self.nets.centering.predict([mean, mean])[0])
         self.robot.base.turn(rotation)
         after = self.robot.look()
         data = {"center_error_px": errors, "rotation_deg": rotation}
@@ -318,7 +326,7 @@ class Skills:
             return Result("adjust", False, "gripper not seen", {"errors_px": [], "steps": 0})
         errors = [reaching_error(seen, target)]
         best = (errors[-1], joints, seen)
-        gain, stalls, probes, lost, contacts = 1.0, 0, 0, 0, 0
+        gain, stalls, probes, lost, contacts, limited = 1.0, 0, 0, 0, 0, 0
         jacobian: np.ndarray | None = None
         step = 0
 
@@ -358,14 +366,21 @@ class Skills:
                     break
                 proposed = [(c + p) / 2.0 for c, p in zip(joints, proposed)]
             else:
-                return stop("correction leaves the arm's joint limits", proposed_deg=proposed)
-            stopped = None
-            if all(target[row] > seen[row] - cfg.table_clearance_px for row in (1, 3)):
-                # A correction that may take the gripper down (not clearly up in both images)
-                # is watched half way, as a reach's descent is, and shortened before the fingers
-                # would go below the target into the table top (bench seeds 107, 115, 125: both
-                # fingers touched the table in the adjusting of otherwise good grasps).
-                proposed, stopped = self._guarded_correction(joints, seen, proposed, target)
+                # Shortened three times and still outside: this method's step is wrong here;
+                # a shorter or a measured one (the Jacobian's) may not be (bench seed 108's
+                # adjusting ended on the first such step, 6.1 px from its target).
+                limited += 1
+                if limited > 2:
+                    return stop("correction leaves the arm's joint limits", proposed_deg=proposed)
+                stalls += 1
+                gain /= 2.0
+                jacobian = None
+                continue
+            # Every correction is watched half way, as a reach's descent is, and shortened
+            # before the fingers would go below the target into the table top (bench seeds
+            # 107, 115, 125: both fingers touched the table in the adjusting of otherwise good
+            # grasps; at 107 a correction meant to lift the gripper 3 px went down).
+            proposed, stopped = self._guarded_correction(joints, seen, proposed, target)
             if stopped is None:
                 stopped = self.robot.set_arm_until_contact(proposed)
             if stopped is not None:
