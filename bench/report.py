@@ -303,6 +303,16 @@ def _earlier_wall_times(results: Path) -> dict[str, float]:
         return {}
 
 
+def _own_wall_time(raw: Path, earlier: float | None) -> float | None:
+    """A reused raw file's own wall time when it records one (it may come from another run
+    than the earlier results.json, as a task run made apart), else the earlier figure."""
+    try:
+        own = json.loads(raw.read_text()).get("wall_s")
+    except (OSError, ValueError, AttributeError):
+        return earlier
+    return float(own) if isinstance(own, (int, float)) else earlier
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.report", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer seeds and scenes (make bench-quick)")
@@ -334,8 +344,9 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
 
     def launch(spec: Spec) -> float | None:
-        if args.reuse and (args.out / f"{spec.key}.json").exists():
-            return earlier.get(spec.key)
+        raw = args.out / f"{spec.key}.json"
+        if args.reuse and raw.exists():
+            return _own_wall_time(raw, earlier.get(spec.key))
         progress.write(f"{time.monotonic() - started:6.0f} s  start  {spec.key} ({spec.module}; log: "
                        f"{args.out / 'logs' / (spec.key + '.log')})")
         return run(spec, args.quick, args.out, store)

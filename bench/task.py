@@ -287,9 +287,10 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
                      f"{raw.get('time_scale', TIME_SCALE):g}; success is DockResult.ok and the rig's truth "
                      "held_and_lifted; distance is the true platform path sampled every 0.25 s of wall time "
                      "(noviced.demo._follow/_distance, as make run), so turns in place add nothing.")
-    exp.notes.append("The rig's clock runs at the time scale whatever the host does, so the host's computing "
-                     "(vision, the background trainer) counts in robot time at that scale: on a loaded 2-core host "
-                     "the same dock took 155 s and 217 s of robot time (16 s and 22 s wall).")
+    exp.notes.append("The rig's clock runs at the time scale whatever the host computes (it is held only while "
+                     "the contact physics catches up: clock_held_wall_s per dock in task.json), so the host's "
+                     "computing (vision, the background trainer) counts in robot time at that scale: on a loaded "
+                     "2-core host the same dock took 155 s and 217 s of robot time (16 s and 22 s wall).")
     exp.notes.append("task-path.png is make run's own plot (noviced.demo._plot) of the first navigating dock; its "
                      "odometry is moved rigidly onto the true start pose (the rig's odometry runs on across scenes).")
     exp.notes.append("The paper's navigation drove round a table of its own size and set-up; here the navigation "

@@ -129,7 +129,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     exp.notes.append("A procedure's time runs from its first progress report to the next procedure's first, so "
                      "driving between procedures counts to the earlier one; turning trains centering and "
                      "paralleling together (one set each from the same turns).")
-    exp.notes.append(f"The rig's clock runs at {scale}x wall time whatever the host does, so each wall second of "
+    exp.notes.append(f"The rig's clock runs at {scale}x wall time whatever the host computes (held only while the "
+                     "contact physics catches up), so each wall second of "
                      f"computing (vision, fitting) counts as {scale} s of robot time here: the fitting's robot time "
                      "is that of a host this much slower than this one, not a property of the robot.")
     exp.plots.append(_plot(cost, out_dir))
