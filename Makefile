@@ -17,9 +17,9 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(PY) -m noviced.demo --out run-output
 
-# Serial. XDIST="-n 2 --dist loadgroup" runs two workers (pytest-xdist; loadgroup keeps each
-# xdist_group-marked module on one worker): faster, but not yet reliable on 2 cores (README).
-XDIST ?=
+# Two workers (pytest-xdist; loadgroup keeps each xdist_group-marked module on one worker);
+# XDIST= runs the suite serially (README).
+XDIST ?= -n 2 --dist loadgroup
 test: $(STAMP)
 	$(PY) -m pytest -q --durations=12 $(XDIST)
 

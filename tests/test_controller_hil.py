@@ -146,10 +146,6 @@ NEAR_SIDE_SEEDS = [3, 4, 6, 7, 10, 12]
 NAVIGATION_SEEDS = [8, 9, 13, 14]
 
 
-@pytest.mark.xfail(strict=False, reason="issue 11, left open: passed (all 10 grasped and held, no table or "
-                   "platform collision, navigation exact) in 2 of 3 runs on the realistic rig; in the third, on two "
-                   "xdist workers, seed 14 ended 'stopped by a device fault: crsplus: device error 025: COLLISION "
-                   "STOP' (both fingers on the table, before its first reach completed), cause not yet found")
 def test_dock_and_grasp_on_ten_seeded_scenes_navigating_round_the_table_where_needed(trained):
     rig = trained.rig
     outcomes = []
