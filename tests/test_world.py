@@ -52,6 +52,14 @@ class WorldHarness:
         self.arm.grip(width_mm)
         self.settle(self.clock.now() + self.arm.gripper_time_to_settle() + 0.2)
 
+    def pick(self, local: np.ndarray) -> None:
+        """Open, come down onto ``local`` (arm frame, mm) from 60 mm above, close, lift 100 mm."""
+        self.arm.grip(75.0)
+        self.move_arm(grasp_posture(local + [0, 0, 60], self.scene.arm))
+        self.move_arm(grasp_posture(local, self.scene.arm))
+        self.grip(0.0)
+        self.move_arm(grasp_posture(local + [0, 0, 100], self.scene.arm))
+
     def settle(self, until: float) -> None:
         """Wait until the clock and the physics (which may lag it) have both passed ``until``."""
         time.sleep(self.clock.to_wall(max(0.0, until - self.clock.now())))
@@ -144,12 +152,7 @@ def test_a_host_too_slow_for_the_physics_holds_robot_time_and_the_grasp_holds(tm
     h = WorldHarness(tmp_path)
     try:
         target = np.array(h.world.target_state()["position_mm"])
-        local = world_to_arm(target, h.base.true_pose(), h.scene.arm)
-        h.arm.grip(75.0)
-        h.move_arm(grasp_posture(local + [0, 0, 60], h.scene.arm))
-        h.move_arm(grasp_posture(local, h.scene.arm))
-        h.grip(0.0)
-        h.move_arm(grasp_posture(local + [0, 0, 100], h.scene.arm))
+        h.pick(world_to_arm(target, h.base.true_pose(), h.scene.arm))
         state = h.world.target_state()
         assert state["held_and_lifted"], state
         assert state["lift_mm"] == pytest.approx(100.0, abs=10.0)
@@ -162,12 +165,7 @@ def test_a_host_too_slow_for_the_physics_holds_robot_time_and_the_grasp_holds(tm
 def test_closing_beside_the_target_does_not_pick_it_up(harness):
     target = np.array(harness.world.target_state()["position_mm"])
     local = world_to_arm(target, harness.base.true_pose(), harness.scene.arm)
-    beside = local + [0, 70, 0]
-    harness.arm.grip(75.0)
-    harness.move_arm(grasp_posture(beside + [0, 0, 60], harness.scene.arm))
-    harness.move_arm(grasp_posture(beside, harness.scene.arm))
-    harness.grip(0.0)
-    harness.move_arm(grasp_posture(beside + [0, 0, 100], harness.scene.arm))
+    harness.pick(local + [0, 70, 0])  # 70 mm beside it
     state = harness.world.target_state()
     assert not state["held_and_lifted"] and state["on_table"]
     assert harness.world.finger_opening_mm() < 2.0
