@@ -357,7 +357,7 @@ class Controller:
                     record(Result("search", True, data={"moved_mm": step}))
                     last_search = committed = None
                     continue
-                # Seen by one camera only: turn towards the side of the image it is on, look again.
+                # Seen by one camera only: turn towards the stereo middle (Skills.search_direction), look again.
                 try:
                     robot.base.turn(-SEARCH_TURN_DEG if towards_right else SEARCH_TURN_DEG)
                 except DeviceError as exc:
