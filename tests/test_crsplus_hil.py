@@ -351,6 +351,25 @@ def test_burst_line_overruns_the_receiver(rig: Rig, arm: CrsPlusArm) -> None:
     assert rig.emu.motions_started == 1
 
 
+def test_an_unpaced_line_moves_nothing_while_the_arm_is_held(rig: Rig, arm: CrsPlusArm) -> None:
+    """The diagnostics path obeys the protective stop like every motion method: a move or a
+    gripper command is refused before a byte is written; a query still goes out."""
+    from drivers import MotionInhibited
+
+    commanded = rig.model.commanded_deg()
+    arm.inhibit("e-stop")
+    try:
+        for line in ("JOINT 1,10.0", "MA 0.00,90.00,0.00,0.00,0.00", "OPEN", "GRIP 30.00", "READY"):
+            before = rig.emu.chars_received
+            with pytest.raises(MotionInhibited, match="e-stop"):
+                arm.write_unpaced(line)
+            assert rig.emu.chars_received == before, line
+        assert rig.emu.motions_started == 0 and rig.model.commanded_deg() == commanded
+        arm.write_unpaced("W0")  # not a motion: diagnostics still work during the stop
+    finally:
+        arm.release()
+
+
 # ---------------------------------------------------------------------------------------------
 # Line noise
 # ---------------------------------------------------------------------------------------------

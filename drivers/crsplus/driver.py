@@ -32,7 +32,7 @@ import serial
 
 from drivers import ArmCollision, DeviceError, Disconnected, DriverError, DriverTimeout, LimitViolation, ProtocolError
 from drivers.crsplus import rapl
-from drivers.interfaces import Arm, ArmStatus, JointLimits, LinkStats
+from drivers.interfaces import Arm, ArmStatus, JointLimits, LinkStats, _check_held
 
 log = logging.getLogger(__name__)
 
@@ -1026,14 +1026,18 @@ class CrsPlusArm(Arm):
         """Diagnostics: write a whole line at once, without echo pacing, and return what came back.
 
         Demonstrates the controller's receiver overrun (characters are lost).
-        Moves are checked against the limits as if typed; the firmware limits
-        still apply to whatever a damaged line turns into. The driver
-        resynchronises before its next command.
+        Moves are checked against the limits as if typed, and a move or a gripper
+        command is refused while the arm is held by a protective stop, as every
+        motion method is (``MotionInhibited``); the firmware limits still apply to
+        whatever a damaged line turns into. The driver resynchronises before its
+        next command.
         """
         line = rapl.check_command_text(text)
         verb, args = rapl.split_command(line)
         if verb in rapl.CONTINUOUS_VERBS:
             raise LimitViolation(f"crsplus: {verb} prints until interrupted; the driver does not use it")
+        if verb in rapl.MOTION_VERBS or verb in rapl.GRIPPER_VERBS:
+            _check_held("arm", self.inhibited)
 
         def run() -> bytes:
             self._check_motion_text(verb, args)
