@@ -41,10 +41,13 @@ class SimClock:
         self.held_wall_s = 0.0
 
     def now(self) -> float:
-        held = self._held
-        if held is not None:
-            return held[1]
-        return self._seg_robot[-1] + (time.monotonic() - self._seg_wall[-1]) * self.time_scale
+        # Under the lock: a reading taken as a hold begins must not come out later than the
+        # held time (robot time never runs backwards).
+        with self._lock:
+            held = self._held
+            if held is not None:
+                return held[1]
+            return self._seg_robot[-1] + (time.monotonic() - self._seg_wall[-1]) * self.time_scale
 
     @property
     def held(self) -> bool:
