@@ -256,7 +256,11 @@ class CrsPlusEmulator:
         elif byte == CTRL_C:
             self._note_halt("ctrl-c idle")
             self._line.clear()
-            self.arm.halt()
+            # Only a moving arm is halted: a host repeating Ctrl-C until it sees the prompt can
+            # send one more after the motion's halt, and halting a still arm again (a new
+            # settling of nothing) is not what the controller does.
+            if self.arm.moving():
+                self.arm.halt()
             self._echo(b"^C\r\n")
             self._prompt()
         elif 0x20 <= byte < 0x7F:

@@ -177,11 +177,7 @@ def test_handshake_configures_the_firmware_and_every_command_works(lab: Lab, rig
         assert executed.get(command, 0) >= 1, command
     assert executed["MOVE"] == 2 and executed["TURN"] == 2
     stats = base.link_stats()
-    # A clean line corrupts nothing; a reply later than the 80 ms timeout (a host loaded by two
-    # test workers: once 1 in 19) is sent again and its duplicate suppressed by the firmware, so
-    # every retransmit is a timeout and every command above still ran exactly once.
-    assert stats.frames_sent == stats.frames_received and stats.crc_errors == 0
-    assert stats.retransmits == stats.timeouts == rig.emulator.counters().duplicates_suppressed, stats
+    assert stats.frames_sent == stats.frames_received and stats.retransmits == 0 and stats.crc_errors == 0
     assert 0 < stats.rtt_mean_s <= stats.rtt_max_s
 
 

@@ -303,11 +303,7 @@ def test_the_control_interface_says_when_the_stop_and_the_halt_reached_the_emula
             # The driver sends Ctrl-C three times (and again until the prompt); the controller
             # halts once, so the repeats cannot keep restarting the settling.
             assert len([h for h in halts if h["how"] == "ctrl-c motion"]) >= 2
-            # (A repeat that arrives after the prompt is an idle Ctrl-C, which halts the idle
-            # model again, harmlessly: on a loaded host one did. It is not a halt in motion.)
-            idle = [h["t"] for h in halts if h["how"] == "ctrl-c idle"]
-            in_motion = [t for t in model_halts if not idle or t < min(idle)]
-            assert len(in_motion) == 1 and rig.emulators["crsplus"].halts == 1, (halts, model_halts)
+            assert len(model_halts) == 1 and rig.emulators["crsplus"].halts == 1, halts
             assert [type(e).__name__ for e in errors] == ["DeviceError"]  # 023 MOTION HALTED
 
             sent = time.monotonic()
