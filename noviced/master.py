@@ -499,10 +499,7 @@ class Controller:
             base.clear_faults()
             before = base.odometry()
             try:
-                if speed_mm_s is None:
-                    base.move(-distance_mm)
-                else:
-                    base.move(-distance_mm, speed_mm_s=speed_mm_s)
+                base.move(-distance_mm, speed_mm_s=speed_mm_s)
                 return
             except DeviceError as exc:
                 after = base.odometry()
