@@ -14,14 +14,26 @@ payload (an empty payload means ``{}``). Every reply is JSON, encoding ``applica
   ``{"ok": false, "error": {"code": ..., "message": ...}}`` (``Query.reply_err``, so that
   generic Zenoh tools show it as an error too).
 
-The client tells progress from final by the ``"progress": true`` field; the final reply is the
-last one. ``ok``, ``progress`` and ``error`` are therefore reserved keys in handler results.
+Progress replies are sent only to a query that asks for them with the selector parameter
+``progress`` (``cmd/train?wait;progress``), and such a query must use
+``ConsolidationMode.NONE``: zenoh's default consolidation keeps one reply per key, and every
+reply of a command is on the command's key. A query without ``progress`` gets exactly one
+reply, the final one, so a client with zenoh's default settings (``session.get`` with no
+consolidation argument, ``z_get``) always gets the outcome. The client tells progress from
+final by the ``"progress": true`` field; the final reply is the last one. ``ok``, ``progress``
+and ``error`` are therefore reserved keys in handler results. The other selector parameter a
+handler sees is ``wait`` (``Replies.wait``: the daemon's jobs answer at once with the job's id
+unless the query asks to wait for the outcome); any other parameter is ignored: arguments
+travel only in the payload.
+
+Records (:meth:`Bus.serve_records`): ``novice/<robot>/<kind>/<id>`` answers a plain get with
+one reply, the record as JSON (the daemon's jobs, ``job/<id>`` and ``job/latest``), or the
+error ``not_found``.
 Error codes produced here: ``bad_payload`` (not JSON, or not a JSON object), ``unknown_verb``
 (no handler, or a wildcard query), ``internal`` (the handler raised something other than
 :class:`CommandError`; logged with its traceback), ``overloaded`` (too many worker-thread
 commands at once), ``shutting_down`` (a worker command arriving during close()); a handler
 raising ``CommandError(code, message)`` sends that code.
-Selector parameters (``cmd/move?x=1``) are ignored: arguments travel only in the payload.
 
 One queryable on ``novice/<robot>/cmd/*`` dispatches every verb. Measured on zenoh 1.10:
 overlapping queryables of one session (``cmd/status`` and ``cmd/*``) *both* receive a query for
@@ -91,7 +103,8 @@ _ALL_MESSAGES = [
 _CHUNK = re.compile(r"[A-Za-z0-9_.\-]+")
 _RESERVED = ("ok", "progress", "error")
 
-Handler = Callable[[dict, Callable[[dict], None]], "Mapping[str, Any] | None"]
+Handler = Callable[[dict, "Replies"], "Mapping[str, Any] | None"]
+Lookup = Callable[[str], "Mapping[str, Any] | None"]
 
 
 class BusError(NovicedError):
@@ -148,6 +161,7 @@ class BusAuth:
     dictionary_file: str | os.PathLike[str] | None = None
     commanders: tuple[str, ...] = ()
     observers: tuple[str, ...] = ()
+    observer_verbs: tuple[str, ...] = ("status",)  # the read-only verbs an observer may query
 
 
 def key_prefix(robot: str) -> str:
@@ -158,25 +172,28 @@ def key_prefix(robot: str) -> str:
 
 
 def access_control_rules(
-    robot: str, commanders: Iterable[str], observers: Iterable[str]
+    robot: str, commanders: Iterable[str], observers: Iterable[str],
+    observer_verbs: Iterable[str] = ("status",), records: Iterable[str] = ("job",),
 ) -> dict[str, Any]:
     """The ``access_control`` block for the two roles, as zenoh 1.10's config expects it.
 
     commander: every message kind, both directions, on ``novice/<robot>/**``.
-    observer: may subscribe to ``state/**`` and ``camera/**`` and receive their samples, see
-    and watch the ``alive`` token, and query ``cmd/status`` (read-only by contract; it lets
-    ``novice status`` work for an observer). Nothing else: no put (state cannot be spoofed),
-    no other verb, no queryable (commands cannot be impersonated). Flows are explicit
-    because a rule allowing ``put`` on ingress would let an observer publish state.
+    observer: may subscribe to ``state/**``, ``camera/**`` and the ``records`` (``job/**``)
+    and receive their samples, see and watch the ``alive`` token, query the read-only
+    ``observer_verbs`` (``cmd/status``: it lets ``novice status`` work for an observer) and
+    the records. Nothing else: no put (state cannot be spoofed), no other verb, no queryable
+    (commands cannot be impersonated). Flows are explicit because a rule allowing ``put`` on
+    ingress would let an observer publish state.
     """
     prefix = key_prefix(robot)
     commanders, observers = list(commanders), list(observers)
     both = sorted(set(commanders) & set(observers))
     if both:
         raise BusConfigError(f"users in both roles: {both}")
-    streams = [f"{prefix}/state/**", f"{prefix}/camera/**"]
+    kept = [f"{prefix}/{kind}/**" for kind in records]
+    streams = [f"{prefix}/state/**", f"{prefix}/camera/**", *kept]
     alive = [f"{prefix}/alive"]
-    status = [f"{prefix}/cmd/status"]
+    status = [f"{prefix}/cmd/{verb}" for verb in observer_verbs] + kept
     rules = [
         {"id": "commander-all", "permission": "allow", "flows": ["ingress", "egress"],
          "messages": list(_ALL_MESSAGES), "key_exprs": [f"{prefix}/**"]},
@@ -296,7 +313,7 @@ def _apply_auth(config: zenoh.Config, mode: str, auth: BusAuth, robot: str) -> N
     _insert(config, "transport/auth/usrpwd/dictionary_file", path)
     if roles:
         _insert(config, "access_control",
-                access_control_rules(robot, auth.commanders, auth.observers))
+                access_control_rules(robot, auth.commanders, auth.observers, auth.observer_verbs))
 
 
 def _open(config: zenoh.Config, what: str) -> zenoh.Session:
@@ -327,6 +344,28 @@ def _check_suffix(suffix: str, wildcards: bool) -> None:
         zenoh.KeyExpr(suffix)
     except zenoh.ZError as exc:
         raise BusConfigError(f"key suffix {suffix!r}: {exc}") from exc
+
+
+class Replies:
+    """The reply channel of one command, given to its handler as ``reply``.
+
+    ``reply(dict)`` sends a progress reply, if the query asked for progress (the selector
+    parameter ``progress``), else drops it: a query that did not ask gets only the final
+    reply. ``wait``: whether the query asked to wait for a job's outcome (parameter ``wait``).
+    """
+
+    def __init__(self, send: Callable[[dict], None], *, progress: bool, wait: bool) -> None:
+        self._send = send
+        self.progress = progress
+        self.wait = wait
+
+    def __call__(self, message: dict) -> None:
+        if not isinstance(message, Mapping):
+            raise PayloadError(f"progress must be a dict, got {type(message).__name__}")
+        if self.progress:
+            self._send(message)
+        else:
+            _dumps(message)  # a handler's bad progress fails the same, asked for or not
 
 
 @dataclass(frozen=True)
@@ -368,6 +407,7 @@ class Bus:
         self._running = 0  # commands in flight, inline and on workers
         self._pub_lock = threading.Lock()  # publishers: a put must not race their undeclare
         self._verbs: dict[str, _Verb] = {}
+        self._records: dict[str, zenoh.Queryable] = {}
         self._workers: set[threading.Thread] = set()
         self._publishers: dict[tuple[str, str], zenoh.Publisher] = {}
         self._closed = False
@@ -398,9 +438,20 @@ class Bus:
 
     # --- publishing -------------------------------------------------------------------------
 
-    def publish_json(self, key_suffix: str, obj: Any) -> None:
-        """Publish ``obj`` as JSON on ``novice/<robot>/<key_suffix>`` (e.g. ``state/pose``)."""
-        self._put(key_suffix, _dumps(obj), JSON)
+    def publish_json(self, key_suffix: str, obj: Any, *, declared: bool = True) -> None:
+        """Publish ``obj`` as JSON on ``novice/<robot>/<key_suffix>`` (e.g. ``state/pose``).
+
+        ``declared=False``: a one-off put with no publisher kept, for keys that change
+        (``job/<id>``), so the publishers do not grow without bound."""
+        if declared:
+            self._put(key_suffix, _dumps(obj), JSON)
+            return
+        _check_suffix(key_suffix, wildcards=False)
+        payload = _dumps(obj)
+        with self._pub_lock:
+            if self._closed:
+                raise BusClosed("bus is closed")
+            self._session.put(f"{self.prefix}/{key_suffix}", payload, encoding=zenoh.Encoding(JSON))
 
     def publish_bytes(
         self, key_suffix: str, data: bytes, encoding: str = "application/octet-stream"
@@ -442,6 +493,38 @@ class Bus:
             if verb in self._verbs:
                 raise BusConfigError(f"verb {verb!r} is already served")
             self._verbs[verb] = _Verb(handler, worker, any_payload)
+
+    def serve_records(self, kind: str, lookup: Lookup) -> None:
+        """Answer a get on ``novice/<robot>/<kind>/<id>`` with one reply, ``{"ok": true,
+        <kind>: lookup(id)}``, or the error ``not_found`` when ``lookup`` returns None.
+        ``lookup`` runs on zenoh's callback thread: it must be quick and never block."""
+        if not isinstance(kind, str) or not _CHUNK.fullmatch(kind) or kind == "cmd":
+            raise BusConfigError(f"record kind {kind!r}: one plain key chunk, not 'cmd'")
+        prefix = f"{self.prefix}/{kind}/"
+
+        def answer(query: zenoh.Query) -> None:
+            try:
+                key = str(query.key_expr)
+                name = key[len(prefix):] if key.startswith(prefix) else ""
+                if not _CHUNK.fullmatch(name):
+                    self._send(query, _error("not_found", f"{key}: query one concrete {kind}"))
+                    return
+                record = lookup(name)
+                if record is None:
+                    self._send(query, _error("not_found", f"no {kind} {name!r}"))
+                else:
+                    self._send(query, {"ok": True, kind: dict(record)})
+            except Exception:
+                log.exception("record query failed for %s", query.key_expr)
+            finally:
+                query.drop()
+
+        with self._lock:
+            if self._closed:
+                raise BusClosed("bus is closed")
+            if kind in self._records:
+                raise BusConfigError(f"records {kind!r} are already served")
+            self._records[kind] = self._session.declare_queryable(f"{prefix}*", answer)
 
     def _on_query(self, query: zenoh.Query) -> None:
         # Runs on zenoh-python's callback thread: never raise out of it, always finish the
@@ -532,13 +615,13 @@ class Bus:
     def _run(self, query: zenoh.Query, verb: str, handler: Handler, args: dict) -> None:
         finished = threading.Event()
 
-        def reply(progress: dict) -> None:
+        def send(progress: dict) -> None:
             if finished.is_set():
                 raise BusError(f"{verb}: reply() after the command finished")
-            if not isinstance(progress, Mapping):
-                raise PayloadError(f"progress must be a dict, got {type(progress).__name__}")
             self._send(query, {**progress, "ok": True, "progress": True}, strict=True)
 
+        parameters = query.parameters
+        reply = Replies(send, progress="progress" in parameters, wait="wait" in parameters)
         self._local.in_handler = True
         try:
             result = handler(args, reply)
@@ -597,6 +680,9 @@ class Bus:
                             self._close_grace, sorted(t.name for t in self._workers))
             workers = list(self._workers)
         self._queryable.undeclare()
+        for queryable in self._records.values():
+            queryable.undeclare()
+        self._records.clear()
         for thread in workers:
             # Each has finished its command; this only lets its last lines run.
             thread.join(max(0.05, deadline - time.monotonic()))
@@ -731,10 +817,10 @@ class Client:
         payload = _dumps(dict(args or {})) if raw is None else bytes(raw)
         final: dict | None = None
         finals = progress = 0
-        # Consolidation NONE: the default would keep only the latest reply per key and
-        # swallow the progress stream (measured).
+        # Wait for a job's outcome, with its progress on the way; consolidation NONE, as a
+        # query asking for progress must: the default keeps one reply per key (measured).
         replies = self.session.get(
-            key, payload=payload, encoding=JSON, timeout=timeout,
+            zenoh.Selector(key, "wait;progress"), payload=payload, encoding=JSON, timeout=timeout,
             consolidation=zenoh.ConsolidationMode.NONE)
         for reply in replies:
             message = self._decode(reply, key, timeout, progress)

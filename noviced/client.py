@@ -1,5 +1,10 @@
 """``novice``, the command client: talks only Zenoh (``noviced.bus.Client``) to a running
-``noviced``. Every subcommand is one daemon verb; ``watch`` prints the live state on one line.
+``noviced``. Its subcommands, their arguments and help come from the command table
+(``noviced.commands``); ``watch`` prints the live state on one line.
+
+It speaks to people by default: ``status`` as a summary, a job's progress (a bar for
+training, one line per dock operation) and a one-line outcome, an error with what this
+client can do about it. ``--json`` prints the daemon's final reply as it came.
 
 Exit codes: 0 the daemon said ok; 1 it answered with an error (its code and message are
 printed); 2 bad usage; 3 no daemon answered (not running, wrong endpoint or robot name, or
@@ -10,18 +15,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
+from tqdm import tqdm
+
+from noviced import commands
 from noviced.bus import DEFAULT_ENDPOINT, DEFAULT_ROBOT, BusError, BusTimeout, BusUnavailable, Client
 
-# Jobs that take minutes of robot time: a long default timeout (seconds of wall time).
-LONG_VERBS = {"train": 3600.0, "dock": 1800.0}
-# The daemon's networks (noviced.master.NETWORKS; not imported: the client needs only Zenoh).
-NETWORKS = ("approaching", "centering", "paralleling", "reaching", "adjusting")
+NETWORKS = commands.NETWORKS
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -30,74 +37,184 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--robot", default=DEFAULT_ROBOT, help=f"robot name (default {DEFAULT_ROBOT})")
     parser.add_argument("--user", help="Zenoh user name (when the daemon requires authentication)")
     parser.add_argument("--password-file", type=Path, help="file holding the password (one line)")
-    parser.add_argument("--json", action="store_true", help="print the daemon's replies as JSON")
+    parser.add_argument("--json", action="store_true", help="print the daemon's final reply as JSON")
     parser.add_argument("--timeout", type=float, help="seconds to wait for the final reply")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="COMMAND")
-    for verb, text in (("status", "the daemon's state"), ("stop", "e-stop: platform and arm stop now"),
-                       ("reset", "clear the e-stop"), ("save", "store the networks"),
-                       ("load", "load the stored networks"), ("config", "the running configuration"),
-                       ("dock", "the whole task: dock at the table and grasp the target")):
-        sub.add_parser(verb, help=text)
+    commands.add_subcommands(sub)
     watch = sub.add_parser("watch", help="live one-line state until Ctrl-C")
     watch.add_argument("--seconds", type=float, help="stop after this long")
-    train = sub.add_parser("train", help="train networks from the robot's own motions (default: all five)")
-    train.add_argument("--networks", nargs="+", choices=NETWORKS, metavar="NET",
-                       help=f"which networks ({', '.join(NETWORKS)}; centering and paralleling train together)")
-    train.add_argument("--reaching", type=int, default=63, help="reaching samples (paper: 8, 22, 63, 143)")
-    train.add_argument("--adjusting", type=int, default=20, help="adjusting perturbations")
-    train.add_argument("--turning", type=int, default=12, help="turning rotations (centering and paralleling)")
-    for verb, text in (("approach", "one step towards the table, if the approaching network allows it"),
-                       ("center", "turn the platform to centre the target in both images"),
-                       ("reach", "put the gripper where the reaching network places the target")):
-        sub.add_parser(verb, help=text)
-    sub.add_parser("parallel", help="turn the platform square to the table edge").add_argument(
-        "--max-turns", type=int, default=3, help="corrective turns at most")
-    adjust = sub.add_parser("adjust", help="correct the gripper towards the target until within the threshold")
-    adjust.add_argument("--method", choices=("heuristic", "network"), default="heuristic")
-    adjust.add_argument("--threshold-px", type=float, help="reaching error to stop at (default: the daemon's)")
-    adjust.add_argument("--max-steps", type=int, default=12)
-    sub.add_parser("move", help="drive straight").add_argument("mm", type=float, help="distance, mm (- backwards)")
-    sub.add_parser("turn", help="turn in place").add_argument("deg", type=float, help="angle, degrees (+ left)")
-    joints = sub.add_parser("joints", help="move the arm to five joint angles")
-    joints.add_argument("deg", type=float, nargs=5, metavar="DEG",
-                        help="waist shoulder elbow wrist-pitch wrist-roll, degrees")
-    sub.add_parser("grip", help="set the gripper opening").add_argument("mm", type=float, help="opening, mm")
     return parser
 
 
-def _arguments(args: argparse.Namespace) -> dict[str, Any]:
-    if args.verb in ("move", "grip"):
-        return {"mm": args.mm}
-    if args.verb == "turn":
-        return {"deg": args.deg}
-    if args.verb == "joints":
-        return {"deg": list(args.deg)}
-    if args.verb == "train":
-        chosen = {"reaching": args.reaching, "adjusting": args.adjusting, "turning": args.turning}
-        return chosen | ({"networks": args.networks} if args.networks else {})
-    if args.verb == "parallel":
-        return {"max_turns": args.max_turns}
-    if args.verb == "adjust":
-        chosen = {"method": args.method, "max_steps": args.max_steps}
-        return chosen | ({"threshold_px": args.threshold_px} if args.threshold_px is not None else {})
-    return {}
+# -- progress -------------------------------------------------------------------------------------
 
+class _Progress:
+    """A job's progress on ``out``: a bar per training procedure (tqdm), a line per dock
+    operation, anything else as a short line."""
 
-def _progress(out: TextIO) -> Any:
-    def show(message: dict) -> None:
+    def __init__(self, out: TextIO) -> None:
+        self._out = out
+        self._bar: tqdm | None = None
+        self._procedure: str | None = None
+
+    def __call__(self, message: dict[str, Any]) -> None:
         done, wanted = message.get("done"), message.get("wanted")
-        what = message.get("procedure", "")
         if isinstance(done, int) and isinstance(wanted, int) and wanted:
-            filled = int(20 * done / wanted)
-            out.write(f"\r{what:<12} [{'#' * filled}{'.' * (20 - filled)}] {done}/{wanted}")
-        elif "step" in message:  # a dock's operations, one line each
+            procedure = str(message.get("procedure", ""))
+            if self._bar is None or procedure != self._procedure:
+                self.close()
+                self._bar = tqdm(total=wanted, desc=f"{procedure:<12}", file=self._out, unit="sample",
+                                 dynamic_ncols=False, ncols=80, leave=True)
+                self._procedure = procedure
+            self._bar.total = wanted
+            self._bar.n = min(done, wanted)
+            self._bar.refresh()
+            return
+        self.close()
+        if "step" in message:  # a dock's operations, one line each
             outcome = "ok" if message.get("step_ok") else f"failed: {message.get('reason', '')}"
-            out.write(f"\r{message['step']:3d} {message.get('operation', '?'):<10} {outcome}\n")
+            self._out.write(f"{message['step']:3d} {message.get('operation', '?'):<10} {outcome}\n")
         else:
-            out.write(f"\r{json.dumps(message)[:100]}")
-        out.flush()
-    return show
+            shown = {k: v for k, v in message.items() if k not in ("ok", "progress")}
+            self._out.write(json.dumps(shown)[:100] + "\n")
+        self._out.flush()
 
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+            self._procedure = None
+
+
+# -- what people read ------------------------------------------------------------------------------
+
+def _ago(seconds: float) -> str:
+    seconds = max(0.0, seconds)
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    if seconds < 3600:
+        return f"{int(seconds // 60)} min {int(seconds % 60)} s"
+    return f"{int(seconds // 3600)} h {int(seconds % 3600 // 60)} min"
+
+
+def _job_line(job: dict[str, Any] | None, now: float) -> str:
+    if not job or not job.get("name"):
+        return "none yet"
+    text = f"{job['name']} (job {job.get('id', '?')}) {job.get('state', '?')}"
+    if job.get("ended"):
+        text += f", ended {_ago(now - job['ended'])} ago"
+    elif job.get("started"):
+        text += f", running for {_ago(now - job['started'])}"
+    progress = job.get("progress")
+    if isinstance(progress, dict):
+        if "step" in progress:
+            text += (f"; step {progress['step']} {progress.get('operation', '?')} "
+                     f"{'ok' if progress.get('step_ok') else 'failed'}")
+        elif "done" in progress:
+            text += f"; {progress.get('procedure', '')} {progress['done']}/{progress.get('wanted', '?')}"
+    error = job.get("error")
+    if isinstance(error, dict):
+        text += f"; {error.get('code')}: {error.get('message')}"
+    return text
+
+
+def format_status(status: dict[str, Any], now: float | None = None) -> str:
+    """``novice status`` for people, as ``systemctl status`` reads: the phase, the hold, the
+    job, the networks, each device with its state and since when, the loop's timing."""
+    now = time.time() if now is None else now
+    phase = str(status.get("phase", "?"))
+    if status.get("estopped"):
+        phase += ", E-STOPPED (`novice reset` clears it)"
+    lines = [f"noviced {status.get('robot', '?')!r}: {phase}",
+             f"  hold:      {status.get('held') or 'none'}",
+             f"  job:       {_job_line(status.get('job'), now)}",
+             f"  networks:  {'loaded' if status.get('networks_loaded') else 'not loaded (`novice train` or `load`)'}"]
+    devices = status.get("devices") or {}
+    for i, (name, state) in enumerate(devices.items()):
+        label = "  devices:   " if i == 0 else "             "
+        since = state.get("since")
+        text = f"{name:<8} {state.get('state', '?')}"
+        if isinstance(since, (int, float)):
+            text += f" for {_ago(now - since)}"
+        if state.get("state") != "up":
+            text += f" ({state.get('error')}; {state.get('failures', 0)} failed attempts, " \
+                    f"next in {state.get('retry_in_s', 0):.1f} s)"
+        lines.append(label + text)
+    loop = status.get("loop") or {}
+    if loop:
+        period = loop.get("period_s") or 0.0
+        rate = f"{1.0 / period:.0f} Hz" if period else "?"
+        lines.append(f"  loop:      {rate}, {loop.get('iterations', 0)} ticks, {loop.get('overruns', 0)} overruns;"
+                     f" late p50 {1000 * loop.get('recent_late_p50_s', 0.0):.1f} ms,"
+                     f" p99 {1000 * loop.get('recent_late_p99_s', 0.0):.1f} ms")
+    rig = status.get("rig")
+    if isinstance(rig, dict):
+        lines.append(f"  rig:       pid {rig.get('pid')}, control {rig.get('control')}")
+    return "\n".join(lines)
+
+
+def _number(value: Any, fmt: str, unit: str) -> str:
+    return f"{value:{fmt}} {unit}" if isinstance(value, (int, float)) and math.isfinite(value) else "n/a"
+
+
+def outcome_line(verb: str, reply: dict[str, Any]) -> str:
+    """The one line a successful command ends with (a dock: how it ended, its time, the
+    distance driven, the first reach's error, the adjusting steps)."""
+    job = reply.get("job") if isinstance(reply.get("job"), dict) else None
+    head = f"{verb} (job {job['id']}) {job.get('state', 'done')}" if job and "id" in job else verb
+    if verb == "dock":
+        return (f"{head}: {reply.get('reason', 'docked')}; {_number(reply.get('elapsed_s'), '.1f', 's')} wall, "
+                f"{_number((reply.get('driven_mm') or 0.0) / 1000.0, '.2f', 'm')} driven, first reach "
+                f"{_number(reply.get('first_reach_error_px'), '.1f', 'px')}, "
+                f"{reply.get('adjust_steps', 0)} adjusting steps, {reply.get('corrective_rotations', 0)} corrective "
+                f"rotations{', navigated round the table' if reply.get('navigated') else ''}")
+    if verb == "train":
+        reports = ", ".join(f"{r.get('procedure')} {r.get('samples')}/{r.get('wanted')} samples in "
+                            f"{r.get('motions')} motions" for r in reply.get("reports", []))
+        return f"{head}: trained {', '.join(reply.get('networks', []))} ({reports})"
+    if verb in ("move", "turn"):
+        odo = reply.get("odometry") or {}
+        return (f"{head}: odometry x {_number(odo.get('x_mm'), '.1f', 'mm')}, y {_number(odo.get('y_mm'), '.1f', 'mm')}"
+                f", heading {_number(odo.get('heading_deg'), '.2f', 'deg')}")
+    if verb == "joints":
+        return f"{head}: commanded {' '.join(f'{v:.1f}' for v in reply.get('commanded_deg', []))} deg"
+    if verb == "grip":
+        return f"{head}: gripper {_number(reply.get('gripper_mm'), '.1f', 'mm')}"
+    if verb == "load":
+        return f"{head}: {'networks loaded' if reply.get('loaded') else 'no stored networks to load'}"
+    if verb == "stop":
+        return (f"e-stopped: both devices told to stop in {_number(1000 * reply.get('stop_s', math.nan), '.1f', 'ms')}"
+                f"{'; ' + '; '.join(reply['errors']) if reply.get('errors') else ''} (`novice reset` clears it)")
+    if verb == "reset":
+        return "reset: the e-stop and the devices' latched faults are cleared"
+    if verb == "save":
+        return f"saved the networks to {reply.get('saved')}"
+    if verb == "cancel":
+        return f"cancel: {_job_line(job, time.time())}" if job else "cancel: asked"
+    if verb == "config":
+        return json.dumps(reply.get("config"), indent=2)
+    shown = ", ".join(f"{k} {_short(v)}" for k, v in reply.items() if k not in ("ok", "job", "operation"))
+    return f"{head}: {shown}" if shown else head
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    text = json.dumps(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def error_lines(error: dict[str, Any]) -> list[str]:
+    """What a failed command prints: the code and message, then what to do about it."""
+    code = str(error.get("code", "error"))
+    lines = [f"novice: {code}: {error.get('message', '')}"]
+    hint = commands.HINTS.get(code)
+    if hint:
+        lines.append(f"novice: {hint}")
+    return lines
+
+
+# -- watch --------------------------------------------------------------------------------------
 
 def _watch(client: Client, seconds: float | None, as_json: bool, out: TextIO) -> int:
     latest: dict[str, Any] = {}
@@ -156,29 +273,31 @@ def main(argv: list[str] | None = None, out: TextIO = sys.stdout, err: TextIO = 
         except OSError as exc:
             err.write(f"novice: cannot read the password file: {exc}\n")
             return 2
+    progress: _Progress | None = None
     try:
         with Client(args.robot, connect=args.connect, user=args.user, password=password) as client:
             if args.verb == "watch":
                 return _watch(client, args.seconds, args.json, out)
-            timeout = args.timeout or LONG_VERBS.get(args.verb, 30.0)
-            on_progress = None if args.json else _progress(err)
-            reply = client.call(args.verb, _arguments(args), timeout=timeout, on_progress=on_progress)
+            timeout = args.timeout or commands.verb(args.verb).timeout_s
+            progress = None if args.json else _Progress(err)
+            on_progress: Callable[[dict], None] | None = progress
+            reply = client.call(args.verb, commands.arguments_from(args), timeout=timeout, on_progress=on_progress)
     except (BusUnavailable, BusTimeout) as exc:
         err.write(f"novice: {exc}\n")
         return 3
     except BusError as exc:
         err.write(f"novice: {exc}\n")
         return 3
-    if on_progress is not None and args.verb in LONG_VERBS:
-        err.write("\n")
+    finally:
+        if progress is not None:
+            progress.close()
     if args.json:
         out.write(json.dumps(reply) + "\n")
     elif reply.get("ok"):
-        shown = {k: v for k, v in reply.items() if k != "ok"}
-        out.write("ok" + (" " + json.dumps(shown) if shown else "") + "\n")
+        out.write((format_status(reply) if args.verb == "status" else outcome_line(args.verb, reply)) + "\n")
     if not reply.get("ok"):
         error = reply.get("error") or {}
-        err.write(f"novice: {error.get('code', 'error')}: {error.get('message', '')}\n")
+        err.write("".join(line + "\n" for line in error_lines(error)))
         return 1
     return 0
 

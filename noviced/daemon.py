@@ -37,25 +37,32 @@ import threading
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Callable
+from collections.abc import Callable, Mapping
+from typing import Any
 
-from drivers import DriverError, LimitViolation
-from drivers.crsplus import CrsPlusArm
-from drivers.labmate import LabmateBase
-from noviced import NovicedError
+from drivers import ArmCollision, DeviceError, DriverError, LimitViolation
+from drivers.interfaces import Arm, MobileBase
+from noviced import NovicedError, commands
 from noviced import config as configuration
-from noviced.bus import Bus, BusAuth, CommandError
+from noviced.bus import Bus, BusAuth, CommandError, Handler, Replies
 from noviced.devices import Devices, answered
 from noviced.feeds import VisionFeed
+from noviced.jobs import Job, JobRunner
 from noviced.master import NETWORKS, Controller, TrainingPlan, plain
 from noviced.robot import Robot
-from noviced.skills import HEURISTIC, NETWORK, Result
+from noviced.skills import Result
 from noviced.training import target_vector
 from noviced.vision import Vision
 
 log = logging.getLogger(__name__)
 
 FINGERPRINT_PREFIX = "noviced"
+
+JOB_HISTORY = 20  # jobs kept for status and job/<id>
+JOB_END_GRACE_S = 10.0  # at shutdown, for a cancelled job to reach its next (refused) motion
+
+Progress = Callable[[Mapping[str, Any]], None]
+Work = Callable[[dict[str, Any], Progress], Mapping[str, Any]]
 
 
 class DaemonError(NovicedError):
@@ -145,8 +152,9 @@ class Daemon:
         self.rig = rig  # the --sim child process, if any (its info is reported by status)
         self.estopped = False
         self.errors: list[str] = []
-        self._job_lock = threading.Lock()
-        self._job: dict[str, Any] = {"name": None, "state": "idle"}
+        self._cancel_lock = threading.Lock()  # the running job and its cancel holds
+        self._running_job: Job | None = None
+        self._cancel_holds: dict[int, str] = {}
         self._stop = stop or threading.Event()
         self.timing = LoopTiming(1.0 / cfg.loop.rate_hz, window=cfg.loop.timing_window)
         self._auth_dir: Path | None = None
@@ -162,6 +170,7 @@ class Daemon:
         except BaseException:
             self._forget_credentials()
             raise
+        self.jobs = JobRunner(on_change=self._job_changed, history=JOB_HISTORY)
         self._serve()
 
     # -- start-up ---------------------------------------------------------------------------
@@ -178,7 +187,8 @@ class Daemon:
             out.writelines(f"{c.name}:{c.password}\n" for c in credentials)
         return BusAuth(dictionary_file=dictionary,
                        commanders=tuple(c.name for c in credentials if c.role == "commander"),
-                       observers=tuple(c.name for c in credentials if c.role == "observer"))
+                       observers=tuple(c.name for c in credentials if c.role == "observer"),
+                       observer_verbs=commands.observer_verbs())
 
     def _forget_credentials(self) -> None:
         if self._auth_dir is not None:
@@ -202,7 +212,7 @@ class Daemon:
             controller.close()
             raise
         self.controller = controller
-        devices.start(idle=lambda: not self._job_lock.locked(), period_s=1.0 / cfg.publish.pose)
+        devices.start(idle=lambda: not self.jobs.busy, period_s=1.0 / cfg.publish.pose)
         self.feed = VisionFeed(devices.cameras, self.bus, cfg.publish.vision, cfg.publish.camera,
                                cfg.publish.camera_jpeg_quality, vision=vision, guard=devices.camera_report_lock)
         self.feed.start()
@@ -211,59 +221,140 @@ class Daemon:
 
     # -- commands ---------------------------------------------------------------------------
     def _serve(self) -> None:
-        quick: dict[str, Callable[[dict, Callable], dict]] = {
+        """Serve every verb of the command table (``noviced.commands``): the inline ones on
+        the dispatcher, the jobs through the job runner; and the job records."""
+        inline: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
             "status": self._cmd_status, "config": self._cmd_config, "stop": self._cmd_stop,
-            "reset": self._cmd_reset, "save": self._cmd_save,
+            "reset": self._cmd_reset, "save": self._cmd_save, "cancel": self._cmd_cancel,
         }
-        jobs: dict[str, Callable[[dict, Callable], dict]] = {
-            "move": self._cmd_move, "turn": self._cmd_turn, "joints": self._cmd_joints, "grip": self._cmd_grip,
-            "load": self._cmd_load, "train": self._cmd_train, "dock": self._cmd_dock,
-            "approach": self._cmd_approach, "center": self._cmd_center, "parallel": self._cmd_parallel,
-            "reach": self._cmd_reach, "adjust": self._cmd_adjust,
+        jobs: dict[str, Work] = {
+            "move": self._job_move, "turn": self._job_turn, "joints": self._job_joints, "grip": self._job_grip,
+            "load": self._job_load, "train": self._job_train, "dock": self._job_dock,
+            "approach": self._job_approach, "center": self._job_center, "parallel": self._job_parallel,
+            "reach": self._job_reach, "adjust": self._job_adjust,
         }
-        for verb, handler in quick.items():
-            self.bus.serve(verb, handler, any_payload=verb == "stop")
-        for verb, handler in jobs.items():
-            self.bus.serve(verb, self._as_job(verb, handler), worker=True)
+        declared = {v.name: v for v in commands.VERBS}
+        served = {**{n: "inline" for n in inline}, **{n: "job" for n in jobs}}
+        if served != {n: v.kind for n, v in declared.items()}:
+            raise DaemonError(f"the daemon's verbs do not match the command table: {sorted(served)} "
+                              f"against {sorted(declared)}")
+        for name, handler in inline.items():
+            self.bus.serve(name, self._inline(declared[name], handler), any_payload=declared[name].any_payload)
+        for name, work in jobs.items():
+            self.bus.serve(name, self._job(name, work), worker=True)
+        self.bus.serve_records("job", self._job_record)
 
-    def _as_job(self, verb: str, handler: Callable[[dict, Callable], dict]) -> Callable[[dict, Callable], dict]:
-        def run(args: dict, reply: Callable[[dict], None]) -> dict:
-            if self.estopped:
-                raise CommandError("estopped", "the robot is e-stopped: send reset first")
-            self._need_devices()
-            if not self._job_lock.acquire(blocking=False):
-                raise CommandError("busy", f"another job is running: {self._job['name']}")
-            try:
-                self._job = {"name": verb, "state": "running", "started": time.time()}
-                result = handler(args, reply)
-                if self.estopped:  # a stop ends a platform move normally: the job did not finish
-                    raise CommandError("estopped", f"{verb} was stopped by the e-stop")
-                self._job = {"name": verb, "state": "done", "ended": time.time()}
-                return result
-            except CommandError as exc:
-                self._job = {"name": verb, "state": "failed", "error": str(exc)}
-                raise
-            except LimitViolation as exc:
-                self._job = {"name": verb, "state": "refused", "error": str(exc)}
-                raise CommandError("out_of_range", str(exc)) from exc
-            except DriverError as exc:
-                self._job = {"name": verb, "state": "failed", "error": str(exc)}
-                if self.estopped:
-                    raise CommandError("estopped", str(exc)) from exc
-                if not answered(exc):
-                    self.devices.check_soon()
-                raise CommandError("device", str(exc)) from exc
-            except Exception as exc:
-                # The bus answers "internal" and logs it; the job must not stay "running".
-                self._job = {"name": verb, "state": "failed", "error": f"internal: {type(exc).__name__}: {exc}"}
-                raise
-            finally:
-                if self.estopped:
-                    # A motion command the job sent just as the stop went out could still
-                    # have reached a device after it: stop both again now the job is over.
-                    self.devices.stop_all()
-                self._job_lock.release()
+    def _inline(self, verb: commands.Verb, handler: Callable[[dict[str, Any]], dict[str, Any]]) -> Handler:
+        def run(args: dict, reply: Replies) -> dict[str, Any]:
+            # The e-stop acts whatever its payload: nothing about it may be refused.
+            return handler({} if verb.any_payload else commands.validate(verb.name, args, self.cfg))
         return run
+
+    def _job(self, name: str, work: Work) -> Handler:
+        """The handler of a job verb (on a bus worker): check the arguments and whether the
+        job can run now, queue it; then either answer at once with the job's record, or,
+        when the query asks to ``wait``, forward its progress and answer its outcome."""
+        def handle(args: dict, reply: Replies) -> dict[str, Any]:
+            checked = commands.validate(name, args, self.cfg)
+            self._may_start(name, checked)
+            job = self.jobs.submit(name, checked, lambda job, progress: self._run_job(job, work, progress),
+                                   on_cancel=self._cancel_motion)
+            if not reply.wait:
+                return {"job": job.record(outcome=False), "key": f"{self.bus.prefix}/job/{job.id}"}
+            for message in job.follow():
+                reply(message)
+            job.wait()
+            outcome = job.outcome or {}
+            if not outcome.get("ok"):
+                error = outcome.get("error") or {}
+                raise CommandError(str(error.get("code", "internal")), str(error.get("message", "")))
+            return {**outcome, "job": job.record(outcome=False)}
+        return handle
+
+    def _may_start(self, name: str, args: dict[str, Any]) -> None:
+        """Refuse a job that cannot run now, before it is queued: nothing moves."""
+        if self.estopped:
+            raise CommandError("estopped", "the robot is e-stopped: send reset first")
+        self._need_devices()
+        if name in commands.NEEDS_NETWORKS and not self.loaded:
+            raise CommandError("untrained", f"{name} needs trained networks: train or load first")
+        controller = self.controller
+        assert controller is not None
+        if (name == "train" and "adjusting" in args["networks"] and "reaching" not in args["networks"]
+                and not len(controller.nets.reaching.training_set)):
+            raise CommandError("bad_args", "train: adjusting perturbs reaching postures: train reaching first "
+                                           "(or with it)")
+
+    def _run_job(self, job: Job, work: Work, progress: Callable[[Mapping[str, Any]], None]) -> Mapping[str, Any]:
+        """One job on the runner's thread: its errors as command errors, and the devices
+        stopped again after an e-stop or a cancel."""
+        with self._cancel_lock:
+            self._running_job = job
+        try:
+            if self.estopped:  # stopped while it was queued
+                raise CommandError("estopped", f"{job.name} was stopped by the e-stop before it started")
+            self._need_devices()
+            try:
+                result = work(job.args, progress)
+            except Exception as exc:
+                raise self._job_error(job, exc) from exc
+            if self.estopped:  # a stop ends a platform move normally: the job did not finish
+                raise CommandError("estopped", f"{job.name} was stopped by the e-stop")
+            return result
+        finally:
+            with self._cancel_lock:
+                self._running_job = None
+                cancel_hold = self._cancel_holds.pop(job.id, None)
+            if self.estopped or cancel_hold is not None:
+                # A motion command the job sent just as the stop went out could still have
+                # reached a device after it: stop both again now the job is over.
+                self.devices.stop_all()
+            if cancel_hold is not None:
+                self.devices.release(cancel_hold)
+
+    def _job_error(self, job: Job, exc: Exception) -> CommandError:
+        if self.estopped:
+            return CommandError("estopped", f"{job.name} was stopped by the e-stop: {exc}")
+        if job.cancel_requested:
+            return CommandError("cancelled", f"{job.name} was cancelled ({job.cancel_reason}): {exc}")
+        if isinstance(exc, CommandError):
+            return exc
+        if isinstance(exc, LimitViolation):
+            return CommandError("out_of_range", str(exc))
+        if isinstance(exc, DeviceError) and (exc.faults or isinstance(exc, ArmCollision)):
+            what = ", ".join(exc.faults) or "a collision stop"
+            return CommandError("fault", f"the {exc.device} has a latched fault ({what}) that blocks motion "
+                                         f"until reset ({exc.text})")
+        if isinstance(exc, DriverError):
+            if not answered(exc):
+                self.devices.check_soon()
+            return CommandError("device", str(exc))
+        log.error("job %d (%s) raised", job.id, job.name, exc_info=exc)
+        return CommandError("internal", f"{type(exc).__name__}: {exc}")
+
+    def _cancel_motion(self, job: Job) -> None:
+        """A cancel of the running job: every motion is refused before the wire until the job
+        has ended (it ends at its next motion), and both devices stop now."""
+        reason = f"cancelling job {job.id} ({job.name})"
+        with self._cancel_lock:
+            if self._running_job is not job:
+                return  # it is ending already; its end stops nothing more
+            self._cancel_holds[job.id] = reason
+            self.devices.hold(reason)
+        for line in self.devices.stop_all():
+            log.warning("cancelling job %d: %s", job.id, line)
+
+    def _job_record(self, name: str) -> dict[str, Any] | None:
+        job = self.jobs.latest() if name == "latest" else (
+            self.jobs.get(int(name)) if name.isdigit() else None)
+        return None if job is None else job.record()
+
+    def _job_changed(self, job: Job) -> None:
+        """Every change of a job (state, progress): published on ``job/<id>``."""
+        try:
+            self.bus.publish_json(f"job/{job.id}", job.record(), declared=False)
+        except Exception as exc:  # noqa: BLE001 - the bus closing under a late job
+            log.debug("publishing job %d: %s", job.id, exc)
 
     def _need_devices(self) -> None:
         down = self.devices.down()
@@ -274,37 +365,40 @@ class Daemon:
                 raise CommandError("device_down", f"the daemon is starting: waiting for the devices ({why})")
             raise CommandError("device_down", f"not every device answers ({why}); retrying with backoff")
 
-    def _need_networks(self, verb: str) -> Controller:
+    @property
+    def _ready_controller(self) -> Controller:
         assert self.controller is not None
-        if not self.loaded:
-            raise CommandError("untrained", f"{verb} needs trained networks: train or load first")
         return self.controller
 
     @property
-    def _base(self) -> LabmateBase:
+    def _base(self) -> MobileBase:
         assert self.devices.base is not None
         return self.devices.base
 
     @property
-    def _arm(self) -> CrsPlusArm:
+    def _arm(self) -> Arm:
         assert self.devices.arm is not None
         return self.devices.arm
 
-    def _cmd_status(self, args: dict, reply: Callable) -> dict:
-        _no_args("status", args, set())
+    def _job_summary(self) -> dict[str, Any]:
+        job = self.jobs.latest()
+        return {"name": None, "state": "idle"} if job is None else job.record(outcome=False)
+
+    def _cmd_status(self, args: dict[str, Any]) -> dict[str, Any]:
         return {"robot": self.cfg.robot, "phase": self._phase(), "estopped": self.estopped,
-                "held": self.devices.held, "job": self._job,
+                "held": self.devices.held, "job": self._job_summary(),
+                "jobs": [{k: r[k] for k in ("id", "name", "state", "created", "ended")}
+                         for r in (j.record(outcome=False) for j in self.jobs.history())],
                 "devices": self.devices.as_dict(), "networks_loaded": self.loaded,
                 "loop": self.timing.as_dict(), "rig": getattr(self.rig, "info", None)}
 
     def _phase(self) -> str:
         return "degraded" if self.phase == "ready" and self.devices.down() else self.phase
 
-    def _cmd_config(self, args: dict, reply: Callable) -> dict:
-        _no_args("config", args, set())
+    def _cmd_config(self, args: dict[str, Any]) -> dict[str, Any]:
         return {"config": configuration.to_dict(self.cfg)}
 
-    def _cmd_stop(self, args: dict, reply: Callable) -> dict:
+    def _cmd_stop(self, args: dict[str, Any]) -> dict[str, Any]:
         self.estopped = True
         started = time.monotonic()
         self.devices.hold("the e-stop")  # a running job's next motion is refused before the wire
@@ -313,10 +407,11 @@ class Daemon:
                     f": {errors}" if errors else "")
         return {"estopped": True, "stop_s": time.monotonic() - started, "errors": errors}
 
-    def _cmd_reset(self, args: dict, reply: Callable) -> dict:
-        _no_args("reset", args, set())
-        if self.estopped and self._job_lock.locked():
-            raise CommandError("busy", f"the stopped job ({self._job.get('name')}) is still ending: reset once it has")
+    def _cmd_reset(self, args: dict[str, Any]) -> dict[str, Any]:
+        current = self.jobs.current()
+        if self.estopped and current is not None:
+            raise CommandError("busy", f"the stopped job ({current.name}, job {current.id}) is still ending: "
+                                       "reset once it has")
         self.estopped = False
         self.devices.release("the e-stop")
         if self.devices.base is not None:
@@ -331,129 +426,96 @@ class Daemon:
                 raise CommandError("device", f"clearing the arm's faults: {exc}") from exc
         return {"estopped": False}
 
-    def _cmd_save(self, args: dict, reply: Callable) -> dict:
-        _no_args("save", args, set())
+    def _cmd_save(self, args: dict[str, Any]) -> dict[str, Any]:
         if self.controller is None:
             raise CommandError("device_down", "nothing to save before the devices answer")
         self.controller.save()
         return {"saved": str(configuration.data_path(self.cfg))}
 
-    def _cmd_load(self, args: dict, reply: Callable) -> dict:
-        _no_args("load", args, set())
-        assert self.controller is not None
-        self.loaded = self.controller.load()
+    def _cmd_cancel(self, args: dict[str, Any]) -> dict[str, Any]:
+        job = self.jobs.cancel(args.get("job"))
+        return {"job": job.record(outcome=False)}
+
+    # The jobs: work(args, progress) -> result, on the job runner's thread, args checked.
+    def _job_load(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        self.loaded = self._ready_controller.load()
         return {"loaded": self.loaded}
 
-    def _cmd_move(self, args: dict, reply: Callable) -> dict:
-        mm = _number(args, "mm", -self.cfg.devices.base.max_move_mm, self.cfg.devices.base.max_move_mm)
-        _no_args("move", args, {"mm"})
-        self._base.move(mm)
+    def _job_move(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        self._base.move(args["mm"])
         return {"odometry": _odometry(self._base)}
 
-    def _cmd_turn(self, args: dict, reply: Callable) -> dict:
-        deg = _number(args, "deg", -self.cfg.devices.base.max_turn_deg, self.cfg.devices.base.max_turn_deg)
-        _no_args("turn", args, {"deg"})
-        self._base.turn(deg)
+    def _job_turn(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        self._base.turn(args["deg"])
         return {"odometry": _odometry(self._base)}
 
-    def _cmd_joints(self, args: dict, reply: Callable) -> dict:
-        _no_args("joints", args, {"deg"})
-        deg = args.get("deg")
-        if not (isinstance(deg, list) and len(deg) == 5 and all(_finite(v) for v in deg)):
-            raise CommandError("bad_args", "joints needs deg: a list of 5 numbers (waist, shoulder, elbow, "
-                                           "wrist pitch, wrist roll)")
-        self._arm.move_to([float(v) for v in deg])
+    def _job_joints(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        self._arm.move_to(args["deg"])
         return {"commanded_deg": self._arm.commanded()}
 
-    def _cmd_grip(self, args: dict, reply: Callable) -> dict:
-        lo, hi = self.cfg.devices.arm.gripper_mm
-        mm = _number(args, "mm", lo, hi)
-        _no_args("grip", args, {"mm"})
-        self._arm.grip(mm)
-        return {"gripper_mm": mm}
+    def _job_grip(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        self._arm.grip(args["mm"])
+        return {"gripper_mm": args["mm"]}
 
-    def _cmd_train(self, args: dict, reply: Callable) -> dict:
-        _no_args("train", args, {"networks", "reaching", "adjusting", "turning"})
-        networks = args.get("networks", list(NETWORKS))
-        if not (isinstance(networks, list) and networks and all(isinstance(n, str) for n in networks)):
-            raise CommandError("bad_args", f"train: networks must be a list of names ({', '.join(NETWORKS)})")
-        unknown = sorted(set(networks) - set(NETWORKS))
-        if unknown:
-            raise CommandError("bad_args", f"train: unknown network(s) {', '.join(unknown)} "
-                                           f"(known: {', '.join(NETWORKS)})")
-        plan = TrainingPlan(reaching=_integer(args, "reaching", 8, 500, 63),
-                            adjusting_perturbations=_integer(args, "adjusting", 5, 200, 20),
-                            turning_rotations=_integer(args, "turning", 4, 60, 12))
-        controller = self.controller
-        assert controller is not None
-        if "adjusting" in networks and "reaching" not in networks and not len(controller.nets.reaching.training_set):
-            raise CommandError("bad_args", "train: adjusting perturbs reaching postures: train reaching first "
-                                           "(or with it)")
+    def _job_train(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        networks = args["networks"]
+        plan = TrainingPlan(reaching=args["reaching"], adjusting_perturbations=args["adjusting"],
+                            turning_rotations=args["turning"])
 
-        def progress(procedure: str, done: int, wanted: int) -> None:
-            reply({"procedure": procedure, "done": done, "wanted": wanted})
+        def report(procedure: str, done: int, wanted: int) -> None:
+            progress({"procedure": procedure, "done": done, "wanted": wanted})
 
-        reports = controller.train_all(plan, progress=progress, networks=networks)
+        reports = self._ready_controller.train_all(plan, progress=report, networks=networks)
         if set(networks) == set(NETWORKS):
             self.loaded = True
         return {"networks": sorted(networks), "reports": [vars(r) for r in reports]}
 
-    def _cmd_dock(self, args: dict, reply: Callable) -> dict:
-        _no_args("dock", args, set())
+    def _job_dock(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
         numbers = itertools.count(1)
+        started = time.monotonic()
+        path = _PathLength(self._base)
 
-        def progress(step: dict[str, Any]) -> None:
+        def step(record: dict[str, Any]) -> None:
+            path.extend()
             # "ok" is the envelope's (every progress reply is ok): the step's outcome is step_ok.
-            reply({"step": next(numbers), "operation": step["operation"], "step_ok": step["ok"],
-                   "reason": step["reason"]})
+            progress({"step": next(numbers), "operation": record["operation"], "step_ok": record["ok"],
+                      "reason": record["reason"]})
 
-        result = self._need_networks("dock").dock(on_step=progress)
-        if not result.ok and self.estopped:
-            raise CommandError("estopped", f"the dock was stopped: {result.reason}")
+        result = self._ready_controller.dock(on_step=step)
         if not result.ok:
             raise CommandError("dock_failed", result.reason)
+        path.extend()
         return {"docked": True, "reason": result.reason, "navigated": result.navigated,
+                "elapsed_s": time.monotonic() - started, "driven_mm": path.length_mm,
                 "first_reach_error_px": result.first_reach_error_px, "final_error_px": result.final_error_px,
                 "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
                 "corrective_rotations": result.corrective_rotations, "steps": result.steps}
 
     # The single operations of Figure 10, each from a fresh look.
-    def _operation(self, verb: str, result: Result) -> dict:
+    def _operation(self, verb: str, result: Result) -> dict[str, Any]:
         if not result.ok:
-            raise CommandError("estopped" if self.estopped else f"{verb}_failed", f"{verb}: {result.reason}")
+            raise CommandError(f"{verb}_failed", f"{verb}: {result.reason}")
         return {"operation": verb, **plain(result.data)}
 
-    def _cmd_approach(self, args: dict, reply: Callable) -> dict:
-        _no_args("approach", args, set())
-        return self._operation("approach", self._need_networks("approach").skills.approach())
+    def _job_approach(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        return self._operation("approach", self._ready_controller.skills.approach())
 
-    def _cmd_center(self, args: dict, reply: Callable) -> dict:
-        _no_args("center", args, set())
-        return self._operation("center", self._need_networks("center").skills.center())
+    def _job_center(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        return self._operation("center", self._ready_controller.skills.center())
 
-    def _cmd_parallel(self, args: dict, reply: Callable) -> dict:
-        _no_args("parallel", args, {"max_turns"})
-        max_turns = _integer(args, "max_turns", 1, 10, 3)
-        return self._operation("parallel", self._need_networks("parallel").skills.parallel(max_turns=max_turns))
+    def _job_parallel(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        return self._operation("parallel", self._ready_controller.skills.parallel(max_turns=args["max_turns"]))
 
-    def _cmd_reach(self, args: dict, reply: Callable) -> dict:
-        _no_args("reach", args, set())
-        return self._operation("reach", self._need_networks("reach").skills.reach())
+    def _job_reach(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        return self._operation("reach", self._ready_controller.skills.reach())
 
-    def _cmd_adjust(self, args: dict, reply: Callable) -> dict:
-        _no_args("adjust", args, {"method", "threshold_px", "max_steps"})
-        method = args.get("method", HEURISTIC)
-        if method not in (HEURISTIC, NETWORK):
-            raise CommandError("bad_args", f"adjust: method must be {HEURISTIC!r} or {NETWORK!r}, got {_shown(method)}")
-        threshold = (_number(args, "threshold_px", 0.5, 50.0) if "threshold_px" in args
-                     else self.cfg.controller.reach_threshold_px)
-        max_steps = _integer(args, "max_steps", 1, 50, 12)
-        controller = self._need_networks("adjust")
+    def _job_adjust(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
+        controller = self._ready_controller
         target = target_vector(controller.robot.look())
         if target is None:
             raise CommandError("adjust_failed", "adjust: target not seen in both images")
-        return self._operation("adjust", controller.skills.adjust(target, method=method, threshold_px=threshold,
-                                                                  max_steps=max_steps))
+        return self._operation("adjust", controller.skills.adjust(
+            target, method=args["method"], threshold_px=args["threshold_px"], max_steps=args["max_steps"]))
 
     # -- the control loop -----------------------------------------------------------------------
     def run(self) -> None:
@@ -501,8 +563,8 @@ class Daemon:
             return "e-stopped: waiting for reset"
         if self.devices.arm is not None and self.devices.arm.known_faults():
             return "arm stopped on a collision: waiting for reset"
-        job = self._job
-        return f"{job['name']}: {job['state']}" if job.get("name") else "idle"
+        job = self.jobs.latest()
+        return f"{job.name} (job {job.id}): {job.state}" if job is not None else "idle"
 
     def _state(self, topic: str) -> dict[str, Any]:
         devices = self.devices
@@ -523,7 +585,7 @@ class Daemon:
                     "actual_age_s": None if devices.arm_actual_time is None else now - devices.arm_actual_time,
                     "up": devices.states["arm"].up, "estopped": self.estopped}
         if topic == "job":
-            return {"time": now, **self._job, "estopped": self.estopped}
+            return {"time": now, **self._job_summary(), "estopped": self.estopped}
         status = devices.base_status
         return {"time": now, "phase": self._phase(), "loop": self.timing.as_dict(), "estopped": self.estopped,
                 "held": self.devices.held, "devices": devices.as_dict(),
@@ -548,6 +610,8 @@ class Daemon:
         sd_notify("STOPPING=1\nSTATUS=stopping: parking the arm and saving")
         for line in self.devices.stop_all():
             log.warning("stopping at shutdown: %s", line)
+        if not self.jobs.close(JOB_END_GRACE_S):
+            log.warning("the running job did not end within %g s of its cancel", JOB_END_GRACE_S)
         if self.feed is not None:
             self.feed.close()
         if self.robot is not None:
@@ -567,47 +631,31 @@ class Daemon:
         self.devices.close()
 
 
-def _finite(value: Any) -> bool:
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        return False
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an integer beyond any float
-        return False
+class _PathLength:
+    """The platform's path length over a job, from its odometry read after each step (the
+    straight line between two readings: a step's moves are straight or turns in place)."""
+
+    def __init__(self, base: MobileBase) -> None:
+        self._base = base
+        self.length_mm = 0.0
+        self._last = self._read()
+
+    def _read(self) -> tuple[float, float] | None:
+        try:
+            odo = self._base.odometry()
+        except DriverError as exc:
+            log.debug("odometry for the path length: %s", exc)
+            return None
+        return odo.x_mm, odo.y_mm
+
+    def extend(self) -> None:
+        now = self._read()
+        if now is not None and self._last is not None:
+            self.length_mm += math.dist(now, self._last)
+        self._last = now if now is not None else self._last
 
 
-def _shown(value: Any, limit: int = 80) -> str:
-    """``repr(value)``, cut short: an error names what was wrong without echoing a megabyte."""
-    text = repr(value)
-    return text if len(text) <= limit else f"{text[:limit - 3]}..."
-
-
-def _number(args: dict, key: str, lo: float, hi: float) -> float:
-    value = args.get(key)
-    if not _finite(value):
-        raise CommandError("bad_args", f"{key} must be a number, got {_shown(value)}")
-    if not lo <= value <= hi:
-        raise CommandError("out_of_range", f"{key} {_shown(value)} is out of range {lo:g}..{hi:g}")
-    return float(value)
-
-
-def _integer(args: dict, key: str, lo: int, hi: int, default: int) -> int:
-    value = args.get(key, default)
-    if not isinstance(value, int) or isinstance(value, bool):
-        raise CommandError("bad_args", f"{key} must be an integer, got {_shown(value)}")
-    if not lo <= value <= hi:
-        raise CommandError("out_of_range", f"{key} {_shown(value)} is out of range {lo}..{hi}")
-    return value
-
-
-def _no_args(verb: str, args: dict, allowed: set[str]) -> None:
-    unknown = sorted(set(args) - allowed)
-    if unknown:
-        known = ", ".join(sorted(allowed)) or "none"
-        raise CommandError("bad_args", f"{verb}: unknown argument(s) {', '.join(unknown)} (known: {known})")
-
-
-def _odometry(base: LabmateBase) -> dict[str, float]:
+def _odometry(base: MobileBase) -> dict[str, float]:
     odo = base.odometry()
     return {"x_mm": odo.x_mm, "y_mm": odo.y_mm, "heading_deg": math.degrees(odo.heading_rad)}
 
