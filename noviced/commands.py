@@ -286,14 +286,18 @@ def validate(name: str, args: Mapping[str, Any], config: Any = None) -> dict[str
     ``config``: the running configuration, for ranges and defaults that name a key. Raises
     :class:`CommandError` ``bad_args`` (unknown, missing or mistyped) or ``out_of_range``.
     """
-    declared = verb(name)
-    known = {arg.name for arg in declared.args}
+    return check_args(name, verb(name).args, args, config)
+
+
+def check_args(name: str, declared: Sequence[Arg], args: Mapping[str, Any], config: Any = None) -> dict[str, Any]:
+    """``args`` checked against the arguments ``declared`` for verb ``name`` (see :func:`validate`)."""
+    known = {arg.name for arg in declared}
     unknown = sorted(set(args) - known)
     if unknown:
         raise CommandError("bad_args", f"{name}: unknown argument(s) {', '.join(unknown)} "
                                        f"(known: {', '.join(sorted(known)) or 'none'})")
     out: dict[str, Any] = {}
-    for arg in declared.args:
+    for arg in declared:
         if arg.name in args:
             out[arg.name] = _check(name, arg, args[arg.name], config)
         elif arg.required:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import json
 import os
 import pickle
 import re
@@ -19,6 +20,7 @@ import shutil
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -191,3 +193,58 @@ def _train_store(where: Path, rig_dir: Path) -> TrainedStore:
                 reports = controller.train_all(TrainingPlan(reaching=TRAINING_REACHING_SAMPLES))
     assert (data_dir / "manifest.json").is_file(), "train_all stores what it trained"
     return TrainedStore(data_dir=data_dir, fingerprint=fingerprint, reports=reports, started_empty=started_empty)
+
+
+# ---------------------------------------------------------------------------------------------
+# A Zenoh client as the README tells a new user to write one
+# ---------------------------------------------------------------------------------------------
+class DefaultZenoh:
+    """Zenoh sessions opened as the README says (client mode, the daemon's endpoint, no
+    multicast scouting) whose queries keep every setting at Zenoh's default: ``get`` has no
+    consolidation and no timeout argument. Closed when the test ends."""
+
+    def __init__(self) -> None:
+        self._sessions: list[Any] = []
+        self._entities: list[Any] = []
+
+    def open(self, endpoint: str) -> Any:
+        import zenoh
+
+        config = zenoh.Config()
+        config.insert_json5("mode", '"client"')
+        config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        session = zenoh.open(config)
+        self._sessions.append(session)
+        return session
+
+    @staticmethod
+    def get(session: Any, key: str, payload: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+        """Every reply to a plain ``session.get``, decoded from JSON."""
+        out = []
+        for reply in session.get(key, payload=None if payload is None else json.dumps(payload)):
+            sample = reply.ok if reply.ok is not None else reply.err
+            out.append(json.loads(sample.payload.to_bytes()))
+        return out
+
+    def subscribe(self, session: Any, key: str) -> list[dict[str, Any]]:
+        """The decoded samples on ``key``, as they arrive (a default subscriber)."""
+        got: list[dict[str, Any]] = []
+        self._entities.append(session.declare_subscriber(
+            key, lambda sample: got.append(json.loads(sample.payload.to_bytes()))))
+        return got
+
+    def close(self) -> None:
+        for entity in self._entities:
+            entity.undeclare()
+        for session in self._sessions:
+            session.close()
+
+
+@pytest.fixture
+def default_zenoh() -> Iterator[DefaultZenoh]:
+    sessions = DefaultZenoh()
+    try:
+        yield sessions
+    finally:
+        sessions.close()

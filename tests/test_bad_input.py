@@ -20,7 +20,7 @@ What is here, all without a rig:
   moves nothing; an accepted one moves exactly what was asked; ``status`` answers after.
   The client side too: a reply or a state sample nested past the parser's depth is a
   ``BusError`` or a dropped sample, never an escaping ``RecursionError``.
-- The daemon's argument validators (``_number``, ``_integer``, ``_no_args``) called directly.
+- The command table's argument validation (``noviced.commands.check_args``) called directly.
 - The operations (``noviced.skills``) with networks that predict anything at all: a reach the
   network puts outside the configured joint bounds is refused with no arm command; adjusting
   never sends a posture outside the arm's limits; a turn a network predicts beyond the
@@ -48,9 +48,10 @@ from hypothesis import strategies as st
 
 from drivers import LimitViolation
 from drivers.interfaces import Arm, ArmStatus, BaseStatus, LinkStats, MobileBase, Odometry
+from noviced import commands
 from noviced import config as configuration
 from noviced.bus import BusProtocolError, BusUnavailable, Client, CommandError
-from noviced.daemon import Daemon, _integer, _no_args, _number
+from noviced.daemon import Daemon
 from noviced.master import NETWORKS
 from noviced.robot import ControllerConfig, Robot
 from noviced.skills import HEURISTIC, NETWORK, Networks, Skills
@@ -705,7 +706,8 @@ def test_number_returns_an_in_range_float_or_raises_command_error_naming_the_key
     lo, hi = bounds[0], bounds[0] + bounds[1]
     args = {key: value} if present else {}
     try:
-        got = _number(args, key, lo, hi)
+        got = commands.check_args("verb", [commands.Arg(key, "number", "", required=True, bounds=(lo, hi))],
+                                  args)[key]
     except CommandError as exc:
         assert exc.code in ("bad_args", "out_of_range") and key in exc.message
         assert not (present and _number_ok(value, lo, hi))
@@ -722,7 +724,8 @@ def test_integer_returns_an_in_range_int_or_raises_command_error_naming_the_key(
     hi, default = lo + width, lo
     args = {key: value} if present else {}
     try:
-        got = _integer(args, key, lo, hi, default)
+        got = commands.check_args("verb", [commands.Arg(key, "integer", "", bounds=(lo, hi), default=default)],
+                                  args)[key]
     except CommandError as exc:
         assert exc.code in ("bad_args", "out_of_range") and key in exc.message
         assert present and not _integer_ok(value, lo, hi)
@@ -732,13 +735,17 @@ def test_integer_returns_an_in_range_int_or_raises_command_error_naming_the_key(
 
 @fuzz(800)
 @given(args=st.dictionaries(JUNK_KEYS, JUNK, max_size=5), allowed=st.sets(JUNK_KEYS, max_size=4))
-def test_no_args_refuses_exactly_the_unknown_keys_and_names_them(args: dict[str, Any], allowed: set[str]) -> None:
+def test_unknown_keys_are_refused_exactly_and_named(args: dict[str, Any], allowed: set[str]) -> None:
     unknown = set(args) - allowed
     try:
-        _no_args("verb", args, allowed)
+        commands.check_args("verb", [commands.Arg(name, "number", "") for name in sorted(allowed)], args)
     except CommandError as exc:
-        assert unknown and exc.code == "bad_args"
-        assert all(name in exc.message for name in unknown), (unknown, exc.message)
+        assert exc.code in ("bad_args", "out_of_range")
+        if unknown:  # refused for the unknown keys first, naming every one of them
+            assert exc.code == "bad_args" and "unknown argument" in exc.message
+            assert all(name in exc.message for name in unknown), (unknown, exc.message)
+        else:  # the known keys' junk values, never as unknown
+            assert "unknown argument" not in exc.message
     else:
         assert not unknown
 

@@ -28,6 +28,7 @@ from noviced.bus import (
     Client,
     CommandError,
     PayloadError,
+    Replies,
     access_control_rules,
     zenoh_config,
 )
@@ -84,11 +85,13 @@ def bus_client() -> Iterator[tuple[Bus, Client]]:
         yield bus, client
 
 
-def raw_replies(client: Client, verb: str, payload: bytes | None, timeout: float = 2.0) -> list[dict]:
+def raw_replies(client: Client, verb: str, payload: bytes | None, timeout: float = 2.0,
+                parameters: str = "wait;progress") -> list[dict]:
     """Every reply to one query, decoded, bypassing Client.call's envelope logic (and its
-    JSON encoding: the payload goes as given)."""
+    JSON encoding: the payload goes as given). ``parameters``: the selector's, by default
+    as the client asks (a job's outcome, its progress before it)."""
     replies = client.session.get(
-        f"{client.prefix}/cmd/{verb}", payload=payload, timeout=timeout,
+        zenoh.Selector(f"{client.prefix}/cmd/{verb}", parameters), payload=payload, timeout=timeout,
         consolidation=zenoh.ConsolidationMode.NONE)
     out = []
     for reply in replies:
@@ -250,6 +253,27 @@ def test_progress_replies_then_final(bus_client: tuple[Bus, Client], worker: boo
     final = client.call("job", {"steps": 5}, on_progress=progress.append)
     assert final == {"ok": True, "done": 5}
     assert progress == [{"ok": True, "progress": True, "step": i} for i in range(5)]
+
+
+@pytest.mark.parametrize("worker", [False, True])
+def test_a_query_that_does_not_ask_for_progress_gets_one_reply_the_final(
+        bus_client: tuple[Bus, Client], worker: bool) -> None:
+    bus, client = bus_client
+    asked: list[tuple[bool, bool]] = []
+
+    def job(args: dict, reply: Replies) -> dict:
+        asked.append((reply.progress, reply.wait))
+        for step in range(5):
+            reply({"step": step})
+        return {"done": 5}
+
+    bus.serve("job", job, worker=worker)
+    # Zenoh's defaults: no consolidation argument, no parameters (one reply per key is kept).
+    replies = list(client.session.get(f"{client.prefix}/cmd/job", payload=b"{}", timeout=5))
+    assert [json.loads(r.ok.payload.to_bytes()) for r in replies] == [{"ok": True, "done": 5}]
+    assert raw_replies(client, "job", b"{}", parameters="") == [{"zenoh_error": False, "ok": True, "done": 5}]
+    assert len(raw_replies(client, "job", b"{}")) == 6  # asked for progress: 5 of them, then the final
+    assert asked == [(False, False), (False, False), (True, True)]
 
 
 def test_bad_payload(bus_client: tuple[Bus, Client]) -> None:

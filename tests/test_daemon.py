@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -511,6 +512,12 @@ def test_with_authentication_an_observer_reads_but_cannot_command(tmp_path):
             subscription.close()
         assert operator.call("move", {"mm": 100}, timeout=30)["ok"]
         assert d.truth(status)["platform"]["pose"] != before
+        # The job records are the observer's to read, as status is; cancel is not.
+        [record] = [json.loads(r.ok.payload.to_bytes())
+                    for r in viewer.session.get(f"novice/{ROBOT}/job/latest", timeout=5)]
+        assert record["ok"] and record["job"]["name"] == "move" and record["job"]["state"] == "done", record
+        with pytest.raises(BusUnavailable):
+            viewer.call("cancel", timeout=3)
     finally:
         for client in clients:
             client.close()
@@ -528,8 +535,9 @@ def test_an_arm_collision_stop_is_reported_in_health_and_cleared_by_reset(daemon
     status = client.call("status")
     folded = [0.0, 20.0, -125.0, 15.0, 0.0]  # gripper tucked back onto the platform
     reply = client.call("joints", {"deg": folded}, timeout=60)
-    assert reply["ok"] is False and reply["error"]["code"] == "device", reply
-    assert "COLLISION STOP" in reply["error"]["message"], reply
+    # A latched fault, which `novice reset` clears (the client says so), not a lost device.
+    assert reply["ok"] is False and reply["error"]["code"] == "fault", reply
+    assert "COLLISION STOP" in reply["error"]["message"] and "until reset" in reply["error"]["message"], reply
     truth = daemon.truth(status)
     assert truth["arm"]["fault"] == "collision" and truth["collisions"], truth["collisions"]
     assert "platform" in {hit["other"] for hit in truth["collisions"]}, truth["collisions"]
@@ -541,8 +549,123 @@ def test_an_arm_collision_stop_is_reported_in_health_and_cleared_by_reset(daemon
     seen = health()
     assert seen.get("arm") == {"faults": ["collision"]}, seen.get("arm")
     assert seen["devices"]["arm"]["state"] == "up"  # an error reply, not a lost device
-    assert client.call("joints", {"deg": [0.0, 90.0, 0.0, 0.0, 0.0]}, timeout=30)["error"]["code"] == "device"
+    assert client.call("joints", {"deg": [0.0, 90.0, 0.0, 0.0, 0.0]}, timeout=30)["error"]["code"] == "fault"
     assert client.call("reset")["ok"]
     assert client.call("joints", {"deg": [0.0, 90.0, 0.0, 0.0, 0.0]}, timeout=60)["ok"]
     assert health().get("arm") == {"faults": []}
     assert daemon.truth(status)["arm"]["fault"] is None
+
+
+def test_a_client_with_zenohs_default_settings_gets_the_outcome_of_every_command(daemon, default_zenoh):
+    session = default_zenoh.open(f"tcp/127.0.0.1:{daemon.port}")
+    records = default_zenoh.subscribe(session, f"novice/{ROBOT}/job/**")
+    _replies = default_zenoh.get
+    [status] = _replies(session, f"novice/{ROBOT}/cmd/status")
+    assert status["ok"] and status["robot"] == ROBOT
+    # A job answers at once with its record and where its outcome will be.
+    [accepted] = _replies(session, f"novice/{ROBOT}/cmd/move", {"mm": 60})
+    assert accepted["ok"] and accepted["job"]["name"] == "move", accepted
+    assert accepted["job"]["state"] in ("queued", "running") and "progress" not in accepted
+    job_id = accepted["job"]["id"]
+    assert accepted["key"] == f"novice/{ROBOT}/job/{job_id}"
+    deadline = time.monotonic() + 60
+    while True:
+        [fetched] = _replies(session, accepted["key"])
+        assert fetched["ok"], fetched
+        if fetched["job"]["state"] not in ("queued", "running", "stopping"):
+            break
+        assert time.monotonic() < deadline, fetched
+        time.sleep(0.2)
+    record = fetched["job"]
+    assert record["state"] == "done" and record["args"] == {"mm": 60.0}, record
+    outcome = record["outcome"]
+    assert outcome["ok"] is True and abs(outcome["odometry"]["x_mm"] - 60) < 5, outcome
+    [latest] = _replies(session, f"novice/{ROBOT}/job/latest")
+    assert latest["job"]["id"] == job_id
+    [missing] = _replies(session, f"novice/{ROBOT}/job/99999")
+    assert missing["ok"] is False and missing["error"]["code"] == "not_found"
+    # Every change of the record was published on its key, the outcome last.
+    deadline = time.monotonic() + 5
+    while not any(r["id"] == job_id and r["state"] == "done" for r in records) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    states = [r["state"] for r in records if r["id"] == job_id]
+    assert states[-1] == "done" and "running" in states, states
+    assert [r for r in records if r["id"] == job_id][-1]["outcome"] == outcome
+    # ?wait: one reply, the outcome itself, still with the default consolidation.
+    [turned] = _replies(session, f"novice/{ROBOT}/cmd/turn?wait", {"deg": 5})
+    assert turned["ok"] and "odometry" in turned and turned["job"]["state"] == "done", turned
+    # A refusal is the one reply, and nothing is queued.
+    [refused] = _replies(session, f"novice/{ROBOT}/cmd/move", {"mm": 1e9})
+    assert refused == {"ok": False, "error": refused["error"]} and refused["error"]["code"] == "out_of_range"
+    [again] = _replies(session, f"novice/{ROBOT}/job/latest")
+    assert again["job"]["name"] == "turn"
+
+
+def test_cancel_stops_the_running_job_and_its_states_show_in_status_and_state_job(daemon):
+    client = daemon.connect()
+    status = client.call("status")
+    start = daemon.truth(status)["platform"]["pose"]
+    jobs: list[dict[str, Any]] = []
+    subscription = client.subscribe("state/job", lambda topic, value: jobs.append(value))
+    outcome: dict[str, Any] = {}
+    try:
+        mover = threading.Thread(target=lambda: outcome.update(client.call("move", {"mm": -4800}, timeout=60)))
+        mover.start()
+        deadline = time.monotonic() + 20
+        while client.call("status")["job"].get("state") != "running":
+            assert time.monotonic() < deadline and mover.is_alive(), outcome
+            time.sleep(0.1)
+        time.sleep(1.0)  # backwards, away from the table: under way for ~24 s of robot time
+        at_cancel = daemon.truth(status)["platform"]["pose"]
+        cancelled = client.call("cancel")
+        assert cancelled["ok"] and cancelled["job"]["state"] in ("stopping", "cancelled"), cancelled
+        mover.join(30)
+        assert not mover.is_alive()
+        assert outcome["ok"] is False and outcome["error"]["code"] == "cancelled", outcome
+        truth = daemon.truth(status)
+        assert truth["platform"]["moving"] is False
+        pose = truth["platform"]["pose"]
+        travelled = math.hypot(pose["x_mm"] - start["x_mm"], pose["y_mm"] - start["y_mm"])
+        braking = math.hypot(pose["x_mm"] - at_cancel["x_mm"], pose["y_mm"] - at_cancel["y_mm"])
+        # Stopped where it was cancelled (the cancel's round trip is ~1 s of robot time at 10x), well
+        # short of the 4.8 m asked for, and it stays stopped: the job sends nothing after it.
+        assert braking < 600 and 20 < travelled < 4000, (start, at_cancel, pose)
+        time.sleep(0.5)
+        assert daemon.truth(status)["platform"]["pose"] == pose
+        after = client.call("status")
+        assert after["job"]["state"] == "cancelled" and after["estopped"] is False and after["held"] is None, after
+        assert [j["state"] for j in after["jobs"]][-1] == "cancelled"
+        assert client.call("cancel")["error"]["code"] == "no_job"
+        # No reset needed: a cancel is not an e-stop.
+        assert client.call("move", {"mm": 30}, timeout=30)["ok"]
+        time.sleep(1.0)  # state/job at 2 Hz
+    finally:
+        subscription.close()
+    seen = [j.get("state") for j in jobs]
+    assert "running" in seen and "cancelled" in seen, seen
+
+
+def test_the_client_speaks_to_people(daemon):
+    import io
+
+    from noviced.client import main as novice
+
+    where = ["--connect", f"tcp/127.0.0.1:{daemon.port}", "--robot", ROBOT]
+    out = io.StringIO()
+    assert novice(where + ["status"], out, io.StringIO()) == 0
+    lines = out.getvalue().splitlines()
+    assert lines[0] == f"noviced '{ROBOT}': ready", lines
+    assert any(line.startswith("  devices:   base     up for ") for line in lines), lines
+    assert any(line.startswith("             arm      up for ") for line in lines), lines
+    assert any(line.startswith("  loop:      ") and " Hz, " in line for line in lines), lines
+    out = io.StringIO()
+    assert novice(where + ["turn", "5"], out, io.StringIO()) == 0
+    assert re.fullmatch(r"turn \(job \d+\) done: odometry x -?\d+\.\d mm, y -?\d+\.\d mm, heading \d+\.\d\d deg\n",
+                        out.getvalue()), out.getvalue()
+    out, err = io.StringIO(), io.StringIO()
+    assert novice(where + ["--json", "turn", "-5"], out, err) == 0
+    reply = json.loads(out.getvalue())
+    assert reply["ok"] and reply["job"]["state"] == "done" and "odometry" in reply
+    out, err = io.StringIO(), io.StringIO()
+    assert novice(where + ["cancel"], out, err) == 1
+    assert err.getvalue().startswith("novice: no_job: "), err.getvalue()

@@ -1,8 +1,9 @@
 """The whole dock job through the command client: ``novice dock`` as a subprocess against
 ``noviced --sim`` as a subprocess (the PyBullet rig as the daemon's child), on a copy of
 the networks trained once per run (``trained_store`` in conftest.py), so nothing here
-trains. Judged by the client's exit code and reply and by the rig's ground truth, read over
-the rig's HTTP control interface whose address ``novice --json status`` reports.
+trains. Judged by the client's exit code, its outcome line, the job's final reply as a client with
+Zenoh's default settings fetches it, and the rig's ground truth, read over the rig's HTTP
+control interface whose address ``novice --json status`` reports.
 """
 
 from __future__ import annotations
@@ -146,14 +147,22 @@ def daemon(trained_store, tmp_path: Path) -> Iterator[DaemonProcess]:
         d.close()
 
 
-def test_novice_dock_grasps_the_target_and_a_second_dock_meanwhile_is_busy(daemon):
+DOCK_OUTCOME = re.compile(
+    r"dock \(job (\d+)\) done: (.+); (\d+\.\d) s wall, (\d+\.\d\d) m driven, first reach (\d+\.\d) px, "
+    r"(\d+) adjusting steps, (\d+) corrective rotations\n")
+
+
+def test_novice_dock_grasps_the_target_and_a_second_dock_meanwhile_is_busy(daemon, default_zenoh):
     status = daemon.status()
     assert status["robot"] == ROBOT and status["estopped"] is False, status
     assert status["networks_loaded"] is True, "the daemon loads the copied store (same fingerprint): no training"
     before = _truth(status)
     assert not before["target"]["held_and_lifted"], before["target"]
+    # Beside novice, a client written from the README with Zenoh's default settings.
+    plain = default_zenoh.open(daemon.endpoint)
+    records = default_zenoh.subscribe(plain, f"novice/{ROBOT}/job/**")
 
-    # Without --json the client shows the job's progress (stderr) and prints "ok {reply}".
+    # Without --json the client shows the job's progress (stderr) and ends with one line.
     dock = daemon.start_novice("dock")
     try:
         deadline = time.monotonic() + 30
@@ -163,6 +172,7 @@ def test_novice_dock_grasps_the_target_and_a_second_dock_meanwhile_is_busy(daemo
             time.sleep(0.2)
         # One job at a time: a second dock meanwhile is refused at once, with exit code 1.
         busy = daemon.novice("--json", "dock", timeout_s=30)
+        [plain_busy] = default_zenoh.get(plain, f"novice/{ROBOT}/cmd/dock")
         out, err = dock.communicate(timeout=DOCK_TIMEOUT_S)
     finally:
         if dock.poll() is None:
@@ -172,23 +182,40 @@ def test_novice_dock_grasps_the_target_and_a_second_dock_meanwhile_is_busy(daemo
     refusal = json.loads(busy.stdout)
     assert refusal["ok"] is False and refusal["error"]["code"] == "busy", refusal
     assert "dock" in refusal["error"]["message"], refusal
-    assert "novice: busy:" in busy.stderr, busy.stderr
+    assert "novice: busy:" in busy.stderr and "`novice cancel` stops it" in busy.stderr, busy.stderr
+    assert plain_busy["ok"] is False and plain_busy["error"]["code"] == "busy", plain_busy
 
     assert dock.returncode == 0, (dock.returncode, out, err, daemon.log())
-    assert out.startswith("ok "), out
-    reply = json.loads(out[len("ok "):])
-    assert reply["docked"] is True and reply["navigated"] is False, {k: v for k, v in reply.items() if k != "steps"}
+    line = DOCK_OUTCOME.fullmatch(out)
+    assert line, out
+    # The default-settings client fetches the same job's final reply from its record.
+    [fetched] = default_zenoh.get(plain, f"novice/{ROBOT}/job/{line[1]}")
+    assert fetched["ok"] and fetched["job"]["name"] == "dock" and fetched["job"]["state"] == "done", fetched
+    reply = fetched["job"]["outcome"]
+    assert reply["ok"] is True and reply["docked"] is True and reply["navigated"] is False, \
+        {k: v for k, v in reply.items() if k != "steps"}
     assert reply["reach_attempts"] >= 1 and reply["steps"], reply
+    assert reply["driven_mm"] > 0 and reply["elapsed_s"] > 0, reply
+    # The outcome line says what the reply says.
+    assert line[2] == reply["reason"] and float(line[3]) == pytest.approx(reply["elapsed_s"], abs=0.06)
+    assert float(line[4]) == pytest.approx(reply["driven_mm"] / 1000, abs=0.006)
+    assert float(line[5]) == pytest.approx(reply["first_reach_error_px"], abs=0.06)
+    assert (int(line[6]), int(line[7])) == (reply["adjust_steps"], reply["corrective_rotations"])
+    # And it was published: the record's last change carries the same outcome.
+    deadline = time.monotonic() + 5
+    while not any(r["id"] == int(line[1]) and r["state"] == "done" for r in records):
+        assert time.monotonic() < deadline, [r["state"] for r in records]
+        time.sleep(0.05)
+    assert [r for r in records if r["id"] == int(line[1])][-1]["outcome"] == reply
     # Streamed while the job ran: each operation as a progress reply, which the client shows
     # on stderr one line each ("  N operation  ok" / "failed: reason"), the same operations
     # with the same outcomes in the same order as the final reply's steps.
     assert "novice:" not in err, err
-    shown = [_progress_line(line) for line in err.replace("\r", "\n").splitlines() if line.strip()]
+    shown = [_progress_line(text) for text in err.replace("\r", "\n").splitlines() if text.strip()]
     assert [number for number, _, _ in shown] == list(range(1, len(reply["steps"]) + 1)), err
     assert [(operation, ok) for _, operation, ok in shown] == [(step["operation"], step["ok"])
                                                              for step in reply["steps"]], err
-    print(f"\ndock reply: first reach {reply['first_reach_error_px']} px, final {reply['final_error_px']} px, "
-          f"{reply['adjust_steps']} adjusting steps, {reply['reach_attempts']} reach attempts, "
+    print(f"\ndock: {out.strip()}; final {reply['final_error_px']} px, {reply['reach_attempts']} reach attempts, "
           f"operations streamed: {' '.join(operation for _, operation, _ in shown)}")
 
     # The rig's ground truth: the target is in the gripper, lifted off the table.
