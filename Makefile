@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(PY) -m noviced.demo --out run-output
+	$(PY) -m harness.demo --out run-output
 
 # Two workers (pytest-xdist; loadgroup keeps each xdist_group-marked module on one worker);
 # XDIST= runs the suite serially (README).

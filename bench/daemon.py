@@ -72,7 +72,9 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 from bench.plots import pyplot, save  # noqa: E402
 from noviced.bus import Client  # noqa: E402
 from noviced import config as configuration  # noqa: E402
-from noviced.demo import _connect, _free_port, _RigControl, _stop_daemon  # noqa: E402
+from harness import RigClient as _RigControl  # noqa: E402
+from harness import free_port as _free_port  # noqa: E402
+from harness.demo import connect_when_ready as _connect, stop_daemon as _stop_daemon  # noqa: E402
 
 log = logging.getLogger(__name__)
 

@@ -26,7 +26,7 @@ How it is measured
   ``len(DockResult.steps)`` (each recorded operation: center, approach, parallel, creep,
   search, navigate, reach, adjust, grasp, raise, ...); distance driven = the platform's
   true path, sampled from ``rig.truth()`` every 0.25 s of wall time during the dock by
-  ``noviced.demo._follow`` and summed by ``noviced.demo._distance`` (what ``make run``
+  ``harness.demo.follow_truth`` and summed by ``harness.demo.path_length_mm`` (what ``make run``
   does; turns in place add nothing). The controller never reads the truth.
 
 Writes ``DIR/task.json``: ``{"bench": "task", "quick", "seeds", "near_seeds",
@@ -141,7 +141,7 @@ def run(seeds: list[int], store: Path, quick: bool) -> dict[str, Any]:
 
 def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any]:
     """One scene docked from its start pose; the rig's truth followed for the path."""
-    from noviced.demo import _distance, _follow
+    from harness.demo import follow_truth as _follow, path_length_mm as _distance
     from simrig.scene import Scene
 
     scene = Scene.from_seed(seed)
@@ -286,12 +286,12 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
                      "its seeded start pose (rig.reset_scene), at the rig's time scale "
                      f"{raw.get('time_scale', TIME_SCALE):g}; success is DockResult.ok and the rig's truth "
                      "held_and_lifted; distance is the true platform path sampled every 0.25 s of wall time "
-                     "(noviced.demo._follow/_distance, as make run), so turns in place add nothing.")
+                     "(harness.demo.follow_truth/path_length_mm, as make run), so turns in place add nothing.")
     exp.notes.append("The rig's clock runs at the time scale whatever the host computes (it is held only while "
                      "the contact physics catches up: clock_held_wall_s per dock in task.json), so the host's "
                      "computing (vision, the background trainer) counts in robot time at that scale: on a loaded "
                      "2-core host the same dock took 155 s and 217 s of robot time (16 s and 22 s wall).")
-    exp.notes.append("task-path.png is make run's own plot (noviced.demo._plot) of the first navigating dock; its "
+    exp.notes.append("task-path.png is make run's own plot (harness.demo.plot_path) of the first navigating dock; its "
                      "odometry is moved rigidly onto the true start pose (the rig's odometry runs on across scenes).")
     exp.notes.append("The paper's navigation drove round a table of its own size and set-up; here the navigation "
                      "distances are NavigationConfig's operator settings for the rig's 1000 x 700 mm table.")
@@ -325,14 +325,14 @@ def _odometry_from_start(path: list[dict[str, float]], start: dict[str, Any] | N
 
 def _plots(docks: list[dict[str, Any]], out_dir: Path) -> list[str]:
     """``task-path.png``: one navigating dock's true path on the table's outline, drawn by
-    ``make run``'s own ``noviced.demo._plot``; ``task-times.png``: robot time per dock with
+    ``make run``'s own ``harness.demo.plot_path``; ``task-times.png``: robot time per dock with
     and without navigation, beside the paper's."""
     plt = pyplot()
 
     names = []
     shown = next((d for d in docks if d["navigated"] and d.get("path")), None)
     if shown is not None:
-        from noviced.demo import _plot as plot_path
+        from harness.demo import plot_path
 
         plot_path(_odometry_from_start(shown["path"], shown.get("start")), shown.get("scene"), out_dir / "task-path.png")
         if (out_dir / "task-path.png").is_file():

@@ -256,7 +256,7 @@ def _check(verb_name: str, arg: Arg, value: Any, config: Any) -> Any:
         bounds = _bounds(arg, config)
         if bounds is not None and not bounds[0] <= value <= bounds[1]:
             unit = f" {arg.unit}" if arg.unit else ""
-            raise CommandError("out_of_range", f"{verb_name}: {key} {_shown(value)}{unit} is out of range "
+            raise CommandError("out_of_range", f"{verb_name}: {key} = {_shown(value)} is out of range "
                                                f"{bounds[0]:g}..{bounds[1]:g}{unit}")
         return value if arg.kind == "integer" else float(value)
     if arg.kind == "choice":

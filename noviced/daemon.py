@@ -40,7 +40,7 @@ from pathlib import Path
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from drivers import ArmCollision, DeviceError, DriverError, LimitViolation
+from drivers import ArmCollision, DeviceError, DriverError, LimitViolation, MotionInhibited
 from drivers.interfaces import Arm, MobileBase
 from noviced import NovicedError, commands
 from noviced import config as configuration
@@ -147,9 +147,10 @@ class Daemon:
     supervisor and the vision feed; ``run()`` is the control loop; ``shutdown()`` stops it all.
     """
 
-    def __init__(self, cfg: configuration.Config, rig: Any = None, stop: threading.Event | None = None) -> None:
+    def __init__(self, cfg: configuration.Config, rig_info: Mapping[str, Any] | None = None,
+                 stop: threading.Event | None = None) -> None:
         self.cfg = cfg
-        self.rig = rig  # the --sim child process, if any (its info is reported by status)
+        self.rig_info = dict(rig_info) if rig_info is not None else None  # reported by status
         self.estopped = False
         self.errors: list[str] = []
         self._cancel_lock = threading.Lock()  # the running job and its cancel holds
@@ -313,10 +314,12 @@ class Daemon:
                 self.devices.release(cancel_hold)
 
     def _job_error(self, job: Job, exc: Exception) -> CommandError:
+        # The hold refusing the job's next motion is how a stop ends it: not worth repeating.
+        detail = "" if isinstance(exc, MotionInhibited) else f": {exc}"
         if self.estopped:
-            return CommandError("estopped", f"{job.name} was stopped by the e-stop: {exc}")
+            return CommandError("estopped", f"{job.name} was stopped by the e-stop{detail}")
         if job.cancel_requested:
-            return CommandError("cancelled", f"{job.name} was cancelled ({job.cancel_reason}): {exc}")
+            return CommandError("cancelled", f"{job.name} was cancelled ({job.cancel_reason}){detail}")
         if isinstance(exc, CommandError):
             return exc
         if isinstance(exc, LimitViolation):
@@ -390,7 +393,7 @@ class Daemon:
                 "jobs": [{k: r[k] for k in ("id", "name", "state", "created", "ended")}
                          for r in (j.record(outcome=False) for j in self.jobs.history())],
                 "devices": self.devices.as_dict(), "networks_loaded": self.loaded,
-                "loop": self.timing.as_dict(), "rig": getattr(self.rig, "info", None)}
+                "loop": self.timing.as_dict(), "rig": self.rig_info}
 
     def _phase(self) -> str:
         return "degraded" if self.phase == "ready" and self.devices.down() else self.phase
@@ -660,34 +663,9 @@ def _odometry(base: MobileBase) -> dict[str, float]:
     return {"x_mm": odo.x_mm, "y_mm": odo.y_mm, "heading_deg": math.degrees(odo.heading_rad)}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="noviced", description="the NOVICE robot daemon")
-    parser.add_argument("--config", type=Path, help="configuration file (TOML; see docs/configuration.md)")
-    parser.add_argument("--sim", action="store_true", help="start the PyBullet rig as a child process and use it")
-    parser.add_argument("--scene", type=Path, help="with --sim: scene file")
-    parser.add_argument("--seed", type=int, help="with --sim: scene from this seed")
-    parser.add_argument("--time-scale", type=float, help="with --sim: robot seconds per wall second")
-    parser.add_argument("--data-dir", type=Path, help="override data_dir")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        cfg = configuration.load(args.config) if args.config else configuration.default()
-    except configuration.ConfigError as exc:
-        sys.stderr.write(f"noviced: {exc}\n")
-        return 2
-    if args.data_dir is not None:
-        cfg = dataclasses.replace(cfg, data_dir=str(args.data_dir))
-    rig = None
-    if args.sim:
-        from noviced.demo import RigProcess  # a child process: this side never imports PyBullet
-
-        rig_args = ["--time-scale", str(args.time_scale or cfg.sim.time_scale)]
-        if args.scene or cfg.sim.scene:
-            rig_args += ["--scene", str(args.scene or cfg.sim.scene)]
-        elif args.seed is not None or cfg.sim.seed is not None:
-            rig_args += ["--seed", str(args.seed if args.seed is not None else cfg.sim.seed)]
-        rig = RigProcess(rig_args)
-        cfg = configuration.for_rig(cfg, rig.info)
+def run(cfg: configuration.Config, rig_info: Mapping[str, Any] | None = None) -> int:
+    """The daemon on ``cfg`` until SIGTERM or SIGINT; its exit code. ``rig_info``: what the
+    simulation launcher (``harness.sim``) says about the rig the devices are on, for status."""
     stopping = threading.Event()
 
     def on_signal(signum: int, _frame: Any) -> None:
@@ -698,7 +676,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     daemon: Daemon | None = None
     try:
-        daemon = Daemon(cfg, rig, stop=stopping)
+        daemon = Daemon(cfg, rig_info, stop=stopping)
         if daemon.start():
             daemon.run()
         return 0
@@ -708,8 +686,34 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if daemon is not None:
             daemon.shutdown()
-        if rig is not None:
-            rig.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = argparse.ArgumentParser(prog="noviced", description="the NOVICE robot daemon")
+    parser.add_argument("--config", type=Path, help="configuration file (TOML; see docs/configuration.md)")
+    parser.add_argument("--sim", action="store_true",
+                        help="on the PyBullet rig: runs the launcher harness.sim (the rig, a configuration "
+                             "written for it, this daemon on it) with the other arguments")
+    parser.add_argument("--scene", type=Path, help="with --sim: scene file")
+    parser.add_argument("--seed", type=int, help="with --sim: scene from this seed")
+    parser.add_argument("--time-scale", type=float, help="with --sim: robot seconds per wall second")
+    parser.add_argument("--data-dir", type=Path, help="override data_dir")
+    args = parser.parse_args(argv)
+    if args.sim:
+        # Another program, not an import: the daemon's process image never holds the harness.
+        os.execv(sys.executable, [sys.executable, "-m", "harness.sim", *(a for a in argv if a != "--sim")])
+    if args.scene or args.seed is not None or args.time_scale is not None:
+        parser.error("--scene, --seed and --time-scale go with --sim")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        cfg = configuration.load(args.config) if args.config else configuration.default()
+    except configuration.ConfigError as exc:
+        sys.stderr.write(f"noviced: {exc}\n")
+        return 2
+    if args.data_dir is not None:
+        cfg = dataclasses.replace(cfg, data_dir=str(args.data_dir))
+    return run(cfg)
 
 
 if __name__ == "__main__":

@@ -59,15 +59,15 @@ def test_validation_fills_defaults_and_resolves_ranges_from_the_configuration():
     ("move", {"mm": 10, "speed": 3}, "bad_args", "unknown argument(s) speed"),
     ("move", {"mm": True}, "bad_args", "must be a number"),
     ("move", {"mm": float("nan")}, "bad_args", "must be a number"),
-    ("grip", {"mm": -5}, "out_of_range", "-5 mm is out of range"),
+    ("grip", {"mm": -5}, "out_of_range", "mm = -5 is out of range 0..75 mm"),
     ("joints", {"deg": [0, 90]}, "bad_args", "list of 5 numbers"),
     ("train", {"networks": ["walking"]}, "bad_args", "unknown networks walking"),
     ("train", {"networks": []}, "bad_args", "list of names"),
-    ("train", {"reaching": 7}, "out_of_range", "reaching 7 is out of range 8..500"),
+    ("train", {"reaching": 7}, "out_of_range", "reaching = 7 is out of range 8..500"),
     ("train", {"reaching": 8.5}, "bad_args", "must be an integer"),
     ("adjust", {"method": "magic"}, "bad_args", "heuristic, network"),
     ("status", {"verbose": True}, "bad_args", "known: none"),
-    ("cancel", {"job": 0}, "out_of_range", "job 0"),
+    ("cancel", {"job": 0}, "out_of_range", "job = 0"),
 ])
 def test_validation_refuses_naming_what_was_wrong(verb, args, code, words):
     with pytest.raises(CommandError) as refused:

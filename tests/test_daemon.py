@@ -16,12 +16,12 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.request
 from pathlib import Path
 from typing import Any, Iterator
 
 import pytest
 
+from harness import DaemonProcess, RigClient, free_port
 from noviced.bus import Client
 
 pytestmark = pytest.mark.hil
@@ -29,66 +29,17 @@ pytestmark = pytest.mark.hil
 ROBOT = "daemontest"
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
+_free_port = free_port
 
 
-class Daemon:
+class Daemon(DaemonProcess):
+    """``noviced --sim`` on seed 3 at 10x, robot ``daemontest``, plus ``extra_config``."""
+
     def __init__(self, tmp: Path, extra_config: str = "") -> None:
-        self.port = _free_port()
-        self.data_dir = tmp / "data"
-        self.config = tmp / "noviced.toml"
-        self.config.write_text(
-            f'robot = "{ROBOT}"\ndata_dir = "{self.data_dir}"\n'
-            f'[zenoh]\nlisten = ["tcp/127.0.0.1:{self.port}"]\n'
-            "[sim]\ntime_scale = 10.0\nseed = 3\n" + extra_config)
-        self.notify_path = tmp / "notify.sock"
-        self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.notify.bind(str(self.notify_path))
-        self.notify.settimeout(0.5)
-        self.messages: list[str] = []
-        env = dict(os.environ, NOTIFY_SOCKET=str(self.notify_path))
-        # Its log to a file: a pipe nobody reads would block the daemon once full.
-        self.log = (tmp / "noviced.log").open("w")
-        self.proc = subprocess.Popen([sys.executable, "-m", "noviced.daemon", "--sim", "--config", str(self.config)],
-                                     env=env, stdout=subprocess.DEVNULL, stderr=self.log, text=True)
-        self.client: Client | None = None
-
-    def wait_for(self, text: str, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if any(text in m for m in self.messages):
-                return True
-            if self.proc.poll() is not None:
-                return False
-            try:
-                self.messages.append(self.notify.recv(4096).decode())
-            except socket.timeout:
-                pass
-        return False
+        super().__init__(tmp, robot=ROBOT, config_text="[sim]\ntime_scale = 10.0\nseed = 3\n" + extra_config)
 
     def connect(self) -> Client:
-        self.client = Client(ROBOT, connect=f"tcp/127.0.0.1:{self.port}")
-        return self.client
-
-    def truth(self, status: dict[str, Any]) -> dict[str, Any]:
-        with urllib.request.urlopen(status["rig"]["control"] + "/truth", timeout=10) as reply:
-            return json.loads(reply.read())["result"]
-
-    def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.log.close()
-        self.notify.close()
+        return self.client()
 
 
 @pytest.fixture
@@ -199,8 +150,8 @@ def test_state_arm_reports_the_encoders_after_a_move(daemon):
 
 def test_single_operations_and_training_choices_are_checked_before_anything_moves(daemon):
     client = daemon.connect()
-    status = client.call("status")
-    before = daemon.truth(status)["platform"]["pose"]
+    client.call("status")
+    before = daemon.truth()["platform"]["pose"]
     cases = [("approach", {}, "untrained"), ("center", {}, "untrained"), ("parallel", {}, "untrained"),
              ("reach", {}, "untrained"), ("adjust", {}, "untrained"), ("dock", {}, "untrained"),
              ("parallel", {"max_turns": 0}, "out_of_range"), ("adjust", {"method": "guess"}, "bad_args"),
@@ -212,15 +163,8 @@ def test_single_operations_and_training_choices_are_checked_before_anything_move
         reply = client.call(verb, args)
         assert reply["ok"] is False and reply["error"]["code"] == code, (verb, args, reply)
         assert reply["error"]["message"]
-    after = daemon.truth(client.call("status"))
+    after = daemon.truth()
     assert after["platform"]["pose"] == before and after["arm"]["moving"] is False
-
-
-def _rig_post(status: dict[str, Any], path: str, body: dict[str, Any]) -> None:
-    request = urllib.request.Request(status["rig"]["control"] + path, data=json.dumps(body).encode(),
-                                     headers={"Content-Type": "application/json"}, method="POST")
-    with urllib.request.urlopen(request, timeout=10) as reply:
-        assert json.loads(reply.read()).get("ok", True)
 
 
 def _wait_for_device(client: Client, name: str, state: str, timeout_s: float) -> dict[str, Any]:
@@ -236,8 +180,8 @@ def _wait_for_device(client: Client, name: str, state: str, timeout_s: float) ->
 
 def test_a_lost_arm_degrades_the_daemon_until_it_returns(daemon):
     client = daemon.connect()
-    status = client.call("status")
-    _rig_post(status, "/fault/unplug", {"device": "crsplus"})
+    client.call("status")
+    daemon.rig().post("/fault/unplug", **{"device": "crsplus"})
     down = _wait_for_device(client, "arm", "down", 10)
     assert down["phase"] == "degraded" and down["devices"]["arm"]["error"]
     assert down["devices"]["base"]["state"] == "up"
@@ -245,8 +189,8 @@ def test_a_lost_arm_degrades_the_daemon_until_it_returns(daemon):
     assert refused["ok"] is False and refused["error"]["code"] == "device_down", refused
     assert "arm" in refused["error"]["message"]
     assert client.call("move", {"mm": 50})["error"]["code"] == "device_down"
-    assert daemon.truth(status)["platform"]["moving"] is False
-    _rig_post(status, "/fault/replug", {"device": "crsplus"})
+    assert daemon.truth()["platform"]["moving"] is False
+    daemon.rig().post("/fault/replug", **{"device": "crsplus"})
     back = _wait_for_device(client, "arm", "up", 40)
     assert back["phase"] == "ready"
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
@@ -261,31 +205,31 @@ def _job_in_background(client: Client, verb: str, args: dict[str, Any]) -> tuple
 
 def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes_back(daemon):
     client = daemon.connect()
-    status = client.call("status")
+    client.call("status")
     # The platform, unplugged while a move job drives it.
     worker, outcome = _job_in_background(client, "move", {"mm": -3000})
     time.sleep(0.5)
-    _rig_post(status, "/fault/unplug", {"device": "labmate"})
+    daemon.rig().post("/fault/unplug", **{"device": "labmate"})
     worker.join(60)
     assert outcome["ok"] is False and outcome["error"]["code"] == "device", outcome
     assert "labmate" in outcome["error"]["message"], outcome
     down = _wait_for_device(client, "base", "down", 10)
     assert down["phase"] == "degraded" and "base" in down["held"], down
-    assert daemon.truth(status)["arm"]["moving"] is False
+    assert daemon.truth()["arm"]["moving"] is False
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]})["error"]["code"] == "device_down"
-    _rig_post(status, "/fault/replug", {"device": "labmate"})
+    daemon.rig().post("/fault/replug", **{"device": "labmate"})
     back = _wait_for_device(client, "base", "up", 40)
     assert back["phase"] == "ready" and back["held"] is None, back
     assert client.call("move", {"mm": 20}, timeout=30)["ok"]
     # The arm, unplugged while a joints job swings it: the job fails, the platform is held.
     worker, outcome = _job_in_background(client, "joints", {"deg": [-170, 90, 0, 0, 0]})
     time.sleep(0.3)
-    _rig_post(status, "/fault/unplug", {"device": "crsplus"})
+    daemon.rig().post("/fault/unplug", **{"device": "crsplus"})
     worker.join(60)
     assert outcome["ok"] is False and outcome["error"]["code"] == "device", outcome
     down = _wait_for_device(client, "arm", "down", 10)
-    assert "arm" in down["held"] and daemon.truth(status)["platform"]["moving"] is False
-    _rig_post(status, "/fault/replug", {"device": "crsplus"})
+    assert "arm" in down["held"] and daemon.truth()["platform"]["moving"] is False
+    daemon.rig().post("/fault/replug", **{"device": "crsplus"})
     back = _wait_for_device(client, "arm", "up", 40)
     assert back["phase"] == "ready" and back["held"] is None, back
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
@@ -293,22 +237,22 @@ def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes
 
 def test_a_stalled_or_missing_camera_is_reported_and_its_stale_frame_never_shown(daemon):
     client = daemon.connect()
-    status = client.call("status")
-    _rig_post(status, "/fault/camera/freeze", {"camera": "left", "mode": "stall"})
+    client.call("status")
+    daemon.rig().post("/fault/camera/freeze", **{"camera": "left", "mode": "stall"})
     down = _wait_for_device(client, "cameras", "down", 15)
     assert "left" in down["devices"]["cameras"]["error"] and down["phase"] == "degraded"
     vision = _collect(client, 1.5).get("state/vision", [])
     assert vision and all("left" in v.get("error", "") for v in vision), vision[-1:]
-    _rig_post(status, "/fault/camera/freeze", {"camera": "left", "mode": None})
+    daemon.rig().post("/fault/camera/freeze", **{"camera": "left", "mode": None})
     _wait_for_device(client, "cameras", "up", 20)
     vision = _collect(client, 1.5)["state/vision"]
     assert "error" not in vision[-1] and vision[-1]["left"]["age_s"] < 1.0
     # A camera gone altogether (its stream refused): reported the same way, and back after.
-    _rig_post(status, "/fault/camera/disconnect", {"camera": "right"})
+    daemon.rig().post("/fault/camera/disconnect", **{"camera": "right"})
     down = _wait_for_device(client, "cameras", "down", 15)
     assert "right" in down["devices"]["cameras"]["error"], down["devices"]["cameras"]
     assert client.call("reach")["error"]["code"] == "device_down"  # no decision on what it cannot see
-    _rig_post(status, "/fault/camera/reconnect", {"camera": "right"})
+    daemon.rig().post("/fault/camera/reconnect", **{"camera": "right"})
     _wait_for_device(client, "cameras", "up", 30)
 
 
@@ -364,8 +308,8 @@ def test_absent_devices_are_awaited_with_backoff_and_sigterm_still_exits_0(tmp_p
 
 def test_bad_commands_get_errors_and_move_nothing(daemon):
     client = daemon.connect()
-    status = client.call("status")
-    before = daemon.truth(status)["platform"]["pose"]
+    client.call("status")
+    before = daemon.truth()["platform"]["pose"]
     cases = [("move", {"mm": "far"}, "bad_args"), ("move", {"mm": 1e9}, "out_of_range"),
              ("move", {"mm": 10, "speed": 3}, "bad_args"), ("turn", {}, "bad_args"),
              ("joints", {"deg": [0, 90]}, "bad_args"), ("joints", {"deg": [0, 200, 0, 0, 0]}, "out_of_range"),
@@ -377,16 +321,16 @@ def test_bad_commands_get_errors_and_move_nothing(daemon):
     replies = list(client.session.get(f"novice/{ROBOT}/cmd/move", payload=b"{not json", timeout=5))
     assert len(replies) == 1 and replies[0].err is not None
     assert json.loads(replies[0].err.payload.to_bytes())["error"]["code"] == "bad_payload"
-    after = daemon.truth(client.call("status"))
+    after = daemon.truth()
     assert after["platform"]["pose"] == before and after["arm"]["moving"] is False
 
 
 def test_move_then_e_stop_during_a_move_holds_until_reset(daemon):
     client = daemon.connect()
-    status = client.call("status")
+    client.call("status")
     reply = client.call("move", {"mm": 150}, timeout=30)
     assert reply["ok"] and abs(reply["odometry"]["x_mm"] - 150) < 5, reply
-    moved = daemon.truth(status)["platform"]["pose"]
+    moved = daemon.truth()["platform"]["pose"]
     assert moved["x_mm"] ** 2 + moved["y_mm"] ** 2 > 140 ** 2
     outcome: dict[str, Any] = {}
     mover = threading.Thread(target=lambda: outcome.update(client.call("move", {"mm": -4800}, timeout=60)))
@@ -396,7 +340,7 @@ def test_move_then_e_stop_during_a_move_holds_until_reset(daemon):
     mover.join(30)
     assert stopped["ok"] and stopped["estopped"]
     assert outcome.get("ok") is False and outcome["error"]["code"] == "estopped", outcome
-    truth = daemon.truth(status)
+    truth = daemon.truth()
     assert truth["platform"]["moving"] is False and truth["arm"]["moving"] is False
     assert client.call("move", {"mm": 10})["error"]["code"] == "estopped"
     assert client.call("reset")["ok"]
@@ -409,7 +353,7 @@ def test_e_stop_during_training_ends_the_job_and_nothing_moves_after_it(daemon):
     the devices hold every motion command until reset. (Approaching: platform moves, which a
     STOP ends without an error, so only the hold keeps the job from its next move.)"""
     client = daemon.connect()
-    status = client.call("status")
+    client.call("status")
     progress: list[dict[str, Any]] = []
     outcome: dict[str, Any] = {}
     trainer = threading.Thread(target=lambda: outcome.update(client.call(
@@ -420,11 +364,11 @@ def test_e_stop_during_training_ends_the_job_and_nothing_moves_after_it(daemon):
         time.sleep(0.05)
     assert len(progress) >= 3, (progress, outcome)
     assert client.call("stop")["ok"]
-    stopped = daemon.truth(status)
+    stopped = daemon.truth()
     trainer.join(60)
     assert not trainer.is_alive() and outcome["error"]["code"] == "estopped", outcome
     time.sleep(1.0)  # robot time 10 s: any motion the job still sent would show
-    after = daemon.truth(status)
+    after = daemon.truth()
     assert after["platform"]["moving"] is False and after["arm"]["moving"] is False
     travelled = math.dist((after["platform"]["pose"]["x_mm"], after["platform"]["pose"]["y_mm"]),
                           (stopped["platform"]["pose"]["x_mm"], stopped["platform"]["pose"]["y_mm"]))
@@ -438,13 +382,12 @@ def test_e_stop_during_training_ends_the_job_and_nothing_moves_after_it(daemon):
 def test_sigterm_exits_0_within_5_s_with_state_saved_and_the_rig_gone(daemon):
     client = daemon.connect()
     rig_pid = client.call("status")["rig"]["pid"]
-    client.close()
-    daemon.client = None
+    daemon.forget_client()
     started = time.monotonic()
     daemon.proc.send_signal(signal.SIGTERM)
     code = daemon.proc.wait(timeout=15)
     took = time.monotonic() - started
-    assert code == 0, Path(daemon.log.name).read_text()
+    assert code == 0, daemon.log_text()
     assert took < 5.0, took
     assert (daemon.data_dir / "manifest.json").is_file()
     with pytest.raises(ProcessLookupError):
@@ -498,12 +441,13 @@ def test_with_authentication_an_observer_reads_but_cannot_command(tmp_path):
         clients.append(viewer)
         status = viewer.call("status")
         assert status["ok"]
-        before = d.truth(status)["platform"]["pose"]
+        rig = RigClient(status["rig"]["control"])  # the harness's own client has no credentials
+        before = rig.truth()["platform"]["pose"]
         with pytest.raises(BusUnavailable):
             viewer.call("move", {"mm": 100}, timeout=3)
         with pytest.raises(BusUnavailable):
             viewer.call("stop", timeout=3)
-        assert d.truth(status)["platform"]["pose"] == before
+        assert rig.truth()["platform"]["pose"] == before
         got = threading.Event()
         subscription = viewer.subscribe("state/pose", lambda topic, value: got.set())
         try:
@@ -511,7 +455,7 @@ def test_with_authentication_an_observer_reads_but_cannot_command(tmp_path):
         finally:
             subscription.close()
         assert operator.call("move", {"mm": 100}, timeout=30)["ok"]
-        assert d.truth(status)["platform"]["pose"] != before
+        assert rig.truth()["platform"]["pose"] != before
         # The job records are the observer's to read, as status is; cancel is not.
         [record] = [json.loads(r.ok.payload.to_bytes())
                     for r in viewer.session.get(f"novice/{ROBOT}/job/latest", timeout=5)]
@@ -532,13 +476,13 @@ def test_the_client_names_the_daemons_networks():
 
 def test_an_arm_collision_stop_is_reported_in_health_and_cleared_by_reset(daemon):
     client = daemon.connect()
-    status = client.call("status")
+    client.call("status")
     folded = [0.0, 20.0, -125.0, 15.0, 0.0]  # gripper tucked back onto the platform
     reply = client.call("joints", {"deg": folded}, timeout=60)
     # A latched fault, which `novice reset` clears (the client says so), not a lost device.
     assert reply["ok"] is False and reply["error"]["code"] == "fault", reply
     assert "COLLISION STOP" in reply["error"]["message"] and "until reset" in reply["error"]["message"], reply
-    truth = daemon.truth(status)
+    truth = daemon.truth()
     assert truth["arm"]["fault"] == "collision" and truth["collisions"], truth["collisions"]
     assert "platform" in {hit["other"] for hit in truth["collisions"]}, truth["collisions"]
     assert truth["arm"]["link_deg"][2] > folded[2] + 1.0  # stopped where it touched, short of the target
@@ -553,7 +497,7 @@ def test_an_arm_collision_stop_is_reported_in_health_and_cleared_by_reset(daemon
     assert client.call("reset")["ok"]
     assert client.call("joints", {"deg": [0.0, 90.0, 0.0, 0.0, 0.0]}, timeout=60)["ok"]
     assert health().get("arm") == {"faults": []}
-    assert daemon.truth(status)["arm"]["fault"] is None
+    assert daemon.truth()["arm"]["fault"] is None
 
 
 def test_a_client_with_zenohs_default_settings_gets_the_outcome_of_every_command(daemon, default_zenoh):
@@ -603,8 +547,8 @@ def test_a_client_with_zenohs_default_settings_gets_the_outcome_of_every_command
 
 def test_cancel_stops_the_running_job_and_its_states_show_in_status_and_state_job(daemon):
     client = daemon.connect()
-    status = client.call("status")
-    start = daemon.truth(status)["platform"]["pose"]
+    client.call("status")
+    start = daemon.truth()["platform"]["pose"]
     jobs: list[dict[str, Any]] = []
     subscription = client.subscribe("state/job", lambda topic, value: jobs.append(value))
     outcome: dict[str, Any] = {}
@@ -616,13 +560,13 @@ def test_cancel_stops_the_running_job_and_its_states_show_in_status_and_state_jo
             assert time.monotonic() < deadline and mover.is_alive(), outcome
             time.sleep(0.1)
         time.sleep(1.0)  # backwards, away from the table: under way for ~24 s of robot time
-        at_cancel = daemon.truth(status)["platform"]["pose"]
+        at_cancel = daemon.truth()["platform"]["pose"]
         cancelled = client.call("cancel")
         assert cancelled["ok"] and cancelled["job"]["state"] in ("stopping", "cancelled"), cancelled
         mover.join(30)
         assert not mover.is_alive()
         assert outcome["ok"] is False and outcome["error"]["code"] == "cancelled", outcome
-        truth = daemon.truth(status)
+        truth = daemon.truth()
         assert truth["platform"]["moving"] is False
         pose = truth["platform"]["pose"]
         travelled = math.hypot(pose["x_mm"] - start["x_mm"], pose["y_mm"] - start["y_mm"])
@@ -631,7 +575,7 @@ def test_cancel_stops_the_running_job_and_its_states_show_in_status_and_state_jo
         # short of the 4.8 m asked for, and it stays stopped: the job sends nothing after it.
         assert braking < 600 and 20 < travelled < 4000, (start, at_cancel, pose)
         time.sleep(0.5)
-        assert daemon.truth(status)["platform"]["pose"] == pose
+        assert daemon.truth()["platform"]["pose"] == pose
         after = client.call("status")
         assert after["job"]["state"] == "cancelled" and after["estopped"] is False and after["held"] is None, after
         assert [j["state"] for j in after["jobs"]][-1] == "cancelled"

@@ -10,18 +10,15 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import signal
-import socket
 import subprocess
-import sys
 import time
-import urllib.request
 from pathlib import Path
 from typing import Any, Iterator
 
 import pytest
+
+import harness
 
 pytestmark = pytest.mark.hil
 
@@ -33,95 +30,25 @@ TIME_SCALE = 10.0
 DOCK_TIMEOUT_S = 240.0  # wall seconds; a near-side dock at 10x takes a small fraction of that
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def _console_script(name: str, module_main: str) -> list[str]:
-    """The installed console script beside this interpreter (``.venv/bin/novice``), else
-    the same entry point through this interpreter."""
-    script = Path(sys.executable).with_name(name)
-    if script.is_file() and os.access(script, os.X_OK):
-        return [str(script)]
-    module, function = module_main.split(":")
-    return [sys.executable, "-c", f"import sys; from {module} import {function}; sys.exit({function}())"]
-
-
-NOVICE = _console_script("novice", "noviced.cli:client_main")
-NOVICED = _console_script("noviced", "noviced.cli:daemon_main")
-
-
-class DaemonProcess:
-    """``noviced --sim --seed S --data-dir D`` with its own Zenoh port, robot name and log file."""
+class DaemonProcess(harness.DaemonProcess):
+    """``noviced --sim --seed S --time-scale T --data-dir D``, robot ``docktest``."""
 
     def __init__(self, tmp: Path, data_dir: Path) -> None:
-        self.port = _free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        config = tmp / "noviced.toml"
-        config.write_text(f'robot = "{ROBOT}"\n[zenoh]\nlisten = ["{self.endpoint}"]\n')
-        self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.notify.bind(str(tmp / "notify.sock"))
-        self.notify.settimeout(0.5)
-        self.messages: list[str] = []
-        self.log_path = tmp / "noviced.log"
-        self._log = open(self.log_path, "w")
-        env = dict(os.environ, NOTIFY_SOCKET=str(tmp / "notify.sock"))
-        self.proc = subprocess.Popen(
-            [*NOVICED, "--config", str(config), "--sim", "--seed", str(SEED), "--time-scale", str(TIME_SCALE),
-             "--data-dir", str(data_dir)],
-            env=env, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT)
-
-    def wait_ready(self, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline and self.proc.poll() is None:
-            if any("READY=1" in m for m in self.messages):
-                return
-            try:
-                self.messages.append(self.notify.recv(4096).decode())
-            except socket.timeout:
-                pass
-        raise AssertionError(f"noviced not ready (exit {self.proc.poll()}, notified {self.messages}):\n{self.log()}")
+        super().__init__(tmp, robot=ROBOT, data_dir=data_dir, args=(
+            "--sim", "--seed", str(SEED), "--time-scale", str(TIME_SCALE), "--data-dir", str(data_dir)))
 
     def log(self, tail: int = 4000) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")[-tail:]
-
-    def novice(self, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
-        """The command client, as a user runs it."""
-        return subprocess.run([*NOVICE, "--connect", self.endpoint, "--robot", ROBOT, *args],
-                              stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s)
-
-    def start_novice(self, *args: str) -> subprocess.Popen:
-        return subprocess.Popen([*NOVICE, "--connect", self.endpoint, "--robot", ROBOT, *args],
-                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        return self.log_text(tail)
 
     def status(self) -> dict[str, Any]:
+        """``novice --json status``, as a user (or a script) asks."""
         done = self.novice("--json", "status")
         assert done.returncode == 0, (done.returncode, done.stdout, done.stderr)
         return json.loads(done.stdout)
 
-    def stop(self) -> int:
-        """SIGTERM, as systemd stops it: the daemon parks, saves and exits (0 when all went well)."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        return self.proc.returncode
-
-    def close(self) -> None:
-        self.stop()
-        self.notify.close()
-        self._log.close()
-
 
 def _truth(status: dict[str, Any]) -> dict[str, Any]:
-    with urllib.request.urlopen(status["rig"]["control"] + "/truth", timeout=10) as reply:
-        return json.loads(reply.read())["result"]
+    return harness.RigClient(status["rig"]["control"]).truth()
 
 
 def _progress_line(line: str) -> tuple[int, str, bool]:

@@ -9,7 +9,6 @@ grasping and raising the target. Meanwhile it follows the rig's ground truth (th
 control interface, never seen by the controller) for the plot. Then it stops the daemon
 with SIGTERM (it parks the arm and saves) and writes the camera images before and after,
 the path (``path.png``: truth beside odometry) and ``summary.json`` to the output folder.
-``RigProcess`` here is also what ``noviced --sim`` uses to start the rig.
 """
 
 from __future__ import annotations
@@ -19,14 +18,11 @@ import json
 import logging
 import math
 import os
-import select
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
-import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -34,45 +30,11 @@ import cv2
 
 from drivers import DriverError
 from drivers.camera import StereoCamera
+from harness.daemon import free_port as _free_port
+from harness.rig import RigClient
 from noviced import NovicedError
 
 log = logging.getLogger(__name__)
-
-class RigProcess:
-    """``novice-rig`` as a child process, stopped with SIGTERM."""
-
-    def __init__(self, args: list[str], start_timeout_s: float = 60.0) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "simrig.cli", *args], stdout=subprocess.PIPE,
-                                     text=True, start_new_session=True)
-        self.info = self._read_info(start_timeout_s)
-
-    def _read_info(self, timeout_s: float) -> dict[str, Any]:
-        assert self.proc.stdout is not None
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            ready, _, _ = select.select([self.proc.stdout], [], [], 0.5)
-            if ready:
-                line = self.proc.stdout.readline()
-                if not line:
-                    break
-                if line.startswith("{"):
-                    return json.loads(line)
-            elif self.proc.poll() is not None:
-                break
-        self.close()
-        raise RuntimeError("novice-rig did not start (see its messages above)")
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
-
 
 def run_job(out: Path, data_dir: Path, seed: int, time_scale: float) -> dict[str, Any]:
     """Start ``noviced --sim``, train (unless its data directory holds networks), dock and
@@ -90,12 +52,12 @@ def run_job(out: Path, data_dir: Path, seed: int, time_scale: float) -> dict[str
     daemon = subprocess.Popen([sys.executable, "-m", "noviced.daemon", "--sim", "--config", str(config)],
                               start_new_session=True)
     try:
-        client = _connect(Client, port, daemon)
+        client = connect_when_ready(Client, port, daemon)
         with client:
             status = client.call("status")
             info = status["rig"]
             summary["rig"] = info
-            control = _RigControl(info["control"])
+            control = RigClient(info["control"])
             cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
             with cameras:
                 _save_pair(cameras, out, "start")
@@ -111,7 +73,7 @@ def run_job(out: Path, data_dir: Path, seed: int, time_scale: float) -> dict[str
                                            "robot_s": control.truth()["time_s"] - robot_started}
                 path: list[dict[str, float]] = []
                 stop = threading.Event()
-                follower = threading.Thread(target=_follow, args=(control, path, stop), name="path-follower",
+                follower = threading.Thread(target=follow_truth, args=(control, path, stop), name="path-follower",
                                             daemon=True)
                 docked, robot_docked = time.monotonic(), control.truth()["time_s"]
                 follower.start()
@@ -129,25 +91,19 @@ def run_job(out: Path, data_dir: Path, seed: int, time_scale: float) -> dict[str
                                    "adjust_steps": reply.get("adjust_steps"), "steps": reply.get("steps"),
                                    "held_and_lifted": bool(truth["target"]["held_and_lifted"]),
                                    "wall_s": time.monotonic() - docked, "robot_s": truth["time_s"] - robot_docked,
-                                   "distance_mm": _distance(path)}
+                                   "distance_mm": path_length_mm(path)}
                 summary["path"] = path
                 summary["scene"] = control.get("/scene")
                 _save_pair(cameras, out, "end")
             summary["health"] = client.call("status").get("loop")
     finally:
-        summary["daemon_exit"] = _stop_daemon(daemon)
-    _plot(summary.get("path", []), summary.get("scene"), out / "path.png")
+        summary["daemon_exit"] = stop_daemon(daemon)
+    plot_path(summary.get("path", []), summary.get("scene"), out / "path.png")
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def _connect(client_class: Any, port: int, daemon: subprocess.Popen, timeout_s: float = 120.0) -> Any:
+def connect_when_ready(client_class: Any, port: int, daemon: subprocess.Popen, timeout_s: float = 120.0) -> Any:
     """A client once the daemon answers ``status`` with every device up (it starts the rig
     first; the bus answers while the devices are still being opened)."""
     from noviced.bus import BusError
@@ -173,7 +129,7 @@ def _connect(client_class: Any, port: int, daemon: subprocess.Popen, timeout_s: 
     raise RuntimeError(f"noviced was not ready within {timeout_s:.0f} s")
 
 
-def _stop_daemon(daemon: subprocess.Popen) -> int | None:
+def stop_daemon(daemon: subprocess.Popen) -> int | None:
     if daemon.poll() is None:
         daemon.send_signal(signal.SIGTERM)
         try:
@@ -184,7 +140,7 @@ def _stop_daemon(daemon: subprocess.Popen) -> int | None:
     return daemon.returncode
 
 
-def _follow(control: "_RigControl", path: list[dict[str, float]], stop: threading.Event) -> None:
+def follow_truth(control: RigClient, path: list[dict[str, float]], stop: threading.Event) -> None:
     while not stop.wait(0.25):
         try:
             truth = control.truth()
@@ -206,26 +162,11 @@ def _save_pair(cameras: StereoCamera, out: Path, name: str) -> None:
         cv2.imwrite(str(out / f"{name}-{side}.png"), frame.image)
 
 
-def _distance(path: list[dict[str, float]]) -> float:
+def path_length_mm(path: list[dict[str, float]]) -> float:
     return float(sum(math.dist((a["x"], a["y"]), (b["x"], b["y"])) for a, b in zip(path, path[1:])))
 
 
-class _RigControl:
-    """The rig's HTTP control interface, read-only: its ground truth, for the plot and the
-    summary (the controller never sees it). Plain HTTP, so this side imports no simrig code."""
-
-    def __init__(self, url: str) -> None:
-        self.url = url.rstrip("/")
-
-    def get(self, path: str) -> Any:
-        with urllib.request.urlopen(f"{self.url}{path}", timeout=10.0) as reply:
-            return json.loads(reply.read())["result"]
-
-    def truth(self) -> dict[str, Any]:
-        return self.get("/truth")
-
-
-def _plot(path: list[dict[str, float]], scene: dict[str, Any] | None, where: Path) -> None:
+def plot_path(path: list[dict[str, float]], scene: dict[str, Any] | None, where: Path) -> None:
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -257,7 +198,7 @@ def _plot(path: list[dict[str, float]], scene: dict[str, Any] | None, where: Pat
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="noviced demo", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m harness.demo", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("run-output"))
     parser.add_argument("--seed", type=int, default=8,
                         help="scene seed (default 8: the target is deep near a side edge, so the robot "

@@ -1,0 +1,165 @@
+"""``noviced`` as a child process, as systemd would run it: its own configuration file, Zenoh
+port and robot name, a notify socket standing in for systemd's (``READY=1``, ``STATUS=``,
+``WATCHDOG=1`` are collected), its log in a file; the ``novice`` client beside it, as a
+library (``client()``) or as the command a user types (``novice(...)``)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from harness.rig import RigClient
+from noviced.bus import Client
+
+log = logging.getLogger(__name__)
+
+
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on just now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+def console_script(name: str, module_main: str) -> list[str]:
+    """The installed console script beside this interpreter (``.venv/bin/novice``), else the
+    same entry point through this interpreter."""
+    script = Path(sys.executable).with_name(name)
+    if script.is_file() and os.access(script, os.X_OK):
+        return [str(script)]
+    module, function = module_main.split(":")
+    return [sys.executable, "-c", f"import sys; from {module} import {function}; sys.exit({function}())"]
+
+
+NOVICE = console_script("novice", "noviced.cli:client_main")
+NOVICED = console_script("noviced", "noviced.cli:daemon_main")
+
+
+class DaemonProcess:
+    """``noviced --config FILE [ARGS]`` in ``workdir``: FILE names ``robot``, listens on a
+    free loopback port, stores into ``data_dir`` (when given) and appends ``config_text``.
+
+    ``args`` are the daemon's command line after ``--config`` (``["--sim", "--seed", "3"]``
+    runs it on a rig of its own through ``harness.sim``). Nothing waits here: call
+    ``wait_ready()``."""
+
+    def __init__(self, workdir: Path, *, robot: str = "novice", args: Sequence[str] = ("--sim",),
+                 config_text: str = "", data_dir: Path | None = None) -> None:
+        self.workdir = workdir
+        self.robot = robot
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.data_dir = data_dir if data_dir is not None else workdir / "data"
+        self.config = workdir / "noviced.toml"
+        self.config.write_text(f'robot = "{robot}"\ndata_dir = "{self.data_dir}"\n'
+                               f'[zenoh]\nlisten = ["{self.endpoint}"]\n' + config_text)
+        self.notify_path = workdir / "notify.sock"
+        self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.notify.bind(str(self.notify_path))
+        self.notify.settimeout(0.5)
+        self.messages: list[str] = []
+        self.log_path = workdir / "noviced.log"
+        # Its log to a file: a pipe nobody reads would block the daemon once full.
+        self._log = self.log_path.open("w")
+        env = dict(os.environ, NOTIFY_SOCKET=str(self.notify_path))
+        self.proc = subprocess.Popen([*NOVICED, "--config", str(self.config), *args], env=env,
+                                     stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT)
+        self._client: Client | None = None
+
+    # -- systemd's view ---------------------------------------------------------------------
+    def wait_for(self, text: str, timeout_s: float) -> bool:
+        """Whether a notify message containing ``text`` arrives within ``timeout_s`` (False
+        at once if the daemon exits)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(text in m for m in self.messages):
+                return True
+            if self.proc.poll() is not None:
+                return False
+            try:
+                self.messages.append(self.notify.recv(4096).decode())
+            except TimeoutError:
+                pass
+        return False
+
+    def wait_ready(self, timeout_s: float = 120.0) -> None:
+        """Wait for ``READY=1``; raise with the daemon's log if it does not come."""
+        if not self.wait_for("READY=1", timeout_s):
+            raise AssertionError(f"noviced not ready (exit {self.proc.poll()}, notified {self.messages}):\n"
+                                 f"{self.log_text()}")
+
+    def log_text(self, tail: int = 4000) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")[-tail:]
+
+    # -- the client's view ------------------------------------------------------------------
+    def client(self) -> Client:
+        """A ``noviced.bus.Client`` on the daemon's endpoint (one, kept until ``close()``)."""
+        if self._client is None:
+            self._client = Client(self.robot, connect=self.endpoint)
+        return self._client
+
+    def forget_client(self) -> None:
+        """Close the kept client (a test that must see the daemon with no session open)."""
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    def novice(self, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
+        """The command client, as a user runs it."""
+        return subprocess.run([*NOVICE, "--connect", self.endpoint, "--robot", self.robot, *args],
+                              stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s)
+
+    def start_novice(self, *args: str) -> subprocess.Popen[str]:
+        return subprocess.Popen([*NOVICE, "--connect", self.endpoint, "--robot", self.robot, *args],
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def status(self) -> dict[str, Any]:
+        reply = self.client().call("status")
+        assert reply["ok"], reply
+        return reply
+
+    def rig(self) -> RigClient:
+        """The rig's control interface (the daemon reports where it is, when it runs on one)."""
+        info = self.status().get("rig")
+        if not isinstance(info, dict):
+            raise AssertionError("this daemon runs on no rig (status has no 'rig')")
+        return RigClient(info["control"])
+
+    def truth(self) -> dict[str, Any]:
+        return self.rig().truth()
+
+    # -- the end ----------------------------------------------------------------------------
+    def stop(self, timeout_s: float = 30.0) -> int:
+        """SIGTERM, as systemd stops it: the daemon parks, saves and exits (0 when all went
+        well); killed if it has not within ``timeout_s``."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                log.warning("noviced did not stop within %g s of SIGTERM: killed", timeout_s)
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+    def close(self) -> None:
+        self.forget_client()
+        self.stop()
+        self._log.close()
+        self.notify.close()
+
+    def __enter__(self) -> DaemonProcess:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

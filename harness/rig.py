@@ -1,0 +1,90 @@
+"""The rig as a child process (``novice-rig``, which prints its devices as one JSON line) and
+its control interface read over plain HTTP (so nothing here imports simrig or PyBullet)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+class RigProcess:
+    """``novice-rig ARGS`` as a child process in its own session, stopped with SIGTERM.
+
+    ``info`` is the rig's JSON line: the PTY paths of the Labmate and the CRS Plus, the
+    cameras' stream URLs, the control interface's URL and the rig's pid."""
+
+    def __init__(self, args: list[str], start_timeout_s: float = 60.0) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-m", "simrig.cli", *args], stdout=subprocess.PIPE,
+                                     text=True, start_new_session=True)
+        self.info = self._read_info(start_timeout_s)
+
+    def _read_info(self, timeout_s: float) -> dict[str, Any]:
+        assert self.proc.stdout is not None
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([self.proc.stdout], [], [], 0.5)
+            if ready:
+                line = self.proc.stdout.readline()
+                if not line:
+                    break
+                if line.startswith("{"):
+                    info: dict[str, Any] = json.loads(line)
+                    return info
+            elif self.proc.poll() is not None:
+                break
+        self.close()
+        raise RuntimeError("novice-rig did not start (see its messages above)")
+
+    def client(self) -> RigClient:
+        return RigClient(self.info["control"])
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+
+    def __enter__(self) -> RigProcess:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+class RigClient:
+    """The rig's HTTP control interface: its ground truth (``truth()``), the scene, and the
+    perturbations it offers (``post``). The controller never sees it; tests, benchmarks and
+    the demo judge by it."""
+
+    def __init__(self, url: str, timeout_s: float = 10.0) -> None:
+        self.url = url.rstrip("/")
+        self.timeout_s = timeout_s
+
+    def get(self, path: str) -> Any:
+        with urllib.request.urlopen(f"{self.url}{path}", timeout=self.timeout_s) as reply:
+            return json.loads(reply.read())["result"]
+
+    def post(self, path: str, **args: Any) -> Any:
+        request = urllib.request.Request(f"{self.url}{path}", data=json.dumps(args).encode(), method="POST",
+                                         headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(request, timeout=self.timeout_s) as reply:
+            return json.loads(reply.read())["result"]
+
+    def truth(self) -> dict[str, Any]:
+        truth: dict[str, Any] = self.get("/truth")
+        return truth

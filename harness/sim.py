@@ -1,0 +1,121 @@
+"""The simulation launcher, behind ``noviced --sim``: starts the PyBullet rig as a child
+process (``novice-rig``), writes a configuration for it (the given one, or the defaults,
+with every device pointed at the rig's PTYs and camera streams), then runs the ordinary
+daemon on that file, in this process; the rig stops when the daemon does.
+
+``--write-config FILE`` keeps the written configuration there (otherwise it goes to a
+temporary directory, removed at exit): it is what ``noviced --config FILE`` on the same
+running rig would read, which is how a lab tries its own set-up of the rig by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import math
+import shutil
+import sys
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from harness.rig import RigProcess
+from noviced import config as configuration
+from noviced.daemon import run
+
+log = logging.getLogger(__name__)
+
+
+def rig_arguments(cfg: configuration.Config, scene: Path | None = None, seed: int | None = None,
+                  time_scale: float | None = None) -> list[str]:
+    """``novice-rig``'s arguments: the command line's choices, else the ``[sim]`` section's."""
+    out = ["--time-scale", str(time_scale or cfg.sim.time_scale)]
+    if scene or cfg.sim.scene:
+        out += ["--scene", str(scene or cfg.sim.scene)]
+    elif seed is not None or cfg.sim.seed is not None:
+        out += ["--seed", str(seed if seed is not None else cfg.sim.seed)]
+    return out
+
+
+def to_toml(data: Mapping[str, Any]) -> str:
+    """``data`` (``noviced.config.to_dict``: tables, arrays of tables, scalars, lists) as TOML;
+    unset keys (None) are left out, so the file's reader applies their defaults."""
+    lines: list[str] = []
+
+    def table(name: str, mapping: Mapping[str, Any], header: str) -> None:
+        if name:
+            lines.extend(["", header])
+        for key, value in mapping.items():
+            if value is not None and not isinstance(value, Mapping) and not _tables(value):
+                lines.append(f"{key} = {_value(value)}")
+        for key, value in mapping.items():
+            child = f"{name}.{key}" if name else key
+            if isinstance(value, Mapping):
+                table(child, value, f"[{child}]")
+            elif _tables(value):
+                for item in value:
+                    table(child, item, f"[[{child}]]")
+
+    table("", data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _tables(value: Any) -> bool:
+    return isinstance(value, (list, tuple)) and bool(value) and all(isinstance(v, Mapping) for v in value)
+
+
+def _value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"{value} has no place in a configuration file")
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string: JSON's escapes are TOML's
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} {value!r} to TOML")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="noviced --sim", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", type=Path, help="configuration file (TOML; the devices are replaced by the rig's)")
+    parser.add_argument("--scene", type=Path, help="scene file")
+    parser.add_argument("--seed", type=int, help="scene from this seed")
+    parser.add_argument("--time-scale", type=float, help="robot seconds per wall second")
+    parser.add_argument("--data-dir", type=Path, help="override data_dir")
+    parser.add_argument("--write-config", type=Path, help="keep the configuration written for the rig here")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        cfg = configuration.load(args.config) if args.config else configuration.default()
+    except configuration.ConfigError as exc:
+        sys.stderr.write(f"noviced: {exc}\n")
+        return 2
+    if args.data_dir is not None:
+        cfg = dataclasses.replace(cfg, data_dir=str(args.data_dir.resolve()))
+    scratch = None if args.write_config else Path(tempfile.mkdtemp(prefix="noviced-sim-"))
+    written = args.write_config or (scratch / "noviced.toml" if scratch else Path("noviced.toml"))
+    try:
+        with RigProcess(rig_arguments(cfg, args.scene, args.seed, args.time_scale)) as rig:
+            written.write_text(to_toml(configuration.to_dict(configuration.for_rig(cfg, rig.info))))
+            log.info("the rig is up (pid %s); the daemon's configuration for it: %s", rig.info.get("pid"), written)
+            try:
+                on_rig = configuration.load(written)
+            except configuration.ConfigError as exc:
+                sys.stderr.write(f"noviced: the configuration written for the rig: {exc}\n")
+                return 2
+            return run(on_rig, rig_info=rig.info)
+    finally:
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
