@@ -1,11 +1,16 @@
 """Device drivers for NOVICE: the abstract interface of each device kind, the one
 exception root every driver raises from, the serial link helpers shared by the
-serial drivers, and one subpackage per device (``labmate``, ``crsplus``,
-``camera``). Devices are opened from configuration by pyserial URL or path, so a
-real port, a PTY of the rig or ``spy://`` for a wire trace all work unchanged.
+serial drivers, one subpackage per device (``labmate``, ``crsplus``, ``camera``), the
+kinematic ``virtual`` backend of every interface, and the backend registry
+(``drivers.registry``: ``open_base``, ``open_arm``, ``open_cameras`` open a device from its
+configuration section, whose ``interface`` key names the backend). Serial devices are
+opened by pyserial URL or path, so a real port, a PTY of the rig or ``spy://`` for a wire
+trace all work unchanged.
 """
 
 from __future__ import annotations
+
+from typing import Any, Sequence
 
 
 class DriverError(Exception):
@@ -54,7 +59,30 @@ class MotionInhibited(DriverError):
     stop (``inhibit``) until it is released."""
 
 
+class SectionError(DriverError, ValueError):
+    """A device's configuration section is invalid (an unknown key, a wrong type, a value out
+    of range, an unknown ``interface``); ``problems`` lists each one, naming its dotted key."""
+
+    def __init__(self, problems: Sequence[str]) -> None:
+        self.problems = list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+_REGISTRY_NAMES = ("open_base", "open_arm", "open_cameras", "parse_base", "parse_arm", "parse_cameras")
+
+
+def __getattr__(name: str) -> Any:
+    # The registry imports every driver (OpenCV, pyserial): only when it is asked for.
+    if name in _REGISTRY_NAMES:
+        from drivers import registry
+
+        return getattr(registry, name)
+    raise AttributeError(f"module 'drivers' has no attribute {name!r}")
+
+
 __all__ = [
+    "SectionError",
+    *_REGISTRY_NAMES,
     "DriverError",
     "ProtocolError",
     "DriverTimeout",

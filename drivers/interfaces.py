@@ -16,7 +16,7 @@ import contextlib
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -455,6 +455,10 @@ class FrameGrabber(abc.ABC):
         """Seconds until ``frame`` stops being current (0: it is not); without a limit, for ever."""
         return math.inf
 
+    def stats(self) -> dict[str, Any]:
+        """The grabber's counters; ``link`` ("up", "stalled", "down") where it tracks one."""
+        return {}
+
     @property
     @abc.abstractmethod
     def size(self) -> tuple[int, int]:
@@ -471,6 +475,10 @@ class StereoPair(abc.ABC):
     def check_current(self, pair: StereoFrame) -> None:
         """Raise a :class:`drivers.DriverError` naming the camera if either frame of ``pair``
         (from a plain ``grab()``) is no longer current (see :meth:`FrameGrabber.check_current`)."""
+
+    def stats(self) -> dict[str, Any]:
+        """Each camera's counters by side (``{"left": {...}, "right": {...}}``), where it has any."""
+        return {}
 
     @abc.abstractmethod
     def close(self) -> None: ...
