@@ -1,10 +1,13 @@
 """The daemon's configuration: one TOML file, its schema, and its strict validation.
 
-This module owns every key the daemon reads from its configuration file, the key's type,
-default, allowed range and meaning (kept beside the field, rendered in
-``docs/configuration.md`` and ``systemd/noviced.example.toml``), and the mapping of those
-values onto what the rest of the daemon takes: the drivers' ``open()`` options
-(:func:`labmate_options`, :func:`crsplus_options`, :func:`camera_options`), the
+This module owns the daemon's configuration file: every key outside ``[devices]``, the
+key's type, default, allowed range and meaning (kept beside the field, rendered in
+``docs/configuration.md`` and ``systemd/noviced.example.toml``), the checks across
+sections, and the mapping of those values onto what the rest of the daemon takes. Each
+``[devices.*]`` table is declared and validated by the backend its ``interface`` key
+names (``drivers.registry``; the keys every backend of a kind shares, such as the
+limits, are ``drivers.sections``), and ``drivers.registry.open_base`` & co. open a device
+from its parsed section. The validation toolkit itself is ``drivers.spec``. Also here: the
 controller's dataclasses (:func:`controller_config`, :func:`navigation_config`), the vision's
 thresholds (:func:`vision_config`), the
 emulated rig's device paths (:func:`for_rig`) and the users' passwords
@@ -25,18 +28,40 @@ import argparse
 import dataclasses
 import ipaddress
 import logging
-import math
 import os
 import re
 import stat
 import sys
 import tomllib
-from dataclasses import MISSING, dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Iterator, Mapping, Sequence
 
-from drivers.camera.grabber import STREAM_SCHEMES
-from drivers.interfaces import JOINT_NAMES, BaseLimits, JointLimits
+from drivers import registry
+from drivers.interfaces import JOINT_NAMES
+from drivers.sections import PHYSICAL as _PHYSICAL, ArmSection, BaseSection, CameraSection, JointLimitsDeg
+from drivers.spec import INVALID as _INVALID
+from drivers.spec import Bool as _Bool
+from drivers.spec import Choice as _Choice
+from drivers.spec import KeyInfo, Spec as _Spec
+from drivers.spec import Number as _Number
+from drivers.spec import OrNone as _Optional
+from drivers.spec import Pair as _Pair
+from drivers.spec import Problems as _BaseProblems
+from drivers.spec import Str as _Str
+from drivers.spec import Vector as _Vector
+from drivers.spec import dump as _dump
+from drivers.spec import integer as _int
+from drivers.spec import key as _key
+from drivers.spec import kind as _kind
+from drivers.spec import num as _num
+from drivers.spec import number as _float
+from drivers.spec import parse_section as _parse_section
+from drivers.spec import section as _section
+from drivers.spec import shown as _shown
+from drivers.spec import unknown as _spec_unknown
+from drivers.spec import walk as _walk_keys
+from drivers.spec import wrong_type as _wrong_type
 from noviced import NovicedError
 
 if TYPE_CHECKING:  # the controller modules pull in the networks; `--check` should not need them
@@ -47,11 +72,11 @@ if TYPE_CHECKING:  # the controller modules pull in the networks; `--check` shou
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ConfigError", "Config", "BaseDevice", "JointLimitsDeg", "ArmDevice", "CameraDevices", "Devices",
+    "ConfigError", "Config", "JointLimitsDeg", "Devices",
     "NavigationSettings", "ControllerSettings", "VisionSettings", "LoopSettings", "PublishSettings", "ZenohSettings",
     "AuthUser", "AuthSettings", "SimSettings", "Credential", "KeyInfo",
     "load", "from_dict", "to_dict", "default", "schema", "controller_config", "vision_config", "navigation_config",
-    "labmate_options", "crsplus_options", "camera_options", "for_rig", "data_path", "read_credentials",
+    "for_rig", "data_path", "read_credentials",
     "ROBOT_NAME_PATTERN", "ROLES", "ZENOH_MODES", "main",
 ]
 
@@ -67,258 +92,23 @@ class ConfigError(NovicedError, ValueError):
 ROBOT_NAME_PATTERN = r"[a-z0-9_-]{1,32}"
 ROLES = ("commander", "observer")
 ZENOH_MODES = ("router", "peer", "client")
-# pyserial's URL handlers (serial.serial_for_url): any other scheme is a typo, not a port.
-SERIAL_URL_SCHEMES = ("spy://", "socket://", "rfc2217://", "loop://", "hwgrep://", "alt://", "cp2110://")
 USER_NAME_PATTERN = r"[A-Za-z0-9_.@-]{1,64}"  # no ':' — zenoh's password dictionary is `user:password` lines
-_PHYSICAL = JointLimits()  # the CRS Plus's own joint and gripper bounds: nothing configured may exceed them
-_INVALID = object()
 
 
-# -- value specifications -------------------------------------------------------------------
-def _num(value: float) -> str:
-    """A bound as an operator would write it: 100 rather than 100.0."""
-    return str(int(value)) if float(value).is_integer() and abs(value) < 1e15 else repr(float(value))
+def _scouting_hint(name: str) -> str:
+    if "scout" in name.lower() or "multicast" in name.lower():
+        return "; multicast scouting is always off in noviced and cannot be enabled"
+    return ""
 
 
-def _shown(value: object) -> str:
-    """A value from the file, quoted like TOML so that '"20"' and '20' are told apart."""
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if value is None:
-        return "null"
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_shown(v) for v in value) + "]"
-    if isinstance(value, float):
-        return _num(value) if math.isfinite(value) else repr(value)
-    return repr(value) if not isinstance(value, dict) else "a table"
-
-
-def _kind(value: object) -> str:
-    if isinstance(value, bool):
-        return "boolean"
-    if isinstance(value, int):
-        return "integer"
-    if isinstance(value, float):
-        return "float"
-    if isinstance(value, str):
-        return "string"
-    if isinstance(value, (list, tuple)):
-        return "array"
-    if isinstance(value, Mapping):
-        return "table"
-    if value is None:
-        return "null"
-    return type(value).__name__  # TOML dates and times
-
-
-def _wrong_type(expected: str, value: object) -> str:
-    shown = "" if isinstance(value, (Mapping, list, tuple)) else " " + _shown(value)
-    return f"expected {expected}, got {_kind(value)}{shown}"
-
-
-class _Problems:
-    """Collects problems and remembers which keys failed, so cross-checks skip them."""
+class _Problems(_BaseProblems):
+    """The toolkit's problem list, with the daemon's hint on a mistyped scouting key."""
 
     def __init__(self) -> None:
-        self.lines: list[str] = []
-        self.bad: set[str] = set()
-
-    def add(self, key: str, text: str) -> None:
-        self.lines.append(f"config key {key}: {text}")
-        self.bad.add(key)
-
-    def usable(self, *keys: str) -> bool:
-        """Whether none of ``keys`` (nor anything inside or around them) failed to parse."""
-        return not any(b == k or k.startswith((b + ".", b + "[")) or b.startswith((k + ".", k + "["))
-                       for b in self.bad for k in keys)
+        super().__init__(_scouting_hint)
 
 
-class _Spec:
-    type_text = ""
-
-    def range_text(self) -> str:
-        return ""
-
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
-        raise NotImplementedError
-
-    def dump(self, value: Any) -> Any:
-        return list(value) if isinstance(value, tuple) else value
-
-
-@dataclass(frozen=True)
-class _Number(_Spec):
-    integer: bool = False
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-
-    @property
-    def type_text(self) -> str:  # type: ignore[override]
-        return "integer" if self.integer else "float"
-
-    def range_text(self) -> str:
-        if self.lo is None and self.hi is None:
-            return ""
-        if self.hi is None:
-            return f"{'>' if self.lo_open else '>='} {_num(self.lo)}"  # type: ignore[arg-type]
-        if self.lo is None:
-            return f"{'<' if self.hi_open else '<='} {_num(self.hi)}"
-        if not (self.lo_open or self.hi_open):
-            return f"{_num(self.lo)}..{_num(self.hi)}"
-        return f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}{')' if self.hi_open else ']'}"
-
-    def inside(self, value: float) -> bool:
-        if self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo):
-            return False
-        if self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi):
-            return False
-        return True
-
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
-        # TOML writes 20 for a float key naturally; the reverse (1.5 retries) is a mistake.
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or (self.integer and isinstance(value, float)):
-            problems.add(key, _wrong_type("an integer" if self.integer else "a number", value))
-            return _INVALID
-        if isinstance(value, float) and not math.isfinite(value):
-            problems.add(key, f"expected a finite number, got {value!r}")
-            return _INVALID
-        if not self.inside(value):
-            problems.add(key, f"{_shown(value)} is out of range {self.range_text()}")
-            return _INVALID
-        return int(value) if self.integer else float(value)
-
-
-@dataclass(frozen=True)
-class _Bool(_Spec):
-    type_text = "bool"
-
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
-        if not isinstance(value, bool):
-            problems.add(key, _wrong_type("true or false", value))
-            return _INVALID
-        return value
-
-
-@dataclass(frozen=True)
-class _Str(_Spec):
-    """A string; ``check`` returns what is wrong with it, or None."""
-
-    check: Callable[[str], str | None] | None = None
-    allowed: str = ""
-    type_text = "string"
-
-    def range_text(self) -> str:
-        return self.allowed
-
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
-        if not isinstance(value, str):
-            problems.add(key, _wrong_type("a string", value))
-            return _INVALID
-        if "\x00" in value:
-            problems.add(key, f"{_shown(value)} contains a NUL character")
-            return _INVALID
-        if self.check is not None:
-            wrong = self.check(value)
-            if wrong is not None:
-                problems.add(key, f"{_shown(value)} {wrong}")
-                return _INVALID
-        return value
-
-
-@dataclass(frozen=True)
-class _Choice(_Spec):
-    options: tuple[str, ...] = ()
-    type_text = "string"
-
-    def range_text(self) -> str:
-        return " | ".join(f'"{o}"' for o in self.options)
-
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
-        if not isinstance(value, str):
-            problems.add(key, _wrong_type("a string", value))
-            return _INVALID
-        if value not in self.options:
-            problems.add(key, f"{_shown(value)} is not one of {', '.join(self.options)}")
-            return _INVALID
-        return value
-
-
-@dataclass(frozen=True)
-class _Optional(_Spec):
-    """``inner`` or null. TOML has no null: leaving the key out gives the default None."""
-
-    inner: _Spec = field(default_factory=_Spec)
-
-    @property
-    def type_text(self) -> str:  # type: ignore[override]
-        return f"{self.inner.type_text} or none"
-
-    def range_text(self) -> str:
-        return self.inner.range_text()
-
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
-        return None if value is None else self.inner.parse(key, value, problems)
-
-
-def _finite_numbers(key: str, value: object, count: int, problems: _Problems) -> tuple[float, ...] | None:
-    if not isinstance(value, (list, tuple)) or len(value) != count or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-        problems.add(key, _wrong_type(f"an array of {count} numbers", value)
-                     if not isinstance(value, (list, tuple)) else
-                     f"expected an array of {count} numbers, got {_shown(value)}")
-        return None
-    if not all(math.isfinite(v) for v in value):
-        problems.add(key, f"expected finite numbers, got {_shown(value)}")
-        return None
-    return tuple(float(v) for v in value)
-
-
-@dataclass(frozen=True)
-class _Pair(_Spec):
-    """[low, high] with low < high, both inside [lo, hi] (the hardware's own bounds)."""
-
-    lo: float = -math.inf
-    hi: float = math.inf
-    type_text = "[float, float]"
-
-    def range_text(self) -> str:
-        return f"{_num(self.lo)}..{_num(self.hi)}, low < high"
-
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
-        pair = _finite_numbers(key, value, 2, problems)
-        if pair is None:
-            return _INVALID
-        low, high = pair
-        if not (self.lo <= low <= self.hi and self.lo <= high <= self.hi):
-            problems.add(key, f"{_shown(value)} is out of range {_num(self.lo)}..{_num(self.hi)}")
-            return _INVALID
-        if not low < high:
-            problems.add(key, f"{_shown(value)}: the low end must be below the high end")
-            return _INVALID
-        return pair
-
-
-@dataclass(frozen=True)
-class _Vector(_Spec):
-    count: int = 1
-    allowed: str = ""
-
-    @property
-    def type_text(self) -> str:  # type: ignore[override]
-        return f"[float × {self.count}]"
-
-    def range_text(self) -> str:
-        return self.allowed
-
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
-        vector = _finite_numbers(key, value, self.count, problems)
-        return _INVALID if vector is None else vector
-
-
+# -- value specifications (the toolkit is drivers.spec; these are the daemon's own) -------------
 @dataclass(frozen=True)
 class _Hsv(_Spec):
     """[H, S, V] integers in OpenCV's HSV ranges (H 0..179, S and V 0..255)."""
@@ -409,6 +199,10 @@ class _Tables(_Spec):
     def dump(self, value: Any) -> Any:
         return [_dump(item) for item in value]
 
+    def document(self, name: str, f: Any, interface: str = "") -> Iterator[KeyInfo]:
+        yield KeyInfo(name, self.type_text, [], "", "", f.metadata["doc"], interface)
+        yield from _walk_keys(self.item, f"{name}[]", interface)
+
 
 # -- string checks --------------------------------------------------------------------------
 _HOST_LABEL = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)")
@@ -460,19 +254,6 @@ def _robot_name_problem(name: str) -> str | None:
     return f"must match {ROBOT_NAME_PATTERN} (it becomes a Zenoh key chunk: novice/<robot>/...)"
 
 
-def _serial_port_problem(port: str) -> str | None:
-    if port.startswith("/") or port.lower().startswith(SERIAL_URL_SCHEMES):
-        return None
-    return f"is neither a device path (/dev/ttyS0) nor a pyserial URL ({', '.join(SERIAL_URL_SCHEMES)})"
-
-
-def _camera_source_problem(source: str) -> str | None:
-    # The grabber's own rule: /dev/ opens with V4L2, a stream URL with FFmpeg.
-    if source.startswith("/dev/") or source.lower().startswith(STREAM_SCHEMES):
-        return None
-    return f"is neither a V4L2 device (/dev/videoN) nor a stream URL ({', '.join(STREAM_SCHEMES)})"
-
-
 def _non_empty(value: str) -> str | None:
     return None if value.strip() else "is empty"
 
@@ -492,117 +273,14 @@ def _password_file_problem(path: str) -> str | None:
 
 
 # -- the schema -----------------------------------------------------------------------------
-def _key(default: Any, spec: _Spec, doc: str, unit: str = "") -> Any:
-    return field(default=default, metadata={"spec": spec, "doc": doc, "unit": unit})
-
-
-def _section(cls: type, doc: str) -> Any:
-    return field(default_factory=cls, metadata={"doc": doc})
-
-
-def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = False, hi_open: bool = False) -> _Number:
-    return _Number(False, lo, hi, lo_open, hi_open)
-
-
-def _int(lo: int | None = None, hi: int | None = None) -> _Number:
-    return _Number(True, lo, hi)
-
-
-_PORT = _Str(_serial_port_problem, "device path or pyserial URL")
-_CAMERA = _Str(_camera_source_problem, "/dev/videoN or stream URL")
-_LIMITS = BaseLimits()
-
-
-@dataclass(frozen=True)
-class BaseDevice:
-    """The TRC Labmate platform (``drivers.labmate.LabmateBase.open``)."""
-
-    port: str = _key("/dev/ttyS0", _PORT, "serial port: device path or pyserial URL (spy:// for a wire trace)")
-    ticks_per_mm: float = _key(20.0, _float(0.1, 1000.0), "encoder ticks per mm of wheel travel", "ticks/mm")
-    wheelbase_mm: float = _key(340.0, _float(50.0, 2000.0), "nominal wheelbase the firmware's odometry uses", "mm")
-    reply_timeout_s: float = _key(0.08, _float(0.0, 10.0, lo_open=True),
-                                  "slack for a reply beyond its line time; then the frame is resent", "s")
-    max_retries: int = _key(16, _int(0, 100), "resends of one request before the link counts as lost")
-    watchdog_s: float = _key(0.5, _float(0.1, 60.0),
-                             "velocity-mode watchdog: the platform stops if not renewed in time (never off)", "s")
-    speed_mm_s: float = _key(200.0, _float(0.0, 1500.0, lo_open=True),
-                             "speed of a move that names none; at most max_speed_mm_s", "mm/s")
-    turn_speed_deg_s: float = _key(45.0, _float(0.0, 360.0, lo_open=True),
-                                   "speed of a turn that names none; at most max_turn_speed_deg_s", "deg/s")
-    max_speed_mm_s: float = _key(_LIMITS.max_linear_mm_s, _float(0.0, 1500.0, lo_open=True),
-                                 "fastest linear speed the driver lets through", "mm/s")
-    max_turn_speed_deg_s: float = _key(_LIMITS.max_angular_deg_s, _float(0.0, 360.0, lo_open=True),
-                                       "fastest turn rate the driver lets through", "deg/s")
-    max_move_mm: float = _key(_LIMITS.max_distance_mm, _float(0.0, 20000.0, lo_open=True),
-                              "longest single straight move the driver lets through", "mm")
-    max_turn_deg: float = _key(_LIMITS.max_turn_deg, _float(0.0, 720.0, lo_open=True),
-                               "largest single turn the driver lets through", "deg")
-
-
-def _joint(index: int) -> Any:
-    low, high = _PHYSICAL.bounds_deg[index]
-    return _key((low, high), _Pair(low, high),
-                f"joint {index + 1} ({JOINT_NAMES[index]}) [low, high]; within the CRS Plus's own bounds", "deg")
-
-
-@dataclass(frozen=True)
-class JointLimitsDeg:
-    """Per-joint [low, high] in degrees, RAPL-II joint order; the arm refuses anything outside."""
-
-    waist: tuple[float, float] = _joint(0)
-    shoulder: tuple[float, float] = _joint(1)
-    elbow: tuple[float, float] = _joint(2)
-    wrist_pitch: tuple[float, float] = _joint(3)
-    wrist_roll: tuple[float, float] = _joint(4)
-
-    def bounds(self) -> tuple[tuple[float, float], ...]:
-        return tuple(getattr(self, name) for name in JOINT_NAMES)
-
-
-@dataclass(frozen=True)
-class ArmDevice:
-    """The CRS Plus arm controller (``drivers.crsplus.CrsPlusArm.open``)."""
-
-    port: str = _key("/dev/ttyS1", _PORT, "serial port (9600 8N1): device path or pyserial URL")
-    gripper_mm: tuple[float, float] = _key(_PHYSICAL.gripper_mm, _Pair(*_PHYSICAL.gripper_mm),
-                                           "gripper opening [low, high]", "mm")
-    speed_pct: int = _key(100, _int(1, 100), "RAPL-II SPEED set after connecting", "%")
-    echo_timeout_s: float = _key(0.08, _float(0.0, 2.0, lo_open=True),
-                                 "wait for each typed character's echo (the controller drops characters sent too fast)",
-                                 "s")
-    max_retries: int = _key(10, _int(0, 100), "re-sends after a damaged or ambiguous exchange")
-    motion_timeout_s: float = _key(60.0, _float(0.0, 600.0, lo_open=True),
-                                   "longest a motion may take before its prompt returns", "s")
-    home_on_connect: bool = _key(True, _Bool(), "send HOME when the controller is not homed yet (once per power-up)")
-    # Last: in TOML a sub-table ends its parent's keys.
-    joint_limits_deg: JointLimitsDeg = _section(JointLimitsDeg, "joint limits")
-
-
-@dataclass(frozen=True)
-class CameraDevices:
-    """The two frame grabbers (``drivers.camera.StereoCamera.open``)."""
-
-    left: str = _key("/dev/video0", _CAMERA, "left camera: V4L2 device or stream URL")
-    right: str = _key("/dev/video2", _CAMERA, "right camera: V4L2 device or stream URL")
-    width: int = _key(256, _int(16, 4096), "image width requested (the networks are sized for 256)", "px")
-    height: int | None = _key(None, _Optional(_int(16, 4096)),
-                              "image height requested; none: 3/4 of the width (a stream sends its own)", "px")
-    open_timeout_s: float = _key(5.0, _float(0.0, 60.0, lo_open=True),
-                                 "wait for the first frame when opening", "s")
-    read_timeout_s: float = _key(1.0, _float(0.0, 10.0, lo_open=True),
-                                 "a read silent this long counts as a stalled camera", "s")
-    latency_s: float = _key(0.02, _float(0.0, 1.0),
-                            "exposure to a frame being read; used only for frames without a timestamp", "s")
-    timestamp_offset_s: float = _key(0.0, _float(0.0, 1.0),
-                                     "subtracted from a frame's own timestamp to reach its start of exposure "
-                                     "(V4L2 end-of-frame stamps: exposure + readout)", "s")
-
-
 @dataclass(frozen=True)
 class Devices:
-    base: BaseDevice = _section(BaseDevice, "the Labmate platform")
-    arm: ArmDevice = _section(ArmDevice, "the CRS Plus arm")
-    cameras: CameraDevices = _section(CameraDevices, "the two cameras")
+    """The three devices; each section's ``interface`` key picks its backend (``drivers.registry``),
+    whose own section class declares and validates the section's keys."""
+
+    base: BaseSection = registry.base_field("the platform")
+    arm: ArmSection = registry.arm_field("the arm")
+    cameras: CameraSection = registry.cameras_field("the two cameras")
 
 
 @dataclass(frozen=True)
@@ -801,57 +479,8 @@ class Config:
 
 
 # -- parsing --------------------------------------------------------------------------------
-def _join(prefix: str, name: str) -> str:
-    return f"{prefix}.{name}" if prefix else name
-
-
-def _required(f: dataclasses.Field) -> bool:
-    return f.default is MISSING and f.default_factory is MISSING  # type: ignore[misc]
-
-
-def _sub_section(f: dataclasses.Field) -> type | None:
-    if f.default_factory is not MISSING:  # type: ignore[misc]
-        made = f.default_factory()  # type: ignore[misc]
-        if is_dataclass(made):
-            return type(made)
-    return None
-
-
 def _unknown(prefix: str, key: object, known: Sequence[str]) -> str:
-    hint = ""
-    if "scout" in str(key).lower() or "multicast" in str(key).lower():
-        hint = "; multicast scouting is always off in noviced and cannot be enabled"
-    return f"config key {_join(prefix, str(key))}: unknown key (known here: {', '.join(known)}){hint}"
-
-
-def _parse_section(cls: type, data: object, prefix: str, problems: _Problems, given: set[str]) -> Any:
-    """One table -> ``cls``; a failed value falls back to its default so later checks can run."""
-    if not isinstance(data, Mapping):
-        problems.add(prefix, _wrong_type("a table", data))
-        return None if any(_required(f) for f in fields(cls)) else cls()
-    known = [f.name for f in fields(cls)]
-    for key in data:
-        if key not in known:
-            problems.lines.append(_unknown(prefix, key, known))
-            problems.bad.add(_join(prefix, str(key)))
-    values: dict[str, Any] = {}
-    for f in fields(cls):
-        key = _join(prefix, f.name)
-        if f.name not in data:
-            if _required(f):
-                problems.add(key, "missing (required)")
-            continue
-        given.add(key)
-        sub = _sub_section(f)
-        if sub is not None:
-            values[f.name] = _parse_section(sub, data[f.name], key, problems, given)
-            continue
-        value = f.metadata["spec"].parse(key, data[f.name], problems)
-        if value is not _INVALID:
-            values[f.name] = value
-    if any(_required(f) and f.name not in values for f in fields(cls)):
-        return None  # a required key is missing or bad: the problem is already recorded
-    return cls(**values)
+    return _spec_unknown(prefix, key, known, _scouting_hint(str(key)))
 
 
 def _check_scouting(zenoh: dict[str, Any], problems: _Problems) -> None:
@@ -891,9 +520,7 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
         if ok(key, limit_key) and value > limit:
             problems.add(key, f"{_num(value)} is above {limit_key} ({_num(limit)})")
 
-    at_most("devices.base.speed_mm_s", base.speed_mm_s, "devices.base.max_speed_mm_s", base.max_speed_mm_s)
-    at_most("devices.base.turn_speed_deg_s", base.turn_speed_deg_s,
-            "devices.base.max_turn_speed_deg_s", base.max_turn_speed_deg_s)
+    # (The platform's own default speeds against its limits: its section's validate.)
     for key, value in (("controller.approach_speed_mm_s", ctl.approach_speed_mm_s),
                        ("controller.navigation.speed_mm_s", nav.speed_mm_s),
                        ("controller.navigation.creep_speed_mm_s", nav.creep_speed_mm_s)):
@@ -1025,47 +652,16 @@ def default() -> Config:
     return Config()
 
 
-def _dump(obj: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for f in fields(obj):
-        value = getattr(obj, f.name)
-        out[f.name] = _dump(value) if is_dataclass(value) else f.metadata["spec"].dump(value)
-    return out
-
-
 def to_dict(cfg: Config) -> dict[str, Any]:
     """Plain dicts, lists and scalars (JSON-ready; None where a key is unset); ``from_dict`` reads it back."""
     return _dump(cfg)
 
 
 # -- documentation of the schema ------------------------------------------------------------
-@dataclass(frozen=True)
-class KeyInfo:
-    """One key of the file, for documentation: type, default, allowed values, meaning."""
-
-    key: str
-    type: str
-    default: Any
-    range: str
-    unit: str
-    doc: str
-
-
 def _walk(cls: type, prefix: str) -> Iterator[KeyInfo]:
-    for f in fields(cls):
-        key = _join(prefix, f.name)
-        sub = _sub_section(f)
-        if sub is not None:
-            yield from _walk(sub, key)
-            continue
-        spec: _Spec = f.metadata["spec"]
-        if isinstance(spec, _Tables):
-            yield KeyInfo(key, spec.type_text, [], "", "", f.metadata["doc"])
-            yield from _walk(spec.item, f"{key}[]")
-            continue
-        default = None if f.default is MISSING else spec.dump(f.default)
-        yield KeyInfo(key, spec.type_text, default, spec.range_text(), f.metadata["unit"], f.metadata["doc"])
-        if key == "zenoh.connect":
+    for info in _walk_keys(cls, prefix):
+        yield info
+        if info.key == "zenoh.connect":
             yield KeyInfo("zenoh.scouting.multicast.enabled", "bool", False, "false only", "",
                           "multicast scouting: always off; true is an error")
 
@@ -1124,55 +720,27 @@ def navigation_config(cfg: Config) -> "NavigationConfig":
     return dataclasses.replace(NavigationConfig(), **{f.name: getattr(nav, f.name) for f in fields(nav)})
 
 
-def labmate_options(cfg: Config) -> dict[str, Any]:
-    """Keyword options of ``LabmateBase.open(cfg.devices.base.port, **options)``."""
-    base = cfg.devices.base
-    return {
-        "ticks_per_mm": base.ticks_per_mm,
-        "wheelbase_mm": base.wheelbase_mm,
-        "limits": BaseLimits(max_linear_mm_s=base.max_speed_mm_s, max_angular_deg_s=base.max_turn_speed_deg_s,
-                             max_distance_mm=base.max_move_mm, max_turn_deg=base.max_turn_deg),
-        "watchdog_s": base.watchdog_s,
-        "reply_timeout_s": base.reply_timeout_s,
-        "max_retries": base.max_retries,
-        "default_speed_mm_s": base.speed_mm_s,
-        "default_turn_deg_s": base.turn_speed_deg_s,
-    }
-
-
-def crsplus_options(cfg: Config) -> dict[str, Any]:
-    """Keyword options of ``CrsPlusArm.open(cfg.devices.arm.port, **options)``; then ``set_speed(speed_pct)``."""
-    arm = cfg.devices.arm
-    return {
-        "limits": JointLimits(bounds_deg=arm.joint_limits_deg.bounds(), gripper_mm=arm.gripper_mm),
-        "echo_timeout_s": arm.echo_timeout_s,
-        "max_retries": arm.max_retries,
-        "home": arm.home_on_connect,
-        "motion_timeout_s": arm.motion_timeout_s,
-    }
-
-
-def camera_options(cfg: Config) -> dict[str, Any]:
-    """Keyword options of ``StereoCamera.open(cameras.left, cameras.right, **options)``."""
-    cams = cfg.devices.cameras
-    return {"width": cams.width, "height": cams.height, "open_timeout_s": cams.open_timeout_s,
-            "read_timeout_s": cams.read_timeout_s, "latency_s": cams.latency_s,
-            "timestamp_offset_s": cams.timestamp_offset_s}
-
-
 def for_rig(cfg: Config, info: Mapping[str, Any]) -> Config:
-    """The same configuration with the devices pointed at a running rig (``novice-rig``'s JSON line)."""
+    """The same configuration with the devices pointed at a running rig (``novice-rig``'s JSON line).
+
+    The rig speaks the Labmate's and the CRS Plus's wire protocols and serves camera streams:
+    a device whose section has a serial ``port`` (cameras: ``left``/``right`` sources) is
+    pointed at the rig's; a device of another backend (``interface = "virtual"``) stays as it is.
+    """
     try:
         base, arm = str(info["labmate"]), str(info["crsplus"])
         left, right = str(info["cameras"]["left"]), str(info["cameras"]["right"])
     except (KeyError, TypeError) as exc:
         raise ConfigError([f"config: the rig's device list lacks {exc}"]) from None
     devices = cfg.devices
-    return dataclasses.replace(cfg, devices=dataclasses.replace(
-        devices,
-        base=dataclasses.replace(devices.base, port=base),
-        arm=dataclasses.replace(devices.arm, port=arm),
-        cameras=dataclasses.replace(devices.cameras, left=left, right=right)))
+    pointed = {}
+    for name, section, changes in (("base", devices.base, {"port": base}), ("arm", devices.arm, {"port": arm}),
+                                   ("cameras", devices.cameras, {"left": left, "right": right})):
+        if all(hasattr(section, key) for key in changes):
+            pointed[name] = dataclasses.replace(section, **changes)  # type: ignore[type-var]
+        else:
+            log.info("config key devices.%s.interface: %s, not on the rig", name, section.interface)
+    return dataclasses.replace(cfg, devices=dataclasses.replace(devices, **pointed))
 
 
 def data_path(cfg: Config, environ: Mapping[str, str] | None = None) -> Path:

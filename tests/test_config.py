@@ -277,13 +277,17 @@ def test_speed_pct_is_accepted_exactly_in_range(value: int) -> None:
             f"config key devices.arm.speed_pct: {value} is out of range 1..100"
 
 
-@pytest.mark.parametrize("key", [i.key for i in config.schema() if i.type in ("float", "integer")])
-def test_every_numeric_key_names_itself_on_a_wrong_type(key: str) -> None:
+@pytest.mark.parametrize("key, interface", [(i.key, i.interface) for i in config.schema()
+                                            if i.type in ("float", "integer")],
+                         ids=lambda v: v or "-")
+def test_every_numeric_key_names_itself_on_a_wrong_type(key: str, interface: str) -> None:
     data: dict = {}
     node = data
     *sections, name = key.split(".")
     for section in sections:
         node = node.setdefault(section, {})
+    if interface:  # a key of one backend's section: that backend chosen
+        data["devices"][sections[1]]["interface"] = interface
     node[name] = "nine"
     assert only_problem(data).startswith(f"config key {key}: expected ")
 
@@ -305,6 +309,7 @@ def test_controller_and_navigation_defaults_match_the_dataclasses() -> None:
 
 
 def test_driver_options_fit_the_open_signatures_and_defaults() -> None:
+    """Each real backend's section maps onto its driver's open() with the driver's own defaults."""
     from drivers.camera import StereoCamera
     from drivers.camera.grabber import VideoCaptureGrabber
     from drivers.crsplus import CrsPlusArm
@@ -312,19 +317,21 @@ def test_driver_options_fit_the_open_signatures_and_defaults() -> None:
     from drivers.labmate import LabmateBase
 
     cfg = config.default()
-    for opener, port, options in ((LabmateBase.open, cfg.devices.base.port, config.labmate_options(cfg)),
-                                  (CrsPlusArm.open, cfg.devices.arm.port, config.crsplus_options(cfg))):
+    base, arm, cams = cfg.devices.base, cfg.devices.arm, cfg.devices.cameras
+    assert (base.interface, arm.interface, cams.interface) == ("labmate", "crsplus", "videocapture")
+    for opener, port, options in ((LabmateBase.open, base.port, base.options()),
+                                  (CrsPlusArm.open, arm.port, arm.options())):
         signature = inspect.signature(opener)
         signature.bind(port, **options)
         for name, value in options.items():
             if name != "limits":
                 assert value == signature.parameters[name].default, (opener, name)
-    assert config.labmate_options(cfg)["limits"] == BaseLimits()
-    assert config.crsplus_options(cfg)["limits"] == JointLimits()
-    cams = config.camera_options(cfg)
-    inspect.signature(StereoCamera.open).bind("/dev/video0", "/dev/video2", **cams)
+    assert base.limits() == BaseLimits()
+    assert arm.limits() == JointLimits()
+    options = cams.options()
+    inspect.signature(StereoCamera.open).bind("/dev/video0", "/dev/video2", **options)
     grabber = inspect.signature(VideoCaptureGrabber.__init__).parameters
-    assert all(grabber[name].default == value for name, value in cams.items())
+    assert all(grabber[name].default == value for name, value in options.items())
 
 
 def test_for_rig_points_the_devices_at_the_rig() -> None:
@@ -336,6 +343,10 @@ def test_for_rig_points_the_devices_at_the_rig() -> None:
     assert config.from_dict(config.to_dict(cfg)) == cfg
     with pytest.raises(ConfigError, match="crsplus"):
         config.for_rig(config.default(), {"labmate": "/x", "cameras": {}})
+    # A virtual device is not on the rig: it stays virtual, the others are pointed at the rig.
+    mixed = config.for_rig(config.from_dict({"devices": {"cameras": {"interface": "virtual"}}}), info)
+    assert mixed.devices.cameras == config.from_dict({"devices": {"cameras": {"interface": "virtual"}}}).devices.cameras
+    assert mixed.devices.base.port == info["labmate"]
 
 
 def test_data_path(tmp_path: Path) -> None:
