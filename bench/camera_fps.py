@@ -22,9 +22,12 @@ import time
 import cv2
 import numpy as np
 
-from drivers import DriverError, DriverTimeout
-from drivers.camera import StereoCamera, VideoCaptureGrabber
-from drivers.camera.grabber import FFMPEG_CAPTURE_OPTIONS_ENV, FFMPEG_LOW_LATENCY_OPTIONS
+from drivers import DriverError, DriverTimeout, registry
+from drivers.camera import VideoCaptureGrabber
+from drivers.camera.grabber import (
+    FFMPEG_CAPTURE_OPTIONS_ENV,
+    FFMPEG_LOW_LATENCY_OPTIONS,
+)
 from simrig.camera_server import CameraServer
 
 log = logging.getLogger(__name__)
@@ -209,7 +212,8 @@ def bench_stereo(trials: int) -> None:
     with CameraServer(("left", "right"), max_fps=30.0) as server:
         for name in server.names:
             server.publish(name, numbered_image(1))
-        stereo = StereoCamera.open(server.url("left"), server.url("right"))
+        stereo = registry.open_cameras({"interface": "videocapture", "left": server.url("left"),
+                                        "right": server.url("right")})
         skews, took = [], []
         try:
             for index in range(trials):

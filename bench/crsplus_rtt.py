@@ -1,8 +1,9 @@
 """CRS Plus bench: round-trip times of the real driver over the rig's emulated 9600 baud line.
 
 Run ``python -m bench.crsplus_rtt`` (or ``python bench/crsplus_rtt.py``). It builds
-a PtyLink, an ArmModel and the CrsPlusEmulator in a temporary directory, opens
-``CrsPlusArm`` on the PTY symlink and times, call by call through the driver's
+a PtyLink, an ArmModel and the CrsPlusEmulator in a temporary directory, opens the
+CRS Plus driver on the PTY symlink through the backend registry (a ``crsplus`` section)
+and times, call by call through the driver's
 public API: ``commanded()`` (W0), ``status()`` (STATUS), ``set_speed(50)``
 (SPEED 50) and ``move_joint(1, +-0.5)`` (JOINT 1,0.5, which the Arm interface
 precedes with a W0 read to check the limits). Each median and 90th percentile
@@ -30,7 +31,8 @@ from typing import Callable
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from drivers.crsplus import CrsPlusArm  # noqa: E402
+from drivers import registry  # noqa: E402
+from drivers.interfaces import Arm  # noqa: E402
 from simrig.clock import SimClock  # noqa: E402
 from simrig.crsplus_emu import CrsPlusEmulator  # noqa: E402
 from simrig.models import ArmModel  # noqa: E402
@@ -47,20 +49,28 @@ def percentile(samples: list[float], fraction: float) -> float:
     return ordered[min(len(ordered) - 1, int(round(fraction * (len(ordered) - 1))))]
 
 
-def measure(arm: CrsPlusArm, call: Callable[[], object], count: int) -> tuple[list[float], float]:
+def wire_bytes(arm: Arm) -> tuple[int, int]:
+    """(bytes written, bytes read) so far: the serial driver counts them (``wire_bytes``)."""
+    counted = getattr(arm, "wire_bytes", None)
+    if counted is None:
+        raise TypeError(f"{type(arm).__name__} does not count its wire bytes: this bench needs the crsplus driver")
+    return counted  # type: ignore[no-any-return]
+
+
+def measure(arm: Arm, call: Callable[[], object], count: int) -> tuple[list[float], float]:
     """Wall time of each call, and the median number of bytes on the wire per call."""
     times, wire = [], []
     for _ in range(count):
-        sent, received = arm.wire_bytes
+        sent, received = wire_bytes(arm)
         start = time.perf_counter()
         call()
         times.append(time.perf_counter() - start)
-        after_sent, after_received = arm.wire_bytes
+        after_sent, after_received = wire_bytes(arm)
         wire.append(after_sent - sent + after_received - received)
     return times, statistics.median(wire)
 
 
-def operations(arm: CrsPlusArm) -> list[tuple[str, Callable[[], object]]]:
+def operations(arm: Arm) -> list[tuple[str, Callable[[], object]]]:
     direction = [1.0]
 
     def joint() -> None:
@@ -97,7 +107,7 @@ def run(samples: int, noisy_samples: int) -> None:
         emulator.start()
         try:
             started = time.perf_counter()
-            arm = CrsPlusArm.open(link.link_path)
+            arm = registry.open_arm({"interface": "crsplus", "port": link.link_path})
             opened = time.perf_counter() - started
             try:
                 arm.move_to([0.0, 60.0, 30.0, 0.0, 0.0])

@@ -1,14 +1,16 @@
 """Labmate bench: round-trip times of the real driver over the rig's emulated 9600 baud line.
 
 Run ``python -m bench.labmate_rtt`` (or ``python bench/labmate_rtt.py``). It builds
-a PtyLink, a BaseModel and the LabmateEmulator in a temporary directory, opens
-``LabmateBase`` on the PTY symlink, and times GET_STATUS, GET_ODOMETRY and
+a PtyLink, a BaseModel and the LabmateEmulator in a temporary directory, opens the
+Labmate driver on the PTY symlink through the backend registry (a ``labmate`` section),
+and times GET_STATUS, GET_ODOMETRY and
 MOVE 0 (a motion command that moves nothing) call by call from the driver's
 public API. Each median and 90th percentile is set against the line-time floor
 of the exchange, (request bytes + reply bytes) x 10 bits / 9600 baud, which no
 implementation can beat. A second table repeats the calls with 1 % of bytes
 corrupted and 1 % dropped in both directions, to show what retransmission
-costs. Figures are printed; nothing is asserted.
+costs (measured by a second driver, opened from a section with a shorter
+``reply_timeout_s``). Figures are printed; nothing is asserted.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ from typing import Callable
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from drivers.labmate import LabmateBase, codec  # noqa: E402
+from drivers import registry  # noqa: E402
+from drivers.interfaces import MobileBase  # noqa: E402
+from drivers.labmate import codec  # noqa: E402
 from simrig.clock import SimClock  # noqa: E402
 from simrig.labmate_emu import LabmateEmulator  # noqa: E402
 from simrig.models import BaseModel  # noqa: E402
@@ -59,6 +63,22 @@ def time_calls(call: Callable[[], object], count: int) -> list[float]:
     return samples
 
 
+SECTION = {"interface": "labmate", "max_retries": 30}
+LOSSY_REPLY_TIMEOUT_S = 0.03
+
+
+def calls_of(base: MobileBase) -> dict[str, Callable[[], object]]:
+    return {"GET_STATUS": base.status, "GET_ODOMETRY": base.odometry,
+            "MOVE 0": lambda: base.move(0.0, wait=False)}
+
+
+def print_stats(base: MobileBase) -> None:
+    stats = base.link_stats()
+    print(f"\nlink_stats: sent {stats.frames_sent}, received {stats.frames_received}, "
+          f"retransmits {stats.retransmits}, rtt mean {stats.rtt_mean_s * 1000:.1f} ms, "
+          f"max {stats.rtt_max_s * 1000:.1f} ms (first attempts only)")
+
+
 def run(count: int, lossy_count: int, time_scale: float) -> None:
     with tempfile.TemporaryDirectory(prefix="labmate-bench-") as directory:
         link = PtyLink(os.path.join(directory, "labmate"), 9600, seed=3)
@@ -68,27 +88,23 @@ def run(count: int, lossy_count: int, time_scale: float) -> None:
         emulator.start()
         try:
             opened = time.perf_counter()
-            base = LabmateBase.open(link.link_path, max_retries=30)
-            open_s = time.perf_counter() - opened
-            try:
-                calls: dict[str, Callable[[], object]] = {
-                    "GET_STATUS": base.status,
-                    "GET_ODOMETRY": base.odometry,
-                    "MOVE 0": lambda: base.move(0.0, wait=False),
-                }
+            with registry.open_base({**SECTION, "port": link.link_path}) as base:
+                open_s = time.perf_counter() - opened
                 print(f"Labmate round trips over the emulated 9600 8N1 line (time scale {time_scale:g}, "
                       f"{count} calls each; open + handshake {open_s * 1000:.1f} ms)")
-                report(calls, count, base)
+                report(calls_of(base), count)
                 print("(PtyLink hands the host each 8-byte chunk as it starts on the wire, then holds the\n"
                       " emulator until the line is free: back-to-back exchanges run at the line rate, and a\n"
                       " ratio of ~1.0 means the driver and emulator add nothing measurable to the line time.)")
-                if lossy_count:
-                    base.reply_timeout_s = 0.03
+                print_stats(base)
+            if lossy_count:
+                lossy_section = {**SECTION, "port": link.link_path, "reply_timeout_s": LOSSY_REPLY_TIMEOUT_S}
+                with registry.open_base(lossy_section) as base:
                     link.set_faults(corrupt=0.01, drop=0.01, direction="both")
                     before = base.link_stats()
                     print(f"\nSame calls with 1 % corrupt + 1 % drop both ways ({lossy_count} calls each, "
-                          f"reply_timeout_s {base.reply_timeout_s}, max_retries {base.max_retries})")
-                    report(calls, lossy_count, base)
+                          f"reply_timeout_s {LOSSY_REPLY_TIMEOUT_S}, max_retries {SECTION['max_retries']})")
+                    report(calls_of(base), lossy_count)
                     after = base.link_stats()
                     link.set_faults()
                     calls_made = 3 * lossy_count
@@ -96,18 +112,13 @@ def run(count: int, lossy_count: int, time_scale: float) -> None:
                           f"timeouts {after.timeouts - before.timeouts}, "
                           f"corrupt replies {after.crc_errors - before.crc_errors}, "
                           f"device duplicates suppressed {emulator.counters().duplicates_suppressed}")
-                stats = base.link_stats()
-                print(f"\nlink_stats: sent {stats.frames_sent}, received {stats.frames_received}, "
-                      f"retransmits {stats.retransmits}, rtt mean {stats.rtt_mean_s * 1000:.1f} ms, "
-                      f"max {stats.rtt_max_s * 1000:.1f} ms (first attempts only)")
-            finally:
-                base.close()
+                    print_stats(base)
         finally:
             emulator.close()
             link.close()
 
 
-def report(calls: dict[str, Callable[[], object]], count: int, base: LabmateBase) -> None:
+def report(calls: dict[str, Callable[[], object]], count: int) -> None:
     print(f"{'exchange':<13} {'req B':>5} {'rep B':>5} {'floor ms':>9} {'median ms':>10} {'p90 ms':>8} {'median/floor':>13}")
     for name, request, reply in EXCHANGES:
         request_bytes, reply_bytes = exchange_bytes(request, reply)

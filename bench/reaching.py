@@ -10,8 +10,8 @@ How it is measured
 ------------------
 * One rig (``simrig.rig.Rig``, time scale 10 as in the HIL tests) with the standard scene,
   the robot docked 950 mm from the origin facing the table (as ``test_controller_hil``'s
-  ``_standard_docked_scene``), reached through the real drivers (``LabmateBase``,
-  ``CrsPlusArm``, ``StereoCamera``) and ``noviced.vision``; nothing the robot does reads
+  ``_standard_docked_scene``), reached through the real drivers (opened by the backend
+  registry from the rig's device sections, ``noviced.robot.rig_sections``) and ``noviced.vision``; nothing the robot does reads
   the rig's ground truth, the bench does to judge it and to place targets.
 * Training, per seed: one sweep of 143 postures with ``noviced.training.train_reaching``
   (shoulder and elbow on a Halton sequence over the robot's configured bounds, rotor at
@@ -107,14 +107,11 @@ import numpy as np  # noqa: E402
 
 from bench.common import acknowledge_stop, take_collisions  # noqa: E402
 from bench.plots import pyplot, save  # noqa: E402
-from drivers import DriverError  # noqa: E402
-from drivers.camera import StereoCamera  # noqa: E402
-from drivers.crsplus import CrsPlusArm  # noqa: E402
-from drivers.labmate import LabmateBase  # noqa: E402
+from drivers import DriverError, registry  # noqa: E402
 from noviced.baselines import CalibratedReacher, Calibration  # noqa: E402
 from noviced.master import TrainingPlan, build_networks  # noqa: E402
 from noviced.nets import Network, reaching_net  # noqa: E402
-from noviced.robot import ControllerConfig, Robot  # noqa: E402
+from noviced.robot import ControllerConfig, Robot, rig_sections  # noqa: E402
 from noviced.skills import Skills, reaching_error  # noqa: E402
 from noviced.training import TrainingError, halton, train_reaching  # noqa: E402
 from noviced.vision import Vision  # noqa: E402
@@ -216,12 +213,12 @@ class Session:
         self.rig = Rig(scene, time_scale=TIME_SCALE, workdir=workdir)
         self.opened: list[Any] = []
         try:
-            info = self.rig.info()
-            self.base = LabmateBase.open(info["labmate"])
+            sections = rig_sections(self.rig.info())
+            self.base = registry.open_base(sections["base"])
             self.opened.append(self.base)
-            self.arm = CrsPlusArm.open(info["crsplus"])
+            self.arm = registry.open_arm(sections["arm"])
             self.opened.append(self.arm)
-            self.cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
+            self.cameras = registry.open_cameras(sections["cameras"])
             self.opened.append(self.cameras)
             self.arm.set_speed(100)
             self.robot = Robot(self.base, self.arm, self.cameras, Vision(), ControllerConfig())

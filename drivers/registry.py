@@ -24,7 +24,11 @@ from drivers.camera.section import VideoCaptureSection
 from drivers.crsplus.section import CrsPlusSection
 from drivers.interfaces import Arm, MobileBase, StereoPair
 from drivers.labmate.section import LabmateSection
-from drivers.virtual.sections import VirtualArmSection, VirtualBaseSection, VirtualCameraSection
+from drivers.virtual.sections import (
+    VirtualArmSection,
+    VirtualBaseSection,
+    VirtualCameraSection,
+)
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +81,8 @@ def open_base(section: BaseTable, key: str = "devices.base") -> MobileBase:
 
 
 def open_arm(section: ArmTable, key: str = "devices.arm") -> Arm:
-    """Open the arm its section names; its speed is set to ``speed_pct`` before it is returned."""
+    """Open the arm its section names. No speed is sent: ``set_speed(section.speed_pct)`` is
+    the caller's, once it has halted whatever an earlier run left moving."""
     parsed = parse_arm(section, key) if isinstance(section, Mapping) else section
     _check_kind(parsed, ARMS, key)
     log.debug("%s: opening interface %s", key, parsed.interface)

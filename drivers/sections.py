@@ -18,7 +18,18 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
 from drivers.interfaces import JOINT_NAMES, BaseLimits, JointLimits
-from drivers.spec import OrNone, Pair, Problems, Str, integer, join, key, num, number, section
+from drivers.spec import (
+    OrNone,
+    Pair,
+    Problems,
+    Str,
+    integer,
+    join,
+    key,
+    num,
+    number,
+    section,
+)
 
 if TYPE_CHECKING:
     from drivers.interfaces import Arm, MobileBase, StereoPair

@@ -39,15 +39,17 @@ from typing import TYPE_CHECKING, Any, Iterator, Mapping, Sequence
 
 from drivers import registry
 from drivers.interfaces import JOINT_NAMES
-from drivers.sections import PHYSICAL as _PHYSICAL, ArmSection, BaseSection, CameraSection, JointLimitsDeg
+from drivers.sections import PHYSICAL as _PHYSICAL
+from drivers.sections import ArmSection, BaseSection, CameraSection, JointLimitsDeg
 from drivers.spec import INVALID as _INVALID
 from drivers.spec import Bool as _Bool
 from drivers.spec import Choice as _Choice
-from drivers.spec import KeyInfo, Spec as _Spec
+from drivers.spec import KeyInfo
 from drivers.spec import Number as _Number
 from drivers.spec import OrNone as _Optional
 from drivers.spec import Pair as _Pair
 from drivers.spec import Problems as _BaseProblems
+from drivers.spec import Spec as _Spec
 from drivers.spec import Str as _Str
 from drivers.spec import Vector as _Vector
 from drivers.spec import dump as _dump

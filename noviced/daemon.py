@@ -40,8 +40,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from drivers import DriverError, LimitViolation
-from drivers.crsplus import CrsPlusArm
-from drivers.labmate import LabmateBase
+from drivers.interfaces import Arm, MobileBase
 from noviced import NovicedError
 from noviced import config as configuration
 from noviced.bus import Bus, BusAuth, CommandError
@@ -281,12 +280,12 @@ class Daemon:
         return self.controller
 
     @property
-    def _base(self) -> LabmateBase:
+    def _base(self) -> MobileBase:
         assert self.devices.base is not None
         return self.devices.base
 
     @property
-    def _arm(self) -> CrsPlusArm:
+    def _arm(self) -> Arm:
         assert self.devices.arm is not None
         return self.devices.arm
 
@@ -607,7 +606,7 @@ def _no_args(verb: str, args: dict, allowed: set[str]) -> None:
         raise CommandError("bad_args", f"{verb}: unknown argument(s) {', '.join(unknown)} (known: {known})")
 
 
-def _odometry(base: LabmateBase) -> dict[str, float]:
+def _odometry(base: MobileBase) -> dict[str, float]:
     odo = base.odometry()
     return {"x_mm": odo.x_mm, "y_mm": odo.y_mm, "heading_deg": math.degrees(odo.heading_rad)}
 

@@ -15,6 +15,7 @@ the path (``path.png``: truth beside odometry) and ``summary.json`` to the outpu
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -32,8 +33,8 @@ from typing import Any
 
 import cv2
 
-from drivers import DriverError
-from drivers.camera import StereoCamera
+from drivers import DriverError, registry
+from drivers.interfaces import StereoPair
 from noviced import NovicedError
 
 log = logging.getLogger(__name__)
@@ -96,8 +97,9 @@ def run_job(out: Path, data_dir: Path, seed: int, time_scale: float) -> dict[str
             info = status["rig"]
             summary["rig"] = info
             control = _RigControl(info["control"])
-            cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
-            with cameras:
+            cameras = registry.open_cameras({"interface": "videocapture", "left": info["cameras"]["left"],
+                                             "right": info["cameras"]["right"]})
+            with contextlib.closing(cameras):
                 _save_pair(cameras, out, "start")
                 started, robot_started = time.monotonic(), control.truth()["time_s"]
                 if status["networks_loaded"]:
@@ -200,7 +202,7 @@ def _progress(procedure: str, done: int, wanted: int) -> None:
         log.info("training %s: %d of %d samples", procedure, done, wanted)
 
 
-def _save_pair(cameras: StereoCamera, out: Path, name: str) -> None:
+def _save_pair(cameras: StereoPair, out: Path, name: str) -> None:
     pair = cameras.grab(after=time.monotonic())
     for side, frame in (("left", pair.left), ("right", pair.right)):
         cv2.imwrite(str(out / f"{name}-{side}.png"), frame.image)

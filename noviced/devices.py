@@ -1,5 +1,6 @@
 """The daemon's devices under supervision: opening the platform, the arm and the stereo
-cameras from the configuration, retrying with exponential backoff until each answers; one
+cameras from their configuration sections through the backend registry (``drivers.registry``:
+the section's ``interface`` picks the driver, a virtual one included), retrying with exponential backoff until each answers; one
 supervisor thread that keeps the platform's odometry and status and the arm's encoder
 joints fresh (the serial round trips happen here, never on the control loop), notices a
 device that stops answering, stops the other one (the robot never moves half-controlled),
@@ -16,11 +17,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from drivers import DeviceError, DriverError, LimitViolation
-from drivers.camera import StereoCamera
-from drivers.crsplus import CrsPlusArm
-from drivers.interfaces import BaseStatus, Odometry
-from drivers.labmate import LabmateBase
+from drivers import DeviceError, DriverError, LimitViolation, registry
+from drivers.interfaces import Arm, BaseStatus, MobileBase, Odometry, StereoPair
 from noviced import config as configuration
 
 log = logging.getLogger(__name__)
@@ -83,9 +81,9 @@ class Devices:
 
     def __init__(self, cfg: configuration.Config) -> None:
         self.cfg = cfg
-        self.base: LabmateBase | None = None
-        self.arm: CrsPlusArm | None = None
-        self.cameras: StereoCamera | None = None
+        self.base: MobileBase | None = None
+        self.arm: Arm | None = None
+        self.cameras: StereoPair | None = None
         self.states = {name: DeviceState(name) for name in ("base", "arm", "cameras")}
         self.odometry: Odometry | None = None
         self.odometry_time: float | None = None
@@ -133,11 +131,11 @@ class Devices:
         return False
 
     def _open_base(self) -> None:
-        base = LabmateBase.open(self.cfg.devices.base.port, **configuration.labmate_options(self.cfg))
+        base = registry.open_base(self.cfg.devices.base)
         self.base = self._prepared(base, base.stop)
 
     def _open_arm(self) -> None:
-        arm = CrsPlusArm.open(self.cfg.devices.arm.port, **configuration.crsplus_options(self.cfg))
+        arm = registry.open_arm(self.cfg.devices.arm)
         self.arm = self._prepared(arm, arm.halt, lambda: arm.set_speed(self.cfg.devices.arm.speed_pct))
 
     def _prepared(self, device: Any, *steps: Callable[[], None]) -> Any:
@@ -184,8 +182,7 @@ class Devices:
                     device.inhibit(held)
 
     def _open_cameras(self) -> None:
-        cams = self.cfg.devices.cameras
-        self.cameras = StereoCamera.open(cams.left, cams.right, **configuration.camera_options(self.cfg))
+        self.cameras = registry.open_cameras(self.cfg.devices.cameras)
 
     def close(self) -> None:
         self._closed.set()

@@ -15,11 +15,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, Sequence
 
-from drivers import ArmCollision, DeviceError, DriverTimeout, LimitViolation
-from drivers.camera import StereoCamera
-from drivers.crsplus import CrsPlusArm
+from drivers import ArmCollision, DeviceError, DriverTimeout, LimitViolation, registry
 from drivers.interfaces import Arm, MobileBase, StereoPair
-from drivers.labmate import LabmateBase
 from noviced.vision import StereoFeatures, Vision
 
 log = logging.getLogger(__name__)
@@ -106,19 +103,38 @@ def full_posture(joints3: Sequence[float], wrist_roll_deg: float = 0.0) -> list[
     return [rotor, shoulder, elbow, -90.0 - shoulder - elbow, wrist_roll_deg]
 
 
+def rig_sections(devices: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """The three device sections (plain tables, as in ``[devices.*]``) that reach the devices
+    where a rig's info line says they are: the ``labmate`` and ``crsplus`` ports, the
+    ``cameras.left``/``right`` sources."""
+    return {"base": {"interface": "labmate", "port": devices["labmate"]},
+            "arm": {"interface": "crsplus", "port": devices["crsplus"]},
+            "cameras": {"interface": "videocapture", "left": devices["cameras"]["left"],
+                        "right": devices["cameras"]["right"]}}
+
+
 @contextlib.contextmanager
 def open_robot(devices: Mapping[str, Any], config: ControllerConfig | None = None,
                speed_pct: int | None = None) -> Iterator["Robot"]:
-    """The three devices opened through the drivers from where they are — ``labmate`` and
-    ``crsplus`` ports, ``cameras.left``/``right`` sources, as a rig's info line gives them —
-    as a Robot; closed again, in reverse order, however the block ends."""
+    """The three devices opened through the backend registry as a Robot; closed again, in
+    reverse order, however the block ends. ``devices`` is a rig's info line (``labmate``
+    and ``crsplus`` ports, ``cameras.left``/``right`` sources) or, with a ``base``, ``arm``
+    and ``cameras`` key, the three device sections themselves (tables as in ``[devices.*]``,
+    or parsed sections: ``interface = "virtual"`` works too). With ``speed_pct`` the arm's
+    speed is set to it once opened (otherwise it is left as the arm has it)."""
+    sections = dict(devices) if "base" in devices else rig_sections(devices)
     with contextlib.ExitStack() as stack:
-        base = stack.enter_context(LabmateBase.open(devices["labmate"]))
-        arm = stack.enter_context(CrsPlusArm.open(devices["crsplus"]))
-        cameras = stack.enter_context(StereoCamera.open(devices["cameras"]["left"], devices["cameras"]["right"]))
+        base = stack.enter_context(registry.open_base(sections["base"]))
+        arm = stack.enter_context(registry.open_arm(sections["arm"]))
+        cameras = _closing(stack, registry.open_cameras(sections["cameras"]))
         if speed_pct is not None:
             arm.set_speed(speed_pct)
         yield Robot(base, arm, cameras, Vision(), config or ControllerConfig())
+
+
+def _closing(stack: contextlib.ExitStack, device: StereoPair) -> StereoPair:
+    stack.callback(device.close)
+    return device
 
 
 def _settled_since(device: object, now: float) -> float:

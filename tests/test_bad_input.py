@@ -252,11 +252,11 @@ def robot_with(base: RecordingBase, arm: RecordingArm, vision: SeenVision,
 
 
 def base_limits(cfg: configuration.Config = CFG) -> Any:
-    return configuration.labmate_options(cfg)["limits"]
+    return cfg.devices.base.limits()
 
 
 def arm_limits(cfg: configuration.Config = CFG) -> Any:
-    return configuration.crsplus_options(cfg)["limits"]
+    return cfg.devices.arm.limits()
 
 
 # -- the daemon on loopback, its devices faked ------------------------------------------------

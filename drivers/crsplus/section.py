@@ -2,8 +2,9 @@
 
 This module owns the CRS Plus's configuration keys (port, echo pacing, retries, motion
 timeout, homing, and the joint limits, gripper range and speed every arm shares), their
-validation, and the mapping of a parsed section onto ``CrsPlusArm.open`` followed by
-``set_speed(speed_pct)``.
+validation, and the mapping of a parsed section onto ``CrsPlusArm.open``. Opening sends no
+SPEED: ``speed_pct`` is what the daemon sets once it has halted whatever an earlier run
+left moving (``noviced.devices``).
 """
 
 from __future__ import annotations
@@ -53,15 +54,9 @@ class CrsPlusSection:
         }
 
     def open(self) -> CrsPlusArm:
-        """Open the port, run the handshake (NOHELP, HOME if needed), then SPEED ``speed_pct``."""
+        """Open the port and run the handshake (NOHELP, HOME if needed)."""
         log.info("crsplus: opening %s", self.port)
-        arm = CrsPlusArm.open(self.port, **self.options())
-        try:
-            arm.set_speed(self.speed_pct)
-        except BaseException:
-            arm.close()
-            raise
-        return arm
+        return CrsPlusArm.open(self.port, **self.options())
 
 
 __all__ = ["INTERFACE", "CrsPlusSection"]

@@ -57,7 +57,7 @@ class VirtualArmSection:
 
     interface: str = interface_key(INTERFACE, "the arm's backend")
     gripper_mm: tuple[float, float] = sections.gripper_mm()
-    speed_pct: int = sections.speed_pct("speed set after opening (reported by status)")
+    speed_pct: int = sections.speed_pct("speed set after opening (the arm's status reports it)")
     joint_limits_deg: sections.JointLimitsDeg = sections.joint_limits_deg()
 
     def limits(self) -> JointLimits:
