@@ -1,0 +1,217 @@
+"""The ``MobileBase`` contract, run over every platform backend the registry opens.
+
+Each test gets a platform opened by ``drivers.open_base`` from a plain section: the
+virtual backend (``interface = "virtual"``, its moves modelled over a short duration so a
+stop can land mid-move), and the Labmate driver on the rig's emulator over a PTY
+(``interface = "labmate"``; no PyBullet). Only public behaviour is asserted: limits and
+the protective stop refuse a command before any motion, odometry follows the motions,
+``stop`` ends one, a latched fault blocks motion until ``clear_faults``. What each
+backend does on its wire is its own HIL suite's business (tests/test_labmate_hil.py).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import pytest
+
+import drivers
+from drivers import DeviceError, LimitViolation, MotionInhibited
+from drivers.interfaces import MobileBase
+
+# Narrower than the defaults, so a refusal shows the section's limits were applied.
+LIMITS = {"max_speed_mm_s": 300.0, "max_turn_speed_deg_s": 60.0, "max_move_mm": 2500.0, "max_turn_deg": 180.0,
+          "speed_mm_s": 200.0, "turn_speed_deg_s": 45.0}
+TIME_SCALE = 20.0  # the rig's robot seconds per wall second; the virtual model's durations match it
+ODOMETRY_TOL_MM = 3.0
+HEADING_TOL_RAD = math.radians(1.0)
+
+
+@dataclass
+class Platform:
+    base: MobileBase
+    fault_stop: Callable[[str], None]  # what a bumper switch does to the hardware
+
+
+def _virtual(tmp_path: Path) -> Iterator[Platform]:
+    base = drivers.open_base({"interface": "virtual", "duration_scale": 1.0 / TIME_SCALE, **LIMITS})
+    try:
+        yield Platform(base, base.fault_stop)  # type: ignore[attr-defined]
+    finally:
+        base.close()
+
+
+def _labmate_rig(tmp_path: Path) -> Iterator[Platform]:
+    from simrig.clock import SimClock
+    from simrig.labmate_emu import LabmateEmulator
+    from simrig.models import BaseModel
+    from simrig.pty_link import PtyLink
+
+    link = PtyLink(str(tmp_path / "labmate"), 9600, seed=1)
+    clock = SimClock(TIME_SCALE)
+    model = BaseModel(clock, seed=1)
+    emulator = LabmateEmulator(link, model, clock)
+    emulator.start()
+    try:
+        base = drivers.open_base({"interface": "labmate", "port": link.link_path, **LIMITS})
+        try:
+            yield Platform(base, model.fault_stop)
+        finally:
+            base.close()
+    finally:
+        emulator.close()
+        link.close()
+
+
+BACKENDS: dict[str, Callable[[Path], Iterator[Platform]]] = {"virtual": _virtual, "labmate-rig": _labmate_rig}
+
+
+@pytest.fixture(params=sorted(BACKENDS))
+def platform(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Platform]:
+    yield from BACKENDS[request.param](tmp_path)
+
+
+def until(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return condition()
+
+
+def pose(base: MobileBase) -> tuple[float, float, float]:
+    odo = base.odometry()
+    return odo.x_mm, odo.y_mm, odo.heading_rad
+
+
+def still(base: MobileBase, before: tuple[float, float, float]) -> None:
+    x, y, heading = pose(base)
+    assert abs(x - before[0]) < 0.5 and abs(y - before[1]) < 0.5 and abs(heading - before[2]) < 1e-3
+    assert not base.status().moving
+
+
+def test_it_is_a_mobile_base_with_the_sections_limits(platform: Platform) -> None:
+    assert isinstance(platform.base, MobileBase)
+    limits = platform.base.limits
+    assert (limits.max_linear_mm_s, limits.max_angular_deg_s, limits.max_distance_mm, limits.max_turn_deg) == \
+        (300.0, 60.0, 2500.0, 180.0)
+
+
+@pytest.mark.parametrize("command", [
+    lambda b: b.move(2600.0), lambda b: b.move(-2600.0), lambda b: b.move(100.0, speed_mm_s=301.0),
+    lambda b: b.move(float("nan")), lambda b: b.turn(181.0), lambda b: b.turn(10.0, speed_deg_s=61.0),
+    lambda b: b.set_velocity(301.0, 0.0), lambda b: b.set_velocity(0.0, -61.0),
+], ids=["far", "far-back", "fast", "nan", "wide-turn", "fast-turn", "fast-velocity", "fast-spin"])
+def test_limits_are_refused_before_any_motion(platform: Platform, command: Callable[[MobileBase], Any]) -> None:
+    before = pose(platform.base)
+    with pytest.raises(LimitViolation, match="limit"):
+        command(platform.base)
+    still(platform.base, before)
+
+
+def test_a_held_platform_refuses_every_motion_and_still_stops_and_reads(platform: Platform) -> None:
+    base = platform.base
+    before = pose(base)
+    base.inhibit("the e-stop button")
+    for command in (lambda: base.move(50.0), lambda: base.move(50.0, wait=False), lambda: base.turn(10.0),
+                    lambda: base.set_velocity(50.0, 0.0), lambda: base.set_velocity(0.0, 5.0)):
+        with pytest.raises(MotionInhibited, match="the e-stop button"):
+            command()
+    base.set_velocity(0.0, 0.0)  # a zero velocity stops: allowed while held
+    base.stop()
+    base.clear_faults()
+    assert base.status().faults == ()
+    still(base, before)
+    base.release()
+    base.move(50.0)
+    assert pose(base)[0] == pytest.approx(before[0] + 50.0, abs=ODOMETRY_TOL_MM)
+
+
+def test_odometry_follows_moves_and_turns(platform: Platform) -> None:
+    base = platform.base
+    x0, y0, h0 = pose(base)
+    base.move(200.0)
+    x, y, heading = pose(base)
+    assert (x - x0, y - y0) == (pytest.approx(200.0, abs=ODOMETRY_TOL_MM), pytest.approx(0.0, abs=ODOMETRY_TOL_MM))
+    base.turn(90.0, speed_deg_s=60.0)
+    assert pose(base)[2] - h0 == pytest.approx(math.pi / 2, abs=HEADING_TOL_RAD)
+    base.move(-100.0, speed_mm_s=300.0)  # backwards, now facing +y
+    x, y, heading = pose(base)
+    assert (x - x0, y - y0) == (pytest.approx(200.0, abs=ODOMETRY_TOL_MM), pytest.approx(-100.0, abs=ODOMETRY_TOL_MM))
+    assert not base.status().moving
+    assert base.odometry().timestamp_s >= 0.0
+
+
+def test_stop_ends_a_move_part_way(platform: Platform) -> None:
+    base = platform.base
+    x0 = pose(base)[0]
+    base.move(2000.0, speed_mm_s=100.0, wait=False)  # 20 s of robot time, 1 s of wall time
+    assert until(lambda: pose(base)[0] - x0 > 5.0), "the platform starts moving"
+    base.stop()
+    assert until(lambda: not base.status().moving), "stopped"
+    stopped = pose(base)[0] - x0
+    assert 5.0 < stopped < 1000.0
+    time.sleep(0.1)
+    assert pose(base)[0] - x0 == pytest.approx(stopped, abs=0.5)
+
+
+def test_stop_from_another_thread_ends_a_waiting_move_normally(platform: Platform) -> None:
+    base = platform.base
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            base.move(2000.0, speed_mm_s=100.0)
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    mover = threading.Thread(target=run, name="contract-mover")
+    mover.start()
+    try:
+        assert until(lambda: base.status().moving), "the move starts"
+        base.stop()
+    finally:
+        mover.join(10.0)
+    assert not mover.is_alive() and errors == []
+    assert pose(base)[0] < 1000.0
+
+
+def test_a_velocity_moves_until_stopped(platform: Platform) -> None:
+    base = platform.base
+    x0 = pose(base)[0]
+    base.set_velocity(100.0, 0.0)
+    assert until(lambda: pose(base)[0] - x0 > 2.0), "the platform moves at the velocity"
+    base.set_velocity(0.0, 0.0)
+    assert until(lambda: not base.status().moving), "a zero velocity stops it"
+
+
+def test_a_latched_fault_blocks_motion_until_clear_faults(platform: Platform) -> None:
+    base = platform.base
+    base.move(20.0)
+    platform.fault_stop("bumper")
+    assert until(lambda: "bumper" in base.status().faults)
+    before = pose(base)
+    with pytest.raises(DeviceError) as refused:
+        base.move(20.0)
+    assert refused.value.faults == ("bumper",) and "bumper" in str(refused.value)
+    still(base, before)
+    base.clear_faults()
+    assert base.status().faults == ()
+    base.move(20.0)
+    assert pose(base)[0] == pytest.approx(before[0] + 20.0, abs=ODOMETRY_TOL_MM)
+
+
+def test_link_stats_and_close(platform: Platform) -> None:
+    base = platform.base
+    base.move(10.0)
+    stats = base.link_stats()
+    assert stats.frames_sent >= 1 and stats.frames_received >= 1
+    base.close()
+    with pytest.raises(drivers.DriverError):
+        base.move(10.0)
