@@ -17,7 +17,8 @@ three sections inside a larger schema (``noviced.config``'s ``[devices]``).
 from __future__ import annotations
 
 import logging
-from typing import Any, Mapping, Union
+from collections.abc import Mapping
+from typing import Any
 
 from drivers import SectionError, sections, spec
 from drivers.camera.section import VideoCaptureSection
@@ -37,9 +38,9 @@ ARMS: dict[str, type] = {"crsplus": CrsPlusSection, "virtual": VirtualArmSection
 CAMERAS: dict[str, type] = {"videocapture": VideoCaptureSection, "virtual": VirtualCameraSection}
 DEFAULT_BASE, DEFAULT_ARM, DEFAULT_CAMERAS = "labmate", "crsplus", "videocapture"
 
-BaseTable = Union[sections.BaseSection, Mapping[str, Any]]
-ArmTable = Union[sections.ArmSection, Mapping[str, Any]]
-CameraTable = Union[sections.CameraSection, Mapping[str, Any]]
+BaseTable = sections.BaseSection | Mapping[str, Any]
+ArmTable = sections.ArmSection | Mapping[str, Any]
+CameraTable = sections.CameraSection | Mapping[str, Any]
 
 
 # -- declaring the sections in a schema -----------------------------------------------------
@@ -100,12 +101,25 @@ def open_cameras(section: CameraTable, key: str = "devices.cameras") -> StereoPa
 def _check_kind(section: object, table: Mapping[str, type], key: str) -> None:
     """A parsed section of another device kind (an arm's given to ``open_base``) is a caller's mistake."""
     if type(section) not in table.values():
-        raise SectionError([f"config key {key}: a {type(section).__name__} is not a section of this device "
-                            f"(interfaces here: {', '.join(table)})"])
+        problem = (f"config key {key}: a {type(section).__name__} is not a section of this device "
+                   f"(interfaces here: {', '.join(table)})")
+        raise SectionError([problem])
 
 
 __all__ = [
-    "BASES", "ARMS", "CAMERAS", "DEFAULT_BASE", "DEFAULT_ARM", "DEFAULT_CAMERAS",
-    "base_field", "arm_field", "cameras_field", "parse_base", "parse_arm", "parse_cameras",
-    "open_base", "open_arm", "open_cameras",
+    "ARMS",
+    "BASES",
+    "CAMERAS",
+    "DEFAULT_ARM",
+    "DEFAULT_BASE",
+    "DEFAULT_CAMERAS",
+    "arm_field",
+    "base_field",
+    "cameras_field",
+    "open_arm",
+    "open_base",
+    "open_cameras",
+    "parse_arm",
+    "parse_base",
+    "parse_cameras",
 ]

@@ -102,7 +102,7 @@ class BaseSection(Protocol):
 
     def limits(self) -> BaseLimits: ...
 
-    def open(self) -> "MobileBase": ...
+    def open(self) -> MobileBase: ...
 
 
 def base_limits(section: BaseSection) -> BaseLimits:
@@ -167,7 +167,7 @@ class ArmSection(Protocol):
 
     def limits(self) -> JointLimits: ...
 
-    def open(self) -> "Arm": ...
+    def open(self) -> Arm: ...
 
 
 def arm_limits(section: ArmSection) -> JointLimits:
@@ -199,13 +199,31 @@ class CameraSection(Protocol):
     @property
     def height(self) -> int | None: ...
 
-    def open(self) -> "StereoPair": ...
+    def open(self) -> StereoPair: ...
 
 
 __all__ = [
-    "SERIAL_URL_SCHEMES", "PHYSICAL", "PORT", "serial_port_problem",
-    "speed_mm_s", "turn_speed_deg_s", "max_speed_mm_s", "max_turn_speed_deg_s", "max_move_mm", "max_turn_deg",
-    "BaseSection", "base_limits", "validate_base",
-    "JointLimitsDeg", "gripper_mm", "speed_pct", "joint_limits_deg", "ArmSection", "arm_limits",
-    "width", "height", "image_size", "CameraSection",
+    "PHYSICAL",
+    "PORT",
+    "SERIAL_URL_SCHEMES",
+    "ArmSection",
+    "BaseSection",
+    "CameraSection",
+    "JointLimitsDeg",
+    "arm_limits",
+    "base_limits",
+    "gripper_mm",
+    "height",
+    "image_size",
+    "joint_limits_deg",
+    "max_move_mm",
+    "max_speed_mm_s",
+    "max_turn_deg",
+    "max_turn_speed_deg_s",
+    "serial_port_problem",
+    "speed_mm_s",
+    "speed_pct",
+    "turn_speed_deg_s",
+    "validate_base",
+    "width",
 ]

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import Any
 
 from drivers import SectionError
 
@@ -101,7 +102,7 @@ class Spec:
     def dump(self, value: Any) -> Any:
         return list(value) if isinstance(value, tuple) else value
 
-    def document(self, name: str, f: Any, interface: str = "") -> Iterator["KeyInfo"]:
+    def document(self, name: str, f: Any, interface: str = "") -> Iterator[KeyInfo]:
         """The documentation row(s) of the key ``name`` declared by field ``f`` with this spec."""
         default = None if f.default is MISSING else self.dump(f.default)
         yield KeyInfo(name, self.type_text, default, self.range_text(), f.metadata["unit"], f.metadata["doc"],
@@ -460,8 +461,35 @@ def walk(cls: type, prefix: str, interface: str = "") -> Iterator[KeyInfo]:
 
 
 __all__ = [
-    "INVALID", "Problems", "Spec", "Number", "Bool", "Str", "Choice", "OrNone", "Pair", "Vector", "KeyInfo",
-    "num", "shown", "kind", "wrong_type", "finite_numbers", "key", "section", "interfaced", "interface_key",
-    "number", "integer", "join", "sub_section", "unknown", "parse_section", "parse_interfaced", "parse_table",
-    "parse_choice", "dump", "walk",
+    "INVALID",
+    "Bool",
+    "Choice",
+    "KeyInfo",
+    "Number",
+    "OrNone",
+    "Pair",
+    "Problems",
+    "Spec",
+    "Str",
+    "Vector",
+    "dump",
+    "finite_numbers",
+    "integer",
+    "interface_key",
+    "interfaced",
+    "join",
+    "key",
+    "kind",
+    "num",
+    "number",
+    "parse_choice",
+    "parse_interfaced",
+    "parse_section",
+    "parse_table",
+    "section",
+    "shown",
+    "sub_section",
+    "unknown",
+    "walk",
+    "wrong_type",
 ]

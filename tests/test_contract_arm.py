@@ -12,9 +12,10 @@ driver's diagnostics line (``write_unpaced``) obeying the hold is tests/test_crs
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import pytest
 

@@ -14,9 +14,10 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import pytest
 
@@ -142,7 +143,7 @@ def test_odometry_follows_moves_and_turns(platform: Platform) -> None:
     base.turn(90.0, speed_deg_s=60.0)
     assert pose(base)[2] - h0 == pytest.approx(math.pi / 2, abs=HEADING_TOL_RAD)
     base.move(-100.0, speed_mm_s=300.0)  # backwards, now facing +y
-    x, y, heading = pose(base)
+    x, y, _ = pose(base)
     assert (x - x0, y - y0) == (pytest.approx(200.0, abs=ODOMETRY_TOL_MM), pytest.approx(-100.0, abs=ODOMETRY_TOL_MM))
     assert not base.status().moving
     assert base.odometry().timestamp_s >= 0.0

@@ -10,8 +10,8 @@ frames exposed after ``t``, both links up in ``stats()``, a closed pair refusing
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 import pytest

@@ -10,8 +10,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -232,7 +233,8 @@ def test_the_virtual_backends_import_neither_pybullet_nor_simrig() -> None:
     code = ("import sys, drivers.virtual, drivers.registry, noviced.devices; "
             "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('pybullet', 'simrig')); "
             "print(bad); sys.exit(1 if bad else 0)")
-    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                            timeout=60, check=False)
     assert result.returncode == 0, result.stdout + result.stderr
 
 

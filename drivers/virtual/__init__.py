@@ -19,4 +19,4 @@ from drivers.virtual.arm import VirtualArm
 from drivers.virtual.base import VirtualBase
 from drivers.virtual.cameras import VirtualCameras, VirtualGrabber
 
-__all__ = ["VirtualBase", "VirtualArm", "VirtualGrabber", "VirtualCameras"]
+__all__ = ["VirtualArm", "VirtualBase", "VirtualCameras", "VirtualGrabber"]

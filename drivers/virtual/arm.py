@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 from drivers import ArmCollision, Disconnected
 from drivers.interfaces import JOINT_NAMES, Arm, ArmStatus, JointLimits, LinkStats

@@ -121,11 +121,11 @@ class VirtualCameras(StereoPair):
         self.left.close()
         self.right.close()
 
-    def __enter__(self) -> "VirtualCameras":
+    def __enter__(self) -> VirtualCameras:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
 
-__all__ = ["VirtualGrabber", "VirtualCameras"]
+__all__ = ["VirtualCameras", "VirtualGrabber"]

@@ -82,4 +82,4 @@ class VirtualCameraSection:
         return VirtualCameras(self.width, self.height, self.frame_rate_hz)
 
 
-__all__ = ["INTERFACE", "VirtualBaseSection", "VirtualArmSection", "VirtualCameraSection"]
+__all__ = ["INTERFACE", "VirtualArmSection", "VirtualBaseSection", "VirtualCameraSection"]
