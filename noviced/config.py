@@ -669,7 +669,9 @@ def _walk(cls: type, prefix: str) -> Iterator[KeyInfo]:
 
 
 def schema() -> list[KeyInfo]:
-    """Every key of the file in file order (``auth.users[].name``: a key of each user table)."""
+    """Every key of the file in file order (``auth.users[].name``: a key of each user table). A
+    device table's keys come once per backend that has them, the default backend's first,
+    each with its ``KeyInfo.interface``; ``devices.<device>.interface`` itself has none."""
     return list(_walk(Config, ""))
 
 
