@@ -280,8 +280,6 @@ class Vector(Spec):
         return INVALID if vector is None else vector
 
 
-
-
 # -- declaring keys -------------------------------------------------------------------------
 def key(default: Any, spec: Spec, doc: str, unit: str = "") -> Any:
     """A dataclass field that is one key of a section: its default, spec, meaning and unit."""
