@@ -35,12 +35,18 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import asdict
 from pathlib import Path
-from collections.abc import Callable, Mapping
 from typing import Any
 
-from drivers import ArmCollision, DeviceError, DriverError, LimitViolation, MotionInhibited
+from drivers import (
+    ArmCollision,
+    DeviceError,
+    DriverError,
+    LimitViolation,
+    MotionInhibited,
+)
 from drivers.interfaces import Arm, MobileBase
 from noviced import NovicedError, commands
 from noviced import config as configuration
