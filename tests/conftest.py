@@ -20,7 +20,7 @@ import shutil
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -56,11 +56,74 @@ def _pty_fds() -> set[str]:
     return found
 
 
+# ---------------------------------------------------------------------------------------------
+# --robot: the HIL suite on the rig (the default) or on the devices a configuration names
+# ---------------------------------------------------------------------------------------------
+ROBOT_BACKEND = "robot"  # the contract suites' name for the devices --robot=CONFIG names
+SIM_ONLY = ("sim only (run it with --robot=sim): it builds the rig's emulators or world itself and reads "
+            "their internals")
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--robot", default="sim", metavar="sim|CONFIG.toml",
+        help="sim (default): the HIL suite on the PyBullet rig and its emulators. CONFIG.toml: the devices "
+             "that noviced configuration names (real hardware, or a rig started by hand): the contract "
+             "suites run over them too, the tests marked hardware_safe run, the rest of the HIL suite is "
+             "skipped, and so is every check that needs the rig's truth or an injected fault, each "
+             "saying why")
+
+
+def robot_config(config: pytest.Config) -> Path | None:
+    """The configuration ``--robot`` names, or None for the rig."""
+    value = config.getoption("--robot")
+    return None if value == "sim" else Path(value)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "hardware_safe: part of the HIL suite that also runs with "
+                                       "--robot=CONFIG, on the devices it names")
+    path = robot_config(config)
+    if path is not None:
+        from noviced import config as configuration
+
+        try:
+            configuration.load(path)  # strict: a wrong key fails here, naming it, before anything moves
+        except (OSError, configuration.ConfigError) as exc:
+            raise pytest.UsageError(f"--robot={path}: {exc}") from exc
+
+
+def robot_section(config: pytest.Config, kind: str) -> dict[str, Any]:
+    """The ``[devices.<kind>]`` table of the ``--robot`` configuration, as the registry opens it."""
+    import tomllib
+
+    path = robot_config(config)
+    assert path is not None, "robot_section needs --robot=CONFIG"
+    with open(path, "rb") as fh:
+        section: dict[str, Any] = tomllib.load(fh).get("devices", {}).get(kind, {})
+        return section
+
+
+def contract_backends(config: pytest.Config, names: Iterable[str]) -> list[str]:
+    """The backends a contract suite runs over: its own, and the --robot devices when given."""
+    return sorted(names) + ([ROBOT_BACKEND] if robot_config(config) is not None else [])
+
+
+def on_hardware_skip(what: str) -> None:
+    """Skip a check that needs the rig (its truth, an injected fault) on --robot devices."""
+    pytest.skip(f"truth check skipped on the --robot devices: {what}")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under xdist the tests marked ``slow`` (tens of seconds each) are handed out first, so
-    that no worker is left running one of them alone at the end of the run. Xdist already
-    runs a module's ungrouped tests in no fixed order across workers, so this reorders
-    nothing that a serial run's order could be relied on for."""
+    """With ``--robot=CONFIG`` the HIL tests not marked ``hardware_safe`` are skipped (why is
+    printed). Under xdist the tests marked ``slow`` (tens of seconds each) are handed out
+    first, so that no worker is left running one of them alone at the end of the run. Xdist
+    already runs a module's ungrouped tests in no fixed order across workers, so this
+    reorders nothing that a serial run's order could be relied on for."""
+    if robot_config(config) is not None:
+        for item in items:
+            if item.get_closest_marker("hil") and not item.get_closest_marker("hardware_safe"):
+                item.add_marker(pytest.mark.skip(reason=SIM_ONLY))
     if os.environ.get("PYTEST_XDIST_WORKER") is not None:
         items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable
 

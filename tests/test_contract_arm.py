@@ -2,7 +2,9 @@
 
 Each test gets an arm opened by ``drivers.open_arm`` from a plain section with joint
 limits narrower than the CRS Plus's own: the virtual backend, and the CRS Plus driver on
-the rig's controller emulator over a PTY (no PyBullet). Only public behaviour is
+the rig's controller emulator over a PTY (no PyBullet); with ``--robot=CONFIG``, also the
+arm that configuration names (its limits narrowed to these: keep the space above the
+platform clear). Only public behaviour is
 asserted: limits and the protective stop refuse a command before any motion, the
 commanded and encoder postures and the gripper follow the motions, ``halt``, ``status``
 and ``set_speed`` work, a collision stop blocks motion until ``clear_faults``. The CRS
@@ -23,6 +25,10 @@ import drivers
 from drivers import ArmCollision, LimitViolation, MotionInhibited
 from drivers.interfaces import Arm
 
+from conftest import ROBOT_BACKEND, contract_backends, on_hardware_skip, robot_section
+
+pytestmark = [pytest.mark.hil, pytest.mark.hardware_safe]
+
 SECTION = {"gripper_mm": [5.0, 70.0], "joint_limits_deg": {"waist": [-60.0, 60.0], "shoulder": [0.0, 110.0]}}
 TIME_SCALE = 50.0
 COMMANDED_TOL_DEG = 0.01  # W0 prints hundredths
@@ -33,7 +39,7 @@ POSTURE = [10.0, 80.0, -20.0, -30.0, 5.0]
 @dataclass
 class Robot:
     arm: Arm
-    collide: Callable[[], None]  # what a link touching the table does to the controller
+    collide: Callable[[], None] | None  # what a link touching the table does to the controller (None: cannot)
 
 
 def _virtual(tmp_path: Path) -> Iterator[Robot]:
@@ -67,12 +73,35 @@ def _crsplus_rig(tmp_path: Path) -> Iterator[Robot]:
         link.close()
 
 
+def _robot(config: pytest.Config) -> Iterator[Robot]:
+    section = robot_section(config, "arm")
+    limits = {**section.get("joint_limits_deg", {}), **SECTION["joint_limits_deg"]}  # type: ignore[dict-item]
+    arm = drivers.open_arm({**section, **SECTION, "joint_limits_deg": limits})
+    try:
+        arm.set_speed(100)
+        yield Robot(arm, None)
+    finally:
+        try:
+            arm.halt()
+        except drivers.DriverError:
+            pass  # closed by the test itself
+        arm.close()
+
+
 BACKENDS: dict[str, Callable[[Path], Iterator[Robot]]] = {"virtual": _virtual, "crsplus-rig": _crsplus_rig}
 
 
-@pytest.fixture(params=sorted(BACKENDS))
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    if "robot" in metafunc.fixturenames:
+        metafunc.parametrize("robot", contract_backends(metafunc.config, BACKENDS), indirect=True)
+
+
+@pytest.fixture
 def robot(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Robot]:
-    yield from BACKENDS[request.param](tmp_path)
+    if request.param == ROBOT_BACKEND:
+        yield from _robot(request.config)
+    else:
+        yield from BACKENDS[request.param](tmp_path)
 
 
 def close_to(actual: list[float], expected: list[float], tol: float) -> bool:
@@ -158,6 +187,8 @@ def test_halt_status_and_speed(robot: Robot) -> None:
 
 
 def test_a_collision_stop_blocks_motion_until_clear_faults(robot: Robot) -> None:
+    if robot.collide is None:
+        on_hardware_skip("it latches a collision stop by the rig's model (bump a link by hand to check it)")
     arm = robot.arm
     arm.move_to(POSTURE)
     robot.collide()

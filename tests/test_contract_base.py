@@ -3,7 +3,10 @@
 Each test gets a platform opened by ``drivers.open_base`` from a plain section: the
 virtual backend (``interface = "virtual"``, its moves modelled over a short duration so a
 stop can land mid-move), and the Labmate driver on the rig's emulator over a PTY
-(``interface = "labmate"``; no PyBullet). Only public behaviour is asserted: limits and
+(``interface = "labmate"``; no PyBullet); with ``--robot=CONFIG``, also the platform that
+configuration names (its limits narrowed to these; give it room: it drives up to ~1.5 m
+ahead and turns). Only public behaviour is asserted, in the frame of the platform's pose at
+the start of each test (a real platform's odometry runs on across tests): limits and
 the protective stop refuse a command before any motion, odometry follows the motions,
 ``stop`` ends one, a latched fault blocks motion until ``clear_faults``. What each
 backend does on its wire is its own HIL suite's business (tests/test_labmate_hil.py).
@@ -25,6 +28,10 @@ import drivers
 from drivers import DeviceError, LimitViolation, MotionInhibited
 from drivers.interfaces import MobileBase
 
+from conftest import ROBOT_BACKEND, contract_backends, on_hardware_skip, robot_section
+
+pytestmark = [pytest.mark.hil, pytest.mark.hardware_safe]
+
 # Narrower than the defaults, so a refusal shows the section's limits were applied.
 LIMITS = {"max_speed_mm_s": 300.0, "max_turn_speed_deg_s": 60.0, "max_move_mm": 2500.0, "max_turn_deg": 180.0,
           "speed_mm_s": 200.0, "turn_speed_deg_s": 45.0}
@@ -36,7 +43,7 @@ HEADING_TOL_RAD = math.radians(1.0)
 @dataclass
 class Platform:
     base: MobileBase
-    fault_stop: Callable[[str], None]  # what a bumper switch does to the hardware
+    fault_stop: Callable[[str], None] | None  # what a bumper switch does to the hardware (None: cannot inject)
 
 
 def _virtual(tmp_path: Path) -> Iterator[Platform]:
@@ -69,12 +76,32 @@ def _labmate_rig(tmp_path: Path) -> Iterator[Platform]:
         link.close()
 
 
+def _robot(config: pytest.Config) -> Iterator[Platform]:
+    base = drivers.open_base({**robot_section(config, "base"), **LIMITS})
+    try:
+        yield Platform(base, None)
+    finally:
+        try:
+            base.stop()  # whatever a failed test left under way
+        except drivers.DriverError:
+            pass  # closed by the test itself
+        base.close()
+
+
 BACKENDS: dict[str, Callable[[Path], Iterator[Platform]]] = {"virtual": _virtual, "labmate-rig": _labmate_rig}
 
 
-@pytest.fixture(params=sorted(BACKENDS))
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    if "platform" in metafunc.fixturenames:
+        metafunc.parametrize("platform", contract_backends(metafunc.config, BACKENDS), indirect=True)
+
+
+@pytest.fixture
 def platform(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Platform]:
-    yield from BACKENDS[request.param](tmp_path)
+    if request.param == ROBOT_BACKEND:
+        yield from _robot(request.config)
+    else:
+        yield from BACKENDS[request.param](tmp_path)
 
 
 def until(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
@@ -89,6 +116,14 @@ def until(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
 def pose(base: MobileBase) -> tuple[float, float, float]:
     odo = base.odometry()
     return odo.x_mm, odo.y_mm, odo.heading_rad
+
+
+def moved(base: MobileBase, start: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Ahead, to the left (mm) and turned (rad) since ``start``, in the frame of its heading."""
+    x, y, heading = pose(base)
+    c, s = math.cos(start[2]), math.sin(start[2])
+    dx, dy = x - start[0], y - start[1]
+    return dx * c + dy * s, -dx * s + dy * c, heading - start[2]
 
 
 def still(base: MobileBase, before: tuple[float, float, float]) -> None:
@@ -131,39 +166,40 @@ def test_a_held_platform_refuses_every_motion_and_still_stops_and_reads(platform
     still(base, before)
     base.release()
     base.move(50.0)
-    assert pose(base)[0] == pytest.approx(before[0] + 50.0, abs=ODOMETRY_TOL_MM)
+    assert moved(base, before)[0] == pytest.approx(50.0, abs=ODOMETRY_TOL_MM)
 
 
 def test_odometry_follows_moves_and_turns(platform: Platform) -> None:
     base = platform.base
-    x0, y0, h0 = pose(base)
+    start = pose(base)
     base.move(200.0)
-    x, y, heading = pose(base)
-    assert (x - x0, y - y0) == (pytest.approx(200.0, abs=ODOMETRY_TOL_MM), pytest.approx(0.0, abs=ODOMETRY_TOL_MM))
+    ahead, left, _ = moved(base, start)
+    assert (ahead, left) == (pytest.approx(200.0, abs=ODOMETRY_TOL_MM), pytest.approx(0.0, abs=ODOMETRY_TOL_MM))
     base.turn(90.0, speed_deg_s=60.0)
-    assert pose(base)[2] - h0 == pytest.approx(math.pi / 2, abs=HEADING_TOL_RAD)
-    base.move(-100.0, speed_mm_s=300.0)  # backwards, now facing +y
-    x, y, _ = pose(base)
-    assert (x - x0, y - y0) == (pytest.approx(200.0, abs=ODOMETRY_TOL_MM), pytest.approx(-100.0, abs=ODOMETRY_TOL_MM))
+    assert moved(base, start)[2] == pytest.approx(math.pi / 2, abs=HEADING_TOL_RAD)
+    base.move(-100.0, speed_mm_s=300.0)  # backwards, now facing left of the start
+    ahead, left, _ = moved(base, start)
+    assert (ahead, left) == (pytest.approx(200.0, abs=ODOMETRY_TOL_MM), pytest.approx(-100.0, abs=ODOMETRY_TOL_MM))
     assert not base.status().moving
     assert base.odometry().timestamp_s >= 0.0
 
 
 def test_stop_ends_a_move_part_way(platform: Platform) -> None:
     base = platform.base
-    x0 = pose(base)[0]
+    start = pose(base)
     base.move(2000.0, speed_mm_s=100.0, wait=False)  # 20 s of robot time, 1 s of wall time
-    assert until(lambda: pose(base)[0] - x0 > 5.0), "the platform starts moving"
+    assert until(lambda: moved(base, start)[0] > 5.0), "the platform starts moving"
     base.stop()
     assert until(lambda: not base.status().moving), "stopped"
-    stopped = pose(base)[0] - x0
+    stopped = moved(base, start)[0]
     assert 5.0 < stopped < 1000.0
     time.sleep(0.1)
-    assert pose(base)[0] - x0 == pytest.approx(stopped, abs=0.5)
+    assert moved(base, start)[0] == pytest.approx(stopped, abs=0.5)
 
 
 def test_stop_from_another_thread_ends_a_waiting_move_normally(platform: Platform) -> None:
     base = platform.base
+    start = pose(base)
     errors: list[BaseException] = []
 
     def run() -> None:
@@ -180,19 +216,21 @@ def test_stop_from_another_thread_ends_a_waiting_move_normally(platform: Platfor
     finally:
         mover.join(10.0)
     assert not mover.is_alive() and errors == []
-    assert pose(base)[0] < 1000.0
+    assert moved(base, start)[0] < 1000.0
 
 
 def test_a_velocity_moves_until_stopped(platform: Platform) -> None:
     base = platform.base
-    x0 = pose(base)[0]
+    start = pose(base)
     base.set_velocity(100.0, 0.0)
-    assert until(lambda: pose(base)[0] - x0 > 2.0), "the platform moves at the velocity"
+    assert until(lambda: moved(base, start)[0] > 2.0), "the platform moves at the velocity"
     base.set_velocity(0.0, 0.0)
     assert until(lambda: not base.status().moving), "a zero velocity stops it"
 
 
 def test_a_latched_fault_blocks_motion_until_clear_faults(platform: Platform) -> None:
+    if platform.fault_stop is None:
+        on_hardware_skip("it latches a bumper fault by the rig's model (press the bumper by hand to check it)")
     base = platform.base
     base.move(20.0)
     platform.fault_stop("bumper")
@@ -205,7 +243,7 @@ def test_a_latched_fault_blocks_motion_until_clear_faults(platform: Platform) ->
     base.clear_faults()
     assert base.status().faults == ()
     base.move(20.0)
-    assert pose(base)[0] == pytest.approx(before[0] + 20.0, abs=ODOMETRY_TOL_MM)
+    assert moved(base, before)[0] == pytest.approx(20.0, abs=ODOMETRY_TOL_MM)
 
 
 def test_link_stats_and_close(platform: Platform) -> None:

@@ -2,7 +2,8 @@
 
 Each test gets a pair opened by ``drivers.open_cameras`` from a plain section: the virtual
 backend, and the OpenCV grabbers reading the rig's camera server (MJPEG over HTTP on
-loopback; no PyBullet). Only public behaviour is asserted: frames of the size asked for,
+loopback; no PyBullet); with ``--robot=CONFIG``, also the cameras that configuration names.
+Only public behaviour is asserted: frames of the size asked for,
 exposure times and sequence numbers that only increase, ``grab(after=t)`` handing out
 frames exposed after ``t``, both links up in ``stats()``, a closed pair refusing to grab.
 """
@@ -19,6 +20,10 @@ import pytest
 import drivers
 from drivers import DriverError
 from drivers.interfaces import StereoPair
+
+from conftest import ROBOT_BACKEND, contract_backends, robot_section
+
+pytestmark = [pytest.mark.hil, pytest.mark.hardware_safe]
 
 WIDTH, HEIGHT = 256, 192
 
@@ -45,19 +50,48 @@ def _stream_rig(tmp_path: Path) -> Iterator[StereoPair]:
             cameras.close()
 
 
+def _robot(config: pytest.Config) -> Iterator[StereoPair]:
+    cameras = drivers.open_cameras(robot_section(config, "cameras"))  # the grabbers' own size
+    try:
+        yield cameras
+    finally:
+        cameras.close()
+
+
 BACKENDS: dict[str, Callable[[Path], Iterator[StereoPair]]] = {"virtual": _virtual, "stream-rig": _stream_rig}
 
 
-@pytest.fixture(params=sorted(BACKENDS))
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    if "cameras" in metafunc.fixturenames:
+        metafunc.parametrize("cameras", contract_backends(metafunc.config, BACKENDS), indirect=True)
+
+
+@pytest.fixture
 def cameras(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[StereoPair]:
-    yield from BACKENDS[request.param](tmp_path)
+    if request.param == ROBOT_BACKEND:
+        yield from _robot(request.config)
+    else:
+        yield from BACKENDS[request.param](tmp_path)
 
 
-def test_frames_have_the_configured_size(cameras: StereoPair) -> None:
+@pytest.fixture
+def size(request: pytest.FixtureRequest) -> tuple[int | None, int | None]:
+    """The width and height the cameras' section asks for (None: the grabber's own)."""
+    if request.node.callspec.params["cameras"] != ROBOT_BACKEND:
+        return WIDTH, HEIGHT
+    section = drivers.registry.parse_cameras(robot_section(request.config, "cameras"))
+    return section.width, section.height
+
+
+def test_frames_have_the_configured_size(cameras: StereoPair, size: tuple[int | None, int | None]) -> None:
     assert isinstance(cameras, StereoPair)
     pair = cameras.grab(timeout=3.0)
+    width, height = size
+    assert pair.left.image.shape == pair.right.image.shape
     for frame in (pair.left, pair.right):
-        assert frame.image.shape == (HEIGHT, WIDTH, 3) and frame.image.dtype == np.uint8
+        rows, columns, channels = frame.image.shape
+        assert (channels, frame.image.dtype) == (3, np.uint8)
+        assert (width is None or columns == width) and (height is None or rows == height), (frame.image.shape, size)
     cameras.check_current(pair)  # just grabbed: current
 
 
