@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench bench-quick bench-speed setup clean
+.PHONY: run test lint bench bench-quick bench-speed setup clean
 
 setup: $(STAMP)
 
@@ -22,6 +22,11 @@ run: $(STAMP)
 XDIST ?= -n 2 --dist loadgroup
 test: $(STAMP)
 	$(PY) -m pytest -q --durations=12 $(XDIST)
+
+# Style and types (pyproject.toml: [tool.ruff], [tool.mypy]); not yet a prerequisite of test.
+lint: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m mypy
 
 # The experiments and the report (bench/out/results.json, report.md, plots; README headline).
 bench: $(STAMP)
