@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     for scene in results["scenes"]:
         for r in scene["sequences"]:
             first = r["first_reach_error_px"]
-            print(f"{scene['seed']:>5} {r['sequence']:>3} {str(r['ok'] and r['held']):>7} "
+            print(f"{scene['seed']:>5} {r['sequence']:>3} {r['ok'] and r['held']!s:>7} "
                   f"{first if first is None else round(first, 2)!s:>8} {r['adjust_steps']:>6} "
                   f"{r['reach_attempts']:>7} {r['corrective_rotations']:>9} {r['sweeps']:>6} {r['wall_s']:>6.0f}")
     print("sequences needed before one with no adjusting (paper: 3; target: 1):", results["adapted_after"])
@@ -145,7 +145,7 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): per sequence, corrective rotations, adjusting
     steps and reach attempts over the scenes; sequences needed before a clean one (paper: 3)."""
     from bench.results import Experiment, collisions_with

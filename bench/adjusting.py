@@ -107,22 +107,23 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions  # noqa: E402
-from bench.reaching import DOCKED_X_MM, REGIONS, SIDES, Session, find_placements, halton_order  # noqa: E402
-from drivers import DriverError  # noqa: E402
-from noviced.master import Controller, TrainingPlan, build_networks  # noqa: E402
-from noviced.nets import Network  # noqa: E402
-from noviced.robot import ControllerConfig  # noqa: E402
-from noviced.skills import HEURISTIC, NETWORK, Skills, reaching_error  # noqa: E402
-from noviced.training import TrainingError, gripper_vector, train_adjusting  # noqa: E402
+from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions
+from bench.reaching import DOCKED_X_MM, REGIONS, SIDES, Session, find_placements, halton_order
+from drivers import DriverError
+from noviced.master import Controller, TrainingPlan, build_networks
+from noviced.nets import Network
+from noviced.robot import ControllerConfig
+from noviced.skills import HEURISTIC, NETWORK, Skills, reaching_error
+from noviced.training import TrainingError, gripper_vector, train_adjusting
 
 KEY = "adjusting"
 REACH_SAMPLES = 10  # the paper's reaching set for Figures 9 and 12
@@ -460,7 +461,7 @@ def run(quick: bool, seeds: int, out_dir: Path, data_dir: Path, regions: tuple[s
                   "*_mm": "mm, rig ground truth, grasp point to target centre as placed",
                   "steps / steps_to_threshold / jacobian_from_step": "correction steps", "*_s": "s (wall clock)",
                   "*_deg": "deg"},
-        "quick": quick, "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "quick": quick, "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "seeds": list(range(seeds)), "regions": list(regions), "threshold_px": cfg.reach_threshold_px,
         "max_steps": cfg.max_adjust_steps, "reach_samples": REACH_SAMPLES, "adjust_sizes": list(sizes),
         "camera_adjust_samples": CAMERA_ADJUST_SAMPLES,
@@ -665,7 +666,7 @@ def _count(items: Any) -> dict[str, int]:
     return counts
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view: per experiment and method, the held error after each step (mean and
     spread over placements and seeds), steps to the threshold, final px and mm; one plot per
     experiment (error vs step, a line per method)."""

@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
-import math
 import os
 import sys
 import tempfile
@@ -47,19 +46,25 @@ from typing import Any
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions  # noqa: E402
-from bench.reaching import DOCKED_X_MM, SIDES, Session, find_placements, reach_once  # noqa: E402
-from drivers import DriverError  # noqa: E402
-from noviced.baselines import (  # noqa: E402
-    ArmCalibration, BaselineError, BoardView, CalibratedReacher, Calibration, calibrate_from_board, find_board,
+from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions
+from bench.reaching import DOCKED_X_MM, SIDES, Session, find_placements, reach_once
+from drivers import DriverError
+from noviced.baselines import (
+    ArmCalibration,
+    BaselineError,
+    BoardView,
+    CalibratedReacher,
+    Calibration,
+    calibrate_from_board,
+    find_board,
 )
-from noviced.master import Controller  # noqa: E402
-from noviced.skills import Skills  # noqa: E402
-from simrig.calibration import calibration_of  # noqa: E402
-from simrig.kinematics import GRASP_POINT_FROM_WRIST_MM  # noqa: E402
-from simrig.scene import ArmBuild, CalibrationBoard  # noqa: E402
+from noviced.master import Controller
+from noviced.skills import Skills
+from simrig.calibration import calibration_of
+from simrig.kinematics import GRASP_POINT_FROM_WRIST_MM
+from simrig.scene import ArmBuild, CalibrationBoard
 
 KEY = "calibrated"
 PEER = "calibrated (OpenCV)"
@@ -174,7 +179,7 @@ def run(quick: bool, out_dir: Path, store: Path) -> dict[str, Any]:
     poses = QUICK_POSES if quick else POSES
     out: dict[str, Any] = {
         "bench": KEY, "schema": 1, "quick": quick, "seeds": [0],
-        "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "units": {"px_true": "px, paper eq. 1 from the rig's true image points, mean of both images",
                   "mm": "mm, rig ground truth, grasp point to target centre", "*_s": "s", "motions": "arm motions"},
         "conditions": list(CONDITIONS), "regions": list(regions),
@@ -265,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """Final reaching error by condition for both methods, the calibration's cost; one plot."""
     from bench.results import Experiment, collisions_with
 

@@ -25,16 +25,16 @@ import statistics
 import sys
 import tempfile
 import time
-from typing import Callable
+from collections.abc import Callable
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from drivers.crsplus import CrsPlusArm  # noqa: E402
-from simrig.clock import SimClock  # noqa: E402
-from simrig.crsplus_emu import CrsPlusEmulator  # noqa: E402
-from simrig.models import ArmModel  # noqa: E402
-from simrig.pty_link import PtyLink  # noqa: E402
+from drivers.crsplus import CrsPlusArm
+from simrig.clock import SimClock
+from simrig.crsplus_emu import CrsPlusEmulator
+from simrig.models import ArmModel
+from simrig.pty_link import PtyLink
 
 log = logging.getLogger(__name__)
 

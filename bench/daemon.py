@@ -63,16 +63,17 @@ import tempfile
 import threading
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from bench.plots import pyplot, save  # noqa: E402
-from noviced.bus import Client  # noqa: E402
-from noviced import config as configuration  # noqa: E402
-from noviced.demo import _connect, _free_port, _RigControl, _stop_daemon  # noqa: E402
+from bench.plots import pyplot, save
+from noviced import config as configuration
+from noviced.bus import Client
+from noviced.demo import _connect, _free_port, _RigControl, _stop_daemon
 
 log = logging.getLogger(__name__)
 
@@ -237,7 +238,7 @@ class ProcWatch:
         while not self._stop.wait(self.every_s):
             self._take()
 
-    def start(self) -> "ProcWatch":
+    def start(self) -> ProcWatch:
         self._take()
         self._thread.start()
         return self
@@ -828,7 +829,7 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): the daemon's speed figures."""
     from bench.results import Experiment
 

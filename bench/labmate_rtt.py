@@ -20,16 +20,16 @@ import statistics
 import sys
 import tempfile
 import time
-from typing import Callable
+from collections.abc import Callable
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from drivers.labmate import LabmateBase, codec  # noqa: E402
-from simrig.clock import SimClock  # noqa: E402
-from simrig.labmate_emu import LabmateEmulator  # noqa: E402
-from simrig.models import BaseModel  # noqa: E402
-from simrig.pty_link import PtyLink  # noqa: E402
+from drivers.labmate import LabmateBase, codec
+from simrig.clock import SimClock
+from simrig.labmate_emu import LabmateEmulator
+from simrig.models import BaseModel
+from simrig.pty_link import PtyLink
 
 log = logging.getLogger(__name__)
 

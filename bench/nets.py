@@ -35,14 +35,14 @@ import os
 import statistics
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from noviced.nets import (  # noqa: E402
+from noviced.nets import (
     GaussianCode,
     NetOptions,
     Network,
@@ -51,7 +51,7 @@ from noviced.nets import (  # noqa: E402
     paper_networks,
     reaching_net,
 )
-from noviced.trainer import BackgroundTrainer  # noqa: E402
+from noviced.trainer import BackgroundTrainer
 
 JOINT_RANGES = ((-25.0, 25.0), (20.0, 80.0), (-110.0, -40.0))
 PAPER_TABLE_1 = {8: 21.7, 22: 16.3, 63: 12.6, 143: 11.7}

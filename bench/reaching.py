@@ -103,25 +103,25 @@ from typing import Any
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from bench.common import acknowledge_stop, take_collisions  # noqa: E402
-from bench.plots import pyplot, save  # noqa: E402
-from drivers import DriverError  # noqa: E402
-from drivers.camera import StereoCamera  # noqa: E402
-from drivers.crsplus import CrsPlusArm  # noqa: E402
-from drivers.labmate import LabmateBase  # noqa: E402
-from noviced.baselines import CalibratedReacher, Calibration  # noqa: E402
-from noviced.master import TrainingPlan, build_networks  # noqa: E402
-from noviced.nets import Network, reaching_net  # noqa: E402
-from noviced.robot import ControllerConfig, Robot  # noqa: E402
-from noviced.skills import Skills, reaching_error  # noqa: E402
-from noviced.training import TrainingError, halton, train_reaching  # noqa: E402
-from noviced.vision import Vision  # noqa: E402
-from simrig.calibration import calibration_of  # noqa: E402
-from simrig.kinematics import Unreachable, grasp_posture, world_to_arm  # noqa: E402
-from simrig.rig import Rig  # noqa: E402
-from simrig.scene import Scene  # noqa: E402
+from bench.common import acknowledge_stop, take_collisions
+from bench.plots import pyplot, save
+from drivers import DriverError
+from drivers.camera import StereoCamera
+from drivers.crsplus import CrsPlusArm
+from drivers.labmate import LabmateBase
+from noviced.baselines import CalibratedReacher, Calibration
+from noviced.master import TrainingPlan, build_networks
+from noviced.nets import Network, reaching_net
+from noviced.robot import ControllerConfig, Robot
+from noviced.skills import Skills, reaching_error
+from noviced.training import TrainingError, halton, train_reaching
+from noviced.vision import Vision
+from simrig.calibration import calibration_of
+from simrig.kinematics import Unreachable, grasp_posture, world_to_arm
+from simrig.rig import Rig
+from simrig.scene import Scene
 
 SIZES = (8, 22, 63, 143)
 REGIONS = ("centre", "left", "right", "top", "bottom", "top-left", "bottom-right")
@@ -279,7 +279,7 @@ class _Recorder:
         self.samples: list[tuple[list[float], list[float]]] = []
 
     @property
-    def training_set(self):  # noqa: ANN201 - train_reaching only takes its len()
+    def training_set(self):  # train_reaching only takes its len()
         return self.net.training_set
 
     def add(self, x: Any, y: Any, source: str = "", **options: Any) -> str:
@@ -392,7 +392,7 @@ def run(quick: bool, seeds: int, out_dir: Path, regions: tuple[str, ...], sizes:
                   "mm": "mm, rig ground truth, grasp point to target centre", "*_px": "px", "*_mm": "mm",
                   "*_s": "s (wall clock)", "*_deg": "deg", "n / attempts / unmeasured_* / refused": "reaches"},
         "quick": quick,
-        "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "seeds": list(range(seeds)), "sizes": list(sizes), "regions": list(regions), "train_steps": steps,
         "prefixes": {"nested": True, "order": "halton index",
                      "note": f"one sweep of {max(sizes)} postures per seed; the size-n set is its first n samples "
@@ -575,7 +575,7 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): error by training-set size, per seed (spread over
     seeds) and per region, beside the paper's Table 1, and the calibrated peer; one plot."""
     from bench.results import Experiment, collisions_with
@@ -633,7 +633,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     return exp
 
 
-def _plot_by_size(exp: "Experiment", sizes: list[int], out_dir: Path) -> str:
+def _plot_by_size(exp: Experiment, sizes: list[int], out_dir: Path) -> str:
     plt = pyplot()
 
     def series(suffix: str, unit: str, method: str = "novice") -> tuple[list[float | None], list[float | None]]:

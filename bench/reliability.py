@@ -46,13 +46,14 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import FINGERPRINT, copy_of, ensure_trained, take_collisions  # noqa: E402
+from bench.common import FINGERPRINT, copy_of, ensure_trained, take_collisions
 
 log = logging.getLogger(__name__)
 
@@ -485,7 +486,7 @@ def run(quick: bool, store: Path) -> dict[str, Any]:
     return raw
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's reliability table."""
     from bench.results import Experiment, collisions_with
 

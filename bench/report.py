@@ -282,7 +282,7 @@ def publish(readme: Path, out: Path, experiments: list[Experiment], generated: s
     for name in ("report.md", "results.json", *raw, *(p for e in experiments for p in e.plots)):
         shutil.copyfile(out / name, docs / name)
     text = readme.read_text()
-    pattern = re.compile(re.escape(HEADLINE_BEGIN) + ".*?" + re.escape(HEADLINE_END), re.S)
+    pattern = re.compile(re.escape(HEADLINE_BEGIN) + ".*?" + re.escape(HEADLINE_END), re.DOTALL)
     if not pattern.search(text):
         return False
     run = "make bench-quick" if quick else "make bench"
@@ -372,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as exc:  # noqa: BLE001 - one failed experiment must not lose the others
             log.error("%s failed: %s", spec.key, exc)
             failed.append(spec.key)
-    generated = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    generated = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     doc = document(experiments, args.quick, generated, os.cpu_count())
     validate(doc)
     (args.out / "results.json").write_text(json.dumps(doc, indent=2))

@@ -31,8 +31,9 @@ from __future__ import annotations
 import math
 import platform
 import statistics
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Iterable
+from typing import Any
 
 SCHEMA_VERSION = 1
 

@@ -78,13 +78,14 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 KEY = "servoing"
 SERVO = "broyden servo"
@@ -496,7 +497,7 @@ def run(quick: bool, out_dir: Path, data_dir: Path, regions: tuple[str, ...]) ->
                   "*_mm / mm": "mm, rig ground truth, grasp point to target centre as placed",
                   "moves / moves_to_threshold / explore_moves / move": "arm motions (Robot.set_arm calls)",
                   "*_s": "s (wall clock)", "*_deg": "deg"},
-        "quick": quick, "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "quick": quick, "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "seeds": [0], "threshold_px": threshold, "max_moves": MAX_MOVES, "explore_deg": EXPLORE_DEG,
         "damping": DAMPING, "max_step_deg": MAX_STEP_DEG, "max_adjust_steps": ControllerConfig().max_adjust_steps,
         "regions": list(regions), "perturbation": PERTURBATION,

@@ -286,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view: per paper case the rig's 3-D error at the paper's point beside the
     paper's table; the docked target; one plot of error against depth."""
     from bench.results import Experiment

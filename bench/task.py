@@ -223,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'seed':>4} {'navig':>5} {'grasped':>7} {'robot s':>7} {'m':>5} {'ops':>4} {'reaches':>7} "
           f"{'adjust':>6} {'wall s':>6}  reason")
     for d in raw["docks"]:
-        print(f"{d['seed']:>4} {str(d['navigated']):>5} {str(d['ok'] and d['held']):>7} {d['robot_s']:>7.0f} "
+        print(f"{d['seed']:>4} {d['navigated']!s:>5} {d['ok'] and d['held']!s:>7} {d['robot_s']:>7.0f} "
               f"{d['distance_mm'] / 1000:>5.2f} {d['operations']:>4} {d['reach_attempts']:>7} "
               f"{d['adjust_steps']:>6} {d['wall_s']:>6.0f}  {d['reason']}")
     print(f"wall time {raw['wall_s']:.0f} s (setting up {raw.get('setup_wall_s', 0):.0f} s); "
@@ -235,7 +235,7 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): success rate, robot time, distance driven, wall
     time and operations, with and without navigation, beside the paper's section 6."""
     from bench.results import Experiment

@@ -88,7 +88,7 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): robot and wall time to collect and fit all five
     networks (paper: approximately twenty minutes), per procedure, and the sample counts."""
     from bench.results import Experiment

@@ -246,7 +246,7 @@ def run(quick: bool, data_dir: Path, out_dir: Path) -> dict[str, Any]:
     offsets = OFFSETS_QUICK if quick else OFFSETS_FULL
     out: dict[str, Any] = {
         "bench": "turning", "schema": 1, "quick": quick,
-        "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "seeds": [RIG_SEED], "training_scene_seed": TRAINING_SEED,
         "training_wall_s": cost.get("wall_s"),
         "scene": "simrig.scene.Scene() (standard: table yaw 0, near edge x = 1350 mm, target (1480, 0) mm)",
@@ -426,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view: per operation, distance and method the residual after one turn
     (vision and truth); the pre-processed network is ``novice``, the others are peers."""
     from bench.results import Experiment

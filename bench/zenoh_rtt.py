@@ -28,9 +28,9 @@ from collections.abc import Callable
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import zenoh  # noqa: E402
+import zenoh
 
-from noviced.bus import Bus, Client  # noqa: E402
+from noviced.bus import Bus, Client
 
 log = logging.getLogger(__name__)
 

@@ -53,9 +53,10 @@ import logging
 import math
 import threading
 import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping, Sequence, get_type_hints
+from typing import Any, get_type_hints
 
 import numpy as np
 
@@ -235,7 +236,7 @@ class LinearTurning:
 
     # --- what the trainer and the store call ---
 
-    def train(self, n_steps: int, rng: np.random.Generator) -> int:  # noqa: ARG002 - the trainer's signature
+    def train(self, n_steps: int, rng: np.random.Generator) -> int:  # the trainer's signature
         """Nothing to iterate: the fit is closed form and is redone when the set changes."""
         return 0
 
@@ -392,7 +393,7 @@ class Calibration:
     arm: ArmCalibration
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "Calibration":
+    def from_dict(cls, data: Mapping[str, Any]) -> Calibration:
         """Build from a plain dict / TOML table; CalibrationError naming the key on any fault."""
         if not isinstance(data, Mapping):
             raise CalibrationError(f"a calibration must be a table, got {type(data).__name__}")
@@ -404,7 +405,7 @@ class Calibration:
         return calibration
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "Calibration":
+    def from_file(cls, path: str | Path) -> Calibration:
         try:
             data = tomllib.loads(Path(path).read_text())
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
@@ -623,7 +624,7 @@ class CalibratedReacher:
         return out[0] if x.ndim == 1 else out
 
     def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "",
-            stale_error: float | None = None, stale_radius: float = 0.0) -> str:  # noqa: ARG002 - Network.add's
+            stale_error: float | None = None, stale_radius: float = 0.0) -> str:  # Network.add's
         """Keeps nothing: the calibrated method does not adapt (paper 5.3.1)."""
         return "ignored"
 
@@ -634,7 +635,7 @@ class CalibratedReacher:
         diff = self.predict(np.asarray(x, dtype=np.float64)) - np.asarray(y, dtype=np.float64)
         return float(np.sqrt(np.nanmean(diff * diff))) if np.isfinite(diff).any() else float("nan")
 
-    def train(self, n_steps: int, rng: np.random.Generator) -> int:  # noqa: ARG002 - the trainer's signature
+    def train(self, n_steps: int, rng: np.random.Generator) -> int:  # the trainer's signature
         return 0
 
     def state(self) -> dict[str, Any]:
@@ -808,7 +809,20 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
 
 
 __all__ = [
-    "ArmCalibration", "BaselineError", "BoardView", "calibrate_from_board", "find_board", "gripper_pose",
-    "pose_angles", "CalibratedReacher", "Calibration", "CalibrationError", "CameraCalibration",
-    "LinearTurning", "NotFitted", "Triangulation", "linear_centering", "linear_paralleling",
+    "ArmCalibration",
+    "BaselineError",
+    "BoardView",
+    "CalibratedReacher",
+    "Calibration",
+    "CalibrationError",
+    "CameraCalibration",
+    "LinearTurning",
+    "NotFitted",
+    "Triangulation",
+    "calibrate_from_board",
+    "find_board",
+    "gripper_pose",
+    "linear_centering",
+    "linear_paralleling",
+    "pose_angles",
 ]

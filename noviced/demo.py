@@ -184,7 +184,7 @@ def _stop_daemon(daemon: subprocess.Popen) -> int | None:
     return daemon.returncode
 
 
-def _follow(control: "_RigControl", path: list[dict[str, float]], stop: threading.Event) -> None:
+def _follow(control: _RigControl, path: list[dict[str, float]], stop: threading.Event) -> None:
     while not stop.wait(0.25):
         try:
             truth = control.truth()

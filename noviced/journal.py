@@ -35,9 +35,10 @@ import os
 import secrets
 import threading
 import zlib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -308,7 +309,7 @@ class SampleJournal:
     def _set_aside(self, why: str, kind: str = "damaged") -> None:
         """Keep a journal that cannot be (fully) replayed, as ``samples.journal.<kind>-<time>``
         (never delete it); the next record starts a new one."""
-        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S%fZ")
         target = self.path.with_name(f"{JOURNAL}.{kind}-{stamp}")
         if self._file is not None:
             self._file.close()

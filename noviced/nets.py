@@ -73,8 +73,9 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Callable, Mapping, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -302,7 +303,7 @@ class MLP:
         }
 
     @classmethod
-    def from_state(cls, state: Mapping[str, Any]) -> "MLP":
+    def from_state(cls, state: Mapping[str, Any]) -> MLP:
         """Rebuild from ``state()``; raises ValueError naming what is malformed."""
         sizes = [int(n) for n in state["sizes"]]
         mlp = cls(sizes, int(state["rng_seed"]), float(state["learning_rate"]), float(state["momentum"]),
@@ -326,7 +327,7 @@ class MLP:
         mlp.steps = int(state["steps"])
         return mlp
 
-    def copy(self) -> "MLP":
+    def copy(self) -> MLP:
         return MLP.from_state(self.state())
 
 
@@ -375,13 +376,13 @@ class Scaler:
         self.n_values = self.n_units = int(lo_a.size)
 
     @classmethod
-    def for_outputs(cls, lo: Sequence[float], hi: Sequence[float]) -> "Scaler":
+    def for_outputs(cls, lo: Sequence[float], hi: Sequence[float]) -> Scaler:
         """Outputs: the physical range onto the paper's 0.25..0.75."""
         return cls(lo, hi, OUTPUT_LOW, OUTPUT_HIGH)
 
     @classmethod
     def fit(cls, samples: np.ndarray, margin: float = 0.1,
-            net_lo: float = INPUT_LOW, net_hi: float = INPUT_HIGH) -> "Scaler":
+            net_lo: float = INPUT_LOW, net_hi: float = INPUT_HIGH) -> Scaler:
         """The alternative to fixed ranges: the samples' range widened by ``margin`` of its span
         on each side (a flat dimension gets a span of 1 unit around its value)."""
         samples = np.atleast_2d(np.asarray(samples, dtype=np.float64))
@@ -716,7 +717,7 @@ class TrainingSet:
             }
 
     @classmethod
-    def from_arrays(cls, n_inputs: int, n_outputs: int, arrays: Mapping[str, Any]) -> "TrainingSet":
+    def from_arrays(cls, n_inputs: int, n_outputs: int, arrays: Mapping[str, Any]) -> TrainingSet:
         """Rebuild from ``arrays()``; raises ValueError naming what is malformed."""
         ts = cls(n_inputs, n_outputs, int(arrays["max_size"]), np.asarray(arrays["input_scale"], dtype=np.float64),
                  float(arrays["supersede_radius"]), int(arrays["eviction_neighbours"]))
@@ -969,7 +970,7 @@ class Network:
             }
 
     @classmethod
-    def from_state(cls, state: Mapping[str, Any]) -> "Network":
+    def from_state(cls, state: Mapping[str, Any]) -> Network:
         """Rebuild from ``state()``; raises ValueError/KeyError/TypeError on malformed state."""
         if state.get("kind") != "novice-network" or state.get("format") != 1:
             raise ValueError(f"not a NOVICE network state (kind={state.get('kind')!r}, format={state.get('format')!r})")
@@ -1156,8 +1157,27 @@ def paper_networks(**factory_kwargs: Mapping[str, Any]) -> dict[str, Network]:
 
 
 __all__ = [
-    "APPROACH_THRESHOLD", "GaussianCode", "MLP", "NetOptions", "Network", "OUTPUT_HIGH", "OUTPUT_LOW",
-    "PAPER_INIT_RANGE", "PAPER_LEARNING_RATE", "PAPER_MOMENTUM", "Scaler", "TrainingSet", "adjusting_net",
-    "approaching_net", "centering_gaussian_net", "centering_net", "code_from_state", "may_approach",
-    "paper_networks", "paralleling_gaussian_net", "paralleling_net", "reachable", "reaching_net",
+    "APPROACH_THRESHOLD",
+    "MLP",
+    "OUTPUT_HIGH",
+    "OUTPUT_LOW",
+    "PAPER_INIT_RANGE",
+    "PAPER_LEARNING_RATE",
+    "PAPER_MOMENTUM",
+    "GaussianCode",
+    "NetOptions",
+    "Network",
+    "Scaler",
+    "TrainingSet",
+    "adjusting_net",
+    "approaching_net",
+    "centering_gaussian_net",
+    "centering_net",
+    "code_from_state",
+    "may_approach",
+    "paper_networks",
+    "paralleling_gaussian_net",
+    "paralleling_net",
+    "reachable",
+    "reaching_net",
 ]

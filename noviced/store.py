@@ -43,8 +43,9 @@ import logging
 import math
 import os
 import re
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -125,7 +126,7 @@ def fingerprint(config: Mapping[str, Any]) -> str:
 
 
 def _now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
 
 
 def _manifest_digest(body: Mapping[str, Any]) -> str:
@@ -407,6 +408,13 @@ class Store:
 
 
 __all__ = [
-    "CorruptStore", "FingerprintMismatch", "MANIFEST", "NoStoredState", "Store", "StoreError", "fingerprint",
-    "network_bytes", "network_from_bytes",
+    "MANIFEST",
+    "CorruptStore",
+    "FingerprintMismatch",
+    "NoStoredState",
+    "Store",
+    "StoreError",
+    "fingerprint",
+    "network_bytes",
+    "network_from_bytes",
 ]

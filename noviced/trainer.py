@@ -37,7 +37,8 @@ import collections
 import logging
 import threading
 import time
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -175,7 +176,7 @@ class BackgroundTrainer:
                 raise RuntimeError(f"background trainer thread did not stop within {timeout} s")
         log.info("background trainer closed after %d rounds", self._rounds)
 
-    def __enter__(self) -> "BackgroundTrainer":
+    def __enter__(self) -> BackgroundTrainer:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -325,4 +326,4 @@ class BackgroundTrainer:
         return True
 
 
-__all__ = ["BackgroundTrainer", "THREAD_NAME"]
+__all__ = ["THREAD_NAME", "BackgroundTrainer"]

@@ -44,8 +44,8 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
 
 import cv2
 import numpy as np
@@ -277,11 +277,11 @@ class _Blob:
     x1: int
     y1: int
 
-    def gap(self, other: "_Blob") -> int:
+    def gap(self, other: _Blob) -> int:
         """Pixels between the two bounding boxes (Chebyshev; 0 when they touch or overlap)."""
         return max(other.x0 - self.x1 - 1, self.x0 - other.x1 - 1, other.y0 - self.y1 - 1, self.y0 - other.y1 - 1, 0)
 
-    def absorb(self, other: "_Blob") -> None:
+    def absorb(self, other: _Blob) -> None:
         total = self.area + other.area
         self.u = (self.u * self.area + other.u * other.area) / total
         self.v = (self.v * self.area + other.v * other.area) / total
@@ -881,7 +881,20 @@ class Vision:
         return refined
 
 __all__ = [
-    "HsvRange", "ImageFeatures", "StereoFeatures", "Vision", "VisionConfig", "ambiguous", "FEATURE_NAMES",
-    "GRIPPER", "TARGET", "EDGE_Y", "EDGE_SLOPE", "NOT_SEEN", "CUT_BY_BORDER", "ONE_PAD", "NO_BAND_AT_CENTRE",
+    "CUT_BY_BORDER",
+    "EDGE_SLOPE",
+    "EDGE_Y",
+    "FEATURE_NAMES",
+    "GRIPPER",
+    "NOT_SEEN",
+    "NO_BAND_AT_CENTRE",
     "OCCLUDED_AT_CENTRE",
+    "ONE_PAD",
+    "TARGET",
+    "HsvRange",
+    "ImageFeatures",
+    "StereoFeatures",
+    "Vision",
+    "VisionConfig",
+    "ambiguous",
 ]

@@ -20,7 +20,7 @@ import argparse
 import dataclasses
 import logging
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 import cv2
 import numpy as np

@@ -42,8 +42,9 @@ import re
 import socket
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -112,7 +113,7 @@ class _HttpServer(http.server.ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = True
 
-    def __init__(self, address: tuple[str, int], owner: "CameraServer") -> None:
+    def __init__(self, address: tuple[str, int], owner: CameraServer) -> None:
         self.owner = owner
         self.client_lock = threading.Lock()
         self.client_threads: dict[threading.Thread, socket.socket] = {}
@@ -156,10 +157,10 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         # Each part is written with one sendall; without NODELAY Nagle would hold back its tail.
         self.connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - stdlib signature
+    def log_message(self, format: str, *args: Any) -> None:  # stdlib signature
         log.debug("%s %s", self.address_string(), format % args)
 
-    def do_GET(self) -> None:  # noqa: N802 - stdlib naming
+    def do_GET(self) -> None:  # stdlib naming
         owner = self.server.owner
         path = self.path.split("?", 1)[0]
         if path in ("/", "/index.html"):
@@ -254,7 +255,7 @@ class CameraServer:
         self._lifecycle_lock = threading.Lock()
 
     # -- lifecycle -------------------------------------------------------
-    def start(self) -> "CameraServer":
+    def start(self) -> CameraServer:
         with self._lifecycle_lock:
             if self._closing.is_set():
                 raise RuntimeError("camera server already closed")
@@ -298,7 +299,7 @@ class CameraServer:
                 log.error("camera server client thread %s did not stop", thread.name)
         log.info("camera server closed")
 
-    def __enter__(self) -> "CameraServer":
+    def __enter__(self) -> CameraServer:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -599,4 +600,4 @@ def _shutdown_socket(sock: socket.socket) -> None:
         pass  # already closed by its own thread
 
 
-__all__ = ["CameraServer", "BOUNDARY", "FREEZE_MODES"]
+__all__ = ["BOUNDARY", "FREEZE_MODES", "CameraServer"]

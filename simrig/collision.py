@@ -24,9 +24,9 @@ two fingers) and the waist column on the platform never count.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import pybullet as p
 
@@ -256,4 +256,4 @@ def travel_bound_mm(a: Pose, b: Pose, reach_mm: float, base_reach_mm: float, wit
     return moved
 
 
-__all__ = ["Probe", "Pose", "Contact", "travel_bound_mm", "ARM_LINKS", "STEP_TRAVEL_MM", "REFINE_S"]
+__all__ = ["ARM_LINKS", "REFINE_S", "STEP_TRAVEL_MM", "Contact", "Pose", "Probe", "travel_bound_mm"]

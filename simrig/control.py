@@ -18,8 +18,9 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Any, Callable
+from typing import Any
 
 from simrig.models import BaseModel
 from simrig.rig import Rig, RigError
@@ -117,10 +118,10 @@ class ControlServer:
                 else:
                     self._reply(200, {"ok": True, "result": result})
 
-            def do_GET(self) -> None:  # noqa: N802 - http.server's naming
+            def do_GET(self) -> None:  # http.server's naming
                 self._handle("GET")
 
-            def do_POST(self) -> None:  # noqa: N802
+            def do_POST(self) -> None:
                 self._handle("POST")
 
         self._server = ThreadingHTTPServer(("127.0.0.1", port), Handler)

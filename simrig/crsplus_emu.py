@@ -24,7 +24,7 @@ import re
 import threading
 import time
 from collections import Counter, deque
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from simrig.clock import SimClock
 from simrig.models import ArmModel
@@ -546,4 +546,4 @@ class CrsPlusEmulator:
         ]
 
 
-__all__ = ["CrsPlusEmulator", "world_pose", "PULSES_PER_DEGREE", "ERROR_TEXT", "E_COLLISION"]
+__all__ = ["ERROR_TEXT", "E_COLLISION", "PULSES_PER_DEGREE", "CrsPlusEmulator", "world_pose"]

@@ -56,4 +56,4 @@ def grasp_point_arm_mm(joints_deg: list[float], arm: ArmBuild, reach_mm: float =
     return np.array([r * math.cos(w), r * math.sin(w), z])
 
 
-__all__ = ["Unreachable", "world_to_arm", "grasp_posture", "grasp_point_arm_mm"]
+__all__ = ["Unreachable", "grasp_point_arm_mm", "grasp_posture", "world_to_arm"]

@@ -445,4 +445,4 @@ def _wrap_i32(value: int) -> int:
     return (value + (1 << 31)) % (1 << 32) - (1 << 31)
 
 
-__all__ = ["LabmateEmulator", "EmulatorCounters", "FrameReceiver", "build_frame", "crc_ccitt_false"]
+__all__ = ["EmulatorCounters", "FrameReceiver", "LabmateEmulator", "build_frame", "crc_ccitt_false"]

@@ -22,8 +22,8 @@ from __future__ import annotations
 import math
 import random
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 from simrig.clock import SimClock
 from simrig.scene import Realism
@@ -259,7 +259,7 @@ class BaseParams:
     stop_decel_deg_s2: float = 720.0
 
     @classmethod
-    def from_realism(cls, realism: Realism) -> "BaseParams":
+    def from_realism(cls, realism: Realism) -> BaseParams:
         """The platform as a scene's ``[realism]`` knobs build it."""
         params = cls()
         if not realism.odometry_errors:
@@ -699,4 +699,4 @@ class BaseModel:
             self._split(self.clock.now(), true_pose=pose)
 
 
-__all__ = ["ArmParams", "ArmModel", "BaseParams", "BaseModel", "ARM_JOINTS"]
+__all__ = ["ARM_JOINTS", "ArmModel", "ArmParams", "BaseModel", "BaseParams"]

@@ -114,7 +114,7 @@ class Imaging:
     gains_right: list[float] = field(default_factory=lambda: [1.07, 0.97, 0.92])
 
     @classmethod
-    def from_seed(cls, seed: int) -> "Imaging":
+    def from_seed(cls, seed: int) -> Imaging:
         rng = random.Random(f"imaging-{seed}")
         imaging = cls(
             light_azimuth_deg=rng.uniform(0.0, 360.0),
@@ -193,7 +193,7 @@ class Scene:
     realism: Realism = field(default_factory=Realism)
 
     @classmethod
-    def from_seed(cls, seed: int) -> "Scene":
+    def from_seed(cls, seed: int) -> Scene:
         """A table 1.3-2.1 m ahead, turned up to +-20 deg, a target on its top, and the robot
         roughly facing the target (within +-8 deg) so both cameras see it.
 
@@ -224,7 +224,7 @@ class Scene:
         return scene
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "Scene":
+    def from_file(cls, path: str | Path) -> Scene:
         try:
             data = tomllib.loads(Path(path).read_text())
         except (OSError, tomllib.TOMLDecodeError) as exc:

@@ -32,9 +32,10 @@ import queue
 import random
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -961,8 +962,7 @@ class World:
     def request_frame(self, state_time: float) -> None:
         """Never drop the first capture exposed at or after robot time ``state_time`` (test harness:
         a change made by hand is shown at the next capture slot whatever the budgets say)."""
-        if state_time > self._frame_wanted_at:
-            self._frame_wanted_at = state_time
+        self._frame_wanted_at = max(self._frame_wanted_at, state_time)
 
     def invalidate(self) -> None:
         """Something the signature cannot see changed (a camera was moved): render again."""

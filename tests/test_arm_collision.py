@@ -7,7 +7,6 @@ The HIL test drives the real driver over the rig's PTY; the world tests use the 
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 

@@ -45,6 +45,7 @@ import pytest
 import zenoh
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from test_bus import raw_replies
 
 from drivers import LimitViolation
 from drivers.interfaces import Arm, ArmStatus, BaseStatus, LinkStats, MobileBase, Odometry
@@ -55,8 +56,6 @@ from noviced.master import NETWORKS
 from noviced.robot import ControllerConfig, Robot
 from noviced.skills import HEURISTIC, NETWORK, Networks, Skills
 from noviced.vision import ImageFeatures, StereoFeatures
-
-from test_bus import raw_replies
 
 ROBOT = "fuzzbot"
 WIDTH, HEIGHT = 256, 240

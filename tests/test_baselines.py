@@ -316,7 +316,7 @@ def _perturbed_cameras(scene: Scene) -> list[dict[str, CameraModel]]:
 def test_written_out_calibration_follows_the_rig_camera_model_conventions():
     """Every pixel's ray passes through the point the rig projected there: pose, vergence,
     tilt, principal point and distortion agree with simrig.camera_model, perturbed or not."""
-    from simrig.world import PAD_LENGTH_MM  # noqa: PLC0415 - the world needs PyBullet (no rendering here)
+    from simrig.world import PAD_LENGTH_MM  # the world needs PyBullet (no rendering here)
 
     scene = Scene()
     assert calibration_of(scene)["arm"]["grasp_from_wrist_mm"] == GRASP_POINT_FROM_WRIST_MM
@@ -442,8 +442,8 @@ GRIPPER_HIDDEN = "gripper not seen after reaching"
 @pytest.mark.hil
 @pytest.mark.slow
 def test_calibrated_reacher_on_the_rig(tmp_path: Path):
-    from noviced.robot import open_robot  # noqa: PLC0415 - only the HIL test needs the drivers
-    from simrig.rig import Rig  # noqa: PLC0415
+    from noviced.robot import open_robot  # only the HIL test needs the drivers
+    from simrig.rig import Rig
 
     scene = Scene()
     scene.robot.x_mm = 950.0  # docked at the standard table (as test_controller_hil)

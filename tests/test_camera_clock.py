@@ -16,7 +16,6 @@ import socket
 import threading
 import time
 
-import cv2
 import numpy as np
 import pytest
 

@@ -16,8 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from noviced import NovicedError
-from noviced import config
+from noviced import NovicedError, config
 from noviced.config import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,7 +47,7 @@ def test_example_and_docs_name_every_key() -> None:
     for info in config.schema():
         assert f"`{info.key}`" in doc, info.key
         name = info.key.rsplit(".", 1)[-1]
-        assert re.search(rf"^(# )?(\[\[auth\.)?{re.escape(name)}\b", example, re.M), info.key
+        assert re.search(rf"^(# )?(\[\[auth\.)?{re.escape(name)}\b", example, re.MULTILINE), info.key
 
 
 def test_default_round_trips_through_to_dict_and_json() -> None:

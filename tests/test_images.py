@@ -11,12 +11,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from test_vision import DOCKED, E_DY, G_NEAR_OPEN, SIDES, T_DU, T_DV, Rig, assert_consistent, inside, slope_tolerance
 
 from noviced.vision import Vision
 from simrig.camera_server import CameraServer
 from simrig.kinematics import grasp_posture
 from simrig.scene import Imaging, Scene
-from test_vision import DOCKED, E_DY, G_NEAR_OPEN, SIDES, T_DU, T_DV, Rig, assert_consistent, inside, slope_tolerance
 
 SEEDS = (1, 2, 5)
 

@@ -29,8 +29,8 @@ def test_the_unit_is_notify_with_a_watchdog_and_verifies(tmp_path):
     text = UNIT.read_text()
     for line in ("Type=notify", "Restart=on-failure", "DynamicUser=yes", "StateDirectory=noviced",
                  "DevicePolicy=closed"):
-        assert re.search(rf"^{re.escape(line)}$", text, re.M), line
-    assert re.search(r"^WatchdogSec=\d+s$", text, re.M)
+        assert re.search(rf"^{re.escape(line)}$", text, re.MULTILINE), line
+    assert re.search(r"^WatchdogSec=\d+s$", text, re.MULTILINE)
     done = subprocess.run([ANALYZE, "verify", str(_local_unit(tmp_path))], capture_output=True, text=True,
                           timeout=60)
     assert done.returncode == 0, done.stderr

@@ -261,7 +261,7 @@ class FrameDecoder:
         return None
 
 
-def _check_candidate(buf: bytearray, offset: int) -> Union[Frame, str]:
+def _check_candidate(buf: bytearray, offset: int) -> Frame | str:
     """A Frame if a complete valid frame starts at ``offset``, else why not ('short', 'length', 'end', 'crc')."""
     if len(buf) - offset < 3:
         return "short"
@@ -330,7 +330,7 @@ class Message:
         return struct.pack(layout, *(getattr(self, name) for name, _ in self.LAYOUT))
 
     @classmethod
-    def decode(cls, payload: bytes) -> "Message":
+    def decode(cls, payload: bytes) -> Message:
         try:
             data = bytes(payload)
         except TypeError:
@@ -362,7 +362,7 @@ class SetGeometry(Message):
     wheelbase_tenth_mm: int
 
     @classmethod
-    def from_units(cls, ticks_per_mm: float, wheelbase_mm: float) -> "SetGeometry":
+    def from_units(cls, ticks_per_mm: float, wheelbase_mm: float) -> SetGeometry:
         return cls(
             _scaled("SetGeometry", "ticks_per_mm", ticks_per_mm, 1e4),
             _scaled("SetGeometry", "wheelbase_mm", wheelbase_mm, 10),
@@ -386,7 +386,7 @@ class SetWatchdog(Message):
     timeout_ms: int
 
     @classmethod
-    def from_seconds(cls, timeout_s: float) -> "SetWatchdog":
+    def from_seconds(cls, timeout_s: float) -> SetWatchdog:
         return cls(_scaled("SetWatchdog", "timeout_s", timeout_s, 1000))
 
 
@@ -400,7 +400,7 @@ class Move(Message):
     speed_mm_s: int
 
     @classmethod
-    def from_units(cls, distance_mm: float, speed_mm_s: float) -> "Move":
+    def from_units(cls, distance_mm: float, speed_mm_s: float) -> Move:
         return cls(_scaled("Move", "distance_mm", distance_mm, 10), _scaled("Move", "speed_mm_s", speed_mm_s, 1))
 
     @property
@@ -418,7 +418,7 @@ class Turn(Message):
     rate_centideg_s: int
 
     @classmethod
-    def from_units(cls, angle_deg: float, rate_deg_s: float) -> "Turn":
+    def from_units(cls, angle_deg: float, rate_deg_s: float) -> Turn:
         return cls(_scaled("Turn", "angle_deg", angle_deg, 100), _scaled("Turn", "rate_deg_s", rate_deg_s, 100))
 
     @property
@@ -440,7 +440,7 @@ class SetVelocity(Message):
     angular_centideg_s: int
 
     @classmethod
-    def from_units(cls, linear_mm_s: float, angular_deg_s: float) -> "SetVelocity":
+    def from_units(cls, linear_mm_s: float, angular_deg_s: float) -> SetVelocity:
         return cls(
             _scaled("SetVelocity", "linear_mm_s", linear_mm_s, 1),
             _scaled("SetVelocity", "angular_deg_s", angular_deg_s, 100),
@@ -687,49 +687,49 @@ def reply_frame_size(request_command: int) -> int:
 
 
 __all__ = [
-    "PROTOCOL_VERSION",
     "BAUD",
-    "START",
-    "END",
-    "NAK",
-    "REPLY_FLAG",
     "CRC_CHECK",
-    "Command",
-    "ErrorCode",
+    "END",
     "ERROR_TEXT",
     "FAULT_BITS",
-    "crc16",
-    "frame_size",
-    "line_time_s",
-    "Frame",
-    "encode_frame",
-    "DecoderStats",
-    "FrameDecoder",
-    "Message",
-    "Hello",
-    "SetGeometry",
-    "SetWatchdog",
-    "Move",
-    "Turn",
-    "SetVelocity",
-    "Stop",
+    "NAK",
+    "PROTOCOL_VERSION",
+    "REPLY_FLAG",
+    "REPLY_TYPES",
+    "REQUEST_TYPES",
+    "START",
+    "Ack",
     "ClearFaults",
+    "Command",
+    "DecoderStats",
+    "ErrorCode",
+    "Frame",
+    "FrameDecoder",
     "GetOdometry",
     "GetStatus",
-    "Ack",
+    "Hello",
     "HelloReply",
+    "Message",
     "MotionReply",
-    "OdometryReply",
-    "StatusReply",
+    "Move",
     "Nak",
+    "OdometryReply",
     "Reply",
-    "fault_names",
-    "fault_bitmask",
-    "REQUEST_TYPES",
-    "REPLY_TYPES",
-    "encode_request",
-    "decode_request",
-    "encode_reply",
+    "SetGeometry",
+    "SetVelocity",
+    "SetWatchdog",
+    "StatusReply",
+    "Stop",
+    "Turn",
+    "crc16",
     "decode_reply",
+    "decode_request",
+    "encode_frame",
+    "encode_reply",
+    "encode_request",
+    "fault_bitmask",
+    "fault_names",
+    "frame_size",
+    "line_time_s",
     "reply_frame_size",
 ]
