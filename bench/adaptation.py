@@ -26,7 +26,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bench.common import FINGERPRINT, ensure_trained, take_collisions
 from bench.plots import pyplot, save
@@ -34,6 +34,9 @@ from noviced.master import Controller, DockResult
 from noviced.robot import Robot, open_robot
 from simrig.rig import Rig
 from simrig.scene import Scene
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 NEAR_SIDE_SEEDS = (3, 6, 10)  # targets reachable from the near edge (simrig.scene.from_seed)
 

@@ -109,7 +109,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -124,6 +124,9 @@ from noviced.nets import Network
 from noviced.robot import ControllerConfig
 from noviced.skills import HEURISTIC, NETWORK, Skills, reaching_error
 from noviced.training import TrainingError, gripper_vector, train_adjusting
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 KEY = "adjusting"
 REACH_SAMPLES = 10  # the paper's reaching set for Figures 9 and 12

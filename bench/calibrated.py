@@ -41,7 +41,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -65,6 +65,9 @@ from noviced.skills import Skills
 from simrig.calibration import calibration_of
 from simrig.kinematics import GRASP_POINT_FROM_WRIST_MM
 from simrig.scene import ArmBuild, CalibrationBoard
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 KEY = "calibrated"
 PEER = "calibrated (OpenCV)"

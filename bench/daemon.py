@@ -65,7 +65,7 @@ import time
 import urllib.request
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -74,6 +74,9 @@ from bench.plots import pyplot, save
 from noviced import config as configuration
 from noviced.bus import Client
 from noviced.demo import _connect, _free_port, _RigControl, _stop_daemon
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 log = logging.getLogger(__name__)
 

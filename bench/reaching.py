@@ -98,7 +98,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -122,6 +122,9 @@ from simrig.calibration import calibration_of
 from simrig.kinematics import Unreachable, grasp_posture, world_to_arm
 from simrig.rig import Rig
 from simrig.scene import Scene
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 SIZES = (8, 22, 63, 143)
 REGIONS = ("centre", "left", "right", "top", "bottom", "top-left", "bottom-right")

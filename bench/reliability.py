@@ -48,12 +48,15 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.common import FINGERPRINT, copy_of, ensure_trained, take_collisions
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 log = logging.getLogger(__name__)
 

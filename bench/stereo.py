@@ -50,13 +50,16 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.plots import pyplot, save
 from simrig.camera_model import CameraModel
 from simrig.scene import Scene
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 SIDES = ("left", "right")
 # The paper's appendix table: (left px, right px) -> target x, z and position error (mm).

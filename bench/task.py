@@ -51,10 +51,13 @@ import threading
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bench.common import FINGERPRINT, copy_of, ensure_trained
 from bench.plots import pyplot, save
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 NEAR_SIDE_SEEDS = (3, 4, 6, 7, 10, 12)  # tests/test_controller_hil.py
 NAVIGATION_SEEDS = (8, 9, 13, 14)

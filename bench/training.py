@@ -29,10 +29,13 @@ import logging
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bench.common import COST_FILE, FINGERPRINT, ensure_trained, has_networks
 from bench.plots import pyplot
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 PAPER_TRAINING_MIN = 20.0
 PAPER_QUOTE = ("\"A sequence of platform motions and arm manipulations is required to train the controller. "

@@ -67,7 +67,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -81,6 +81,9 @@ from noviced.skills import Networks, Skills
 from noviced.vision import StereoFeatures
 from simrig.rig import Rig
 from simrig.scene import Scene
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 TIME_SCALE = 10.0
 RIG_SEED = 0
