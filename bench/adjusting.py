@@ -581,7 +581,7 @@ def table_rows(raw: dict[str, Any]) -> dict[str, dict[str, dict[str, Any]]]:
             reached = [t["steps_to_threshold"] for t in measured if t["steps_to_threshold"] is not None]
 
             def mean(key: str) -> float | None:
-                values = [t[key] for t in measured if t.get(key) is not None]
+                values = [t[key] for t in measured if t.get(key) is not None]  # noqa: B023 - called at once, within this iteration
                 return statistics.fmean(values) if values else None
 
             rows.setdefault(experiment, {})[label] = {
@@ -739,26 +739,26 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         exp.add(name, [t["held_mm"][0] for t in reference], "mm", seeds=used)
     sizes = ", ".join(str(s) for s in raw["adjust_sizes"])
     exp.notes += [
-        "The paper gives Figures 9 and 12 only as plots: its text has no number for either, so no figure here has a "
-        "paper value. Its claims: after the corruption \"the adjusting network outperforms the heuristic method for "
-        "sufficiently large training sets\"; after the camera turn the heuristic \"outperforms the adjusting network "
-        "which was trained for making corrective movements no larger than 10 mm\".",
-        f"Reaching net: the first {raw['reach_samples']} of the shared store's reaching samples (the paper's 10); "
-        f"corrupted: {raw['corruption']['how']} (5 % of each angle's own value). Adjusting nets: {sizes} samples, each "
-        "from its own train_adjusting run (two samples per perturbation of up to "
-        f"{ControllerConfig().adjust_perturbation_deg:g} deg per joint) of those 10 postures, fitted fresh; Figure 12 "
-        f"uses the {raw['camera_adjust_samples']}-sample one (the paper's) and the uncorrupted reaching net, online "
-        "training off.",
-        "error after step k: the posture the adjusting loop holds after k corrections (the best seen: Skills.adjust "
-        "undoes a worse correction), step 0 where adjusting starts (the first reach's posture, or that raised when the "
-        "reach left the gripper unseen); held at its last value once the loop stops. Vision px "
-        "from Skills.adjust's own errors_px; mm and true px from the rig's truth at each of the robot's own sightings "
-        "(the bench wraps the skills object's sighting call to read it; the robot never sees it). Spread: standard "
-        "deviation over placements and seeds.",
-        f"Skills.adjust stops under the controller's threshold ({threshold:g} px) or after {max_steps} corrections; "
-        "after two corrections in a row that did not help it measures the local image Jacobian (three probe motions) "
-        "and steps on that: a run that did is no longer the method's own map from then on ('fell back' rows). The "
-        "paper's loops had no such fallback.",
+        ("The paper gives Figures 9 and 12 only as plots: its text has no number for either, so no figure here has a "
+         "paper value. Its claims: after the corruption \"the adjusting network outperforms the heuristic method for "
+         "sufficiently large training sets\"; after the camera turn the heuristic \"outperforms the adjusting network "
+         "which was trained for making corrective movements no larger than 10 mm\"."),
+        (f"Reaching net: the first {raw['reach_samples']} of the shared store's reaching samples (the paper's 10); "
+         f"corrupted: {raw['corruption']['how']} (5 % of each angle's own value). Adjusting nets: {sizes} samples, each "
+         "from its own train_adjusting run (two samples per perturbation of up to "
+         f"{ControllerConfig().adjust_perturbation_deg:g} deg per joint) of those 10 postures, fitted fresh; Figure 12 "
+         f"uses the {raw['camera_adjust_samples']}-sample one (the paper's) and the uncorrupted reaching net, online "
+         "training off."),
+        ("error after step k: the posture the adjusting loop holds after k corrections (the best seen: Skills.adjust "
+         "undoes a worse correction), step 0 where adjusting starts (the first reach's posture, or that raised when the "
+         "reach left the gripper unseen); held at its last value once the loop stops. Vision px "
+         "from Skills.adjust's own errors_px; mm and true px from the rig's truth at each of the robot's own sightings "
+         "(the bench wraps the skills object's sighting call to read it; the robot never sees it). Spread: standard "
+         "deviation over placements and seeds."),
+        (f"Skills.adjust stops under the controller's threshold ({threshold:g} px) or after {max_steps} corrections; "
+         "after two corrections in a row that did not help it measures the local image Jacobian (three probe motions) "
+         "and steps on that: a run that did is no longer the method's own map from then on ('fell back' rows). The "
+         "paper's loops had no such fallback."),
     ]
     unseen = [(m, dz) for t in trials if t["per_step_source"] == "sightings"
               for px, m, dz in zip(t["step_px"][1:], t["step_mm"][1:], t.get("step_dz_mm", [])[1:] or

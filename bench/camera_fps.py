@@ -74,7 +74,7 @@ def bench_encode(repeats: int) -> None:
         times, size = [], 0
         for _ in range(repeats):
             started = time.perf_counter()
-            ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
+            _ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
             times.append(time.perf_counter() - started)
             size = len(encoded)
         print(f"  {label:20s} {ms(statistics.median(times))}  p90 {ms(percentile(times, 0.9))}  {size / 1024:6.1f} KiB")

@@ -51,6 +51,7 @@ daemon and the rig; it polls lightly (``/proc`` once a second, status every 2 s)
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
 import os
@@ -120,7 +121,7 @@ class DaemonUnderTest:
                                f'[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{self.port}"]\n'
                                f"[loop]\ntiming_window = {int(window_ticks)}\n[sim]\n{sim}")
         self.log_path = workdir / "noviced.log"
-        self._log = open(self.log_path, "w")
+        self._log = open(self.log_path, "w")  # noqa: SIM115 - held open for the process's life; closed in stop()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "noviced.daemon", "--sim", "--config", str(self.config)],
             stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
@@ -257,7 +258,7 @@ class ProcWatch:
                 continue
             first, last = samples[0], samples[-1]
             wall = last["t"] - first["t"]
-            steps = [(b["cpu_s"] - a["cpu_s"]) / (b["t"] - a["t"]) * 100 for a, b in zip(samples, samples[1:])
+            steps = [(b["cpu_s"] - a["cpu_s"]) / (b["t"] - a["t"]) * 100 for a, b in itertools.pairwise(samples)
                      if b["t"] > a["t"]]
             rss = [s["rss_mb"] for s in samples]
             out[name] = {"wall_s": wall, "cpu_pct_of_one_core": (last["cpu_s"] - first["cpu_s"]) / wall * 100,
@@ -337,7 +338,7 @@ def measure_rates(client: Client, configured: dict[str, float], seconds: float) 
         times = arrivals.get(name, [])
         row: dict[str, Any] = {"configured_hz": configured.get(name), "samples": len(times)}
         if len(times) >= 3:
-            gaps = [b - a for a, b in zip(times, times[1:])]
+            gaps = [b - a for a, b in itertools.pairwise(times)]
             p50, p99 = percentile(gaps, 0.5), percentile(gaps, 0.99)
             row.update(measured_hz=(len(times) - 1) / (times[-1] - times[0]),
                        interarrival_ms={"p50": p50 * 1e3, "p99": p99 * 1e3, "max": max(gaps) * 1e3,
@@ -345,7 +346,7 @@ def measure_rates(client: Client, configured: dict[str, float], seconds: float) 
                        jitter_ms={"p99_minus_p50": (p99 - p50) * 1e3, "std": statistics.pstdev(gaps) * 1e3})
             sent = stamps.get(name, [])
             if len(sent) >= 3:
-                sent_gaps = [b - a for a, b in zip(sent, sent[1:])]
+                sent_gaps = [b - a for a, b in itertools.pairwise(sent)]
                 row["sent_interval_ms"] = {"p50": percentile(sent_gaps, 0.5) * 1e3,
                                            "p99": percentile(sent_gaps, 0.99) * 1e3, "max": max(sent_gaps) * 1e3}
         elif not times:

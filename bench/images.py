@@ -122,7 +122,7 @@ def render_cost(repeats: int) -> dict[str, tuple[float, float]]:
                     for _ in range(repeats):
                         # CPU time of the world thread: other processes' load does not count.
                         start = time.thread_time()
-                        rig.world._render("left")
+                        rig.world._render("left")  # noqa: B023 - called at once, within this iteration
                         samples.append((time.thread_time() - start) * 1e3)
                     return samples
 

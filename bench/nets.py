@@ -154,17 +154,17 @@ def bench_costs(repeats: int) -> None:
         member = net.members[0]
         u = net.in_scaler.encode(x)
         t = np.clip(net.out_code.encode(net.training_set.y[0]), 0.25, 0.75)
-        predict = _median_us(lambda: net.predict(x), repeats)
-        forward = _median_us(lambda: member.forward(u), repeats)
-        step = _median_us(lambda: member._train_step(u, t), repeats)
+        predict = _median_us(lambda: net.predict(x), repeats)  # noqa: B023 - called at once, within this iteration
+        forward = _median_us(lambda: member.forward(u), repeats)  # noqa: B023 - called at once, within this iteration
+        step = _median_us(lambda: member._train_step(u, t), repeats)  # noqa: B023 - called at once, within this iteration
         print(f"   {name:22s} {'-'.join(map(str, net.sizes)):>8s} {predict:8.1f} {forward:8.1f} {step:7.1f}")
     reaching = nets["reaching"]
     for label, options in (("ensemble x3", NetOptions(ensemble=3)), ("adam, batch 16", NetOptions(method="adam"))):
         variant = reaching_net(joint_ranges_deg=JOINT_RANGES, options=options)
         for x, y in zip(reaching.training_set.x, reaching.training_set.y):
             variant.add(x, y)
-        per_step = _median_us(lambda: variant.train(160, rng), max(5, repeats // 100)) / 160
-        predict = _median_us(lambda: variant.predict(reaching.training_set.x[0]), repeats)
+        per_step = _median_us(lambda: variant.train(160, rng), max(5, repeats // 100)) / 160  # noqa: B023 - called at once, within this iteration
+        predict = _median_us(lambda: variant.predict(reaching.training_set.x[0]), repeats)  # noqa: B023 - called at once, within this iteration
         print(f"   reaching, {label:12s} {'':>8s} {predict:8.1f} {'':>8s} {per_step:7.1f}  (step = one example)")
 
 

@@ -442,14 +442,14 @@ def bad_inputs(count: int, seed: int = 0) -> dict[str, dict[str, int]]:
     decoder = codec.FrameDecoder()
     for _ in range(count):
         junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 64)))
-        tally("Labmate frame decoder (random bytes)", lambda: bool(decoder.feed(junk)), (DriverError,))
+        tally("Labmate frame decoder (random bytes)", lambda: bool(decoder.feed(junk)), (DriverError,))  # noqa: B023 - called at once, within this iteration
     parsers = (rapl.parse_error_line, rapl.parse_pulses_row, rapl.parse_joints_row, rapl.parse_world_row,
                rapl.parse_status, rapl.parse_speed)
     alphabet = "0123456789 .-+ABCDEFGHIJKLMNOPQRSTUVWXYZ>:\r\n\t"
     for _ in range(count):
         parser = rng.choice(parsers)
         text = "".join(rng.choice(alphabet) for _ in range(rng.randrange(0, 60)))
-        tally("RAPL-II reply parsers (random text)", lambda: parser(text) is not None, (DriverError,))
+        tally("RAPL-II reply parsers (random text)", lambda: parser(text) is not None, (DriverError,))  # noqa: B023 - called at once, within this iteration
     example = (Path(__file__).resolve().parent.parent / "systemd" / "noviced.example.toml").read_text()
     lines = example.splitlines()
     with tempfile.TemporaryDirectory(prefix="bench-config-") as tmp:

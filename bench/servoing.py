@@ -568,7 +568,7 @@ def rows(raw: dict[str, Any]) -> list[dict[str, Any]]:
                     continue
 
                 def mean(key: str, only: list[dict[str, Any]] | None = None) -> float | None:
-                    values = [r[key] for r in (mine if only is None else only) if r.get(key) is not None]
+                    values = [r[key] for r in (mine if only is None else only) if r.get(key) is not None]  # noqa: B023 - called at once, within this iteration
                     return statistics.fmean(values) if values else None
                 converged = [r for r in mine if r["converged"]]
                 failures: dict[str, int] = {}

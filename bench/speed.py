@@ -40,8 +40,8 @@ def run(quick: bool) -> dict[str, Any]:
         member = net.members[0]
         u = net.in_scaler.encode(x)
         target = np.clip(net.out_code.encode(net.training_set.y[0]), 0.25, 0.75)
-        nets[name] = {"sizes": list(net.sizes), "predict_us": _median_us(lambda: net.predict(x), repeats),
-                      "train_step_us": _median_us(lambda: member._train_step(u, target), repeats)}
+        nets[name] = {"sizes": list(net.sizes), "predict_us": _median_us(lambda: net.predict(x), repeats),  # noqa: B023 - called at once, within this iteration
+                      "train_step_us": _median_us(lambda: member._train_step(u, target), repeats)}  # noqa: B023 - called at once, within this iteration
     return {"quick": quick, "vision": vision, "networks": nets, "wall_s": time.monotonic() - started}
 
 

@@ -131,9 +131,9 @@ def outward_sign(cams: dict[str, CameraModel], point: np.ndarray) -> dict[str, i
 def cases(signs: dict[str, int]) -> list[dict[str, Any]]:
     out = []
     for row in PAPER_TABLE:
-        l, r = row["left"], row["right"]
-        out.append({"name": f"left {l:+d}, right {r:+d} (u)", "paper_pixels": [l, r],
-                    "du": {"left": l * signs["left"], "right": r * signs["right"]}, "dv": {"left": 0, "right": 0}})
+        lpx, rpx = row["left"], row["right"]
+        out.append({"name": f"left {lpx:+d}, right {rpx:+d} (u)", "paper_pixels": [lpx, rpx],
+                    "du": {"left": lpx * signs["left"], "right": rpx * signs["right"]}, "dv": {"left": 0, "right": 0}})
     for name, paper, shift in EXTRA_CASES:
         out.append({"name": name, "paper_pixels": paper,
                     "du": {s: shift[s][0] * signs[s] for s in SIDES}, "dv": {s: shift[s][1] for s in SIDES}})
@@ -260,10 +260,10 @@ def print_table(out: dict[str, Any]) -> None:
             line = (f"  {result['case']:28s} {e['x']:7.1f} {e['z']:8.1f} {result['error_height_mm']:6.1f} "
                     f"{result['error_mm']:8.2f} {result['error_floor_mm']:9.2f}")
             if at_paper and case["paper_pixels"] is not None:
-                l, r = case["paper_pixels"]
-                paper = next(p for p in out["paper_table"] if p["left"] == l and p["right"] == r)
-                eq = next(p for p in planar_paper if p["left"] == l and p["right"] == r)
-                eq_rig = next(p for p in planar_rig if p["left"] == l and p["right"] == r)
+                lpx, rpx = case["paper_pixels"]
+                paper = next(p for p in out["paper_table"] if p["left"] == lpx and p["right"] == rpx)
+                eq = next(p for p in planar_paper if p["left"] == lpx and p["right"] == rpx)
+                eq_rig = next(p for p in planar_rig if p["left"] == lpx and p["right"] == rpx)
                 line += (f"   {paper['x_mm']:8.1f} {paper['z_mm']:7.1f} {paper['error_mm']:5.1f}  {eq['error_mm']:5.2f} "
                          f"{eq_rig['error_mm']:7.2f}")
             print(line)
@@ -303,16 +303,16 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         case = by_case[result["case"]]
         if case["paper_pixels"] is None or case["paper_pixels"] == [0, 0]:
             continue
-        l, r = case["paper_pixels"]
-        paper = next(p for p in raw["paper_table"] if p["left"] == l and p["right"] == r)
+        lpx, rpx = case["paper_pixels"]
+        paper = next(p for p in raw["paper_table"] if p["left"] == lpx and p["right"] == rpx)
         exp.add(f"{result['case']} at the paper's point: 3-D error", [result["error_mm"]], "mm", seeds=[],
-                paper=paper["error_mm"], headline=(l, r) in ((1, 0), (1, 1)))
+                paper=paper["error_mm"], headline=(lpx, rpx) in ((1, 0), (1, 1)))
         exp.add(f"{result['case']} at the paper's point: floor-plane error (eq. 7)", [result["error_floor_mm"]], "mm",
                 seeds=[], paper=paper["error_mm"])
         exp.add(f"{result['case']} at the paper's point: estimated z", [paper_point["paper_frame_mm"]["z"]
                                                                        + result["error_z_mm"]], "mm", seeds=[],
                 paper=paper["z_mm"])
-        eq = next(p for p in raw["planar"]["paper_formula_paper_deg"] if p["left"] == l and p["right"] == r)
+        eq = next(p for p in raw["planar"]["paper_formula_paper_deg"] if p["left"] == lpx and p["right"] == rpx)
         exp.add(f"{result['case']} at the paper's point: 3-D error", [eq["error_mm"]], "mm", seeds=[],
                 method="paper eqs. 3, 6, 7 recomputed", paper=paper["error_mm"])
     for result in paper_point["results"]:

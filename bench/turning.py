@@ -327,7 +327,10 @@ def _line(trial: dict[str, Any]) -> str:
         return f"{head} {trial.get('reason')}"
     key = "vision_px" if trial["operation"] == "centering" else "vision_slope"
     b, a = trial["before"], trial["after"]
-    fmt = (lambda v: "-" if v is None else f"{v:.3g}")
+
+    def fmt(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3g}"
+
     return (f"{head} turned {trial['rotation_deg']:+.2f} (true {trial['true_rotation_deg']:+.2f}) deg; "
             f"{key} {fmt(b[key])} -> {fmt(a[key])}, true {b['true_deg']:+.2f} -> {a['true_deg']:+.2f} deg")
 

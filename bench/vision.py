@@ -14,6 +14,7 @@ overall, for the default configuration and, for comparison, without the coarse p
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import statistics
 import tempfile
@@ -135,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in [*pairs, "all pairs"]:
         row = ""
         for label in runs:
-            samples = sum(results[label].values(), []) if name == "all pairs" else results[label][name]
+            samples = list(itertools.chain.from_iterable(results[label].values())) if name == "all pairs" else results[label][name]
             median, p90 = _quantiles(samples)
             row += f"  {median:14.3f} {p90:8.3f}"
         print(f"{name:<{width}}  {seen.get(name, ''):<15}{row}")

@@ -15,6 +15,7 @@ the path (``path.png``: truth beside odometry) and ``summary.json`` to the outpu
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
 import math
@@ -207,7 +208,7 @@ def _save_pair(cameras: StereoCamera, out: Path, name: str) -> None:
 
 
 def _distance(path: list[dict[str, float]]) -> float:
-    return float(sum(math.dist((a["x"], a["y"]), (b["x"], b["y"])) for a, b in zip(path, path[1:])))
+    return float(sum(math.dist((a["x"], a["y"]), (b["x"], b["y"])) for a, b in itertools.pairwise(path)))
 
 
 class _RigControl:

@@ -185,7 +185,7 @@ class SampleJournal:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._drop_torn_tail()
             fresh = not self.path.exists() or self.path.stat().st_size == 0
-            self._file = open(self.path, "ab")
+            self._file = open(self.path, "ab")  # noqa: SIM115 - the journal's append handle, closed by close()
             if fresh:
                 self._file.write(f"{HEADER} {self.fingerprint}\n".encode())
         return self._file

@@ -69,6 +69,7 @@ and never waits for the trainer's lock.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import threading
@@ -154,7 +155,7 @@ class MLP:
         self.init_range = (low, high)
         self.rng_seed = int(rng_seed)
         rng = np.random.default_rng(self.rng_seed)
-        self.weights = [rng.uniform(low, high, size=(n_out, n_in)) for n_in, n_out in zip(sizes[:-1], sizes[1:])]
+        self.weights = [rng.uniform(low, high, size=(n_out, n_in)) for n_in, n_out in itertools.pairwise(sizes)]
         self.biases = [rng.uniform(low, high, size=n_out) for n_out in sizes[1:]]
         # Delta w(n) of equation (5): the previous update, which momentum carries over.
         self.weight_deltas = [np.zeros_like(w) for w in self.weights]
@@ -308,7 +309,7 @@ class MLP:
         sizes = [int(n) for n in state["sizes"]]
         mlp = cls(sizes, int(state["rng_seed"]), float(state["learning_rate"]), float(state["momentum"]),
                   tuple(float(v) for v in state["init_range"]))  # type: ignore[arg-type]
-        expected_w = [(n_out, n_in) for n_in, n_out in zip(sizes[:-1], sizes[1:])]
+        expected_w = [(n_out, n_in) for n_in, n_out in itertools.pairwise(sizes)]
         expected_b = [(n_out,) for n_out in sizes[1:]]
         for key, shapes in (("weights", expected_w), ("biases", expected_b),
                             ("weight_deltas", expected_w), ("bias_deltas", expected_b)):
@@ -979,7 +980,7 @@ class Network:
         options = NetOptions(**options_state)
         in_scaler = code_from_state(state["in_scaler"])
         if not isinstance(in_scaler, Scaler):
-            raise ValueError("input scaler must be linear")
+            raise ValueError("input scaler must be linear")  # noqa: TRY004 - a malformed state is a ValueError, as above
         set_state = state["training_set"]
         net = cls(str(state["name"]), state["inputs"], state["outputs"], state["hidden"], in_scaler,
                   code_from_state(state["out_code"]), int(state["seed"]), max_samples=int(set_state["max_size"]),

@@ -336,7 +336,7 @@ class Skills:
                                                     "best_error_px": best[0], "probes": probes, **extra})
 
         while errors[-1] > threshold and step < steps:
-            error, joints, seen = best
+            _error, joints, seen = best
             if jacobian is None and stalls >= 2 and probes < 2 * 3:
                 jacobian = self._probe_jacobian(joints, seen)
                 probes += 3

@@ -183,7 +183,7 @@ def network_from_bytes(data: bytes, label: str) -> Network:
             raise ValueError("metadata entry is not a byte string")
         meta = json.loads(meta_array.tobytes().decode("utf-8"))
         if not isinstance(meta, dict):
-            raise ValueError("metadata is not a JSON object")
+            raise ValueError("metadata is not a JSON object")  # noqa: TRY004 - a malformed file is a ValueError, as above
         return Network.from_state(_unflatten(meta, arrays))
     except Exception as exc:  # numpy, zipfile, json and Network validation all fail differently
         raise CorruptStore(f"{label}: cannot be read as a NOVICE network ({type(exc).__name__}: {exc})") from exc
@@ -326,7 +326,7 @@ class Store:
             body = manifest["body"]
             digest = manifest["sha256"]
             if not isinstance(body, dict) or not isinstance(digest, str):
-                raise ValueError("unexpected structure")
+                raise ValueError("unexpected structure")  # noqa: TRY004 - handled below as a corrupt manifest
         except Exception as exc:
             raise CorruptStore(f"{path}: not a valid manifest ({type(exc).__name__}: {exc})") from exc
         if _manifest_digest(body) != digest:

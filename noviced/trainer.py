@@ -38,7 +38,7 @@ import logging
 import threading
 import time
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -176,7 +176,7 @@ class BackgroundTrainer:
                 raise RuntimeError(f"background trainer thread did not stop within {timeout} s")
         log.info("background trainer closed after %d rounds", self._rounds)
 
-    def __enter__(self) -> BackgroundTrainer:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

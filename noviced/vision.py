@@ -715,9 +715,9 @@ class Vision:
                 continue
             for end_a, end_b in ((float(band.u[0]), float(other.u[-1])), (float(band.u[-1]), float(other.u[0]))):
                 joint = (end_a + end_b) / 2.0
-                if abs(end_a - end_b) <= 2 * step and abs(band.at(joint) - other.at(joint)) <= 2 * cfg.edge_outlier_px:
-                    if best is None or abs(other.slope) < abs(best.slope):
-                        best = other
+                if (abs(end_a - end_b) <= 2 * step and abs(band.at(joint) - other.at(joint)) <= 2 * cfg.edge_outlier_px
+                        and (best is None or abs(other.slope) < abs(best.slope))):
+                    best = other
         return best
 
     def _bands(self, regions: list[_Region]) -> list[_Band]:

@@ -44,7 +44,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import cv2
 import numpy as np
@@ -142,7 +142,7 @@ class _HttpServer(http.server.ThreadingHTTPServer):
                 self.client_threads.pop(threading.current_thread(), None)
 
     def handle_error(self, request: Any, client_address: Any) -> None:
-        log.debug("error serving %s", client_address, exc_info=True)
+        log.debug("error serving %s", client_address, exc_info=True)  # noqa: LOG014 - socketserver calls handle_error() inside its except clause
 
 
 class _Handler(http.server.BaseHTTPRequestHandler):
@@ -299,7 +299,7 @@ class CameraServer:
                 log.error("camera server client thread %s did not stop", thread.name)
         log.info("camera server closed")
 
-    def __enter__(self) -> CameraServer:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

@@ -102,7 +102,7 @@ class ControlServer:
                     raw = self.rfile.read(length) if length else b""
                     args = json.loads(raw) if raw.strip() else {}
                     if not isinstance(args, dict):
-                        raise ValueError("the request body must be a JSON object")
+                        raise ValueError("the request body must be a JSON object")  # noqa: TRY004 - handled below: a 400 reply
                 except (ValueError, UnicodeDecodeError) as exc:
                     self._reply(400, {"ok": False, "error": f"bad request body: {exc}"})
                     return

@@ -541,8 +541,8 @@ class CrsPlusEmulator:
         fault = arm.fault
         error = arm.last_error if fault is None else FAULT_ERRORS.get(fault, E_COLLISION)
         return [
-            f"ERROR {error:03d} SPEED {arm.speed_pct:03d} HOMED {'Y' if arm.homed else 'N'} "
-            f"DONE {done * JOINTS} LIMP {limp}"
+            (f"ERROR {error:03d} SPEED {arm.speed_pct:03d} HOMED {'Y' if arm.homed else 'N'} "
+             f"DONE {done * JOINTS} LIMP {limp}")
         ]
 
 

@@ -19,6 +19,7 @@ Realism knobs, each on by default:
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 import threading
@@ -460,7 +461,7 @@ def _phases(v: list[_Piece], v_end: float, w: list[_Piece], w_end: float,
             breaks.add(t)
     times = [0.0] + sorted(b for b in breaks if b > 0)
     out = []
-    for t_a, t_b in zip(times, times[1:]):
+    for t_a, t_b in itertools.pairwise(times):
         lin, a_lin = _channel_at(v, v_end, t_a)
         ang, a_ang = _channel_at(w, w_end, t_a)
         out.append((t_b - t_a, lin - ang * half_b, lin + ang * half_b, a_lin - a_ang * half_b, a_lin + a_ang * half_b))

@@ -558,7 +558,7 @@ class World:
             else:
                 try:
                     box["result"] = fn()
-                except Exception as exc:  # handed back to the caller
+                except Exception as exc:  # noqa: BLE001 - handed back to the caller
                     box["error"] = exc
             done.set()
 

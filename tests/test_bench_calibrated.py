@@ -30,5 +30,5 @@ def test_summarize_validates_and_plots(tmp_path):
     methods = {f.method for f in exp.figures}
     assert methods == {"novice", PEER}
     assert any(f.headline and f.method == PEER and f.unit == "mm" for f in exp.figures)
-    peer_unperturbed = [f for f in exp.figures if f.method == PEER and f.name == "final reach error, unperturbed"][0]
+    peer_unperturbed = next(f for f in exp.figures if f.method == PEER and f.name == "final reach error, unperturbed")
     assert peer_unperturbed.value == 3.0 and "1 of 2" in peer_unperturbed.note

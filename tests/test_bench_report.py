@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def test_a_tiny_run_writes_results_that_follow_the_schema(tmp_path):
     out = tmp_path / "out"
     done = subprocess.run([sys.executable, "-m", "bench.report", "--quick", "--only", "stereo", "--out", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+                          cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
     validate(results)

@@ -388,7 +388,7 @@ def test_read_credentials_names_every_bad_file(tmp_path: Path, caplog: pytest.Lo
 def run_check(path: Path) -> subprocess.CompletedProcess[str]:
     # run() waits for the child, so nothing is left behind even when the check fails.
     return subprocess.run([sys.executable, "-m", "noviced.config", "--check", str(path)], cwd=REPO,
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=60, check=False)
 
 
 def test_check_command_exit_codes(tmp_path: Path) -> None:

@@ -246,7 +246,7 @@ def test_halt_from_another_thread_stops_a_long_move(rig: Rig, arm: CrsPlusArm) -
         try:
             arm.move_to([170, 90, 0, 0, 0])
             outcome["error"] = None
-        except BaseException as exc:  # handed to the test thread
+        except BaseException as exc:  # noqa: BLE001 - handed to the test thread
             outcome["error"] = exc
 
     mover = threading.Thread(target=long_move, name="test-long-move")

@@ -132,7 +132,7 @@ def test_a_damaged_record_stops_the_replay_there_and_the_journal_is_kept_aside(t
     lines[6] = lines[6].replace(b'"turn"', b'"tune"')  # line 7 of the file: its checksum no longer matches
     damaged = b"\n".join(lines)
     path.write_bytes(damaged)
-    again, replay = _recovered(tmp_path)
+    _again, replay = _recovered(tmp_path)
     assert replay.applied == 5 and "line 7" in replay.problems[0] and "checksum mismatch" in replay.problems[0]
     kept = list(tmp_path.glob(f"{JOURNAL}.damaged-*"))
     assert len(kept) == 1 and kept[0].read_bytes() == damaged and not path.exists()

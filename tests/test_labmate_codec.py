@@ -12,6 +12,7 @@ input bytes make the decoder or any payload decoder raise anything but
 from __future__ import annotations
 
 import binascii
+import itertools
 import math
 
 import pytest
@@ -226,7 +227,7 @@ def test_frames_split_at_every_byte_boundary_decode_the_same() -> None:
 def test_frames_split_anywhere_decode_the_same(cuts: list[int]) -> None:
     stream = b"".join(SAMPLE_STREAM)
     points = [0, *sorted(cuts), len(stream)]
-    assert [f.encode() for f in decode_all([stream[a:b] for a, b in zip(points, points[1:])])] == SAMPLE_STREAM
+    assert [f.encode() for f in decode_all([stream[a:b] for a, b in itertools.pairwise(points)])] == SAMPLE_STREAM
 
 
 @settings(max_examples=1000, deadline=None)

@@ -127,7 +127,7 @@ def run_in_thread(action) -> tuple[threading.Thread, list[BaseException]]:
     def target() -> None:
         try:
             action()
-        except BaseException as exc:  # handed to the test thread
+        except BaseException as exc:  # noqa: BLE001 - handed to the test thread
             errors.append(exc)
 
     thread = threading.Thread(target=target, name="test-motion")

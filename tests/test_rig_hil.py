@@ -193,7 +193,7 @@ def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
             moves, turns = emulator.commands_executed["MOVE"], emulator.commands_executed["TURN"]
             # Each executed exactly once despite retransmissions.
             assert (moves, turns) == (len(range(0, BASE_COMMANDS, 4)), len(range(1, BASE_COMMANDS, 4)))
-            base_stats, distance, turned = results["base"]
+            base_stats, _distance, turned = results["base"]
             odo = base.odometry()
             assert math.degrees(odo.heading_rad) == pytest.approx(turned, abs=0.05)
             faults = {name: rig.links[name].faults for name in ("labmate", "crsplus")}
@@ -214,7 +214,7 @@ def _capturing(run, errors):
     def wrapped() -> None:
         try:
             run()
-        except BaseException as exc:  # reported by the test
+        except BaseException as exc:  # noqa: BLE001 - reported by the test
             errors.append(exc)
     return wrapped
 

@@ -435,6 +435,6 @@ def test_fuzz_edited_manifest_with_valid_self_checksum(pristine, edits):
         manifest = json.loads("".join(text))
         manifest["sha256"] = store_module._manifest_digest(manifest["body"])
         (directory / MANIFEST).write_text(json.dumps(manifest))
-    except Exception:
+    except Exception:  # noqa: BLE001 - whatever the rewrite fails on, the manifest is made corrupt
         (directory / MANIFEST).write_text("".join(text))  # no longer JSON: must fail as corrupt
     _load_only_store_errors(directory)

@@ -32,14 +32,14 @@ def test_the_unit_is_notify_with_a_watchdog_and_verifies(tmp_path):
         assert re.search(rf"^{re.escape(line)}$", text, re.MULTILINE), line
     assert re.search(r"^WatchdogSec=\d+s$", text, re.MULTILINE)
     done = subprocess.run([ANALYZE, "verify", str(_local_unit(tmp_path))], capture_output=True, text=True,
-                          timeout=60)
+                          timeout=60, check=False)
     assert done.returncode == 0, done.stderr
     assert "noviced.service" not in done.stderr, done.stderr  # no warnings about our unit
 
 
 def test_the_security_exposure_is_at_most_3(tmp_path):
     done = subprocess.run([ANALYZE, "security", "--offline=true", str(_local_unit(tmp_path))],
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=60, check=False)
     found = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", done.stdout)
     assert found, done.stdout[-500:] + done.stderr
     assert float(found.group(1)) <= 3.0, found.group(0)

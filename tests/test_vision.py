@@ -631,8 +631,8 @@ def test_annotate_draws_on_a_copy(vision):
 
 
 def test_config_is_checked():
-    for bad in [dict(coarse_step=0), dict(cleanup_aperture_px=4), dict(pad_closing_px=0),
-                dict(gripper_point="centroid"), dict(min_edge_columns=1)]:
+    for bad in [{"coarse_step": 0}, {"cleanup_aperture_px": 4}, {"pad_closing_px": 0},
+                {"gripper_point": "centroid"}, {"min_edge_columns": 1}]:
         with pytest.raises(ValueError):
             VisionConfig(**bad)
 

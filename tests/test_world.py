@@ -99,7 +99,7 @@ def test_lens_distortion_is_rendered_as_modelled(tmp_path):
         distorted = cam.project(target, h.base.true_pose())
         pinhole = cam.project(target, h.base.true_pose(), distorted=False)
         assert abs(distorted[0] - pinhole[0]) > 2.0
-        u, v, pixels = red_centroid(h.world.render("left"))
+        u, _v, pixels = red_centroid(h.world.render("left"))
         assert pixels > 50
         assert abs(u - distorted[0]) < abs(u - pinhole[0])
         assert abs(u - distorted[0]) < 1.0

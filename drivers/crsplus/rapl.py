@@ -89,7 +89,7 @@ _ERROR_LINE = re.compile(r"([0-9]{3})-([A-Z][A-Z ]*)\.")
 _PULSES_ROW = re.compile(r"PULSES" + r" (-?[0-9]{1,9})" * JOINT_COUNT)
 _JOINTS_ROW = re.compile(r"JOINTS" + f" ({_ANGLE})" * JOINT_COUNT)
 _WORLD_ROW = re.compile(r"WORLD" + f" ({_ANGLE})" * 5)
-_FLAGS = r"([YN]{%d})" % JOINT_COUNT
+_FLAGS = rf"([YN]{{{JOINT_COUNT}}})"
 _STATUS_LINE = re.compile(
     r"ERROR ([0-9]{3}) SPEED ([0-9]{3}) HOMED ([YN]) DONE " + _FLAGS + " LIMP " + _FLAGS
 )
@@ -426,7 +426,7 @@ def complete_lines(data: bytes) -> list[str]:
 _PULSES_FIELD = re.compile(r"-?[0-9]{1,9}")
 _ANGLE_FIELD = re.compile(_ANGLE)
 _CODE_FIELD = re.compile(r"[0-9]{3}")
-_FLAGS_FIELD = re.compile(r"[YN]{%d}" % JOINT_COUNT)
+_FLAGS_FIELD = re.compile(rf"[YN]{{{JOINT_COUNT}}}")
 
 
 def _row_parts(line: object, label: str, count: int) -> list[str] | None:

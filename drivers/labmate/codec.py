@@ -21,7 +21,7 @@ import logging
 import math
 import struct
 from dataclasses import dataclass
-from typing import ClassVar, Union
+from typing import ClassVar
 
 from drivers import LimitViolation, ProtocolError
 
@@ -637,7 +637,7 @@ REPLY_TYPES: dict[int, type[Message]] = {
     Command.GET_STATUS: StatusReply,
 }
 
-Reply = Union[HelloReply, Ack, MotionReply, OdometryReply, StatusReply, Nak]
+Reply = HelloReply | Ack | MotionReply | OdometryReply | StatusReply | Nak
 
 
 def encode_request(seq: int, request: Message) -> bytes:
