@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TypeGuard
 
 import cv2
 import numpy as np
@@ -114,7 +115,7 @@ class CameraModel:
         cx, cy = self.principal_point
         return cx + self.focal_px * xn, cy + self.focal_px * yn
 
-    def in_image(self, uv: tuple[float, float] | None, margin: float = 0.0) -> bool:
+    def in_image(self, uv: tuple[float, float] | None, margin: float = 0.0) -> TypeGuard[tuple[float, float]]:
         if uv is None:
             return False
         u, v = uv

@@ -255,7 +255,7 @@ class CameraServer:
         self._lifecycle_lock = threading.Lock()
 
     # -- lifecycle -------------------------------------------------------
-    def start(self) -> CameraServer:
+    def start(self) -> Self:
         with self._lifecycle_lock:
             if self._closing.is_set():
                 raise RuntimeError("camera server already closed")
@@ -540,7 +540,8 @@ class CameraServer:
                                                       frame.exposure_time, frame.deliver_at)
                             break
                         camera.cond.wait(None if next_due is None else max(0.0, next_due - time.monotonic()))
-                handler.wfile.write(_part_header(frame, frame.exposure_time) + frame.jpeg + b"\r\n")
+                # The loop above is left by return, or by break with a frame: mypy does not follow while True.
+                handler.wfile.write(_part_header(frame, frame.exposure_time) + frame.jpeg + b"\r\n")  # type: ignore[possibly-undefined]
                 with camera.cond:
                     camera.served += 1
                     camera.sent[key] = frame.sequence

@@ -193,7 +193,7 @@ class Probe:
                 if deepest[8] <= 0.0:
                     name = (self._name[link_a], other)
                     found[name] = Contact(name[0], other, -pair_gap,
-                                          tuple(v * 1000.0 for v in deepest[5]))  # type: ignore[arg-type]
+                                          tuple(v * 1000.0 for v in deepest[5]))
             if pair_gap > 0:
                 gaps[with_base] = min(gaps[with_base], pair_gap)
             self._seen[index] = (pose, pair_gap) if pair_gap > 0 else None

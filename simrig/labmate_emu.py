@@ -26,6 +26,7 @@ import math
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -223,7 +224,7 @@ class LabmateEmulator:
         self._lock = threading.Lock()
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
-        self._handlers = {
+        self._handlers: dict[int, Callable[..., bytes]] = {
             HELLO: self._hello, SET_GEOMETRY: self._set_geometry, SET_WATCHDOG: self._set_watchdog,
             MOVE: self._move, TURN: self._turn, SET_VELOCITY: self._set_velocity, STOP: self._stop,
             CLEAR_FAULTS: self._clear_faults, GET_ODOMETRY: self._odometry, GET_STATUS: self._status,

@@ -544,7 +544,7 @@ class BaseModel:
         state, _ = current.at(at)
         phases = _phases(v, v_end, w, w_end, self.params.nominal_wheelbase_mm / 2.0)
         keep = slip is None
-        return self._push(self._segment(at, state, phases, velocity_mode, current.slip if keep else slip,
+        return self._push(self._segment(at, state, phases, velocity_mode, current.slip if slip is None else slip,
                                         blocked=current.blocked and keep))
 
     def _split(self, at: float, blocked: bool | None = None, true_pose: tuple[float, float, float] | None = None) -> None:

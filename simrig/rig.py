@@ -153,10 +153,11 @@ class Rig:
                            **self._camera_clock)
         self.world.start()
         self._started.append(self.world)
-        if frame_sync:
+        if isinstance(self.arm, FrameSyncedArm):  # frame_sync
             self.arm.world = self.world
+        if isinstance(self.base, FrameSyncedBase):
             self.base.world = self.world
-        self.emulators = {
+        self.emulators: dict[str, LabmateEmulator | CrsPlusEmulator] = {
             "labmate": LabmateEmulator(self.links["labmate"], self.base, self.clock),
             "crsplus": CrsPlusEmulator(self.links["crsplus"], self.arm, self.clock),
         }

@@ -918,7 +918,8 @@ class World:
         """Sensor noise of variance a + b * I per pixel and channel (read + shot noise), from a
         precomputed bank of standard normals at a random offset (cheap), scaled per grey level."""
         size = image.size
-        if getattr(self, "_noise_bank", None) is None or self._noise_bank.size < 2 * size:
+        bank: np.ndarray | None = getattr(self, "_noise_bank", None)
+        if bank is None or bank.size < 2 * size:
             self._noise_bank = self._noise_rng.standard_normal(4 * size).astype(np.float32)
         cams = self.scene.cameras
         sigma = np.sqrt(cams.read_noise_var + cams.shot_noise_gain * np.arange(256, dtype=np.float32))

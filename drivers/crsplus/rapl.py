@@ -403,7 +403,7 @@ def parse_reply(data: bytes) -> Reply:
     return Reply(lines, error)
 
 
-def complete_lines(data: bytes) -> list[str]:
+def complete_lines(data: object) -> list[str]:
     """Lenient framing for reads: the lines of ``data`` that are both preceded and ended by CR LF.
 
     Used when a reply may be damaged: every segment between two line ends is
