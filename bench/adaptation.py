@@ -73,7 +73,7 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
         rig.reset_cameras()
         rig.rotate_camera("left", "y", 4.0)
         rig.rotate_camera("right", "x", 4.0)
-        rows = []
+        rows: list[dict[str, Any]] = []
         try:
             for k in range(sequences):
                 rig.reset_scene(Scene.from_seed(seed))

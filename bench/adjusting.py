@@ -109,7 +109,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -133,7 +133,7 @@ REACH_SAMPLES = 10  # the paper's reaching set for Figures 9 and 12
 ADJUST_SIZES = (10, 20, 40)  # adjusting samples (2 per perturbation); Figure 9's sizes are only in its plot
 CAMERA_ADJUST_SAMPLES = 20  # Figure 12's adjusting network
 CORRUPTION = 0.05  # +-5 % of each joint angle (paper 5.4.3)
-PERTURBATION = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
+PERTURBATION: dict[str, dict[str, Any]] = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
 QUICK_REGIONS = ("centre", "left", "right")
 QUICK_SIZES = (20, 40)  # --quick: the largest and Figure 12's (collecting and running 10 too overruns 3 min)
 MAX_LIFTS = 4  # raises of the first reach's posture tried when it leaves the gripper unseen
@@ -310,7 +310,9 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
         run["reach_reason"] = (f"collision stop: {exc}" if acknowledge_stop(robot, exc) else f"device error: {exc}")
         return _done(run, started, session)
     run["reach_ok"], run["reach_reason"] = reach.ok, reach.reason
-    target, joints = reach.data.get("target_px"), reach.data.get("joints_deg")
+    # Skills.reach sets target_px whenever it moved the arm: the only runs that read it below.
+    target = cast("list[float]", reach.data.get("target_px"))
+    joints = reach.data.get("joints_deg")
     if reach.ok or reach.reason == GRIPPER_HIDDEN:  # the arm moved: judge where it went
         grasp = session.rig.truth()["arm"]["grasp_point_mm"]
         start = before["target"]["position_mm"]
@@ -413,7 +415,7 @@ def _per_step(run: dict[str, Any], watch: Watch, target: list[float], before: di
                   and len(seen_errors) + 1 == len(errors)
                   and all(abs(a - b) < 1e-6 for a, b in zip(seen_errors, errors[1:])))
     run["jacobian_from_step"] = jacobian_from if consistent else (None if not run["probes"] else -1)
-    if consistent:
+    if consistent and initial is not None:  # (consistent implies a first sighting)
         run["per_step_source"] = "sightings"
         first = _judge(initial, target, before)
         first["px"] = float(errors[0])
@@ -767,11 +769,11 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         close = sum(1 for m, _ in unseen if m <= 10.0)
         table_top = float(raw.get("table_top_below_target_mm") or 20.0)
         under = sum(1 for m, dz in unseen if m > 10.0 and dz is not None and dz < -table_top)
-        corrections = sum(len(t["step_px"]) - 1 for t in trials if t["per_step_source"] == "sightings")
+        n_corrections = sum(len(t["step_px"]) - 1 for t in trials if t["per_step_source"] == "sightings")
         below = (f"; {under} more had the grasp point under the table top"
                  if any(dz is not None for _, dz in unseen) else "")
         exp.notes.append(
-            f"{len(unseen)} of {corrections} corrections left the gripper unseen by the vision (rig truth: {close} had "
+            f"{len(unseen)} of {n_corrections} corrections left the gripper unseen by the vision (rig truth: {close} had "
             f"put it within 10 mm of the target, where a finger pad can be behind the target from a camera{below}). "
             "Skills.adjust counts an "
             "unseen gripper as a worse error and undoes the correction (after the third it gives up, 'gripper not "
@@ -780,11 +782,11 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     camera = [t for t in trials if t["experiment"] == "camera" and t["reach_below_target_mm"] is not None]
     hidden = [t for t in camera if t["reach_reason"] == GRIPPER_HIDDEN]
     if hidden:
-        below = statistics.fmean(t["reach_below_target_mm"] for t in camera)
+        below_mm = statistics.fmean(t["reach_below_target_mm"] for t in camera)
         contact = sum(1 for t in hidden if t.get("reach_contact"))
         exp.notes.append(
             f"After the camera turn, {len(hidden)} of {len(camera)} first reaches left the gripper unseen: the grasp "
-            f"point ended {below:.0f} mm below the target centre on average (the table top is "
+            f"point ended {below_mm:.0f} mm below the target centre on average (the table top is "
             f"{raw.get('table_top_below_target_mm', 20):g} mm below it), beyond the target and low, hidden from the "
             f"cameras ({contact} of them ended on a collision stop with the fingers on the table top and were lifted "
             "clear by the reach; the arm collides on this rig, it does not pass through the table). "

@@ -40,6 +40,7 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -99,7 +100,7 @@ def nominal_arm() -> ArmCalibration:
                           grasp_from_wrist_mm=GRASP_POINT_FROM_WRIST_MM)
 
 
-def calibrate(session: Session, poses: list[tuple[float, ...]]) -> tuple[Calibration, dict[str, Any]]:
+def calibrate(session: Session, poses: Sequence[tuple[float, ...]]) -> tuple[Calibration, dict[str, Any]]:
     """Show the held board in every pose, find it in the images, fit the calibration.
 
     As a lab would, the board is shown with the robot backed off from the table

@@ -56,14 +56,14 @@ def ensure_trained(data_dir: Path, plan: TrainingPlan | None = None, time_scale:
     with Rig(Scene.from_seed(TRAINING_SEED), time_scale=time_scale) as rig:
         with open_robot(rig.info(), speed_pct=100) as robot:
             with Controller(robot, data_dir, fingerprint=FINGERPRINT, seed=0) as controller:
-                marks = {"wall": time.monotonic(), "robot": rig.clock.now(), "procedure": None}
+                marks: dict[str, Any] = {"wall": time.monotonic(), "robot": rig.clock.now(), "procedure": None}
 
                 def progress(procedure: str, done: int, wanted: int) -> None:
                     now_wall, now_robot = time.monotonic(), rig.clock.now()
                     if marks["procedure"] is not None:
                         spent = procedures.setdefault(str(marks["procedure"]), {"wall_s": 0.0, "robot_s": 0.0})
-                        spent["wall_s"] += now_wall - float(marks["wall"])  # type: ignore[arg-type]
-                        spent["robot_s"] += now_robot - float(marks["robot"])  # type: ignore[arg-type]
+                        spent["wall_s"] += now_wall - float(marks["wall"])
+                        spent["robot_s"] += now_robot - float(marks["robot"])
                     marks.update(wall=now_wall, robot=now_robot, procedure=procedure)
 
                 started_wall, started_robot = time.monotonic(), rig.clock.now()
@@ -73,7 +73,7 @@ def ensure_trained(data_dir: Path, plan: TrainingPlan | None = None, time_scale:
                         "time_scale": time_scale, "scene_seed": TRAINING_SEED,
                         "collecting": procedures, "reports": [vars(r) for r in reports],
                         # After the last sample: parking, fitting every network, saving.
-                        "fitting_wall_s": time.monotonic() - float(marks["wall"]),  # type: ignore[arg-type]
+                        "fitting_wall_s": time.monotonic() - float(marks["wall"]),
                         "plan": {"reaching": plan.reaching, "adjusting_perturbations": plan.adjusting_perturbations,
                                  "turning_rotations": plan.turning_rotations,
                                  "approaching": plan.approaching_headings * plan.approaching_per_heading,

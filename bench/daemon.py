@@ -51,6 +51,7 @@ daemon and the rig; it polls lightly (``/proc`` once a second, status every 2 s)
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import json
 import logging
@@ -251,7 +252,7 @@ class ProcWatch:
         self._stop.set()
         self._thread.join()
         self._take()
-        out = {}
+        out: dict[str, dict[str, Any]] = {}
         for name, samples in self.samples.items():
             if len(samples) < 2:
                 out[name] = {"error": "process not readable"}
@@ -446,7 +447,7 @@ def idle_phase(client: Client, pids: dict[str, int], configured: dict[str, float
 def train_phase(client: Client, pids: dict[str, int], stop_after_s: float | None,
                 timeout_s: float) -> dict[str, Any]:
     loop = LoopPhase(client)
-    progress: list[tuple[float, str, int, int]] = []
+    progress: list[tuple[float, str | None, int | None, int | None]] = []
     outcome: dict[str, Any] = {}
     started = time.monotonic()
 
@@ -559,6 +560,8 @@ def estop_repeats(client: Client, rig: Rig, device: str, repeats: int, rng: rand
     missed = 0
     rig.wire_rtt_s.clear()
     for index in range(repeats):
+        verb: str | None
+        args: dict[str, Any]
         if device == "nothing":
             verb, args, key, delay = None, {}, "platform_moving", rng.uniform(0.05, 0.25)
         elif device == "platform":
@@ -570,7 +573,9 @@ def estop_repeats(client: Client, rig: Rig, device: str, repeats: int, rng: rand
             verb, args, key, delay = "joints", {"deg": target}, "arm_moving", rng.uniform(0.02, 0.12)
         job: dict[str, Any] = {}
 
-        def run(verb: str = verb, args: dict = args, job: dict = job) -> None:
+        def run(verb: str | None = verb, args: dict = args, job: dict = job) -> None:
+            if verb is None:  # not started for "nothing"
+                return
             try:
                 job["reply"] = client.call(verb, args, timeout=120.0)
             except Exception as exc:  # noqa: BLE001 - reported
@@ -685,8 +690,8 @@ def run(quick: bool, repeats: int, rate_s: float, idle_s: float, move_s: float, 
         log.info("moving: back-and-forth %.0f mm moves for %.0f s", MOVE_MM, move_s)
         results["moving"] = phase(lambda: move_phase(client, rig, pids, move_s))
         log.info("e-stop: %d repeats each with the platform moving, the arm moving, nothing moving", repeats)
-        results["estop"] = {device: phase(lambda device=device: estop_repeats(
-            client, rig, device, repeats, rng)) for device in ("platform", "arm", "nothing")}
+        results["estop"] = {device: phase(functools.partial(estop_repeats, client, rig, device, repeats, rng))
+                            for device in ("platform", "arm", "nothing")}
         health.close()
         results["final_status_loop"] = client.call("status")["loop"]
     except BaseException:

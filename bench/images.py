@@ -92,8 +92,10 @@ def accuracy(seeds: list[int], on: bool) -> dict[str, float]:
                             image = rig.world.render(side)
                             if on:
                                 quality = rig.scene.realism.jpeg_quality
-                                image = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1],
-                                                     cv2.IMREAD_COLOR)
+                                decoded = cv2.imdecode(
+                                    cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], cv2.IMREAD_COLOR)
+                                assert decoded is not None  # a JPEG that OpenCV has just encoded
+                                image = decoded
                             features = vision.features(image)
                             if features.target is None or features.gripper is None:
                                 missing += 1

@@ -36,6 +36,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -216,7 +217,7 @@ def bench_latency(seconds: float) -> None:
     calls, late = _latencies(reaching, seconds)
     overshoot = statistics.median(late)
     print(f"   idle           call {_quantiles_ms(calls)}   late {_quantiles_ms([v - overshoot for v in late])}")
-    settings = (
+    settings: tuple[tuple[str, dict[str, Any]], ...] = (
         ("trainer default", {}),
         ("trainer, chunks of 25", {"chunk_steps": 25}),
         ("trainer, no GIL yields", {"yield_s": 0.0, "chunk_steps": 200}),

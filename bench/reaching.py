@@ -113,7 +113,7 @@ from drivers.crsplus import CrsPlusArm
 from drivers.labmate import LabmateBase
 from noviced.baselines import CalibratedReacher, Calibration
 from noviced.master import TrainingPlan, build_networks
-from noviced.nets import Network, reaching_net
+from noviced.nets import Network, TrainingSet, reaching_net
 from noviced.robot import ControllerConfig, Robot
 from noviced.skills import Skills, reaching_error
 from noviced.training import TrainingError, halton, train_reaching
@@ -174,8 +174,8 @@ def find_placements(rig: Rig, robot: Robot, regions: tuple[str, ...]) -> dict[st
         for v in np.arange(-table.length_mm / 2 + inset, table.length_mm / 2 - inset + 1e-9, GRID_MM):
             x, y = table.x_mm + c * u - s * v, table.y_mm + s * u + c * v
             centre = np.array([x, y, z])
-            uv = [cams[side].project(centre, pose) for side in SIDES]
-            if not all(cams[side].in_image(p, margin=IMAGE_MARGIN_PX) for side, p in zip(SIDES, uv)):
+            uv = [p for side in SIDES if cams[side].in_image(p := cams[side].project(centre, pose), margin=IMAGE_MARGIN_PX)]
+            if len(uv) != len(SIDES):
                 continue
             try:
                 joints = grasp_posture(world_to_arm(centre, pose, scene.arm), scene.arm)[:3]
@@ -260,7 +260,9 @@ class Session:
         """Park, open, put the target at ``place``, wait for a fresh frame; the truth then."""
         self.robot.arm.open_gripper()
         self.robot.park()
-        for _ in range(3):
+        truth: dict[str, Any] = {}
+        position: list[float] = []
+        for _ in range(3):  # (always runs: the two names above are only for the type checker)
             self.rig.move_target(*place)
             self.shown()
             truth = self.rig.truth()
@@ -282,7 +284,7 @@ class _Recorder:
         self.samples: list[tuple[list[float], list[float]]] = []
 
     @property
-    def training_set(self):  # train_reaching only takes its len()
+    def training_set(self) -> TrainingSet:  # train_reaching only takes its len()
         return self.net.training_set
 
     def add(self, x: Any, y: Any, source: str = "", **options: Any) -> str:

@@ -228,7 +228,7 @@ def validate(doc: Any) -> None:
                      f"{where}.{key}", "must be a list of strings")
             need(exp.get("wall_s") is None or _number(exp["wall_s"]), f"{where}.wall_s", "must be a number or null")
             figures = exp.get("figures")
-            if not need(isinstance(figures, list) and figures, f"{where}.figures", "must be a non-empty list"):
+            if not need(isinstance(figures, list) and bool(figures), f"{where}.figures", "must be a non-empty list"):
                 continue
             for j, fig in enumerate(figures):
                 at = f"{where}.figures[{j}]"

@@ -101,7 +101,7 @@ MIN_STEP_DEG = 0.25
 MAX_MOVES = 25
 HOVER_PX = 12.0  # the first goal: this far above the target in both images (rows), then down onto it
 MAX_LOST = 3  # consecutive moves that lose the gripper from view before the servo gives up
-PERTURBATION = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
+PERTURBATION: dict[str, dict[str, Any]] = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
 SIDES = ("left", "right")
 
 _T0 = time.monotonic()
@@ -304,7 +304,7 @@ class Meter:
             set_arm(joints)
             if self.counting:
                 self.moves += 1
-        robot.set_arm = counted  # type: ignore[method-assign]
+        robot.set_arm = counted
 
     def start(self, before: dict[str, Any], target: list[float]) -> None:
         self.moves, self.curve, self.before, self.target, self.counting = 0, [], before, target, True
@@ -376,6 +376,7 @@ def run_novice(session: Any, skills: Any, meter: Meter, place: tuple[float, floa
         return seen
     skills._observe_gripper = watched
     reach_joints = None
+    reach_moves: int | None = None
     try:
         reach = skills.reach()
         reach_moves = meter.moves
@@ -394,7 +395,7 @@ def run_novice(session: Any, skills: Any, meter: Meter, place: tuple[float, floa
     except DriverError as exc:
         stop = acknowledge_stop(session.robot, exc)
         ok, reason, adjust = False, f"{'collision stop' if stop else 'device error'}: {exc}", None
-        if "reach_moves" not in locals():
+        if reach_moves is None:
             reach_moves = meter.moves
     finally:
         skills._observe_gripper = observe
@@ -402,6 +403,7 @@ def run_novice(session: Any, skills: Any, meter: Meter, place: tuple[float, floa
     collisions = take_collisions(session.rig)  # rig truth: the reach's and the adjusting's (all counted once)
     parked["collisions"], rough["collisions"] = collisions, []
     best = None if adjust is None else adjust.data.get("best_error_px")
+    assert reach_moves is not None  # set by the try block, or by its except
     for r, offset in ((parked, 0), (rough, reach_moves)):
         r.update(ok=ok, reason=reason if ok else _reason(reason), converged=ok, moves=meter.moves - offset,
                  explore_moves=3 * int(adjust.data.get("probes", 0) / 3) if adjust is not None else None,
@@ -458,7 +460,7 @@ def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str
         features = look()
         meter.record(gripper_vector(features))
         return features
-    robot.look = watched_look  # type: ignore[method-assign]
+    robot.look = watched_look
     try:
         result = servo.run(target)
     except DriverError as exc:
@@ -466,7 +468,7 @@ def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str
         result = {"ok": False, "reason": f"{'collision stop' if stop else 'device error'}: {exc}",
                   "moves": servo.moves, "best_error_px": None}
     finally:
-        robot.look = look  # type: ignore[method-assign]
+        robot.look = look
         meter.counting = False
     run["collisions"] = take_collisions(session.rig)  # rig truth, the servo's own moves
     run["collision_stops"] = servo.collision_stops

@@ -116,20 +116,27 @@ def triangulate(cams: dict[str, CameraModel], uv: dict[str, tuple[float, float]]
     return (p1 + s * d1 + p2 + t * d2) / 2.0
 
 
+def _project(cam: CameraModel, point: np.ndarray) -> tuple[float, float]:
+    uv = cam.project(point, POSE)
+    if uv is None:
+        raise ValueError(f"point {point.tolist()} is behind the camera")
+    return uv
+
+
 def outward_sign(cams: dict[str, CameraModel], point: np.ndarray) -> dict[str, int]:
     """Per camera, the sign of du that turns its ray outward (the paper's positive error):
     found by moving the point a little away from the other camera and projecting it."""
     signs = {}
     for side, away in (("left", 1.0), ("right", -1.0)):  # platform y: left camera at +y
         cam = cams[side]
-        u0 = cam.project(point, POSE)[0]
-        u1 = cam.project(point + np.array([0.0, away * 5.0, 0.0]), POSE)[0]
+        u0 = _project(cam, point)[0]
+        u1 = _project(cam, point + np.array([0.0, away * 5.0, 0.0]))[0]
         signs[side] = 1 if u1 > u0 else -1
     return signs
 
 
 def cases(signs: dict[str, int]) -> list[dict[str, Any]]:
-    out = []
+    out: list[dict[str, Any]] = []
     for row in PAPER_TABLE:
         lpx, rpx = row["left"], row["right"]
         out.append({"name": f"left {lpx:+d}, right {rpx:+d} (u)", "paper_pixels": [lpx, rpx],
@@ -147,9 +154,10 @@ def paper_frame(point: np.ndarray, scene: Scene) -> dict[str, float]:
 
 def evaluate(cams: dict[str, CameraModel], point: np.ndarray, scene: Scene,
              the_cases: list[dict[str, Any]]) -> dict[str, Any]:
-    uv = {side: cams[side].project(point, POSE) for side in SIDES}
-    if any(p is None or not cams[side].in_image(p) for side, p in uv.items()):
-        raise ValueError(f"point {point.tolist()} is not seen by both cameras: {uv}")
+    projected = {side: cams[side].project(point, POSE) for side in SIDES}
+    uv = {side: p for side, p in projected.items() if cams[side].in_image(p)}
+    if len(uv) != len(projected):
+        raise ValueError(f"point {point.tolist()} is not seen by both cameras: {projected}")
     truth = paper_frame(point, scene)
     results = []
     for case in the_cases:

@@ -98,7 +98,8 @@ def needs_navigation(seed: int) -> bool:
 def unseen_seeds(near_side: int = FULL_NEAR_SIDE, navigation: int = FULL_NAVIGATION,
                  start: int = UNSEEN_FROM_SEED) -> list[int]:
     """The first ``near_side`` near-side and ``navigation`` navigating scenes from seed ``start`` on."""
-    near, deep = [], []
+    near: list[int] = []
+    deep: list[int] = []
     seed = start
     while len(near) < near_side or len(deep) < navigation:
         group = deep if needs_navigation(seed) else near

@@ -157,13 +157,13 @@ def _truth(rig: Rig) -> dict[str, Any]:
     image = truth["image"]
     cx = {side: rig.world.cameras[side].principal_point[0] for side in SIDES}
     seen = all(image[s]["target_visible"] for s in SIDES)
-    slopes = [truth["edges"][s].get("slope") if truth["edges"][s] else None for s in SIDES]
+    left, right = (truth["edges"][s].get("slope") if truth["edges"][s] else None for s in SIDES)
     return {
         "heading_deg": pose["heading_deg"],
         "bearing_error_deg": _wrap(bearing - pose["heading_deg"]),
         "square_error_deg": _wrap(pose["heading_deg"] - rig.scene.table.yaw_deg),
         "centre_px": (sum(image[s]["target"][0] - cx[s] for s in SIDES) / 2.0) if seen else None,
-        "mean_slope": (slopes[0] + slopes[1]) / 2.0 if None not in slopes else None,
+        "mean_slope": (left + right) / 2.0 if left is not None and right is not None else None,
     }
 
 
