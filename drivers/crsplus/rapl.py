@@ -471,9 +471,10 @@ class StatusFields:
     limp: tuple[bool, ...] | None
 
     def complete(self) -> ArmStatus | None:
-        if None in (self.last_error, self.speed_pct, self.homed, self.done, self.limp):
+        if (self.last_error is None or self.speed_pct is None or self.homed is None or self.done is None
+                or self.limp is None):
             return None
-        return ArmStatus(self.last_error, self.speed_pct, self.homed, self.done, self.limp)  # type: ignore[arg-type]
+        return ArmStatus(self.last_error, self.speed_pct, self.homed, self.done, self.limp)
 
 
 def status_fields(line: str) -> StatusFields | None:

@@ -21,7 +21,7 @@ import logging
 import math
 import struct
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Self
 
 from drivers import LimitViolation, ProtocolError
 
@@ -330,7 +330,7 @@ class Message:
         return struct.pack(layout, *(getattr(self, name) for name, _ in self.LAYOUT))
 
     @classmethod
-    def decode(cls, payload: bytes) -> Message:
+    def decode(cls, payload: bytes) -> Self:
         try:
             data = bytes(payload)
         except TypeError:
@@ -624,7 +624,7 @@ REQUEST_TYPES: dict[int, type[Message]] = {
     Command.GET_STATUS: GetStatus,
 }
 
-REPLY_TYPES: dict[int, type[Message]] = {
+REPLY_TYPES: dict[int, type[HelloReply | Ack | MotionReply | OdometryReply | StatusReply]] = {
     Command.HELLO: HelloReply,
     Command.SET_GEOMETRY: Ack,
     Command.SET_WATCHDOG: Ack,
@@ -668,7 +668,7 @@ def encode_reply(seq: int, request_command: int, reply: Message) -> bytes:
 def decode_reply(request_command: int, frame: Frame) -> Reply:
     """The reply a frame carries for ``request_command``: its ACK message, or a Nak."""
     if frame.command == NAK:
-        return Nak.decode(frame.payload)  # type: ignore[return-value]
+        return Nak.decode(frame.payload)
     reply_type = REPLY_TYPES.get(request_command)
     if reply_type is None:
         raise ProtocolError(f"labmate: no reply is defined for command 0x{request_command:02X}")
@@ -677,7 +677,7 @@ def decode_reply(request_command: int, frame: Frame) -> Reply:
             f"labmate: reply command byte 0x{frame.command:02X} does not answer "
             f"command 0x{request_command:02X} (expected 0x{request_command | REPLY_FLAG:02X} or NAK)"
         )
-    return reply_type.decode(frame.payload)  # type: ignore[return-value]
+    return reply_type.decode(frame.payload)
 
 
 def reply_frame_size(request_command: int) -> int:
