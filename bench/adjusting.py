@@ -263,8 +263,8 @@ class Watch:
             finally:
                 self.probing = False
 
-        skills._observe_gripper = watched_observe  # type: ignore[method-assign]
-        skills._probe_jacobian = watched_probe  # type: ignore[method-assign]
+        skills._observe_gripper = watched_observe  # type: ignore[method-assign]  # the bench watches the skill
+        skills._probe_jacobian = watched_probe  # type: ignore[method-assign]  # (restored after the run)
 
     def clear(self) -> None:
         self.records = []

@@ -323,7 +323,7 @@ def train_seed(session: Session, seed: int, sizes: tuple[int, ...], steps: int) 
             last[0] = time.monotonic()
             say(f"seed {seed}: sweep {done}/{wanted} postures seen")
 
-    report = train_reaching(robot, recorder, biggest, rng, progress)  # type: ignore[arg-type]
+    report = train_reaching(robot, recorder, biggest, rng, progress)  # type: ignore[arg-type]  # a recording stand-in
     sweep_s = time.monotonic() - t0
     robot.park()
     session.carry_robot(DOCKED_X_MM)

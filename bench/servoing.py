@@ -334,7 +334,8 @@ def _finals(meter: Meter, run: dict[str, Any], best_px: float | None, threshold:
     run["final_px_true"] = final["px_true"]
     run["final_mm"] = final["mm"]
     now = meter.session.rig.truth()["target"]["position_mm"]
-    run["target_displaced_mm"] = float(math.dist(now, meter.before["target"]["position_mm"]))  # type: ignore[index]
+    assert meter.before is not None  # set by start()
+    run["target_displaced_mm"] = float(math.dist(now, meter.before["target"]["position_mm"]))
     held = math.inf
     for point in run["curve"]:
         if point["px"] is not None:

@@ -488,7 +488,8 @@ class BaseModel:
         self._rng = random.Random(f"labmate-slip-{seed}")
         self.faults: set[str] = set()
         self._t_start = clock.now()
-        start = _State(tuple(start_pose), (0.0, 0.0, 0.0), (0.0, 0.0))  # type: ignore[arg-type]
+        x, y, heading = start_pose  # (any sequence of three)
+        start = _State((x, y, heading), (0.0, 0.0, 0.0), (0.0, 0.0))
         self._segments = [self._segment(clock.now(), start, [(math.inf, 0.0, 0.0, 0.0, 0.0)], False, (0.0, 0.0))]
 
     # -- geometry ------------------------------------------------------------
@@ -552,7 +553,8 @@ class BaseModel:
         current = self._at(at)
         state, _ = current.at(at)
         if true_pose is not None:
-            state = _State(tuple(true_pose), state.odom_pose, state.ticks)  # type: ignore[arg-type]
+            x, y, heading = true_pose
+            state = _State((x, y, heading), state.odom_pose, state.ticks)
         self._push(self._segment(at, state, current.remaining(at), current.velocity_mode, current.slip,
                                  blocked=current.blocked if blocked is None else blocked))
 
