@@ -751,16 +751,19 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
         seen = [v for v in views if v.corners(side) is not None]
         if len(seen) < 4:
             raise BaselineError(f"{side} camera found the board in {len(seen)} views; at least 4 are needed")
-        image_points = [v.corners(side).astype(np.float32).reshape(-1, 1, 2) for v in seen]  # type: ignore[union-attr]
+        image_points = [c.astype(np.float32).reshape(-1, 1, 2) for v in seen if (c := v.corners(side)) is not None]
         guess = np.array([[1.0, 0.0, width / 2 - 0.5], [0.0, 1.0, height / 2 - 0.5], [0.0, 0.0, 1.0]])
         rms, matrix, dist, _, _ = cv2.calibrateCamera([planar] * len(seen), image_points, (width, height), guess,
                                                       None, flags=flags)
         # Every corner in the platform frame through the nominal arm, then one PnP for the camera's pose.
-        world, pixels = [], []
+        world: list[np.ndarray] = []
+        pixels: list[np.ndarray] = []
         for v in seen:
+            if (corners := v.corners(side)) is None:  # (seen has them all)
+                continue
             rotation, origin = gripper_pose(v.joints_deg, arm)
             world.append(board @ rotation.T + origin)
-            pixels.append(v.corners(side))
+            pixels.append(corners)
         world_pts, pixel_pts = np.concatenate(world), np.concatenate(pixels)
         ok, rvec, tvec = cv2.solvePnP(world_pts, pixel_pts, matrix, dist, flags=cv2.SOLVEPNP_EPNP)
         if not ok:
@@ -797,8 +800,8 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
     if len(both) >= 3:
         (ml, dl), (mr, dr) = intrinsics["left"], intrinsics["right"]
         rms, *_, rot, trans, _, _ = cv2.stereoCalibrate(
-            [planar] * len(both), [v.left.astype(np.float32).reshape(-1, 1, 2) for v in both],  # type: ignore[union-attr]
-            [v.right.astype(np.float32).reshape(-1, 1, 2) for v in both],  # type: ignore[union-attr]
+            [planar] * len(both), [v.left.astype(np.float32).reshape(-1, 1, 2) for v in both if v.left is not None],
+            [v.right.astype(np.float32).reshape(-1, 1, 2) for v in both if v.right is not None],
             ml, dl, mr, dr, (width, height), flags=cv2.CALIB_FIX_INTRINSIC)
         through_arm = np.linalg.norm(np.subtract(cameras["left"]["position_mm"], cameras["right"]["position_mm"]))
         report["stereo"] = {"views_both": len(both), "rms_px": float(rms), "baseline_mm": float(np.linalg.norm(trans)),

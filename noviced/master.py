@@ -192,6 +192,7 @@ class Controller:
         robot, nets, rng = self.robot, self.nets, self.rng
         reports: list[TrainingReport] = []
         closest_legal_mm = None
+        approaching: TrainingReport | None = None
         if "approaching" in wanted:
             approaching = train_approaching(robot, nets.approaching, rng, plan.approaching_headings,
                                             plan.approaching_per_heading, say)
@@ -206,7 +207,7 @@ class Controller:
                                          [nets.paralleling, nets.extra["paralleling_gaussian"]],
                                          plan.turning_rotations, rng, say))
             robot.base.move(-closer)
-        if "approaching" in wanted:
+        if approaching is not None:  # "approaching" in wanted
             reports.append(approaching)
         if "reaching" in wanted:
             reports.append(train_reaching(robot, nets.reaching, plan.reaching, rng, say))
@@ -340,6 +341,7 @@ class Controller:
                 if last_search is not None and search[0] != last_search[0] and search[1] != last_search[1]:
                     # Each camera in turn sees it and the other not: not a matter of direction
                     # but of distance. High in the image it is far (step closer), low it is near.
+                    assert seen.target is not None  # search_direction found it in one image: seen is that one
                     forward = seen.target[1] < seen.height / 2.0
                     step = cfg.approach_step_mm if forward else -cfg.approach_step_mm
                     if forward and (touched or skills.may_approach(features) is False):
@@ -512,10 +514,10 @@ class Controller:
     def _skewed(self, features: StereoFeatures) -> bool:
         """Whether the edge in view says the platform is not square to it (the two images'
         mean slope past the paralleling threshold, as ``Skills.parallel`` judges it)."""
-        slopes = (features.left.edge_slope, features.right.edge_slope)
-        if None in slopes:
+        left, right = features.left.edge_slope, features.right.edge_slope
+        if left is None or right is None:
             return False
-        return abs((slopes[0] + slopes[1]) / 2.0) > self.robot.config.parallel_threshold
+        return abs((left + right) / 2.0) > self.robot.config.parallel_threshold
 
     def _line_up(self, record: Callable, max_steps: int = 4) -> bool:
         """Square up to the edge in view, then side-step along it (turn 90°, drive, turn back,
@@ -533,6 +535,7 @@ class Controller:
         last: float | None = None  # the last side-step's direction (+1 right) once the target was seen
         taken: list[tuple[float, float]] = []  # side-steps (direction, mm) since the target was last seen
         turned = 0.0  # squaring turns since then
+        offset: float | None = None
         for attempt in range(max_steps + 1):
             squared = self._parallel_guarded(record)
             if squared.data.get("turns") or not squared.ok:

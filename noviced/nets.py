@@ -308,7 +308,7 @@ class MLP:
         """Rebuild from ``state()``; raises ValueError naming what is malformed."""
         sizes = [int(n) for n in state["sizes"]]
         mlp = cls(sizes, int(state["rng_seed"]), float(state["learning_rate"]), float(state["momentum"]),
-                  tuple(float(v) for v in state["init_range"]))  # type: ignore[arg-type]
+                  tuple(float(v) for v in state["init_range"]))  # type: ignore[arg-type]  # MLP checks the pair
         expected_w = [(n_out, n_in) for n_in, n_out in itertools.pairwise(sizes)]
         expected_b = [(n_out,) for n_out in sizes[1:]]
         for key, shapes in (("weights", expected_w), ("biases", expected_b),
@@ -541,7 +541,7 @@ class TrainingSet:
     """
 
     def __init__(self, n_inputs: int, n_outputs: int, max_size: int = 500,
-                 input_scale: Sequence[float] | None = None, supersede_radius: float = 0.0,
+                 input_scale: Sequence[float] | np.ndarray | None = None, supersede_radius: float = 0.0,
                  eviction_neighbours: int = 3) -> None:
         if n_inputs < 1 or n_outputs < 1 or not 1 <= max_size <= MAX_TRAINING_SET:
             raise ValueError(f"TrainingSet needs n_inputs, n_outputs >= 1 and 1 <= max_size <= {MAX_TRAINING_SET}, "
@@ -986,7 +986,7 @@ class Network:
                   code_from_state(state["out_code"]), int(state["seed"]), max_samples=int(set_state["max_size"]),
                   supersede_radius=float(set_state["supersede_radius"]),
                   eviction_neighbours=int(set_state["eviction_neighbours"]), options=options,
-                  init_range=tuple(float(v) for v in state["init_range"]))  # type: ignore[arg-type]
+                  init_range=tuple(float(v) for v in state["init_range"]))  # type: ignore[arg-type]  # read as a pair
         members = [MLP.from_state(m) for m in state["members"]]
         if len(members) != options.ensemble or any(m.sizes != net.sizes for m in members):
             raise ValueError(f"{net.name}: stored members do not match sizes {net.sizes} x {options.ensemble}")
@@ -1146,7 +1146,7 @@ def paper_networks(**factory_kwargs: Mapping[str, Any]) -> dict[str, Network]:
     ``factory_kwargs`` maps a factory's default name to its keyword arguments, e.g.
     ``paper_networks(reaching={"joint_ranges_deg": ...})``.
     """
-    factories = {
+    factories: dict[str, Callable[..., Network]] = {
         "approaching": approaching_net, "centering": centering_net, "paralleling": paralleling_net,
         "centering_gaussian": centering_gaussian_net, "paralleling_gaussian": paralleling_gaussian_net,
         "reaching": reaching_net, "adjusting": adjusting_net,

@@ -187,10 +187,10 @@ class Skills:
         if None in slopes:
             return Result("parallel", False, "table edge not seen in both images")
         for _ in range(max_turns):
-            slopes = [features.left.edge_slope, features.right.edge_slope]
-            if None in slopes:
+            left, right = features.left.edge_slope, features.right.edge_slope
+            if left is None or right is None:
                 break
-            error = (slopes[0] + slopes[1]) / 2.0
+            error = (left + right) / 2.0
             if abs(error) <= self.robot.config.parallel_threshold:
                 break
             rotation = float(self.nets.paralleling.predict([error, error])[0])
@@ -198,7 +198,7 @@ class Skills:
             rotations.append(rotation)
             after = self.robot.look()
             if self.learn and after.left.edge_slope is not None and after.right.edge_slope is not None:
-                change = [slopes[0] - after.left.edge_slope, slopes[1] - after.right.edge_slope]
+                change = [left - after.left.edge_slope, right - after.right.edge_slope]
                 self.learn_sample(self.nets.paralleling, change, [rotation])
             features = after
         return Result("parallel", True, data={"slopes": slopes, "rotation_deg": sum(rotations),

@@ -169,7 +169,8 @@ def network_bytes(network: Network) -> bytes:
     meta = _flatten(network.state(), arrays)
     meta_bytes = json.dumps(meta, sort_keys=True, allow_nan=False).encode("utf-8")
     buffer = io.BytesIO()
-    np.savez(buffer, **{_META_KEY: np.frombuffer(meta_bytes, dtype=np.uint8)}, **arrays)
+    entries: dict[str, Any] = {_META_KEY: np.frombuffer(meta_bytes, dtype=np.uint8), **arrays}
+    np.savez(buffer, **entries)
     return buffer.getvalue()
 
 
@@ -361,6 +362,7 @@ class Store:
         stored_fp = body["fingerprint"]
         if stored_fp != fp:
             if not adopt:
+                assert fp is not None  # refused above without adopt
                 raise FingerprintMismatch(
                     f"{self.manifest_path}: the stored networks were trained for configuration {stored_fp[:12]} "
                     f"(saved {body.get('saved_at')}), this robot's configuration is {fp[:12]}: retrain, "

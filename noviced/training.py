@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers import DeviceError
+from drivers.interfaces import Odometry
 from noviced import NovicedError
 from noviced.nets import Network
 from noviced.robot import Robot, bumped
@@ -302,13 +303,13 @@ def train_approaching(robot: Robot, approaching: Network, rng: np.random.Generat
     return report
 
 
-def _distance_behind(home, odo) -> float:
+def _distance_behind(home: Odometry, odo: Odometry) -> float:
     """How far ``odo`` is behind the closest legal position, along its heading (mm)."""
     hx, hy = math.cos(home.heading_rad), math.sin(home.heading_rad)
     return -((odo.x_mm - home.x_mm) * hx + (odo.y_mm - home.y_mm) * hy)
 
 
-def _go_to(robot: Robot, home, along_mm: float, heading_deg: float) -> None:
+def _go_to(robot: Robot, home: Odometry, along_mm: float, heading_deg: float) -> None:
     """Drive back to ``along_mm`` on the home line and face home's heading (odometry only)."""
     odo = robot.base.odometry()
     goal_x = home.x_mm + along_mm * math.cos(home.heading_rad)

@@ -46,6 +46,7 @@ import logging
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import overload
 
 import cv2
 import numpy as np
@@ -315,7 +316,11 @@ class _Band:
     intercept: float
     slope: float
 
-    def at(self, u: float) -> float:
+    @overload
+    def at(self, u: float) -> float: ...
+    @overload
+    def at(self, u: np.ndarray) -> np.ndarray: ...
+    def at(self, u: float | np.ndarray) -> float | np.ndarray:
         return self.intercept + self.slope * u
 
 

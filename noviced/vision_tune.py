@@ -21,6 +21,7 @@ import dataclasses
 import logging
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -115,7 +116,7 @@ def fit(images: Sequence[np.ndarray]) -> tuple[VisionConfig, dict[str, int]]:
     found = {cue: len(chunks) for cue, chunks in gathered.items()}
     if not any(found.values()):
         raise TuneError("no cue found in any frame: is the gripper, the target or the edge in view?")
-    changes = {}
+    changes: dict[str, Any] = {}
     for cue, field_name, wraps in (("target", "target_hsv", True), ("gripper", "gripper_hsv", False),
                                    ("edge", "edge_hsv", False)):
         if gathered[cue]:
