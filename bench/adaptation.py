@@ -189,7 +189,8 @@ def _plot(scenes: list[dict[str, Any]], out_dir: Path) -> str:
     fig, ax = plt.subplots(figsize=(6, 3.4))
     for scene in scenes:
         seq = [r["sequence"] for r in scene["sequences"]]
-        ax.plot(seq, [r["adjust_steps"] for r in scene["sequences"]], marker="o", label=f"scene {scene['seed']}: adjusting")
+        ax.plot(seq, [r["adjust_steps"] for r in scene["sequences"]], marker="o",
+                label=f"scene {scene['seed']}: adjusting")
         ax.plot(seq, [r["corrective_rotations"] for r in scene["sequences"]], marker="x", linestyle=":",
                 label=f"scene {scene['seed']}: rotations")
     ax.set_xlabel("sequence")

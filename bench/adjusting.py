@@ -746,13 +746,15 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
          "sufficiently large training sets\"; after the camera turn the heuristic \"outperforms the adjusting network "
          "which was trained for making corrective movements no larger than 10 mm\"."),
         (f"Reaching net: the first {raw['reach_samples']} of the shared store's reaching samples (the paper's 10); "
-         f"corrupted: {raw['corruption']['how']} (5 % of each angle's own value). Adjusting nets: {sizes} samples, each "
+         f"corrupted: {raw['corruption']['how']} (5 % of each angle's own value). "
+         f"Adjusting nets: {sizes} samples, each "
          "from its own train_adjusting run (two samples per perturbation of up to "
          f"{ControllerConfig().adjust_perturbation_deg:g} deg per joint) of those 10 postures, fitted fresh; Figure 12 "
          f"uses the {raw['camera_adjust_samples']}-sample one (the paper's) and the uncorrupted reaching net, online "
          "training off."),
         ("error after step k: the posture the adjusting loop holds after k corrections (the best seen: Skills.adjust "
-         "undoes a worse correction), step 0 where adjusting starts (the first reach's posture, or that raised when the "
+         "undoes a worse correction), step 0 where adjusting starts (the first reach's posture, "
+         "or that raised when the "
          "reach left the gripper unseen); held at its last value once the loop stops. Vision px "
          "from Skills.adjust's own errors_px; mm and true px from the rig's truth at each of the robot's own sightings "
          "(the bench wraps the skills object's sighting call to read it; the robot never sees it). Spread: standard "
@@ -773,7 +775,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         below = (f"; {under} more had the grasp point under the table top"
                  if any(dz is not None for _, dz in unseen) else "")
         exp.notes.append(
-            f"{len(unseen)} of {n_corrections} corrections left the gripper unseen by the vision (rig truth: {close} had "
+            f"{len(unseen)} of {n_corrections} corrections left the gripper unseen by the vision "
+            f"(rig truth: {close} had "
             f"put it within 10 mm of the target, where a finger pad can be behind the target from a camera{below}). "
             "Skills.adjust counts an "
             "unseen gripper as a worse error and undoes the correction (after the third it gives up, 'gripper not "

@@ -9,8 +9,8 @@ How it is measured (everything on the rig through the real drivers):
    frame, rendered by PyBullet like the rest). With the robot backed off from the table
    (``training_backoff_mm``: docked, the lower postures put the board into the table top) the
    arm is commanded through a fixed set of postures (``POSES``; one that still ends in a
-   collision stop is acknowledged, counted and left out); at each the two images are grabbed and the board's inner corners
-   found (``cv2.findChessboardCorners`` + ``cornerSubPix``, ``noviced.baselines.find_board``).
+   collision stop is acknowledged, counted and left out); at each the two images are grabbed
+   and the board's inner corners found (``cv2.findChessboardCorners`` + ``cornerSubPix``, ``noviced.baselines.find_board``).
    ``noviced.baselines.calibrate_from_board`` then fits each camera's intrinsics
    (``cv2.calibrateCamera``), places every corner in the platform frame by the arm's
    NOMINAL forward kinematics of the COMMANDED joints (``ArmBuild()``'s data-sheet lengths)
@@ -312,8 +312,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         exp.add("calibration wall time", [cal["wall_s"]], "s", method=PEER)
         for side in SIDES:
             if side in cal:
-                exp.add(f"calibration {side} camera reprojection RMS through the nominal arm", [cal[side]["pose_rms_px"]],
-                        "px", method=PEER)
+                exp.add(f"calibration {side} camera reprojection RMS through the nominal arm",
+                        [cal[side]["pose_rms_px"]], "px", method=PEER)
         error = cal.get("error_vs_exact", {})
         for side in SIDES:
             if side in error:

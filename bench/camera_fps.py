@@ -151,7 +151,8 @@ def bench_latency(trials: int) -> None:
     print(f"publish -> grab latency over {trials} publishes (stream at max_fps 30, loopback):")
     print(f"  publish -> frame delivered by read():   median {ms(statistics.median(delivery))}  "
           f"p90 {ms(percentile(delivery, 0.9))}  max {ms(max(delivery))}")
-    print(f"  publish -> grab(after=t) returns (latency_s={(VideoCaptureGrabber.__init__.__kwdefaults__ or {})['latency_s']}): "
+    latency_s = (VideoCaptureGrabber.__init__.__kwdefaults__ or {})["latency_s"]
+    print(f"  publish -> grab(after=t) returns (latency_s={latency_s}): "
           f"median {ms(statistics.median(grab_after))}  p90 {ms(percentile(grab_after, 0.9))}")
     print(f"  first frame read after t was the previous frame: {stale_first}/{trials} with latency_s=0, "
           f"{wrong_default}/{trials} with the default margin")

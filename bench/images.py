@@ -92,8 +92,8 @@ def accuracy(seeds: list[int], on: bool) -> dict[str, float]:
                             image = rig.world.render(side)
                             if on:
                                 quality = rig.scene.realism.jpeg_quality
-                                decoded = cv2.imdecode(
-                                    cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], cv2.IMREAD_COLOR)
+                                encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1]
+                                decoded = cv2.imdecode(encoded, cv2.IMREAD_COLOR)
                                 assert decoded is not None  # a JPEG that OpenCV has just encoded
                                 image = decoded
                             features = vision.features(image)

@@ -108,7 +108,8 @@ def run(count: int, lossy_count: int, time_scale: float) -> None:
 
 
 def report(calls: dict[str, Callable[[], object]], count: int, base: LabmateBase) -> None:
-    print(f"{'exchange':<13} {'req B':>5} {'rep B':>5} {'floor ms':>9} {'median ms':>10} {'p90 ms':>8} {'median/floor':>13}")
+    print(f"{'exchange':<13} {'req B':>5} {'rep B':>5} {'floor ms':>9} {'median ms':>10} {'p90 ms':>8} "
+          f"{'median/floor':>13}")
     for name, request, reply in EXCHANGES:
         request_bytes, reply_bytes = exchange_bytes(request, reply)
         floor = codec.line_time_s(request_bytes + reply_bytes)

@@ -245,8 +245,8 @@ def bench_reaching(checkpoints: list[int], seeds: int, noise_px: float) -> None:
         ("ensemble of 3", NetOptions(ensemble=3)),
         ("adam, batch 16", NetOptions(method="adam")),
     )
-    header = "   " + f"{'method':28s} {'samples':>7s} " + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints) \
-        + f" {'s/100k':>7s}   paper"
+    header = ("   " + f"{'method':28s} {'samples':>7s} " + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints)
+              + f" {'s/100k':>7s}   paper")
     print(header)
     for label, opts in options:
         for n_samples in (8, 22, 63, 143):
@@ -270,7 +270,8 @@ def bench_reaching(checkpoints: list[int], seeds: int, noise_px: float) -> None:
             print(f"   {label:28s} {n_samples:7d} {cells} {per_100k:7.2f}   {PAPER_TABLE_1[n_samples]}")
 
 
-def _centering_samples(n: int, rng: np.random.Generator, focal: float, to_centre: bool) -> tuple[np.ndarray, np.ndarray]:
+def _centering_samples(n: int, rng: np.random.Generator, focal: float,
+                       to_centre: bool) -> tuple[np.ndarray, np.ndarray]:
     """(dT_LX, dT_RX) pixels -> rotation (deg): the target's bearing in each camera before and after a turn."""
     bearing = rng.uniform(-14.0, 14.0, n)  # deg from the image centre of a notional middle camera
     parallax = rng.uniform(1.0, 4.0, n)  # half the angle between the two cameras' views of it (depth)
@@ -290,7 +291,8 @@ def _centering_samples(n: int, rng: np.random.Generator, focal: float, to_centre
 def bench_centering(checkpoints: list[int], seeds: int) -> None:
     print(f"\n5. centering: RMS rotation error (deg) on 300 held-out centering turns, mean of {seeds} seeds")
     focal = 128.0 / math.tan(math.radians(15.0))
-    header = "   " + f"{'network':28s} {'samples':>7s} " + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints)
+    header = ("   " + f"{'network':28s} {'samples':>7s} "
+              + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints))
     print(header)
     for label, factory in (("pre-processed 2-4-1", centering_net), ("Gaussian 2-8-15", centering_gaussian_net)):
         for n_samples in (10, 30, 100):

@@ -41,8 +41,8 @@ How it is measured
   placement, its anchor and the true image points after placing are in the output.
 * Each reach: arm parked, gripper open, target put at the placement with ``rig.move_target``,
   then the bench waits until the cameras have delivered a frame exposed after the move
-  (a hand-made change has no completion a host could wait for), then one ``Skills(robot, nets, learn=False).reach()``. The
-  target is put back before every reach, since a reach can nudge it.
+  (a hand-made change has no completion a host could wait for), then one
+  ``Skills(robot, nets, learn=False).reach()``. The target is put back before every reach, since a reach can nudge it.
   - px (vision): the reach's own ``error_px`` (``reaching_error``: paper eq. 1 in each
     image, mean of both; gripper pads' centroid after the reach against the target's
     centroid before it).
@@ -174,7 +174,8 @@ def find_placements(rig: Rig, robot: Robot, regions: tuple[str, ...]) -> dict[st
         for v in np.arange(-table.length_mm / 2 + inset, table.length_mm / 2 - inset + 1e-9, GRID_MM):
             x, y = table.x_mm + c * u - s * v, table.y_mm + s * u + c * v
             centre = np.array([x, y, z])
-            uv = [p for side in SIDES if cams[side].in_image(p := cams[side].project(centre, pose), margin=IMAGE_MARGIN_PX)]
+            uv = [p for side in SIDES
+                  if cams[side].in_image(p := cams[side].project(centre, pose), margin=IMAGE_MARGIN_PX)]
             if len(uv) != len(SIDES):
                 continue
             try:
@@ -452,7 +453,8 @@ def run(quick: bool, seeds: int, out_dir: Path, regions: tuple[str, ...], sizes:
         "total_mm": sum(t["mm"] is None for t in trials),
         "by_reason": _count(t["reason"] for t in trials if t["px_vision"] is None or t["mm"] is None),
     }
-    out["paper_table_1_px"] = {str(n): {**dict(zip(REGIONS, row[:7])), "mean": row[7]} for n, row in PAPER_TABLE_1.items()}
+    out["paper_table_1_px"] = {str(n): {**dict(zip(REGIONS, row[:7])), "mean": row[7]}
+                               for n, row in PAPER_TABLE_1.items()}
     out["target_px"] = {str(n): row[7] / 2 for n, row in PAPER_TABLE_1.items()}
     out["wall_time_s"] = round(time.monotonic() - started, 1)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -602,10 +604,10 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         return means
 
     for size in sizes:
-        exp.add(f"first reach, {size} samples, mean of regions (true image points)", seed_means("network", "px_true", size),
-                "px", paper=paper[str(size)]["mean"], headline=size in (22, 63))
-        exp.add(f"first reach, {size} samples, mean of regions (vision)", seed_means("network", "px_vision", size), "px",
-                paper=paper[str(size)]["mean"], note="" if any(seed_means("network", "px_vision", size)) else
+        exp.add(f"first reach, {size} samples, mean of regions (true image points)",
+                seed_means("network", "px_true", size), "px", paper=paper[str(size)]["mean"], headline=size in (22, 63))
+        exp.add(f"first reach, {size} samples, mean of regions (vision)", seed_means("network", "px_vision", size),
+                "px", paper=paper[str(size)]["mean"], note="" if any(seed_means("network", "px_vision", size)) else
                 "the gripper's pads were hidden in every reach")
         # The paper's note under Table 1: 15 px are about 10 mm.
         exp.add(f"first reach, {size} samples, mean of regions", seed_means("network", "mm", size), "mm",

@@ -39,7 +39,8 @@ def measure(repeats: int) -> dict[str, tuple[float, float]]:
     base = BaseModel(clock, start_pose=(950.0, 0.0, 0.0))
     published: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
-        world = World(scene, clock, arm, base, Path(tmp), publish=lambda side, image, **stamps: published.append(time.monotonic()))
+        world = World(scene, clock, arm, base, Path(tmp),
+                      publish=lambda side, image, **stamps: published.append(time.monotonic()))
         try:
             time.sleep(clock.to_wall(arm.move_to(IN_VIEW_POSTURE)) + 0.1)
             world.start()

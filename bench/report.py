@@ -262,8 +262,9 @@ def markdown(experiments: list[Experiment], quick: bool, generated: str, changes
     for experiment in experiments:
         seeds = ", ".join(map(str, experiment.seeds)) or "-"
         wall = f", {experiment.wall_s:.0f} s wall" if experiment.wall_s is not None else ""
-        lines += [f"## {experiment.title}", "", (f"Paper: {experiment.paper_section}. Seeds: {seeds}{wall}. "
-                                                 f"Raw: `{experiment.source}`."), "", *table(experiment, worse=worse), ""]
+        lines += [f"## {experiment.title}", "",
+                  (f"Paper: {experiment.paper_section}. Seeds: {seeds}{wall}. Raw: `{experiment.source}`."), "",
+                  *table(experiment, worse=worse), ""]
         lines += [f"- {note}" for note in experiment.notes]
         lines += [f"![{plot}]({plot})" for plot in experiment.plots]
         lines.append("")
@@ -287,9 +288,10 @@ def publish(readme: Path, out: Path, experiments: list[Experiment], generated: s
         return False
     run = "make bench-quick" if quick else "make bench"
     plots = [f"![{p}](docs/bench/{p})" for e in experiments for p in e.plots[:1]]
-    body = "\n".join([HEADLINE_BEGIN, (f"*From `{run}` ({generated}); the whole report with every figure: "
-                                       "[docs/bench/report.md](docs/bench/report.md).*"), "", *headline(experiments, worse),
-                      "", *plots, HEADLINE_END])
+    body = "\n".join([HEADLINE_BEGIN,
+                      (f"*From `{run}` ({generated}); the whole report with every figure: "
+                       "[docs/bench/report.md](docs/bench/report.md).*"),
+                      "", *headline(experiments, worse), "", *plots, HEADLINE_END])
     readme.write_text(pattern.sub(lambda _: body, text))
     return True
 

@@ -249,7 +249,8 @@ def run(scene: Scene | None = None) -> dict[str, Any]:
 
 def print_table(out: dict[str, Any]) -> None:
     cam = out["cameras"]
-    print(f"bench.stereo: the rig's camera model (baseline {cam['baseline_mm']:g} mm, vergence {cam['vergence_deg']:g}°, "
+    print(f"bench.stereo: the rig's camera model (baseline {cam['baseline_mm']:g} mm, "
+          f"vergence {cam['vergence_deg']:g}°, "
           f"tilt {cam['tilt_down_deg']:g}° down, f = {cam['focal_px']:.1f} px, k1 = {cam['k1']:g}; "
           f"{cam['deg_per_px_at_centre']:.4f}°/px at the centre, {cam['floor_deg_per_px_at_centre']:.4f}° in the "
           f"floor plane; the paper: {out['planar']['paper_deg_per_px']}°/px)")
@@ -272,8 +273,8 @@ def print_table(out: dict[str, Any]) -> None:
                 paper = next(p for p in out["paper_table"] if p["left"] == lpx and p["right"] == rpx)
                 eq = next(p for p in planar_paper if p["left"] == lpx and p["right"] == rpx)
                 eq_rig = next(p for p in planar_rig if p["left"] == lpx and p["right"] == rpx)
-                line += (f"   {paper['x_mm']:8.1f} {paper['z_mm']:7.1f} {paper['error_mm']:5.1f}  {eq['error_mm']:5.2f} "
-                         f"{eq_rig['error_mm']:7.2f}")
+                line += (f"   {paper['x_mm']:8.1f} {paper['z_mm']:7.1f} {paper['error_mm']:5.1f}  "
+                         f"{eq['error_mm']:5.2f} {eq_rig['error_mm']:7.2f}")
             print(line)
     print("\n(paper: its appendix table; eqs.: its eqs. 3, 6, 7 recomputed with 0.1176°/px; eqs.rig: the same with "
           "the rig's floor-plane angle per pixel. x is signed here, the paper prints its magnitude. dh: height error, "
@@ -340,17 +341,21 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         f"The paper's point is where the optical axes meet: z = {meet['z']:.1f} mm ahead of the baseline, "
         f"{meet['height']:.0f} mm high (the rig's cameras look 18° down, the paper's model is planar).")
     exp.notes.append(
-        f"The rig's column is {cam['deg_per_px_at_centre']:.4f}° at the centre ({cam['floor_deg_per_px_at_centre']:.4f}° "
+        f"The rig's column is {cam['deg_per_px_at_centre']:.4f}° at the centre "
+        f"({cam['floor_deg_per_px_at_centre']:.4f}° "
         f"in the floor plane through the tilt) against the paper's 0.1176° (30°/256 is 0.1172°); the tilt also makes a "
         f"depth error a height error, so the 3-D error exceeds the floor-plane one.")
-    exp.notes.append("The paper's table truncates: its eqs. give 7.78 and 7.67 mm where it prints 7.7 and 7.6; its x is a "
-                     "magnitude (eq. 3 gives -1.14 mm for left +1). The docked target is the standard scene's, robot at "
-                     "x = 950 mm, about 730 mm ahead of the baseline: nearer than the paper's point, so smaller errors.")
+    exp.notes.append("The paper's table truncates: its eqs. give 7.78 and 7.67 mm where it prints 7.7 and 7.6; "
+                     "its x is a magnitude (eq. 3 gives -1.14 mm for left +1). The docked target is the standard "
+                     "scene's, robot at x = 950 mm, about 730 mm ahead of the baseline: nearer than the paper's point, "
+                     "so smaller errors.")
     one = next((r for r in docked["results"] if r["case"].startswith("left +1, right +0")), None)
     if one is not None:
-        exp.notes.append(f"At the docked target one column off in one image moves the estimate {one['error_mm']:.1f} mm "
+        both_ways = next(r["error_mm"] for r in docked["results"] if r["case"].startswith("left +1, right +1"))
+        exp.notes.append(f"At the docked target one column off in one image moves the estimate "
+                         f"{one['error_mm']:.1f} mm "
                          f"(both images the same way: "
-                         f"{next(r['error_mm'] for r in docked['results'] if r['case'].startswith('left +1, right +1')):.1f}"
+                         f"{both_ways:.1f}"
                          " mm); the paper (5.3.4) puts its own single-pixel error on the order of its reaching errors.")
     exp.plots.append(_plot(raw, out_dir))
     return exp

@@ -338,7 +338,8 @@ def _plots(docks: list[dict[str, Any]], out_dir: Path) -> list[str]:
     if shown is not None:
         from noviced.demo import _plot as plot_path
 
-        plot_path(_odometry_from_start(shown["path"], shown.get("start")), shown.get("scene"), out_dir / "task-path.png")
+        plot_path(_odometry_from_start(shown["path"], shown.get("start")), shown.get("scene"),
+                  out_dir / "task-path.png")
         if (out_dir / "task-path.png").is_file():
             names.append("task-path.png")
 

@@ -393,7 +393,8 @@ def print_tables(out: dict[str, Any]) -> None:
              f"{out['training_geometry']['near_edge_mm']:.0f} mm" if out.get("training_geometry") else ""))
     print(f"linear fit from the stored turns: centering {lin['centering']['samples_kept']} turns, "
           f"{lin['centering']['ratio_per_deg'][0]:.2f} px/deg (summed); paralleling "
-          f"{lin['paralleling']['samples_kept']} turns, {lin['paralleling']['ratio_per_deg'][0]:.4f} slope/deg (summed)")
+          f"{lin['paralleling']['samples_kept']} turns, "
+          f"{lin['paralleling']['ratio_per_deg'][0]:.4f} slope/deg (summed)")
     for operation, vision, unit in (("centering", "vision_px", "px"), ("paralleling", "vision_slope", "slope")):
         true_image = "true_px" if operation == "centering" else "true_slope"
         print(f"\n{operation}: |residual| after one turn, mean ± sd over start offsets; left = |after / before|, "
@@ -493,8 +494,9 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                          "image differences) and all learnt from the same turns made at one distance, so a "
                          "difference between the methods here, not the distance effect itself, is what would "
                          "tell them apart.")
-    exp.notes.append("Paralleling's vision residual is the mean of the two slopes (the skill's own error): square to the "
-                     "edge the converging cameras see equal and opposite slopes, so their mean, not each, goes to zero.")
+    exp.notes.append("Paralleling's vision residual is the mean of the two slopes (the skill's own error): "
+                     "square to the edge the converging cameras see equal and opposite slopes, so their mean, "
+                     "not each, goes to zero.")
     exp.plots.append(_plot(raw, out_dir))
     return exp
 

@@ -136,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in [*pairs, "all pairs"]:
         row = ""
         for label in runs:
-            samples = list(itertools.chain.from_iterable(results[label].values())) if name == "all pairs" else results[label][name]
+            samples = (list(itertools.chain.from_iterable(results[label].values())) if name == "all pairs"
+                       else results[label][name])
             median, p90 = _quantiles(samples)
             row += f"  {median:14.3f} {p90:8.3f}"
         print(f"{name:<{width}}  {seen.get(name, ''):<15}{row}")
