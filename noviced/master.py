@@ -304,7 +304,8 @@ class Controller:
 
         robot.park()
         touched = False  # the bumper met the table: as close as it gets from this side
-        last_search: tuple[bool, bool] | None = None  # the last search turn: (towards the right, seen by the left camera)
+        # The last search turn: (towards the right, seen by the left camera).
+        last_search: tuple[bool, bool] | None = None
         committed: tuple[bool, bool] | None = None  # a search direction kept after the same camera reversed it
         committed_turns = 0
         explored = False  # a mini reaching sweep was made in this dock

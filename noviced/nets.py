@@ -203,7 +203,8 @@ class MLP:
         x = np.asarray(x, dtype=np.float64)
         t = np.asarray(t, dtype=np.float64)
         if x.shape != (self.n_inputs,) or t.shape != (self.n_outputs,):
-            raise ValueError(f"expected x shape ({self.n_inputs},) and t shape ({self.n_outputs},), got {x.shape}, {t.shape}")
+            raise ValueError(f"expected x shape ({self.n_inputs},) and t shape ({self.n_outputs},), "
+                             f"got {x.shape}, {t.shape}")
         if not (t.min() >= OUTPUT_LOW - _TARGET_SLACK and t.max() <= OUTPUT_HIGH + _TARGET_SLACK):
             raise ValueError(f"targets must lie in {OUTPUT_LOW}..{OUTPUT_HIGH}, got {t.tolist()}")
         if not np.all(np.isfinite(x)):
@@ -320,7 +321,8 @@ class MLP:
             for index, (array, shape) in enumerate(zip(arrays, shapes)):
                 array = np.asarray(array)
                 if array.shape != shape or array.dtype != np.float64:
-                    raise ValueError(f"MLP state: {key}[{index}] is {array.dtype}{array.shape}, expected float64{shape}")
+                    raise ValueError(f"MLP state: {key}[{index}] is {array.dtype}{array.shape}, "
+                                     f"expected float64{shape}")
                 if not np.all(np.isfinite(array)):
                     raise ValueError(f"MLP state: {key}[{index}] holds non-finite values")
                 checked.append(np.array(array, copy=True))
@@ -412,7 +414,8 @@ class Scaler:
         y = np.asarray(y, dtype=np.float64)
         slack = 1e-9 * (self.hi - self.lo)
         if not np.all(np.isfinite(y)) or np.any(y < self.lo - slack) or np.any(y > self.hi + slack):
-            raise ValueError(f"output {y.tolist()} outside the network's range lo={self.lo.tolist()} hi={self.hi.tolist()}")
+            raise ValueError(f"output {y.tolist()} outside the network's range "
+                             f"lo={self.lo.tolist()} hi={self.hi.tolist()}")
         return np.clip(y, self.lo, self.hi)
 
     def state(self) -> dict[str, Any]:
@@ -585,7 +588,8 @@ class TrainingSet:
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         if x.shape != (self.n_inputs,) or y.shape != (self.n_outputs,):
-            raise ValueError(f"sample needs {self.n_inputs} inputs and {self.n_outputs} outputs, got {x.size} and {y.size}")
+            raise ValueError(f"sample needs {self.n_inputs} inputs and {self.n_outputs} outputs, "
+                             f"got {x.size} and {y.size}")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
             raise ValueError(f"sample is not finite: x={x.tolist()} y={y.tolist()}")
         source = str(source)[:32]
@@ -729,7 +733,8 @@ class TrainingSet:
         when = np.asarray(arrays["time"])
         n = x.shape[0] if x.ndim == 2 else -1
         if x.shape != (n, n_inputs) or y.shape != (n, n_outputs) or x.dtype != np.float64 or y.dtype != np.float64:
-            raise ValueError(f"training set arrays x{x.shape} y{y.shape} do not match {n_inputs} inputs, {n_outputs} outputs")
+            raise ValueError(f"training set arrays x{x.shape} y{y.shape} do not match "
+                             f"{n_inputs} inputs, {n_outputs} outputs")
         if source.shape != (n,) or source.dtype.kind != "U" or stamp.shape != (n,) or stamp.dtype.kind != "i" \
                 or when.shape != (n,) or when.dtype != np.float64:
             raise ValueError("training set source/stamp/time arrays do not match its samples")
@@ -1034,8 +1039,8 @@ def may_approach(net: Network, edge_left_y: float, edge_right_y: float) -> bool:
     return bool(net.predict([edge_left_y, edge_right_y])[0] > APPROACH_THRESHOLD)
 
 
-def _turning_net(name: str, inputs: list[str], input_range: tuple[float, float], rotation_range_deg: tuple[float, float],
-                 hidden: int, gaussian: bool, seed: int, max_samples: int, options: NetOptions) -> Network:
+def _turning_net(name: str, inputs: list[str], input_range: tuple[float, float],
+                 rotation_range_deg: tuple[float, float], hidden: int, gaussian: bool, seed: int, max_samples: int, options: NetOptions) -> Network:
     lo, hi = input_range
     code: Scaler | GaussianCode
     if gaussian:

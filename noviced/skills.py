@@ -274,7 +274,8 @@ class Skills:
         data["error_px"] = reaching_error(seen, target)
         return Result("reach", True, data=data)
 
-    def _guarded_descent(self, above: list[float], joints: list[float], target: list[float]) -> tuple[list[float], float]:
+    def _guarded_descent(self, above: list[float], joints: list[float],
+                         target: list[float]) -> tuple[list[float], float]:
         """The reach posture, or a higher one on the way down to it, such that the grasp point
         does not end below the target in the images (``descent_fraction``), and that fraction.
 
@@ -513,7 +514,8 @@ class Skills:
         candidates.append([rotor, shoulder + cfg.raise_deg, elbow - cfg.raise_deg])
         raised = next((c for c in candidates if self.robot.posture_allowed(c)), None)
         if raised is None:
-            return Result("raise", False, "no lift within the arm's joint limits", {"joints_deg": [rotor, shoulder, elbow]})
+            return Result("raise", False, "no lift within the arm's joint limits",
+                          {"joints_deg": [rotor, shoulder, elbow]})
         self.robot.set_arm(raised)
         if before is None:
             return Result("raise", True)

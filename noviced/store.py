@@ -216,11 +216,13 @@ class Store:
 
     # --- saving ---
 
-    def save(self, networks: Iterable[Network] | Mapping[str, Network], fingerprint: str | None = None) -> dict[str, Any]:
+    def save(self, networks: Iterable[Network] | Mapping[str, Network],
+             fingerprint: str | None = None) -> dict[str, Any]:
         """Atomically replace the stored state by these networks; returns the new manifest body."""
         fp = fingerprint if fingerprint is not None else self.fingerprint
         if not fp:
-            raise StoreError("save needs the configuration fingerprint (Store(..., fingerprint=) or save(..., fingerprint=))")
+            raise StoreError("save needs the configuration fingerprint "
+                             "(Store(..., fingerprint=) or save(..., fingerprint=))")
         nets = list(networks.values()) if isinstance(networks, Mapping) else list(networks)
         names = [n.name for n in nets]
         if len(set(names)) != len(names):
@@ -339,8 +341,8 @@ class Store:
         if not isinstance(networks, dict) or not isinstance(body.get("fingerprint"), str):
             raise CorruptStore(f"{path}: manifest lacks its fingerprint or network list")
         for name, entry in networks.items():
-            if not (isinstance(entry, dict) and isinstance(entry.get("file"), str) and isinstance(entry.get("sha256"), str)
-                    and isinstance(entry.get("bytes"), int)):
+            if not (isinstance(entry, dict) and isinstance(entry.get("file"), str)
+                    and isinstance(entry.get("sha256"), str) and isinstance(entry.get("bytes"), int)):
                 raise CorruptStore(f"{path}: manifest entry for {name!r} is malformed")
             match = _NETWORK_FILE.match(entry["file"])
             if match is None or match.group(1) != name or not entry["sha256"].startswith(match.group(2)):
@@ -356,8 +358,8 @@ class Store:
         """
         fp = fingerprint if fingerprint is not None else self.fingerprint
         if fp is None and not adopt:
-            raise StoreError("load needs the configuration fingerprint (Store(..., fingerprint=) or load(fingerprint)), "
-                             "or adopt=True to take whatever is stored")
+            raise StoreError("load needs the configuration fingerprint "
+                             "(Store(..., fingerprint=) or load(fingerprint)), or adopt=True to take whatever is stored")
         body = self.manifest()
         stored_fp = body["fingerprint"]
         if stored_fp != fp:

@@ -296,7 +296,8 @@ def train_approaching(robot: Robot, approaching: Network, rng: np.random.Generat
                 report.samples += 1
                 progress("approaching", report.samples, report.wanted)
             # Dense near the table, where the decision is made; sparser farther away.
-            back = float(rng.uniform(0.3, 0.7)) * step if k < samples_per_heading // 2 else float(rng.uniform(0.6, 1.4)) * step
+            back = (float(rng.uniform(0.3, 0.7)) * step if k < samples_per_heading // 2
+                    else float(rng.uniform(0.6, 1.4)) * step)
             robot.base.move(-back)
             report.motions += 1
     _go_to(robot, start, 0.0, 0.0)

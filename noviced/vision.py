@@ -126,8 +126,8 @@ class VisionConfig:
     target_merge_gap_px: int = 6
     ambiguity_area_ratio: float = 0.3
     # A target is a compact blob of bounded size: a red cluster covering more than
-    # max_target_area_frac of the image (1500 px of a 256 x 240 one), longer than max_target_aspect times its width (either way) or filling less than
-    # min_target_fill of its bounding box is another red thing (a bin, a cabinet, a poster),
+    # max_target_area_frac of the image (1500 px of a 256 x 240 one), longer than
+    # max_target_aspect times its width (either way) or filling less than min_target_fill of its bounding box is another red thing (a bin, a cabinet, a poster),
     # not the target, and is ignored.
     max_target_area_frac: float = 0.025
     max_target_aspect: float = 2.5
@@ -591,7 +591,8 @@ class Vision:
         # A whole target seen inside the image wins over a piece of something cut by the border.
         inside = [c for c in clusters if not c.touches_border(width, height, cfg.border_margin_px)]
         largest = (inside or clusters)[0]
-        rivals = [c for c in (inside or clusters) if c is not largest and c.area >= cfg.ambiguity_area_ratio * largest.area]
+        rivals = [c for c in (inside or clusters)
+                  if c is not largest and c.area >= cfg.ambiguity_area_ratio * largest.area]
         if rivals:
             absent[TARGET] = ambiguous(1 + len(rivals))
             return None
@@ -615,7 +616,8 @@ class Vision:
         hsv = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2HSV)
         near = cv2.bitwise_and(neighbour.mask(hsv), cv2.bitwise_not(cue.mask(hsv)))
         ring = np.ones(near.shape, dtype=bool)
-        ring[max(0, blob.y0 - gap - y0):blob.y1 + gap + 1 - y0, max(0, blob.x0 - gap - x0):blob.x1 + gap + 1 - x0] = False
+        ring[max(0, blob.y0 - gap - y0):blob.y1 + gap + 1 - y0,
+             max(0, blob.x0 - gap - x0):blob.x1 + gap + 1 - x0] = False
         total = int(ring.sum())
         return total > 0 and int(np.count_nonzero(near[ring])) > cfg.max_fringe_fraction * total
 

@@ -48,7 +48,8 @@ def grasp_posture(point_arm_mm: np.ndarray, arm: ArmBuild, reach_mm: float = GRA
     return [waist, shoulder_deg, elbow_deg, -90.0 - (shoulder_deg + elbow_deg), wrist_roll_deg]
 
 
-def grasp_point_arm_mm(joints_deg: list[float], arm: ArmBuild, reach_mm: float = GRASP_POINT_FROM_WRIST_MM) -> np.ndarray:
+def grasp_point_arm_mm(joints_deg: list[float], arm: ArmBuild,
+                       reach_mm: float = GRASP_POINT_FROM_WRIST_MM) -> np.ndarray:
     """Forward kinematics of the grasp point in the arm frame."""
     w, s, e, pitch = (math.radians(v) for v in joints_deg[:4])
     r = arm.upper_arm_mm * math.cos(s) + arm.forearm_mm * math.cos(s + e) + reach_mm * math.cos(s + e + pitch)

@@ -276,7 +276,8 @@ class BaseParams:
         return params
 
 
-def _arc(pose: tuple[float, float, float], ds_left: float, ds_right: float, wheelbase: float) -> tuple[float, float, float]:
+def _arc(pose: tuple[float, float, float], ds_left: float, ds_right: float,
+         wheelbase: float) -> tuple[float, float, float]:
     x, y, th = pose
     ds = (ds_left + ds_right) / 2.0
     dth = (ds_right - ds_left) / wheelbase
@@ -548,7 +549,8 @@ class BaseModel:
         return self._push(self._segment(at, state, phases, velocity_mode, current.slip if slip is None else slip,
                                         blocked=current.blocked and keep))
 
-    def _split(self, at: float, blocked: bool | None = None, true_pose: tuple[float, float, float] | None = None) -> None:
+    def _split(self, at: float, blocked: bool | None = None,
+               true_pose: tuple[float, float, float] | None = None) -> None:
         """Continue the current profile from ``at`` with changed constants (geometry, block, pose)."""
         current = self._at(at)
         state, _ = current.at(at)

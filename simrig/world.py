@@ -151,7 +151,8 @@ def _collision_box(size: tuple[float, float, float], xyz: tuple[float, float, fl
 
 
 def _inertial(mass: float = 0.5) -> str:
-    return f'<inertial><mass value="{mass}"/><inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>'
+    return (f'<inertial><mass value="{mass}"/>'
+            '<inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>')
 
 
 def board_visuals(board: CalibrationBoard) -> str:
@@ -204,7 +205,8 @@ def robot_urdf(scene: Scene, board: CalibrationBoard | None = None, collide_all:
     def link(name: str, visuals: str, collision: str = "", mass: float = 0.5) -> str:
         return f'<link name="{name}">{_inertial(mass)}{visuals}{collision}</link>'
 
-    def joint(name: str, kind: str, parent: str, child: str, xyz: tuple, axis: tuple, limit: tuple = (-6.3, 6.3)) -> str:
+    def joint(name: str, kind: str, parent: str, child: str, xyz: tuple, axis: tuple,
+              limit: tuple = (-6.3, 6.3)) -> str:
         return (
             f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
             f'<origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}"/><axis xyz="{axis[0]} {axis[1]} {axis[2]}"/>'
@@ -629,8 +631,8 @@ class World:
     def _apply_kinematics(self, t: float, reset_fingers: bool = False, teleport: bool = False) -> None:
         c = self._client
         x, y, heading = self.base.true_pose(at=t)
-        p.resetBasePositionAndOrientation(self.robot, [x / 1000, y / 1000, 0], p.getQuaternionFromEuler([0, 0, heading]),
-                                          physicsClientId=c)
+        p.resetBasePositionAndOrientation(self.robot, [x / 1000, y / 1000, 0],
+                                          p.getQuaternionFromEuler([0, 0, heading]), physicsClientId=c)
         angles = self.arm.link_deg(at=t)
         velocities = self.arm.joint_velocity_deg_s(at=t)
         # Stiff motors track the model's trajectory, so the links carry real
@@ -869,7 +871,8 @@ class World:
         position, rotation = cam.pose_world(self.base.true_pose(at=self._physics_time))
         eye = position / 1000.0
         forward, down = rotation[:, 2], rotation[:, 1]
-        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist(), physicsClientId=self._client)
+        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist(),
+                                   physicsClientId=self._client)
         proj = p.computeProjectionMatrixFOV(cam.vertical_fov_deg(), cam.width / cam.height, 0.02, 30.0,
                                             physicsClientId=self._client)
         _, _, rgba, _, _ = self._camera_image(side, cam.width, cam.height, view, proj,

@@ -18,7 +18,8 @@ def _dock(seed: int, navigated: bool, ok: bool = True, robot_s: float = 60.0, di
             "by_operation": {"center": 3, "approach": 5, "reach": 1, "grasp": 1, "raise": 1, "adjust": 1},
             "reach_attempts": 1, "adjust_steps": 2, "corrective_rotations": 3, "first_reach_error_px": 3.2,
             "final_error_px": 1.1, "path": path,
-            "collisions": [] if ok else [{"time_s": 3.0, "link": "finger_left", "other": "table", "depth_mm": 0.4}], "scene": Scene.from_seed(seed).to_dict(),
+            "collisions": [] if ok else [{"time_s": 3.0, "link": "finger_left", "other": "table", "depth_mm": 0.4}],
+            "scene": Scene.from_seed(seed).to_dict(),
             "start": {"pose": {"x_mm": 0.0, "y_mm": 0.0, "heading_deg": 0.0},
                       "odometry": {"x_mm": 500.0, "y_mm": 20.0, "heading_deg": 90.0}}}
 
@@ -66,7 +67,8 @@ def test_odometry_is_put_on_the_true_start():
 
     start = {"pose": {"x_mm": 100.0, "y_mm": 0.0, "heading_deg": 0.0},
              "odometry": {"x_mm": 500.0, "y_mm": 20.0, "heading_deg": 90.0}}
-    path = [{"x": 100.0, "y": 0.0, "odo_x": 500.0, "odo_y": 20.0}, {"x": 200.0, "y": 0.0, "odo_x": 500.0, "odo_y": 120.0}]
+    path = [{"x": 100.0, "y": 0.0, "odo_x": 500.0, "odo_y": 20.0},
+            {"x": 200.0, "y": 0.0, "odo_x": 500.0, "odo_y": 120.0}]
     moved = _odometry_from_start(path, start)
     assert abs(moved[0]["odo_x"] - 100.0) < 1e-9 and abs(moved[0]["odo_y"]) < 1e-9
     assert abs(moved[1]["odo_x"] - 200.0) < 1e-9 and abs(moved[1]["odo_y"]) < 1e-9

@@ -278,7 +278,8 @@ def test_restart_loads_the_store_and_reaches_as_well(trained, tmp_path):
         expected = old.reaching.predict(probe)
     finally:
         trainer.resume()
-    fresh = Controller(trained.robot, trained.controller.store.data_dir, fingerprint=trained.fingerprint, seed=99, learn=False)
+    fresh = Controller(trained.robot, trained.controller.store.data_dir, fingerprint=trained.fingerprint, seed=99,
+                       learn=False)
     try:
         assert fresh.load()
         np.testing.assert_allclose(fresh.nets.reaching.predict(probe), expected, atol=1e-9)

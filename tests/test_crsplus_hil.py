@@ -585,7 +585,8 @@ def _fk(joints: list[float]) -> list[float]:
     a1, a2, a3 = (math.radians(a) for a in (shoulder, shoulder + elbow, shoulder + elbow + pitch))
     reach = 254 * math.cos(a1) + 254 * math.cos(a2) + 160 * math.cos(a3)
     z = 254 * math.sin(a1) + 254 * math.sin(a2) + 160 * math.sin(a3)
-    return [reach * math.cos(math.radians(waist)), reach * math.sin(math.radians(waist)), z, shoulder + elbow + pitch, roll]
+    return [reach * math.cos(math.radians(waist)), reach * math.sin(math.radians(waist)), z,
+            shoulder + elbow + pitch, roll]
 
 
 def test_halt_line_typed_blind_during_motion(rig: Rig) -> None:

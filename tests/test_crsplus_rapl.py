@@ -106,7 +106,8 @@ def test_error_lines() -> None:
     assert rapl.parse_error_line("012-COMMAND ERROR.") == (12, "COMMAND ERROR")
     assert rapl.parse_error_line("023-MOTION HALTED.") == (23, "MOTION HALTED")
     assert rapl.is_error_line("020-JOINT LIMIT.")
-    for bad in ("012-COMMAND ERROR", "12-COMMAND ERROR.", "012 COMMAND ERROR.", "JOINTS 0.00", "", "012-.", "012-command error."):
+    for bad in ("012-COMMAND ERROR", "12-COMMAND ERROR.", "012 COMMAND ERROR.", "JOINTS 0.00", "", "012-.",
+                "012-command error."):
         assert not rapl.is_error_line(bad)
         with pytest.raises(ProtocolError):
             rapl.parse_error_line(bad)

@@ -47,7 +47,8 @@ def test_distractors_are_in_view_and_vision_ignores_them(tmp_path: Path, seed: i
     vision = Vision()
     seen: set[str] = set()
     try:
-        assert {d.name for d in rig.world.distractors} == {"orange cup", "green book", "yellow floor tape", "red locker"}
+        assert {d.name for d in rig.world.distractors} == {"orange cup", "green book", "yellow floor tape",
+                                                            "red locker"}
         # Docked, the gripper above the target: T, G and E_Y against the truth.
         rig.place(DOCKED, (1480.0, 0.0))
         rig.move_arm(grasp_posture(rig.target_in_arm_frame() + [0.0, 0.0, 60.0], rig.scene.arm))

@@ -52,7 +52,8 @@ DOC_REPLIES = [
         "fa fb 12 08 a0 10 27 00 00 3c f6 ff ff 5c 3d 00 00 32 ef 00 00 63 9d fe",
     ),
     (9, codec.Command.STOP, codec.Ack(), "fa fb 02 09 93 be ab fe"),
-    (4, codec.Command.MOVE, codec.Nak(codec.Command.MOVE, codec.ErrorCode.OUT_OF_RANGE, 2), "fa fb 05 04 ff 10 03 02 c6 b9 fe"),
+    (4, codec.Command.MOVE, codec.Nak(codec.Command.MOVE, codec.ErrorCode.OUT_OF_RANGE, 2),
+     "fa fb 05 04 ff 10 03 02 c6 b9 fe"),
 ]
 
 ALL_MESSAGES = [
@@ -60,7 +61,8 @@ ALL_MESSAGES = [
     codec.ClearFaults, codec.GetOdometry, codec.GetStatus, codec.Ack, codec.HelloReply, codec.MotionReply,
     codec.OdometryReply, codec.StatusReply, codec.Nak,
 ]
-RANGES = {"B": (0, 0xFF), "H": (0, 0xFFFF), "h": (-0x8000, 0x7FFF), "I": (0, 0xFFFFFFFF), "i": (-0x80000000, 0x7FFFFFFF)}
+RANGES = {"B": (0, 0xFF), "H": (0, 0xFFFF), "h": (-0x8000, 0x7FFF), "I": (0, 0xFFFFFFFF),
+          "i": (-0x80000000, 0x7FFFFFFF)}
 
 
 def messages_of(cls: type[codec.Message]) -> st.SearchStrategy[codec.Message]:
@@ -315,7 +317,8 @@ def test_fuzzed_payloads_raise_only_protocol_error(cls: type[codec.Message], pay
 
 
 @settings(max_examples=1000, deadline=None)
-@given(request_command=st.integers(0, 255), seq=st.integers(0, 255), command=st.integers(0, 255), payload=st.binary(max_size=34))
+@given(request_command=st.integers(0, 255), seq=st.integers(0, 255), command=st.integers(0, 255),
+       payload=st.binary(max_size=34))
 def test_fuzzed_frames_raise_only_protocol_error(request_command: int, seq: int, command: int, payload: bytes) -> None:
     frame = codec.Frame(seq, command, payload)
     for decode in (lambda: codec.decode_reply(request_command, frame), lambda: codec.decode_request(frame)):

@@ -280,7 +280,8 @@ def test_gaussian_code_round_trip():
     # a rotation on a unit's grid point: that unit fully on, neighbours exp(-1/10), exp(-4/10)
     on_grid = code.encode(np.array([code.rotations[7]]))
     x = (on_grid - 0.25) / 0.5
-    assert x[7] == pytest.approx(1.0) and x[6] == pytest.approx(math.exp(-0.1)) and x[9] == pytest.approx(math.exp(-0.4))
+    assert (x[7] == pytest.approx(1.0) and x[6] == pytest.approx(math.exp(-0.1))
+            and x[9] == pytest.approx(math.exp(-0.4)))
     decoded = code.decode(activations)
     per_unit = code.rotations[1] - code.rotations[0]
     assert np.max(np.abs(decoded - rotations)) < 0.01 * per_unit

@@ -82,7 +82,8 @@ def test_without_slip_the_true_motion_is_the_umbmark_arc() -> None:
     clock, base = model(Realism(wheel_slip=False))
     run(clock, base.move(500.0, 250.0))
     ed = BaseParams().wheel_diameter_ratio
-    expected = _arc((0.0, 0.0, 0.0), 500.0 * 2 / (1 + ed), 500.0 * 2 * ed / (1 + ed), BaseParams().effective_wheelbase_mm)
+    expected = _arc((0.0, 0.0, 0.0), 500.0 * 2 / (1 + ed), 500.0 * 2 * ed / (1 + ed),
+                    BaseParams().effective_wheelbase_mm)
     assert base.true_pose() == pytest.approx(expected, abs=1e-9)
 
 

@@ -55,8 +55,8 @@ def _trained_networks(seed: int = 0) -> dict[str, Network]:
         "approaching": approaching_net(options=NetOptions(ensemble=2)),
     }
     for _ in range(40):
-        nets["reaching"].add(rng.uniform(0, 255, 4), [rng.uniform(-25, 25), rng.uniform(20, 80), rng.uniform(-110, -40)],
-                             "sweep")
+        nets["reaching"].add(rng.uniform(0, 255, 4),
+                             [rng.uniform(-25, 25), rng.uniform(20, 80), rng.uniform(-110, -40)], "sweep")
         d = rng.uniform(-120, 120, 2)
         nets["centering"].add(d, [float(np.clip(-0.1 * d.sum(), -20, 20))], "turn")
         nets["centering_gaussian"].add(d, [float(np.clip(-0.1 * d.sum(), -20, 20))], "turn")
