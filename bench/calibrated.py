@@ -10,7 +10,8 @@ How it is measured (everything on the rig through the real drivers):
    (``training_backoff_mm``: docked, the lower postures put the board into the table top) the
    arm is commanded through a fixed set of postures (``POSES``; one that still ends in a
    collision stop is acknowledged, counted and left out); at each the two images are grabbed
-   and the board's inner corners found (``cv2.findChessboardCorners`` + ``cornerSubPix``, ``noviced.baselines.find_board``).
+   and the board's inner corners found (``cv2.findChessboardCorners`` + ``cornerSubPix``,
+   ``noviced.baselines.find_board``).
    ``noviced.baselines.calibrate_from_board`` then fits each camera's intrinsics
    (``cv2.calibrateCamera``), places every corner in the platform frame by the arm's
    NOMINAL forward kinematics of the COMMANDED joints (``ArmBuild()``'s data-sheet lengths)

@@ -245,8 +245,8 @@ def bench_reaching(checkpoints: list[int], seeds: int, noise_px: float) -> None:
         ("ensemble of 3", NetOptions(ensemble=3)),
         ("adam, batch 16", NetOptions(method="adam")),
     )
-    header = ("   " + f"{'method':28s} {'samples':>7s} " + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints)
-              + f" {'s/100k':>7s}   paper")
+    header = ("   " + f"{'method':28s} {'samples':>7s} "
+              + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints) + f" {'s/100k':>7s}   paper")
     print(header)
     for label, opts in options:
         for n_samples in (8, 22, 63, 143):

@@ -31,8 +31,9 @@ How it is measured
   down onto the target, as NOVICE's reach arrives from above, instead of sweeping into it.
   A move that loses the gripper from view is undone (one more move) and the radius halved
   (more than ``MAX_LOST`` such moves in a row: "gripper lost from view"); a step leaving the
-  arm's limits is shortened three times, then the run fails "joint limits". Stop: error under ``ControllerConfig().reach_threshold_px`` or
-  after ``MAX_MOVES`` moves; the arm is left at the best posture seen (a move back if needed).
+  arm's limits is shortened three times, then the run fails "joint limits". Stop: error under
+  ``ControllerConfig().reach_threshold_px`` or after ``MAX_MOVES`` moves; the arm is left at
+  the best posture seen (a move back if needed).
 * Starts: "parked" (the arm's park posture, where the reach starts; the gripper is out of both
   views there, so the servo's first move is to a fixed ready posture, the middle of the
   controller's joint bounds, counted as a move) and "rough" (the posture

@@ -57,7 +57,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         exp.add(f"{name} ({shape}) predict, median", [net["predict_us"]], "µs", headline=name == "reaching")
         exp.add(f"{name} ({shape}) one training step, median", [net["train_step_us"]], "µs")
     exp.notes.append(f"{vision['pairs_timed']} pairs of 256x240 frames rendered by the rig "
-                     "(the scene's image realism on: lighting, camera gains, distractors, noise, distortion; no JPEG, the camera server adds that), "
+                     "(the scene's image realism on: lighting, camera gains, distractors, noise, distortion; "
+                     "no JPEG, the camera server adds that), "
                      "each copied just before it is timed as a freshly decoded frame would be; one core.")
     exp.plots.append(_plot(raw, out_dir))
     return exp

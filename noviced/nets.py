@@ -1040,7 +1040,8 @@ def may_approach(net: Network, edge_left_y: float, edge_right_y: float) -> bool:
 
 
 def _turning_net(name: str, inputs: list[str], input_range: tuple[float, float],
-                 rotation_range_deg: tuple[float, float], hidden: int, gaussian: bool, seed: int, max_samples: int, options: NetOptions) -> Network:
+                 rotation_range_deg: tuple[float, float], hidden: int, gaussian: bool, seed: int, max_samples: int,
+                 options: NetOptions) -> Network:
     lo, hi = input_range
     code: Scaler | GaussianCode
     if gaussian:

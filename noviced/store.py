@@ -359,7 +359,8 @@ class Store:
         fp = fingerprint if fingerprint is not None else self.fingerprint
         if fp is None and not adopt:
             raise StoreError("load needs the configuration fingerprint "
-                             "(Store(..., fingerprint=) or load(fingerprint)), or adopt=True to take whatever is stored")
+                             "(Store(..., fingerprint=) or load(fingerprint)), "
+                             "or adopt=True to take whatever is stored")
         body = self.manifest()
         stored_fp = body["fingerprint"]
         if stored_fp != fp:

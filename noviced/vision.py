@@ -127,7 +127,8 @@ class VisionConfig:
     ambiguity_area_ratio: float = 0.3
     # A target is a compact blob of bounded size: a red cluster covering more than
     # max_target_area_frac of the image (1500 px of a 256 x 240 one), longer than
-    # max_target_aspect times its width (either way) or filling less than min_target_fill of its bounding box is another red thing (a bin, a cabinet, a poster),
+    # max_target_aspect times its width (either way) or filling less than min_target_fill
+    # of its bounding box is another red thing (a bin, a cabinet, a poster),
     # not the target, and is ignored.
     max_target_area_frac: float = 0.025
     max_target_aspect: float = 2.5
