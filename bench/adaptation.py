@@ -26,7 +26,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bench.common import FINGERPRINT, ensure_trained, take_collisions
 from bench.plots import pyplot, save
@@ -34,6 +34,9 @@ from noviced.master import Controller, DockResult
 from noviced.robot import Robot, open_robot
 from simrig.rig import Rig
 from simrig.scene import Scene
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 NEAR_SIDE_SEEDS = (3, 6, 10)  # targets reachable from the near edge (simrig.scene.from_seed)
 
@@ -70,7 +73,7 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
         rig.reset_cameras()
         rig.rotate_camera("left", "y", 4.0)
         rig.rotate_camera("right", "x", 4.0)
-        rows = []
+        rows: list[dict[str, Any]] = []
         try:
             for k in range(sequences):
                 rig.reset_scene(Scene.from_seed(seed))
@@ -133,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     for scene in results["scenes"]:
         for r in scene["sequences"]:
             first = r["first_reach_error_px"]
-            print(f"{scene['seed']:>5} {r['sequence']:>3} {str(r['ok'] and r['held']):>7} "
+            print(f"{scene['seed']:>5} {r['sequence']:>3} {r['ok'] and r['held']!s:>7} "
                   f"{first if first is None else round(first, 2)!s:>8} {r['adjust_steps']:>6} "
                   f"{r['reach_attempts']:>7} {r['corrective_rotations']:>9} {r['sweeps']:>6} {r['wall_s']:>6.0f}")
     print("sequences needed before one with no adjusting (paper: 3; target: 1):", results["adapted_after"])
@@ -145,7 +148,7 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): per sequence, corrective rotations, adjusting
     steps and reach attempts over the scenes; sequences needed before a clean one (paper: 3)."""
     from bench.results import Experiment, collisions_with
@@ -186,7 +189,8 @@ def _plot(scenes: list[dict[str, Any]], out_dir: Path) -> str:
     fig, ax = plt.subplots(figsize=(6, 3.4))
     for scene in scenes:
         seq = [r["sequence"] for r in scene["sequences"]]
-        ax.plot(seq, [r["adjust_steps"] for r in scene["sequences"]], marker="o", label=f"scene {scene['seed']}: adjusting")
+        ax.plot(seq, [r["adjust_steps"] for r in scene["sequences"]], marker="o",
+                label=f"scene {scene['seed']}: adjusting")
         ax.plot(seq, [r["corrective_rotations"] for r in scene["sequences"]], marker="x", linestyle=":",
                 label=f"scene {scene['seed']}: rotations")
     ax.set_xlabel("sequence")

@@ -107,29 +107,33 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, cast
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions  # noqa: E402
-from bench.reaching import DOCKED_X_MM, REGIONS, SIDES, Session, find_placements, halton_order  # noqa: E402
-from drivers import DriverError  # noqa: E402
-from noviced.master import Controller, TrainingPlan, build_networks  # noqa: E402
-from noviced.nets import Network  # noqa: E402
-from noviced.robot import ControllerConfig  # noqa: E402
-from noviced.skills import HEURISTIC, NETWORK, Skills, reaching_error  # noqa: E402
-from noviced.training import TrainingError, gripper_vector, train_adjusting  # noqa: E402
+from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions
+from bench.reaching import DOCKED_X_MM, REGIONS, SIDES, Session, find_placements, halton_order
+from drivers import DriverError
+from noviced.master import Controller, TrainingPlan, build_networks
+from noviced.nets import Network
+from noviced.robot import ControllerConfig
+from noviced.skills import HEURISTIC, NETWORK, Skills, reaching_error
+from noviced.training import TrainingError, gripper_vector, train_adjusting
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 KEY = "adjusting"
 REACH_SAMPLES = 10  # the paper's reaching set for Figures 9 and 12
 ADJUST_SIZES = (10, 20, 40)  # adjusting samples (2 per perturbation); Figure 9's sizes are only in its plot
 CAMERA_ADJUST_SAMPLES = 20  # Figure 12's adjusting network
 CORRUPTION = 0.05  # +-5 % of each joint angle (paper 5.4.3)
-PERTURBATION = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
+PERTURBATION: dict[str, dict[str, Any]] = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
 QUICK_REGIONS = ("centre", "left", "right")
 QUICK_SIZES = (20, 40)  # --quick: the largest and Figure 12's (collecting and running 10 too overruns 3 min)
 MAX_LIFTS = 4  # raises of the first reach's posture tried when it leaves the gripper unseen
@@ -259,8 +263,8 @@ class Watch:
             finally:
                 self.probing = False
 
-        skills._observe_gripper = watched_observe  # type: ignore[method-assign]
-        skills._probe_jacobian = watched_probe  # type: ignore[method-assign]
+        skills._observe_gripper = watched_observe  # type: ignore[method-assign]  # the bench watches the skill
+        skills._probe_jacobian = watched_probe  # type: ignore[method-assign]  # (restored after the run)
 
     def clear(self) -> None:
         self.records = []
@@ -306,7 +310,9 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
         run["reach_reason"] = (f"collision stop: {exc}" if acknowledge_stop(robot, exc) else f"device error: {exc}")
         return _done(run, started, session)
     run["reach_ok"], run["reach_reason"] = reach.ok, reach.reason
-    target, joints = reach.data.get("target_px"), reach.data.get("joints_deg")
+    # Skills.reach sets target_px whenever it moved the arm: the only runs that read it below.
+    target = cast("list[float]", reach.data.get("target_px"))
+    joints = reach.data.get("joints_deg")
     if reach.ok or reach.reason == GRIPPER_HIDDEN:  # the arm moved: judge where it went
         grasp = session.rig.truth()["arm"]["grasp_point_mm"]
         start = before["target"]["position_mm"]
@@ -409,7 +415,7 @@ def _per_step(run: dict[str, Any], watch: Watch, target: list[float], before: di
                   and len(seen_errors) + 1 == len(errors)
                   and all(abs(a - b) < 1e-6 for a, b in zip(seen_errors, errors[1:])))
     run["jacobian_from_step"] = jacobian_from if consistent else (None if not run["probes"] else -1)
-    if consistent:
+    if consistent and initial is not None:  # (consistent implies a first sighting)
         run["per_step_source"] = "sightings"
         first = _judge(initial, target, before)
         first["px"] = float(errors[0])
@@ -460,7 +466,7 @@ def run(quick: bool, seeds: int, out_dir: Path, data_dir: Path, regions: tuple[s
                   "*_mm": "mm, rig ground truth, grasp point to target centre as placed",
                   "steps / steps_to_threshold / jacobian_from_step": "correction steps", "*_s": "s (wall clock)",
                   "*_deg": "deg"},
-        "quick": quick, "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "quick": quick, "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "seeds": list(range(seeds)), "regions": list(regions), "threshold_px": cfg.reach_threshold_px,
         "max_steps": cfg.max_adjust_steps, "reach_samples": REACH_SAMPLES, "adjust_sizes": list(sizes),
         "camera_adjust_samples": CAMERA_ADJUST_SAMPLES,
@@ -577,7 +583,7 @@ def table_rows(raw: dict[str, Any]) -> dict[str, dict[str, dict[str, Any]]]:
             reached = [t["steps_to_threshold"] for t in measured if t["steps_to_threshold"] is not None]
 
             def mean(key: str) -> float | None:
-                values = [t[key] for t in measured if t.get(key) is not None]
+                values = [t[key] for t in measured if t.get(key) is not None]  # noqa: B023 - called at once, within this iteration
                 return statistics.fmean(values) if values else None
 
             rows.setdefault(experiment, {})[label] = {
@@ -665,7 +671,7 @@ def _count(items: Any) -> dict[str, int]:
     return counts
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view: per experiment and method, the held error after each step (mean and
     spread over placements and seeds), steps to the threshold, final px and mm; one plot per
     experiment (error vs step, a line per method)."""
@@ -735,26 +741,28 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
         exp.add(name, [t["held_mm"][0] for t in reference], "mm", seeds=used)
     sizes = ", ".join(str(s) for s in raw["adjust_sizes"])
     exp.notes += [
-        "The paper gives Figures 9 and 12 only as plots: its text has no number for either, so no figure here has a "
-        "paper value. Its claims: after the corruption \"the adjusting network outperforms the heuristic method for "
-        "sufficiently large training sets\"; after the camera turn the heuristic \"outperforms the adjusting network "
-        "which was trained for making corrective movements no larger than 10 mm\".",
-        f"Reaching net: the first {raw['reach_samples']} of the shared store's reaching samples (the paper's 10); "
-        f"corrupted: {raw['corruption']['how']} (5 % of each angle's own value). Adjusting nets: {sizes} samples, each "
-        "from its own train_adjusting run (two samples per perturbation of up to "
-        f"{ControllerConfig().adjust_perturbation_deg:g} deg per joint) of those 10 postures, fitted fresh; Figure 12 "
-        f"uses the {raw['camera_adjust_samples']}-sample one (the paper's) and the uncorrupted reaching net, online "
-        "training off.",
-        "error after step k: the posture the adjusting loop holds after k corrections (the best seen: Skills.adjust "
-        "undoes a worse correction), step 0 where adjusting starts (the first reach's posture, or that raised when the "
-        "reach left the gripper unseen); held at its last value once the loop stops. Vision px "
-        "from Skills.adjust's own errors_px; mm and true px from the rig's truth at each of the robot's own sightings "
-        "(the bench wraps the skills object's sighting call to read it; the robot never sees it). Spread: standard "
-        "deviation over placements and seeds.",
-        f"Skills.adjust stops under the controller's threshold ({threshold:g} px) or after {max_steps} corrections; "
-        "after two corrections in a row that did not help it measures the local image Jacobian (three probe motions) "
-        "and steps on that: a run that did is no longer the method's own map from then on ('fell back' rows). The "
-        "paper's loops had no such fallback.",
+        ("The paper gives Figures 9 and 12 only as plots: its text has no number for either, so no figure here has a "
+         "paper value. Its claims: after the corruption \"the adjusting network outperforms the heuristic method for "
+         "sufficiently large training sets\"; after the camera turn the heuristic \"outperforms the adjusting network "
+         "which was trained for making corrective movements no larger than 10 mm\"."),
+        (f"Reaching net: the first {raw['reach_samples']} of the shared store's reaching samples (the paper's 10); "
+         f"corrupted: {raw['corruption']['how']} (5 % of each angle's own value). "
+         f"Adjusting nets: {sizes} samples, each "
+         "from its own train_adjusting run (two samples per perturbation of up to "
+         f"{ControllerConfig().adjust_perturbation_deg:g} deg per joint) of those 10 postures, fitted fresh; Figure 12 "
+         f"uses the {raw['camera_adjust_samples']}-sample one (the paper's) and the uncorrupted reaching net, online "
+         "training off."),
+        ("error after step k: the posture the adjusting loop holds after k corrections (the best seen: Skills.adjust "
+         "undoes a worse correction), step 0 where adjusting starts (the first reach's posture, "
+         "or that raised when the "
+         "reach left the gripper unseen); held at its last value once the loop stops. Vision px "
+         "from Skills.adjust's own errors_px; mm and true px from the rig's truth at each of the robot's own sightings "
+         "(the bench wraps the skills object's sighting call to read it; the robot never sees it). Spread: standard "
+         "deviation over placements and seeds."),
+        (f"Skills.adjust stops under the controller's threshold ({threshold:g} px) or after {max_steps} corrections; "
+         "after two corrections in a row that did not help it measures the local image Jacobian (three probe motions) "
+         "and steps on that: a run that did is no longer the method's own map from then on ('fell back' rows). The "
+         "paper's loops had no such fallback."),
     ]
     unseen = [(m, dz) for t in trials if t["per_step_source"] == "sightings"
               for px, m, dz in zip(t["step_px"][1:], t["step_mm"][1:], t.get("step_dz_mm", [])[1:] or
@@ -763,11 +771,12 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
         close = sum(1 for m, _ in unseen if m <= 10.0)
         table_top = float(raw.get("table_top_below_target_mm") or 20.0)
         under = sum(1 for m, dz in unseen if m > 10.0 and dz is not None and dz < -table_top)
-        corrections = sum(len(t["step_px"]) - 1 for t in trials if t["per_step_source"] == "sightings")
+        n_corrections = sum(len(t["step_px"]) - 1 for t in trials if t["per_step_source"] == "sightings")
         below = (f"; {under} more had the grasp point under the table top"
                  if any(dz is not None for _, dz in unseen) else "")
         exp.notes.append(
-            f"{len(unseen)} of {corrections} corrections left the gripper unseen by the vision (rig truth: {close} had "
+            f"{len(unseen)} of {n_corrections} corrections left the gripper unseen by the vision "
+            f"(rig truth: {close} had "
             f"put it within 10 mm of the target, where a finger pad can be behind the target from a camera{below}). "
             "Skills.adjust counts an "
             "unseen gripper as a worse error and undoes the correction (after the third it gives up, 'gripper not "
@@ -776,11 +785,11 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     camera = [t for t in trials if t["experiment"] == "camera" and t["reach_below_target_mm"] is not None]
     hidden = [t for t in camera if t["reach_reason"] == GRIPPER_HIDDEN]
     if hidden:
-        below = statistics.fmean(t["reach_below_target_mm"] for t in camera)
+        below_mm = statistics.fmean(t["reach_below_target_mm"] for t in camera)
         contact = sum(1 for t in hidden if t.get("reach_contact"))
         exp.notes.append(
             f"After the camera turn, {len(hidden)} of {len(camera)} first reaches left the gripper unseen: the grasp "
-            f"point ended {below:.0f} mm below the target centre on average (the table top is "
+            f"point ended {below_mm:.0f} mm below the target centre on average (the table top is "
             f"{raw.get('table_top_below_target_mm', 20):g} mm below it), beyond the target and low, hidden from the "
             f"cameras ({contact} of them ended on a collision stop with the fingers on the table top and were lifted "
             "clear by the reach; the arm collides on this rig, it does not pass through the table). "

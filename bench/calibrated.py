@@ -9,8 +9,9 @@ How it is measured (everything on the rig through the real drivers):
    frame, rendered by PyBullet like the rest). With the robot backed off from the table
    (``training_backoff_mm``: docked, the lower postures put the board into the table top) the
    arm is commanded through a fixed set of postures (``POSES``; one that still ends in a
-   collision stop is acknowledged, counted and left out); at each the two images are grabbed and the board's inner corners
-   found (``cv2.findChessboardCorners`` + ``cornerSubPix``, ``noviced.baselines.find_board``).
+   collision stop is acknowledged, counted and left out); at each the two images are grabbed
+   and the board's inner corners found (``cv2.findChessboardCorners`` + ``cornerSubPix``,
+   ``noviced.baselines.find_board``).
    ``noviced.baselines.calibrate_from_board`` then fits each camera's intrinsics
    (``cv2.calibrateCamera``), places every corner in the platform frame by the arm's
    NOMINAL forward kinematics of the COMMANDED joints (``ArmBuild()``'s data-sheet lengths)
@@ -36,30 +37,39 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
-import math
 import os
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions  # noqa: E402
-from bench.reaching import DOCKED_X_MM, SIDES, Session, find_placements, reach_once  # noqa: E402
-from drivers import DriverError  # noqa: E402
-from noviced.baselines import (  # noqa: E402
-    ArmCalibration, BaselineError, BoardView, CalibratedReacher, Calibration, calibrate_from_board, find_board,
+from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions
+from bench.reaching import DOCKED_X_MM, SIDES, Session, find_placements, reach_once
+from drivers import DriverError
+from noviced.baselines import (
+    ArmCalibration,
+    BaselineError,
+    BoardView,
+    CalibratedReacher,
+    Calibration,
+    calibrate_from_board,
+    find_board,
 )
-from noviced.master import Controller  # noqa: E402
-from noviced.skills import Skills  # noqa: E402
-from simrig.calibration import calibration_of  # noqa: E402
-from simrig.kinematics import GRASP_POINT_FROM_WRIST_MM  # noqa: E402
-from simrig.scene import ArmBuild, CalibrationBoard  # noqa: E402
+from noviced.master import Controller
+from noviced.skills import Skills
+from simrig.calibration import calibration_of
+from simrig.kinematics import GRASP_POINT_FROM_WRIST_MM
+from simrig.scene import ArmBuild, CalibrationBoard
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 KEY = "calibrated"
 PEER = "calibrated (OpenCV)"
@@ -91,7 +101,7 @@ def nominal_arm() -> ArmCalibration:
                           grasp_from_wrist_mm=GRASP_POINT_FROM_WRIST_MM)
 
 
-def calibrate(session: Session, poses: list[tuple[float, ...]]) -> tuple[Calibration, dict[str, Any]]:
+def calibrate(session: Session, poses: Sequence[tuple[float, ...]]) -> tuple[Calibration, dict[str, Any]]:
     """Show the held board in every pose, find it in the images, fit the calibration.
 
     As a lab would, the board is shown with the robot backed off from the table
@@ -174,7 +184,7 @@ def run(quick: bool, out_dir: Path, store: Path) -> dict[str, Any]:
     poses = QUICK_POSES if quick else POSES
     out: dict[str, Any] = {
         "bench": KEY, "schema": 1, "quick": quick, "seeds": [0],
-        "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "units": {"px_true": "px, paper eq. 1 from the rig's true image points, mean of both images",
                   "mm": "mm, rig ground truth, grasp point to target centre", "*_s": "s", "motions": "arm motions"},
         "conditions": list(CONDITIONS), "regions": list(regions),
@@ -265,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """Final reaching error by condition for both methods, the calibration's cost; one plot."""
     from bench.results import Experiment, collisions_with
 
@@ -303,8 +313,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
         exp.add("calibration wall time", [cal["wall_s"]], "s", method=PEER)
         for side in SIDES:
             if side in cal:
-                exp.add(f"calibration {side} camera reprojection RMS through the nominal arm", [cal[side]["pose_rms_px"]],
-                        "px", method=PEER)
+                exp.add(f"calibration {side} camera reprojection RMS through the nominal arm",
+                        [cal[side]["pose_rms_px"]], "px", method=PEER)
         error = cal.get("error_vs_exact", {})
         for side in SIDES:
             if side in error:

@@ -77,7 +77,7 @@ def bench_encode(repeats: int) -> None:
         times, size = [], 0
         for _ in range(repeats):
             started = time.perf_counter()
-            ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
+            _ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
             times.append(time.perf_counter() - started)
             size = len(encoded)
         print(f"  {label:20s} {ms(statistics.median(times))}  p90 {ms(percentile(times, 0.9))}  {size / 1024:6.1f} KiB")
@@ -154,7 +154,8 @@ def bench_latency(trials: int) -> None:
     print(f"publish -> grab latency over {trials} publishes (stream at max_fps 30, loopback):")
     print(f"  publish -> frame delivered by read():   median {ms(statistics.median(delivery))}  "
           f"p90 {ms(percentile(delivery, 0.9))}  max {ms(max(delivery))}")
-    print(f"  publish -> grab(after=t) returns (latency_s={VideoCaptureGrabber.__init__.__kwdefaults__['latency_s']}): "
+    latency_s = (VideoCaptureGrabber.__init__.__kwdefaults__ or {})["latency_s"]
+    print(f"  publish -> grab(after=t) returns (latency_s={latency_s}): "
           f"median {ms(statistics.median(grab_after))}  p90 {ms(percentile(grab_after, 0.9))}")
     print(f"  first frame read after t was the previous frame: {stale_first}/{trials} with latency_s=0, "
           f"{wrong_default}/{trials} with the default margin")

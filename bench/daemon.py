@@ -51,6 +51,8 @@ daemon and the rig; it polls lightly (``/proc`` once a second, status every 2 s)
 from __future__ import annotations
 
 import argparse
+import functools
+import itertools
 import json
 import logging
 import os
@@ -63,18 +65,23 @@ import tempfile
 import threading
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from bench.plots import pyplot, save  # noqa: E402
-from noviced.bus import Client  # noqa: E402
-from noviced import config as configuration  # noqa: E402
-from harness import RigClient as _RigControl  # noqa: E402
-from harness import free_port as _free_port  # noqa: E402
-from harness.demo import connect_when_ready as _connect, stop_daemon as _stop_daemon  # noqa: E402
+from bench.plots import pyplot, save
+from harness import RigClient as _RigControl
+from harness import free_port as _free_port
+from harness.demo import connect_when_ready as _connect
+from harness.demo import stop_daemon as _stop_daemon
+from noviced import config as configuration
+from noviced.bus import Client
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 log = logging.getLogger(__name__)
 
@@ -118,7 +125,7 @@ class DaemonUnderTest:
                                f'[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{self.port}"]\n'
                                f"[loop]\ntiming_window = {int(window_ticks)}\n[sim]\n{sim}")
         self.log_path = workdir / "noviced.log"
-        self._log = open(self.log_path, "w")
+        self._log = open(self.log_path, "w")  # noqa: SIM115 - held open for the process's life; closed in stop()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "noviced.daemon", "--sim", "--config", str(self.config)],
             stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
@@ -239,7 +246,7 @@ class ProcWatch:
         while not self._stop.wait(self.every_s):
             self._take()
 
-    def start(self) -> "ProcWatch":
+    def start(self) -> ProcWatch:
         self._take()
         self._thread.start()
         return self
@@ -248,14 +255,14 @@ class ProcWatch:
         self._stop.set()
         self._thread.join()
         self._take()
-        out = {}
+        out: dict[str, dict[str, Any]] = {}
         for name, samples in self.samples.items():
             if len(samples) < 2:
                 out[name] = {"error": "process not readable"}
                 continue
             first, last = samples[0], samples[-1]
             wall = last["t"] - first["t"]
-            steps = [(b["cpu_s"] - a["cpu_s"]) / (b["t"] - a["t"]) * 100 for a, b in zip(samples, samples[1:])
+            steps = [(b["cpu_s"] - a["cpu_s"]) / (b["t"] - a["t"]) * 100 for a, b in itertools.pairwise(samples)
                      if b["t"] > a["t"]]
             rss = [s["rss_mb"] for s in samples]
             out[name] = {"wall_s": wall, "cpu_pct_of_one_core": (last["cpu_s"] - first["cpu_s"]) / wall * 100,
@@ -335,7 +342,7 @@ def measure_rates(client: Client, configured: dict[str, float], seconds: float) 
         times = arrivals.get(name, [])
         row: dict[str, Any] = {"configured_hz": configured.get(name), "samples": len(times)}
         if len(times) >= 3:
-            gaps = [b - a for a, b in zip(times, times[1:])]
+            gaps = [b - a for a, b in itertools.pairwise(times)]
             p50, p99 = percentile(gaps, 0.5), percentile(gaps, 0.99)
             row.update(measured_hz=(len(times) - 1) / (times[-1] - times[0]),
                        interarrival_ms={"p50": p50 * 1e3, "p99": p99 * 1e3, "max": max(gaps) * 1e3,
@@ -343,7 +350,7 @@ def measure_rates(client: Client, configured: dict[str, float], seconds: float) 
                        jitter_ms={"p99_minus_p50": (p99 - p50) * 1e3, "std": statistics.pstdev(gaps) * 1e3})
             sent = stamps.get(name, [])
             if len(sent) >= 3:
-                sent_gaps = [b - a for a, b in zip(sent, sent[1:])]
+                sent_gaps = [b - a for a, b in itertools.pairwise(sent)]
                 row["sent_interval_ms"] = {"p50": percentile(sent_gaps, 0.5) * 1e3,
                                            "p99": percentile(sent_gaps, 0.99) * 1e3, "max": max(sent_gaps) * 1e3}
         elif not times:
@@ -443,7 +450,7 @@ def idle_phase(client: Client, pids: dict[str, int], configured: dict[str, float
 def train_phase(client: Client, pids: dict[str, int], stop_after_s: float | None,
                 timeout_s: float) -> dict[str, Any]:
     loop = LoopPhase(client)
-    progress: list[tuple[float, str, int, int]] = []
+    progress: list[tuple[float, str | None, int | None, int | None]] = []
     outcome: dict[str, Any] = {}
     started = time.monotonic()
 
@@ -556,6 +563,8 @@ def estop_repeats(client: Client, rig: Rig, device: str, repeats: int, rng: rand
     missed = 0
     rig.wire_rtt_s.clear()
     for index in range(repeats):
+        verb: str | None
+        args: dict[str, Any]
         if device == "nothing":
             verb, args, key, delay = None, {}, "platform_moving", rng.uniform(0.05, 0.25)
         elif device == "platform":
@@ -567,7 +576,9 @@ def estop_repeats(client: Client, rig: Rig, device: str, repeats: int, rng: rand
             verb, args, key, delay = "joints", {"deg": target}, "arm_moving", rng.uniform(0.02, 0.12)
         job: dict[str, Any] = {}
 
-        def run(verb: str = verb, args: dict = args, job: dict = job) -> None:
+        def run(verb: str | None = verb, args: dict = args, job: dict = job) -> None:
+            if verb is None:  # not started for "nothing"
+                return
             try:
                 job["reply"] = client.call(verb, args, timeout=120.0)
             except Exception as exc:  # noqa: BLE001 - reported
@@ -682,8 +693,8 @@ def run(quick: bool, repeats: int, rate_s: float, idle_s: float, move_s: float, 
         log.info("moving: back-and-forth %.0f mm moves for %.0f s", MOVE_MM, move_s)
         results["moving"] = phase(lambda: move_phase(client, rig, pids, move_s))
         log.info("e-stop: %d repeats each with the platform moving, the arm moving, nothing moving", repeats)
-        results["estop"] = {device: phase(lambda device=device: estop_repeats(
-            client, rig, device, repeats, rng)) for device in ("platform", "arm", "nothing")}
+        results["estop"] = {device: phase(functools.partial(estop_repeats, client, rig, device, repeats, rng))
+                            for device in ("platform", "arm", "nothing")}
         health.close()
         results["final_status_loop"] = client.call("status")["loop"]
     except BaseException:
@@ -830,7 +841,7 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): the daemon's speed figures."""
     from bench.results import Experiment
 

@@ -92,8 +92,10 @@ def accuracy(seeds: list[int], on: bool) -> dict[str, float]:
                             image = rig.world.render(side)
                             if on:
                                 quality = rig.scene.realism.jpeg_quality
-                                image = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1],
-                                                     cv2.IMREAD_COLOR)
+                                encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1]
+                                decoded = cv2.imdecode(encoded, cv2.IMREAD_COLOR)
+                                assert decoded is not None  # a JPEG that OpenCV has just encoded
+                                image = decoded
                             features = vision.features(image)
                             if features.target is None or features.gripper is None:
                                 missing += 1
@@ -122,7 +124,7 @@ def render_cost(repeats: int) -> dict[str, tuple[float, float]]:
                     for _ in range(repeats):
                         # CPU time of the world thread: other processes' load does not count.
                         start = time.thread_time()
-                        rig.world._render("left")
+                        rig.world._render("left")  # noqa: B023 - called at once, within this iteration
                         samples.append((time.thread_time() - start) * 1e3)
                     return samples
 

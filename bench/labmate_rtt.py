@@ -22,18 +22,18 @@ import statistics
 import sys
 import tempfile
 import time
-from typing import Callable
+from collections.abc import Callable
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from drivers import registry  # noqa: E402
-from drivers.interfaces import MobileBase  # noqa: E402
-from drivers.labmate import codec  # noqa: E402
-from simrig.clock import SimClock  # noqa: E402
-from simrig.labmate_emu import LabmateEmulator  # noqa: E402
-from simrig.models import BaseModel  # noqa: E402
-from simrig.pty_link import PtyLink  # noqa: E402
+from drivers import registry
+from drivers.interfaces import MobileBase
+from drivers.labmate import codec
+from simrig.clock import SimClock
+from simrig.labmate_emu import LabmateEmulator
+from simrig.models import BaseModel
+from simrig.pty_link import PtyLink
 
 log = logging.getLogger(__name__)
 
@@ -119,7 +119,8 @@ def run(count: int, lossy_count: int, time_scale: float) -> None:
 
 
 def report(calls: dict[str, Callable[[], object]], count: int) -> None:
-    print(f"{'exchange':<13} {'req B':>5} {'rep B':>5} {'floor ms':>9} {'median ms':>10} {'p90 ms':>8} {'median/floor':>13}")
+    print(f"{'exchange':<13} {'req B':>5} {'rep B':>5} {'floor ms':>9} {'median ms':>10} {'p90 ms':>8} "
+          f"{'median/floor':>13}")
     for name, request, reply in EXCHANGES:
         request_bytes, reply_bytes = exchange_bytes(request, reply)
         floor = codec.line_time_s(request_bytes + reply_bytes)

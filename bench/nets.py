@@ -35,14 +35,15 @@ import os
 import statistics
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
+from typing import Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from noviced.nets import (  # noqa: E402
+from noviced.nets import (
     GaussianCode,
     NetOptions,
     Network,
@@ -51,7 +52,7 @@ from noviced.nets import (  # noqa: E402
     paper_networks,
     reaching_net,
 )
-from noviced.trainer import BackgroundTrainer  # noqa: E402
+from noviced.trainer import BackgroundTrainer
 
 JOINT_RANGES = ((-25.0, 25.0), (20.0, 80.0), (-110.0, -40.0))
 PAPER_TABLE_1 = {8: 21.7, 22: 16.3, 63: 12.6, 143: 11.7}
@@ -154,17 +155,17 @@ def bench_costs(repeats: int) -> None:
         member = net.members[0]
         u = net.in_scaler.encode(x)
         t = np.clip(net.out_code.encode(net.training_set.y[0]), 0.25, 0.75)
-        predict = _median_us(lambda: net.predict(x), repeats)
-        forward = _median_us(lambda: member.forward(u), repeats)
-        step = _median_us(lambda: member._train_step(u, t), repeats)
+        predict = _median_us(lambda: net.predict(x), repeats)  # noqa: B023 - called at once, within this iteration
+        forward = _median_us(lambda: member.forward(u), repeats)  # noqa: B023 - called at once, within this iteration
+        step = _median_us(lambda: member._train_step(u, t), repeats)  # noqa: B023 - called at once, within this iteration
         print(f"   {name:22s} {'-'.join(map(str, net.sizes)):>8s} {predict:8.1f} {forward:8.1f} {step:7.1f}")
     reaching = nets["reaching"]
     for label, options in (("ensemble x3", NetOptions(ensemble=3)), ("adam, batch 16", NetOptions(method="adam"))):
         variant = reaching_net(joint_ranges_deg=JOINT_RANGES, options=options)
         for x, y in zip(reaching.training_set.x, reaching.training_set.y):
             variant.add(x, y)
-        per_step = _median_us(lambda: variant.train(160, rng), max(5, repeats // 100)) / 160
-        predict = _median_us(lambda: variant.predict(reaching.training_set.x[0]), repeats)
+        per_step = _median_us(lambda: variant.train(160, rng), max(5, repeats // 100)) / 160  # noqa: B023 - called at once, within this iteration
+        predict = _median_us(lambda: variant.predict(reaching.training_set.x[0]), repeats)  # noqa: B023 - called at once, within this iteration
         print(f"   reaching, {label:12s} {'':>8s} {predict:8.1f} {'':>8s} {per_step:7.1f}  (step = one example)")
 
 
@@ -216,7 +217,7 @@ def bench_latency(seconds: float) -> None:
     calls, late = _latencies(reaching, seconds)
     overshoot = statistics.median(late)
     print(f"   idle           call {_quantiles_ms(calls)}   late {_quantiles_ms([v - overshoot for v in late])}")
-    settings = (
+    settings: tuple[tuple[str, dict[str, Any]], ...] = (
         ("trainer default", {}),
         ("trainer, chunks of 25", {"chunk_steps": 25}),
         ("trainer, no GIL yields", {"yield_s": 0.0, "chunk_steps": 200}),
@@ -244,8 +245,8 @@ def bench_reaching(checkpoints: list[int], seeds: int, noise_px: float) -> None:
         ("ensemble of 3", NetOptions(ensemble=3)),
         ("adam, batch 16", NetOptions(method="adam")),
     )
-    header = "   " + f"{'method':28s} {'samples':>7s} " + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints) \
-        + f" {'s/100k':>7s}   paper"
+    header = ("   " + f"{'method':28s} {'samples':>7s} "
+              + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints) + f" {'s/100k':>7s}   paper")
     print(header)
     for label, opts in options:
         for n_samples in (8, 22, 63, 143):
@@ -269,7 +270,8 @@ def bench_reaching(checkpoints: list[int], seeds: int, noise_px: float) -> None:
             print(f"   {label:28s} {n_samples:7d} {cells} {per_100k:7.2f}   {PAPER_TABLE_1[n_samples]}")
 
 
-def _centering_samples(n: int, rng: np.random.Generator, focal: float, to_centre: bool) -> tuple[np.ndarray, np.ndarray]:
+def _centering_samples(n: int, rng: np.random.Generator, focal: float,
+                       to_centre: bool) -> tuple[np.ndarray, np.ndarray]:
     """(dT_LX, dT_RX) pixels -> rotation (deg): the target's bearing in each camera before and after a turn."""
     bearing = rng.uniform(-14.0, 14.0, n)  # deg from the image centre of a notional middle camera
     parallax = rng.uniform(1.0, 4.0, n)  # half the angle between the two cameras' views of it (depth)
@@ -289,7 +291,8 @@ def _centering_samples(n: int, rng: np.random.Generator, focal: float, to_centre
 def bench_centering(checkpoints: list[int], seeds: int) -> None:
     print(f"\n5. centering: RMS rotation error (deg) on 300 held-out centering turns, mean of {seeds} seeds")
     focal = 128.0 / math.tan(math.radians(15.0))
-    header = "   " + f"{'network':28s} {'samples':>7s} " + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints)
+    header = ("   " + f"{'network':28s} {'samples':>7s} "
+              + " ".join(f"{f'{n // 1000}k steps':>10s}" for n in checkpoints))
     print(header)
     for label, factory in (("pre-processed 2-4-1", centering_net), ("Gaussian 2-8-15", centering_gaussian_net)):
         for n_samples in (10, 30, 100):

@@ -41,8 +41,8 @@ How it is measured
   placement, its anchor and the true image points after placing are in the output.
 * Each reach: arm parked, gripper open, target put at the placement with ``rig.move_target``,
   then the bench waits until the cameras have delivered a frame exposed after the move
-  (a hand-made change has no completion a host could wait for), then one ``Skills(robot, nets, learn=False).reach()``. The
-  target is put back before every reach, since a reach can nudge it.
+  (a hand-made change has no completion a host could wait for), then one
+  ``Skills(robot, nets, learn=False).reach()``. The target is put back before every reach, since a reach can nudge it.
   - px (vision): the reach's own ``error_px`` (``reaching_error``: paper eq. 1 in each
     image, mean of both; gripper pads' centroid after the reach against the target's
     centroid before it).
@@ -98,27 +98,30 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from bench.common import acknowledge_stop, take_collisions  # noqa: E402
-from bench.plots import pyplot, save  # noqa: E402
-from drivers import DriverError, registry  # noqa: E402
-from noviced.baselines import CalibratedReacher, Calibration  # noqa: E402
-from noviced.master import TrainingPlan, build_networks  # noqa: E402
-from noviced.nets import Network, reaching_net  # noqa: E402
-from noviced.robot import ControllerConfig, Robot, rig_sections  # noqa: E402
-from noviced.skills import Skills, reaching_error  # noqa: E402
-from noviced.training import TrainingError, halton, train_reaching  # noqa: E402
-from noviced.vision import Vision  # noqa: E402
-from simrig.calibration import calibration_of  # noqa: E402
-from simrig.kinematics import Unreachable, grasp_posture, world_to_arm  # noqa: E402
-from simrig.rig import Rig  # noqa: E402
-from simrig.scene import Scene  # noqa: E402
+from bench.common import acknowledge_stop, take_collisions
+from bench.plots import pyplot, save
+from drivers import DriverError, registry
+from noviced.baselines import CalibratedReacher, Calibration
+from noviced.master import TrainingPlan, build_networks
+from noviced.nets import Network, TrainingSet, reaching_net
+from noviced.robot import ControllerConfig, Robot, rig_sections
+from noviced.skills import Skills, reaching_error
+from noviced.training import TrainingError, halton, train_reaching
+from noviced.vision import Vision
+from simrig.calibration import calibration_of
+from simrig.kinematics import Unreachable, grasp_posture, world_to_arm
+from simrig.rig import Rig
+from simrig.scene import Scene
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 SIZES = (8, 22, 63, 143)
 REGIONS = ("centre", "left", "right", "top", "bottom", "top-left", "bottom-right")
@@ -168,8 +171,9 @@ def find_placements(rig: Rig, robot: Robot, regions: tuple[str, ...]) -> dict[st
         for v in np.arange(-table.length_mm / 2 + inset, table.length_mm / 2 - inset + 1e-9, GRID_MM):
             x, y = table.x_mm + c * u - s * v, table.y_mm + s * u + c * v
             centre = np.array([x, y, z])
-            uv = [cams[side].project(centre, pose) for side in SIDES]
-            if not all(cams[side].in_image(p, margin=IMAGE_MARGIN_PX) for side, p in zip(SIDES, uv)):
+            uv = [p for side in SIDES
+                  if cams[side].in_image(p := cams[side].project(centre, pose), margin=IMAGE_MARGIN_PX)]
+            if len(uv) != len(SIDES):
                 continue
             try:
                 joints = grasp_posture(world_to_arm(centre, pose, scene.arm), scene.arm)[:3]
@@ -254,7 +258,9 @@ class Session:
         """Park, open, put the target at ``place``, wait for a fresh frame; the truth then."""
         self.robot.arm.open_gripper()
         self.robot.park()
-        for _ in range(3):
+        truth: dict[str, Any] = {}
+        position: list[float] = []
+        for _ in range(3):  # (always runs: the two names above are only for the type checker)
             self.rig.move_target(*place)
             self.shown()
             truth = self.rig.truth()
@@ -276,7 +282,7 @@ class _Recorder:
         self.samples: list[tuple[list[float], list[float]]] = []
 
     @property
-    def training_set(self):  # noqa: ANN201 - train_reaching only takes its len()
+    def training_set(self) -> TrainingSet:  # train_reaching only takes its len()
         return self.net.training_set
 
     def add(self, x: Any, y: Any, source: str = "", **options: Any) -> str:
@@ -315,7 +321,7 @@ def train_seed(session: Session, seed: int, sizes: tuple[int, ...], steps: int) 
             last[0] = time.monotonic()
             say(f"seed {seed}: sweep {done}/{wanted} postures seen")
 
-    report = train_reaching(robot, recorder, biggest, rng, progress)  # type: ignore[arg-type]
+    report = train_reaching(robot, recorder, biggest, rng, progress)  # type: ignore[arg-type]  # a recording stand-in
     sweep_s = time.monotonic() - t0
     robot.park()
     session.carry_robot(DOCKED_X_MM)
@@ -389,7 +395,7 @@ def run(quick: bool, seeds: int, out_dir: Path, regions: tuple[str, ...], sizes:
                   "mm": "mm, rig ground truth, grasp point to target centre", "*_px": "px", "*_mm": "mm",
                   "*_s": "s (wall clock)", "*_deg": "deg", "n / attempts / unmeasured_* / refused": "reaches"},
         "quick": quick,
-        "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "seeds": list(range(seeds)), "sizes": list(sizes), "regions": list(regions), "train_steps": steps,
         "prefixes": {"nested": True, "order": "halton index",
                      "note": f"one sweep of {max(sizes)} postures per seed; the size-n set is its first n samples "
@@ -444,7 +450,8 @@ def run(quick: bool, seeds: int, out_dir: Path, regions: tuple[str, ...], sizes:
         "total_mm": sum(t["mm"] is None for t in trials),
         "by_reason": _count(t["reason"] for t in trials if t["px_vision"] is None or t["mm"] is None),
     }
-    out["paper_table_1_px"] = {str(n): {**dict(zip(REGIONS, row[:7])), "mean": row[7]} for n, row in PAPER_TABLE_1.items()}
+    out["paper_table_1_px"] = {str(n): {**dict(zip(REGIONS, row[:7])), "mean": row[7]}
+                               for n, row in PAPER_TABLE_1.items()}
     out["target_px"] = {str(n): row[7] / 2 for n, row in PAPER_TABLE_1.items()}
     out["wall_time_s"] = round(time.monotonic() - started, 1)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -572,7 +579,7 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): error by training-set size, per seed (spread over
     seeds) and per region, beside the paper's Table 1, and the calibrated peer; one plot."""
     from bench.results import Experiment, collisions_with
@@ -594,10 +601,10 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
         return means
 
     for size in sizes:
-        exp.add(f"first reach, {size} samples, mean of regions (true image points)", seed_means("network", "px_true", size),
-                "px", paper=paper[str(size)]["mean"], headline=size in (22, 63))
-        exp.add(f"first reach, {size} samples, mean of regions (vision)", seed_means("network", "px_vision", size), "px",
-                paper=paper[str(size)]["mean"], note="" if any(seed_means("network", "px_vision", size)) else
+        exp.add(f"first reach, {size} samples, mean of regions (true image points)",
+                seed_means("network", "px_true", size), "px", paper=paper[str(size)]["mean"], headline=size in (22, 63))
+        exp.add(f"first reach, {size} samples, mean of regions (vision)", seed_means("network", "px_vision", size),
+                "px", paper=paper[str(size)]["mean"], note="" if any(seed_means("network", "px_vision", size)) else
                 "the gripper's pads were hidden in every reach")
         # The paper's note under Table 1: 15 px are about 10 mm.
         exp.add(f"first reach, {size} samples, mean of regions", seed_means("network", "mm", size), "mm",
@@ -630,7 +637,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
     return exp
 
 
-def _plot_by_size(exp: "Experiment", sizes: list[int], out_dir: Path) -> str:
+def _plot_by_size(exp: Experiment, sizes: list[int], out_dir: Path) -> str:
     plt = pyplot()
 
     def series(suffix: str, unit: str, method: str = "novice") -> tuple[list[float | None], list[float | None]]:

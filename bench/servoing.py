@@ -28,10 +28,12 @@ How it is measured
   after a move that did not help and regrows after one that did), looks, and updates J by
   Broyden's rank-one rule. The goal is first a hover point ``HOVER_PX`` above the target in
   both images (rows; to within twice the threshold), then the target itself: the gripper comes
-  down onto the target, as NOVICE's reach arrives from above, instead of sweeping into it. A move that loses the gripper from view is undone (one more move)
-  and the radius halved (more than ``MAX_LOST`` such moves in a row: "gripper lost from view"); a step leaving the arm's limits is shortened three times, then the
-  run fails "joint limits". Stop: error under ``ControllerConfig().reach_threshold_px`` or
-  after ``MAX_MOVES`` moves; the arm is left at the best posture seen (a move back if needed).
+  down onto the target, as NOVICE's reach arrives from above, instead of sweeping into it.
+  A move that loses the gripper from view is undone (one more move) and the radius halved
+  (more than ``MAX_LOST`` such moves in a row: "gripper lost from view"); a step leaving the
+  arm's limits is shortened three times, then the run fails "joint limits". Stop: error under
+  ``ControllerConfig().reach_threshold_px`` or after ``MAX_MOVES`` moves; the arm is left at
+  the best posture seen (a move back if needed).
 * Starts: "parked" (the arm's park posture, where the reach starts; the gripper is out of both
   views there, so the servo's first move is to a fixed ready posture, the middle of the
   controller's joint bounds, counted as a move) and "rough" (the posture
@@ -78,13 +80,14 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 KEY = "servoing"
 SERVO = "broyden servo"
@@ -100,7 +103,7 @@ MIN_STEP_DEG = 0.25
 MAX_MOVES = 25
 HOVER_PX = 12.0  # the first goal: this far above the target in both images (rows), then down onto it
 MAX_LOST = 3  # consecutive moves that lose the gripper from view before the servo gives up
-PERTURBATION = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
+PERTURBATION: dict[str, dict[str, Any]] = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
 SIDES = ("left", "right")
 
 _T0 = time.monotonic()
@@ -303,7 +306,7 @@ class Meter:
             set_arm(joints)
             if self.counting:
                 self.moves += 1
-        robot.set_arm = counted  # type: ignore[method-assign]
+        robot.set_arm = counted
 
     def start(self, before: dict[str, Any], target: list[float]) -> None:
         self.moves, self.curve, self.before, self.target, self.counting = 0, [], before, target, True
@@ -333,7 +336,8 @@ def _finals(meter: Meter, run: dict[str, Any], best_px: float | None, threshold:
     run["final_px_true"] = final["px_true"]
     run["final_mm"] = final["mm"]
     now = meter.session.rig.truth()["target"]["position_mm"]
-    run["target_displaced_mm"] = float(math.dist(now, meter.before["target"]["position_mm"]))  # type: ignore[index]
+    assert meter.before is not None  # set by start()
+    run["target_displaced_mm"] = float(math.dist(now, meter.before["target"]["position_mm"]))
     held = math.inf
     for point in run["curve"]:
         if point["px"] is not None:
@@ -375,6 +379,7 @@ def run_novice(session: Any, skills: Any, meter: Meter, place: tuple[float, floa
         return seen
     skills._observe_gripper = watched
     reach_joints = None
+    reach_moves: int | None = None
     try:
         reach = skills.reach()
         reach_moves = meter.moves
@@ -393,7 +398,7 @@ def run_novice(session: Any, skills: Any, meter: Meter, place: tuple[float, floa
     except DriverError as exc:
         stop = acknowledge_stop(session.robot, exc)
         ok, reason, adjust = False, f"{'collision stop' if stop else 'device error'}: {exc}", None
-        if "reach_moves" not in locals():
+        if reach_moves is None:
             reach_moves = meter.moves
     finally:
         skills._observe_gripper = observe
@@ -401,6 +406,7 @@ def run_novice(session: Any, skills: Any, meter: Meter, place: tuple[float, floa
     collisions = take_collisions(session.rig)  # rig truth: the reach's and the adjusting's (all counted once)
     parked["collisions"], rough["collisions"] = collisions, []
     best = None if adjust is None else adjust.data.get("best_error_px")
+    assert reach_moves is not None  # set by the try block, or by its except
     for r, offset in ((parked, 0), (rough, reach_moves)):
         r.update(ok=ok, reason=reason if ok else _reason(reason), converged=ok, moves=meter.moves - offset,
                  explore_moves=3 * int(adjust.data.get("probes", 0) / 3) if adjust is not None else None,
@@ -457,7 +463,7 @@ def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str
         features = look()
         meter.record(gripper_vector(features))
         return features
-    robot.look = watched_look  # type: ignore[method-assign]
+    robot.look = watched_look
     try:
         result = servo.run(target)
     except DriverError as exc:
@@ -465,7 +471,7 @@ def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str
         result = {"ok": False, "reason": f"{'collision stop' if stop else 'device error'}: {exc}",
                   "moves": servo.moves, "best_error_px": None}
     finally:
-        robot.look = look  # type: ignore[method-assign]
+        robot.look = look
         meter.counting = False
     run["collisions"] = take_collisions(session.rig)  # rig truth, the servo's own moves
     run["collision_stops"] = servo.collision_stops
@@ -496,7 +502,7 @@ def run(quick: bool, out_dir: Path, data_dir: Path, regions: tuple[str, ...]) ->
                   "*_mm / mm": "mm, rig ground truth, grasp point to target centre as placed",
                   "moves / moves_to_threshold / explore_moves / move": "arm motions (Robot.set_arm calls)",
                   "*_s": "s (wall clock)", "*_deg": "deg"},
-        "quick": quick, "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "quick": quick, "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "seeds": [0], "threshold_px": threshold, "max_moves": MAX_MOVES, "explore_deg": EXPLORE_DEG,
         "damping": DAMPING, "max_step_deg": MAX_STEP_DEG, "max_adjust_steps": ControllerConfig().max_adjust_steps,
         "regions": list(regions), "perturbation": PERTURBATION,
@@ -567,7 +573,7 @@ def rows(raw: dict[str, Any]) -> list[dict[str, Any]]:
                     continue
 
                 def mean(key: str, only: list[dict[str, Any]] | None = None) -> float | None:
-                    values = [r[key] for r in (mine if only is None else only) if r.get(key) is not None]
+                    values = [r[key] for r in (mine if only is None else only) if r.get(key) is not None]  # noqa: B023 - called at once, within this iteration
                     return statistics.fmean(values) if values else None
                 converged = [r for r in mine if r["converged"]]
                 failures: dict[str, int] = {}

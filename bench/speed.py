@@ -40,8 +40,8 @@ def run(quick: bool) -> dict[str, Any]:
         member = net.members[0]
         u = net.in_scaler.encode(x)
         target = np.clip(net.out_code.encode(net.training_set.y[0]), 0.25, 0.75)
-        nets[name] = {"sizes": list(net.sizes), "predict_us": _median_us(lambda: net.predict(x), repeats),
-                      "train_step_us": _median_us(lambda: member._train_step(u, target), repeats)}
+        nets[name] = {"sizes": list(net.sizes), "predict_us": _median_us(lambda: net.predict(x), repeats),  # noqa: B023 - called at once, within this iteration
+                      "train_step_us": _median_us(lambda: member._train_step(u, target), repeats)}  # noqa: B023 - called at once, within this iteration
     return {"quick": quick, "vision": vision, "networks": nets, "wall_s": time.monotonic() - started}
 
 
@@ -56,8 +56,9 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         shape = "-".join(map(str, net["sizes"]))
         exp.add(f"{name} ({shape}) predict, median", [net["predict_us"]], "µs", headline=name == "reaching")
         exp.add(f"{name} ({shape}) one training step, median", [net["train_step_us"]], "µs")
-    exp.notes.append(f"{vision['pairs_timed']} pairs of 256x240 frames rendered by the rig (the scene's image realism on: "
-                     "lighting, camera gains, distractors, noise, distortion; no JPEG, the camera server adds that), "
+    exp.notes.append(f"{vision['pairs_timed']} pairs of 256x240 frames rendered by the rig "
+                     "(the scene's image realism on: lighting, camera gains, distractors, noise, distortion; "
+                     "no JPEG, the camera server adds that), "
                      "each copied just before it is timed as a freshly decoded frame would be; one core.")
     exp.plots.append(_plot(raw, out_dir))
     return exp

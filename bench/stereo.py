@@ -50,13 +50,16 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.plots import pyplot, save
 from simrig.camera_model import CameraModel
 from simrig.scene import Scene
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 SIDES = ("left", "right")
 # The paper's appendix table: (left px, right px) -> target x, z and position error (mm).
@@ -113,24 +116,31 @@ def triangulate(cams: dict[str, CameraModel], uv: dict[str, tuple[float, float]]
     return (p1 + s * d1 + p2 + t * d2) / 2.0
 
 
+def _project(cam: CameraModel, point: np.ndarray) -> tuple[float, float]:
+    uv = cam.project(point, POSE)
+    if uv is None:
+        raise ValueError(f"point {point.tolist()} is behind the camera")
+    return uv
+
+
 def outward_sign(cams: dict[str, CameraModel], point: np.ndarray) -> dict[str, int]:
     """Per camera, the sign of du that turns its ray outward (the paper's positive error):
     found by moving the point a little away from the other camera and projecting it."""
     signs = {}
     for side, away in (("left", 1.0), ("right", -1.0)):  # platform y: left camera at +y
         cam = cams[side]
-        u0 = cam.project(point, POSE)[0]
-        u1 = cam.project(point + np.array([0.0, away * 5.0, 0.0]), POSE)[0]
+        u0 = _project(cam, point)[0]
+        u1 = _project(cam, point + np.array([0.0, away * 5.0, 0.0]))[0]
         signs[side] = 1 if u1 > u0 else -1
     return signs
 
 
 def cases(signs: dict[str, int]) -> list[dict[str, Any]]:
-    out = []
+    out: list[dict[str, Any]] = []
     for row in PAPER_TABLE:
-        l, r = row["left"], row["right"]
-        out.append({"name": f"left {l:+d}, right {r:+d} (u)", "paper_pixels": [l, r],
-                    "du": {"left": l * signs["left"], "right": r * signs["right"]}, "dv": {"left": 0, "right": 0}})
+        lpx, rpx = row["left"], row["right"]
+        out.append({"name": f"left {lpx:+d}, right {rpx:+d} (u)", "paper_pixels": [lpx, rpx],
+                    "du": {"left": lpx * signs["left"], "right": rpx * signs["right"]}, "dv": {"left": 0, "right": 0}})
     for name, paper, shift in EXTRA_CASES:
         out.append({"name": name, "paper_pixels": paper,
                     "du": {s: shift[s][0] * signs[s] for s in SIDES}, "dv": {s: shift[s][1] for s in SIDES}})
@@ -144,9 +154,10 @@ def paper_frame(point: np.ndarray, scene: Scene) -> dict[str, float]:
 
 def evaluate(cams: dict[str, CameraModel], point: np.ndarray, scene: Scene,
              the_cases: list[dict[str, Any]]) -> dict[str, Any]:
-    uv = {side: cams[side].project(point, POSE) for side in SIDES}
-    if any(p is None or not cams[side].in_image(p) for side, p in uv.items()):
-        raise ValueError(f"point {point.tolist()} is not seen by both cameras: {uv}")
+    projected = {side: cams[side].project(point, POSE) for side in SIDES}
+    uv = {side: p for side, p in projected.items() if cams[side].in_image(p)}
+    if len(uv) != len(projected):
+        raise ValueError(f"point {point.tolist()} is not seen by both cameras: {projected}")
     truth = paper_frame(point, scene)
     results = []
     for case in the_cases:
@@ -238,7 +249,8 @@ def run(scene: Scene | None = None) -> dict[str, Any]:
 
 def print_table(out: dict[str, Any]) -> None:
     cam = out["cameras"]
-    print(f"bench.stereo: the rig's camera model (baseline {cam['baseline_mm']:g} mm, vergence {cam['vergence_deg']:g}°, "
+    print(f"bench.stereo: the rig's camera model (baseline {cam['baseline_mm']:g} mm, "
+          f"vergence {cam['vergence_deg']:g}°, "
           f"tilt {cam['tilt_down_deg']:g}° down, f = {cam['focal_px']:.1f} px, k1 = {cam['k1']:g}; "
           f"{cam['deg_per_px_at_centre']:.4f}°/px at the centre, {cam['floor_deg_per_px_at_centre']:.4f}° in the "
           f"floor plane; the paper: {out['planar']['paper_deg_per_px']}°/px)")
@@ -257,12 +269,12 @@ def print_table(out: dict[str, Any]) -> None:
             line = (f"  {result['case']:28s} {e['x']:7.1f} {e['z']:8.1f} {result['error_height_mm']:6.1f} "
                     f"{result['error_mm']:8.2f} {result['error_floor_mm']:9.2f}")
             if at_paper and case["paper_pixels"] is not None:
-                l, r = case["paper_pixels"]
-                paper = next(p for p in out["paper_table"] if p["left"] == l and p["right"] == r)
-                eq = next(p for p in planar_paper if p["left"] == l and p["right"] == r)
-                eq_rig = next(p for p in planar_rig if p["left"] == l and p["right"] == r)
-                line += (f"   {paper['x_mm']:8.1f} {paper['z_mm']:7.1f} {paper['error_mm']:5.1f}  {eq['error_mm']:5.2f} "
-                         f"{eq_rig['error_mm']:7.2f}")
+                lpx, rpx = case["paper_pixels"]
+                paper = next(p for p in out["paper_table"] if p["left"] == lpx and p["right"] == rpx)
+                eq = next(p for p in planar_paper if p["left"] == lpx and p["right"] == rpx)
+                eq_rig = next(p for p in planar_rig if p["left"] == lpx and p["right"] == rpx)
+                line += (f"   {paper['x_mm']:8.1f} {paper['z_mm']:7.1f} {paper['error_mm']:5.1f}  "
+                         f"{eq['error_mm']:5.2f} {eq_rig['error_mm']:7.2f}")
             print(line)
     print("\n(paper: its appendix table; eqs.: its eqs. 3, 6, 7 recomputed with 0.1176°/px; eqs.rig: the same with "
           "the rig's floor-plane angle per pixel. x is signed here, the paper prints its magnitude. dh: height error, "
@@ -286,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view: per paper case the rig's 3-D error at the paper's point beside the
     paper's table; the docked target; one plot of error against depth."""
     from bench.results import Experiment
@@ -300,16 +312,16 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
         case = by_case[result["case"]]
         if case["paper_pixels"] is None or case["paper_pixels"] == [0, 0]:
             continue
-        l, r = case["paper_pixels"]
-        paper = next(p for p in raw["paper_table"] if p["left"] == l and p["right"] == r)
+        lpx, rpx = case["paper_pixels"]
+        paper = next(p for p in raw["paper_table"] if p["left"] == lpx and p["right"] == rpx)
         exp.add(f"{result['case']} at the paper's point: 3-D error", [result["error_mm"]], "mm", seeds=[],
-                paper=paper["error_mm"], headline=(l, r) in ((1, 0), (1, 1)))
+                paper=paper["error_mm"], headline=(lpx, rpx) in ((1, 0), (1, 1)))
         exp.add(f"{result['case']} at the paper's point: floor-plane error (eq. 7)", [result["error_floor_mm"]], "mm",
                 seeds=[], paper=paper["error_mm"])
         exp.add(f"{result['case']} at the paper's point: estimated z", [paper_point["paper_frame_mm"]["z"]
                                                                        + result["error_z_mm"]], "mm", seeds=[],
                 paper=paper["z_mm"])
-        eq = next(p for p in raw["planar"]["paper_formula_paper_deg"] if p["left"] == l and p["right"] == r)
+        eq = next(p for p in raw["planar"]["paper_formula_paper_deg"] if p["left"] == lpx and p["right"] == rpx)
         exp.add(f"{result['case']} at the paper's point: 3-D error", [eq["error_mm"]], "mm", seeds=[],
                 method="paper eqs. 3, 6, 7 recomputed", paper=paper["error_mm"])
     for result in paper_point["results"]:
@@ -329,17 +341,21 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
         f"The paper's point is where the optical axes meet: z = {meet['z']:.1f} mm ahead of the baseline, "
         f"{meet['height']:.0f} mm high (the rig's cameras look 18° down, the paper's model is planar).")
     exp.notes.append(
-        f"The rig's column is {cam['deg_per_px_at_centre']:.4f}° at the centre ({cam['floor_deg_per_px_at_centre']:.4f}° "
+        f"The rig's column is {cam['deg_per_px_at_centre']:.4f}° at the centre "
+        f"({cam['floor_deg_per_px_at_centre']:.4f}° "
         f"in the floor plane through the tilt) against the paper's 0.1176° (30°/256 is 0.1172°); the tilt also makes a "
         f"depth error a height error, so the 3-D error exceeds the floor-plane one.")
-    exp.notes.append("The paper's table truncates: its eqs. give 7.78 and 7.67 mm where it prints 7.7 and 7.6; its x is a "
-                     "magnitude (eq. 3 gives -1.14 mm for left +1). The docked target is the standard scene's, robot at "
-                     "x = 950 mm, about 730 mm ahead of the baseline: nearer than the paper's point, so smaller errors.")
+    exp.notes.append("The paper's table truncates: its eqs. give 7.78 and 7.67 mm where it prints 7.7 and 7.6; "
+                     "its x is a magnitude (eq. 3 gives -1.14 mm for left +1). The docked target is the standard "
+                     "scene's, robot at x = 950 mm, about 730 mm ahead of the baseline: nearer than the paper's point, "
+                     "so smaller errors.")
     one = next((r for r in docked["results"] if r["case"].startswith("left +1, right +0")), None)
     if one is not None:
-        exp.notes.append(f"At the docked target one column off in one image moves the estimate {one['error_mm']:.1f} mm "
+        both_ways = next(r["error_mm"] for r in docked["results"] if r["case"].startswith("left +1, right +1"))
+        exp.notes.append(f"At the docked target one column off in one image moves the estimate "
+                         f"{one['error_mm']:.1f} mm "
                          f"(both images the same way: "
-                         f"{next(r['error_mm'] for r in docked['results'] if r['case'].startswith('left +1, right +1')):.1f}"
+                         f"{both_ways:.1f}"
                          " mm); the paper (5.3.4) puts its own single-pixel error on the order of its reaching errors.")
     exp.plots.append(_plot(raw, out_dir))
     return exp

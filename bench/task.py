@@ -51,10 +51,13 @@ import threading
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bench.common import FINGERPRINT, copy_of, ensure_trained
 from bench.plots import pyplot, save
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 NEAR_SIDE_SEEDS = (3, 4, 6, 7, 10, 12)  # tests/test_controller_hil.py
 NAVIGATION_SEEDS = (8, 9, 13, 14)
@@ -95,7 +98,8 @@ def needs_navigation(seed: int) -> bool:
 def unseen_seeds(near_side: int = FULL_NEAR_SIDE, navigation: int = FULL_NAVIGATION,
                  start: int = UNSEEN_FROM_SEED) -> list[int]:
     """The first ``near_side`` near-side and ``navigation`` navigating scenes from seed ``start`` on."""
-    near, deep = [], []
+    near: list[int] = []
+    deep: list[int] = []
     seed = start
     while len(near) < near_side or len(deep) < navigation:
         group = deep if needs_navigation(seed) else near
@@ -223,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'seed':>4} {'navig':>5} {'grasped':>7} {'robot s':>7} {'m':>5} {'ops':>4} {'reaches':>7} "
           f"{'adjust':>6} {'wall s':>6}  reason")
     for d in raw["docks"]:
-        print(f"{d['seed']:>4} {str(d['navigated']):>5} {str(d['ok'] and d['held']):>7} {d['robot_s']:>7.0f} "
+        print(f"{d['seed']:>4} {d['navigated']!s:>5} {d['ok'] and d['held']!s:>7} {d['robot_s']:>7.0f} "
               f"{d['distance_mm'] / 1000:>5.2f} {d['operations']:>4} {d['reach_attempts']:>7} "
               f"{d['adjust_steps']:>6} {d['wall_s']:>6.0f}  {d['reason']}")
     print(f"wall time {raw['wall_s']:.0f} s (setting up {raw.get('setup_wall_s', 0):.0f} s); "
@@ -235,7 +239,7 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): success rate, robot time, distance driven, wall
     time and operations, with and without navigation, beside the paper's section 6."""
     from bench.results import Experiment
@@ -334,7 +338,8 @@ def _plots(docks: list[dict[str, Any]], out_dir: Path) -> list[str]:
     if shown is not None:
         from harness.demo import plot_path
 
-        plot_path(_odometry_from_start(shown["path"], shown.get("start")), shown.get("scene"), out_dir / "task-path.png")
+        plot_path(_odometry_from_start(shown["path"], shown.get("start")), shown.get("scene"),
+                  out_dir / "task-path.png")
         if (out_dir / "task-path.png").is_file():
             names.append("task-path.png")
 

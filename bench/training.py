@@ -29,10 +29,13 @@ import logging
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bench.common import COST_FILE, FINGERPRINT, ensure_trained, has_networks
 from bench.plots import pyplot
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 PAPER_TRAINING_MIN = 20.0
 PAPER_QUOTE = ("\"A sequence of platform motions and arm manipulations is required to train the controller. "
@@ -88,7 +91,7 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): robot and wall time to collect and fit all five
     networks (paper: approximately twenty minutes), per procedure, and the sample counts."""
     from bench.results import Experiment

@@ -67,7 +67,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -81,6 +81,9 @@ from noviced.skills import Networks, Skills
 from noviced.vision import StereoFeatures
 from simrig.rig import Rig
 from simrig.scene import Scene
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 TIME_SCALE = 10.0
 RIG_SEED = 0
@@ -154,13 +157,13 @@ def _truth(rig: Rig) -> dict[str, Any]:
     image = truth["image"]
     cx = {side: rig.world.cameras[side].principal_point[0] for side in SIDES}
     seen = all(image[s]["target_visible"] for s in SIDES)
-    slopes = [truth["edges"][s].get("slope") if truth["edges"][s] else None for s in SIDES]
+    left, right = (truth["edges"][s].get("slope") if truth["edges"][s] else None for s in SIDES)
     return {
         "heading_deg": pose["heading_deg"],
         "bearing_error_deg": _wrap(bearing - pose["heading_deg"]),
         "square_error_deg": _wrap(pose["heading_deg"] - rig.scene.table.yaw_deg),
         "centre_px": (sum(image[s]["target"][0] - cx[s] for s in SIDES) / 2.0) if seen else None,
-        "mean_slope": (slopes[0] + slopes[1]) / 2.0 if None not in slopes else None,
+        "mean_slope": (left + right) / 2.0 if left is not None and right is not None else None,
     }
 
 
@@ -246,7 +249,7 @@ def run(quick: bool, data_dir: Path, out_dir: Path) -> dict[str, Any]:
     offsets = OFFSETS_QUICK if quick else OFFSETS_FULL
     out: dict[str, Any] = {
         "bench": "turning", "schema": 1, "quick": quick,
-        "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "seeds": [RIG_SEED], "training_scene_seed": TRAINING_SEED,
         "training_wall_s": cost.get("wall_s"),
         "scene": "simrig.scene.Scene() (standard: table yaw 0, near edge x = 1350 mm, target (1480, 0) mm)",
@@ -324,7 +327,10 @@ def _line(trial: dict[str, Any]) -> str:
         return f"{head} {trial.get('reason')}"
     key = "vision_px" if trial["operation"] == "centering" else "vision_slope"
     b, a = trial["before"], trial["after"]
-    fmt = (lambda v: "-" if v is None else f"{v:.3g}")
+
+    def fmt(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3g}"
+
     return (f"{head} turned {trial['rotation_deg']:+.2f} (true {trial['true_rotation_deg']:+.2f}) deg; "
             f"{key} {fmt(b[key])} -> {fmt(a[key])}, true {b['true_deg']:+.2f} -> {a['true_deg']:+.2f} deg")
 
@@ -387,7 +393,8 @@ def print_tables(out: dict[str, Any]) -> None:
              f"{out['training_geometry']['near_edge_mm']:.0f} mm" if out.get("training_geometry") else ""))
     print(f"linear fit from the stored turns: centering {lin['centering']['samples_kept']} turns, "
           f"{lin['centering']['ratio_per_deg'][0]:.2f} px/deg (summed); paralleling "
-          f"{lin['paralleling']['samples_kept']} turns, {lin['paralleling']['ratio_per_deg'][0]:.4f} slope/deg (summed)")
+          f"{lin['paralleling']['samples_kept']} turns, "
+          f"{lin['paralleling']['ratio_per_deg'][0]:.4f} slope/deg (summed)")
     for operation, vision, unit in (("centering", "vision_px", "px"), ("paralleling", "vision_slope", "slope")):
         true_image = "true_px" if operation == "centering" else "true_slope"
         print(f"\n{operation}: |residual| after one turn, mean ± sd over start offsets; left = |after / before|, "
@@ -426,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view: per operation, distance and method the residual after one turn
     (vision and truth); the pre-processed network is ``novice``, the others are peers."""
     from bench.results import Experiment
@@ -487,8 +494,9 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> "Experiment":
                          "image differences) and all learnt from the same turns made at one distance, so a "
                          "difference between the methods here, not the distance effect itself, is what would "
                          "tell them apart.")
-    exp.notes.append("Paralleling's vision residual is the mean of the two slopes (the skill's own error): square to the "
-                     "edge the converging cameras see equal and opposite slopes, so their mean, not each, goes to zero.")
+    exp.notes.append("Paralleling's vision residual is the mean of the two slopes (the skill's own error): "
+                     "square to the edge the converging cameras see equal and opposite slopes, so their mean, "
+                     "not each, goes to zero.")
     exp.plots.append(_plot(raw, out_dir))
     return exp
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import logging
 import math
@@ -165,7 +166,7 @@ def _save_pair(cameras: StereoPair, out: Path, name: str) -> None:
 
 
 def path_length_mm(path: list[dict[str, float]]) -> float:
-    return float(sum(math.dist((a["x"], a["y"]), (b["x"], b["y"])) for a, b in zip(path, path[1:])))
+    return float(sum(math.dist((a["x"], a["y"]), (b["x"], b["y"])) for a, b in itertools.pairwise(path)))
 
 
 def plot_path(path: list[dict[str, float]], scene: dict[str, Any] | None, where: Path) -> None:

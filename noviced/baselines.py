@@ -53,9 +53,10 @@ import logging
 import math
 import threading
 import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping, Sequence, get_type_hints
+from typing import Any, get_type_hints
 
 import numpy as np
 
@@ -235,7 +236,7 @@ class LinearTurning:
 
     # --- what the trainer and the store call ---
 
-    def train(self, n_steps: int, rng: np.random.Generator) -> int:  # noqa: ARG002 - the trainer's signature
+    def train(self, n_steps: int, rng: np.random.Generator) -> int:  # the trainer's signature
         """Nothing to iterate: the fit is closed form and is redone when the set changes."""
         return 0
 
@@ -392,7 +393,7 @@ class Calibration:
     arm: ArmCalibration
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "Calibration":
+    def from_dict(cls, data: Mapping[str, Any]) -> Calibration:
         """Build from a plain dict / TOML table; CalibrationError naming the key on any fault."""
         if not isinstance(data, Mapping):
             raise CalibrationError(f"a calibration must be a table, got {type(data).__name__}")
@@ -404,7 +405,7 @@ class Calibration:
         return calibration
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "Calibration":
+    def from_file(cls, path: str | Path) -> Calibration:
         try:
             data = tomllib.loads(Path(path).read_text())
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
@@ -623,7 +624,7 @@ class CalibratedReacher:
         return out[0] if x.ndim == 1 else out
 
     def add(self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, source: str = "",
-            stale_error: float | None = None, stale_radius: float = 0.0) -> str:  # noqa: ARG002 - Network.add's
+            stale_error: float | None = None, stale_radius: float = 0.0) -> str:  # Network.add's
         """Keeps nothing: the calibrated method does not adapt (paper 5.3.1)."""
         return "ignored"
 
@@ -634,7 +635,7 @@ class CalibratedReacher:
         diff = self.predict(np.asarray(x, dtype=np.float64)) - np.asarray(y, dtype=np.float64)
         return float(np.sqrt(np.nanmean(diff * diff))) if np.isfinite(diff).any() else float("nan")
 
-    def train(self, n_steps: int, rng: np.random.Generator) -> int:  # noqa: ARG002 - the trainer's signature
+    def train(self, n_steps: int, rng: np.random.Generator) -> int:  # the trainer's signature
         return 0
 
     def state(self) -> dict[str, Any]:
@@ -750,16 +751,19 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
         seen = [v for v in views if v.corners(side) is not None]
         if len(seen) < 4:
             raise BaselineError(f"{side} camera found the board in {len(seen)} views; at least 4 are needed")
-        image_points = [v.corners(side).astype(np.float32).reshape(-1, 1, 2) for v in seen]  # type: ignore[union-attr]
+        image_points = [c.astype(np.float32).reshape(-1, 1, 2) for v in seen if (c := v.corners(side)) is not None]
         guess = np.array([[1.0, 0.0, width / 2 - 0.5], [0.0, 1.0, height / 2 - 0.5], [0.0, 0.0, 1.0]])
         rms, matrix, dist, _, _ = cv2.calibrateCamera([planar] * len(seen), image_points, (width, height), guess,
                                                       None, flags=flags)
         # Every corner in the platform frame through the nominal arm, then one PnP for the camera's pose.
-        world, pixels = [], []
+        world: list[np.ndarray] = []
+        pixels: list[np.ndarray] = []
         for v in seen:
+            if (corners := v.corners(side)) is None:  # (seen has them all)
+                continue
             rotation, origin = gripper_pose(v.joints_deg, arm)
             world.append(board @ rotation.T + origin)
-            pixels.append(v.corners(side))
+            pixels.append(corners)
         world_pts, pixel_pts = np.concatenate(world), np.concatenate(pixels)
         ok, rvec, tvec = cv2.solvePnP(world_pts, pixel_pts, matrix, dist, flags=cv2.SOLVEPNP_EPNP)
         if not ok:
@@ -796,8 +800,8 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
     if len(both) >= 3:
         (ml, dl), (mr, dr) = intrinsics["left"], intrinsics["right"]
         rms, *_, rot, trans, _, _ = cv2.stereoCalibrate(
-            [planar] * len(both), [v.left.astype(np.float32).reshape(-1, 1, 2) for v in both],  # type: ignore[union-attr]
-            [v.right.astype(np.float32).reshape(-1, 1, 2) for v in both],  # type: ignore[union-attr]
+            [planar] * len(both), [v.left.astype(np.float32).reshape(-1, 1, 2) for v in both if v.left is not None],
+            [v.right.astype(np.float32).reshape(-1, 1, 2) for v in both if v.right is not None],
             ml, dl, mr, dr, (width, height), flags=cv2.CALIB_FIX_INTRINSIC)
         through_arm = np.linalg.norm(np.subtract(cameras["left"]["position_mm"], cameras["right"]["position_mm"]))
         report["stereo"] = {"views_both": len(both), "rms_px": float(rms), "baseline_mm": float(np.linalg.norm(trans)),
@@ -808,7 +812,20 @@ def calibrate_from_board(views: Sequence[BoardView], corners_gripper_mm: Sequenc
 
 
 __all__ = [
-    "ArmCalibration", "BaselineError", "BoardView", "calibrate_from_board", "find_board", "gripper_pose",
-    "pose_angles", "CalibratedReacher", "Calibration", "CalibrationError", "CameraCalibration",
-    "LinearTurning", "NotFitted", "Triangulation", "linear_centering", "linear_paralleling",
+    "ArmCalibration",
+    "BaselineError",
+    "BoardView",
+    "CalibratedReacher",
+    "Calibration",
+    "CalibrationError",
+    "CameraCalibration",
+    "LinearTurning",
+    "NotFitted",
+    "Triangulation",
+    "calibrate_from_board",
+    "find_board",
+    "gripper_pose",
+    "linear_centering",
+    "linear_paralleling",
+    "pose_angles",
 ]

@@ -35,9 +35,10 @@ import os
 import secrets
 import threading
 import zlib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -184,7 +185,7 @@ class SampleJournal:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._drop_torn_tail()
             fresh = not self.path.exists() or self.path.stat().st_size == 0
-            self._file = open(self.path, "ab")
+            self._file = open(self.path, "ab")  # noqa: SIM115 - the journal's append handle, closed by close()
             if fresh:
                 self._file.write(f"{HEADER} {self.fingerprint}\n".encode())
         return self._file
@@ -308,7 +309,7 @@ class SampleJournal:
     def _set_aside(self, why: str, kind: str = "damaged") -> None:
         """Keep a journal that cannot be (fully) replayed, as ``samples.journal.<kind>-<time>``
         (never delete it); the next record starts a new one."""
-        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S%fZ")
         target = self.path.with_name(f"{JOURNAL}.{kind}-{stamp}")
         if self._file is not None:
             self._file.close()

@@ -69,12 +69,14 @@ and never waits for the trainer's lock.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import threading
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Callable, Mapping, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -153,7 +155,7 @@ class MLP:
         self.init_range = (low, high)
         self.rng_seed = int(rng_seed)
         rng = np.random.default_rng(self.rng_seed)
-        self.weights = [rng.uniform(low, high, size=(n_out, n_in)) for n_in, n_out in zip(sizes[:-1], sizes[1:])]
+        self.weights = [rng.uniform(low, high, size=(n_out, n_in)) for n_in, n_out in itertools.pairwise(sizes)]
         self.biases = [rng.uniform(low, high, size=n_out) for n_out in sizes[1:]]
         # Delta w(n) of equation (5): the previous update, which momentum carries over.
         self.weight_deltas = [np.zeros_like(w) for w in self.weights]
@@ -201,7 +203,8 @@ class MLP:
         x = np.asarray(x, dtype=np.float64)
         t = np.asarray(t, dtype=np.float64)
         if x.shape != (self.n_inputs,) or t.shape != (self.n_outputs,):
-            raise ValueError(f"expected x shape ({self.n_inputs},) and t shape ({self.n_outputs},), got {x.shape}, {t.shape}")
+            raise ValueError(f"expected x shape ({self.n_inputs},) and t shape ({self.n_outputs},), "
+                             f"got {x.shape}, {t.shape}")
         if not (t.min() >= OUTPUT_LOW - _TARGET_SLACK and t.max() <= OUTPUT_HIGH + _TARGET_SLACK):
             raise ValueError(f"targets must lie in {OUTPUT_LOW}..{OUTPUT_HIGH}, got {t.tolist()}")
         if not np.all(np.isfinite(x)):
@@ -302,12 +305,12 @@ class MLP:
         }
 
     @classmethod
-    def from_state(cls, state: Mapping[str, Any]) -> "MLP":
+    def from_state(cls, state: Mapping[str, Any]) -> MLP:
         """Rebuild from ``state()``; raises ValueError naming what is malformed."""
         sizes = [int(n) for n in state["sizes"]]
         mlp = cls(sizes, int(state["rng_seed"]), float(state["learning_rate"]), float(state["momentum"]),
-                  tuple(float(v) for v in state["init_range"]))  # type: ignore[arg-type]
-        expected_w = [(n_out, n_in) for n_in, n_out in zip(sizes[:-1], sizes[1:])]
+                  tuple(float(v) for v in state["init_range"]))  # type: ignore[arg-type]  # MLP checks the pair
+        expected_w = [(n_out, n_in) for n_in, n_out in itertools.pairwise(sizes)]
         expected_b = [(n_out,) for n_out in sizes[1:]]
         for key, shapes in (("weights", expected_w), ("biases", expected_b),
                             ("weight_deltas", expected_w), ("bias_deltas", expected_b)):
@@ -318,7 +321,8 @@ class MLP:
             for index, (array, shape) in enumerate(zip(arrays, shapes)):
                 array = np.asarray(array)
                 if array.shape != shape or array.dtype != np.float64:
-                    raise ValueError(f"MLP state: {key}[{index}] is {array.dtype}{array.shape}, expected float64{shape}")
+                    raise ValueError(f"MLP state: {key}[{index}] is {array.dtype}{array.shape}, "
+                                     f"expected float64{shape}")
                 if not np.all(np.isfinite(array)):
                     raise ValueError(f"MLP state: {key}[{index}] holds non-finite values")
                 checked.append(np.array(array, copy=True))
@@ -326,7 +330,7 @@ class MLP:
         mlp.steps = int(state["steps"])
         return mlp
 
-    def copy(self) -> "MLP":
+    def copy(self) -> MLP:
         return MLP.from_state(self.state())
 
 
@@ -375,13 +379,13 @@ class Scaler:
         self.n_values = self.n_units = int(lo_a.size)
 
     @classmethod
-    def for_outputs(cls, lo: Sequence[float], hi: Sequence[float]) -> "Scaler":
+    def for_outputs(cls, lo: Sequence[float], hi: Sequence[float]) -> Scaler:
         """Outputs: the physical range onto the paper's 0.25..0.75."""
         return cls(lo, hi, OUTPUT_LOW, OUTPUT_HIGH)
 
     @classmethod
     def fit(cls, samples: np.ndarray, margin: float = 0.1,
-            net_lo: float = INPUT_LOW, net_hi: float = INPUT_HIGH) -> "Scaler":
+            net_lo: float = INPUT_LOW, net_hi: float = INPUT_HIGH) -> Scaler:
         """The alternative to fixed ranges: the samples' range widened by ``margin`` of its span
         on each side (a flat dimension gets a span of 1 unit around its value)."""
         samples = np.atleast_2d(np.asarray(samples, dtype=np.float64))
@@ -410,7 +414,8 @@ class Scaler:
         y = np.asarray(y, dtype=np.float64)
         slack = 1e-9 * (self.hi - self.lo)
         if not np.all(np.isfinite(y)) or np.any(y < self.lo - slack) or np.any(y > self.hi + slack):
-            raise ValueError(f"output {y.tolist()} outside the network's range lo={self.lo.tolist()} hi={self.hi.tolist()}")
+            raise ValueError(f"output {y.tolist()} outside the network's range "
+                             f"lo={self.lo.tolist()} hi={self.hi.tolist()}")
         return np.clip(y, self.lo, self.hi)
 
     def state(self) -> dict[str, Any]:
@@ -539,7 +544,7 @@ class TrainingSet:
     """
 
     def __init__(self, n_inputs: int, n_outputs: int, max_size: int = 500,
-                 input_scale: Sequence[float] | None = None, supersede_radius: float = 0.0,
+                 input_scale: Sequence[float] | np.ndarray | None = None, supersede_radius: float = 0.0,
                  eviction_neighbours: int = 3) -> None:
         if n_inputs < 1 or n_outputs < 1 or not 1 <= max_size <= MAX_TRAINING_SET:
             raise ValueError(f"TrainingSet needs n_inputs, n_outputs >= 1 and 1 <= max_size <= {MAX_TRAINING_SET}, "
@@ -583,7 +588,8 @@ class TrainingSet:
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         if x.shape != (self.n_inputs,) or y.shape != (self.n_outputs,):
-            raise ValueError(f"sample needs {self.n_inputs} inputs and {self.n_outputs} outputs, got {x.size} and {y.size}")
+            raise ValueError(f"sample needs {self.n_inputs} inputs and {self.n_outputs} outputs, "
+                             f"got {x.size} and {y.size}")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
             raise ValueError(f"sample is not finite: x={x.tolist()} y={y.tolist()}")
         source = str(source)[:32]
@@ -716,7 +722,7 @@ class TrainingSet:
             }
 
     @classmethod
-    def from_arrays(cls, n_inputs: int, n_outputs: int, arrays: Mapping[str, Any]) -> "TrainingSet":
+    def from_arrays(cls, n_inputs: int, n_outputs: int, arrays: Mapping[str, Any]) -> TrainingSet:
         """Rebuild from ``arrays()``; raises ValueError naming what is malformed."""
         ts = cls(n_inputs, n_outputs, int(arrays["max_size"]), np.asarray(arrays["input_scale"], dtype=np.float64),
                  float(arrays["supersede_radius"]), int(arrays["eviction_neighbours"]))
@@ -727,7 +733,8 @@ class TrainingSet:
         when = np.asarray(arrays["time"])
         n = x.shape[0] if x.ndim == 2 else -1
         if x.shape != (n, n_inputs) or y.shape != (n, n_outputs) or x.dtype != np.float64 or y.dtype != np.float64:
-            raise ValueError(f"training set arrays x{x.shape} y{y.shape} do not match {n_inputs} inputs, {n_outputs} outputs")
+            raise ValueError(f"training set arrays x{x.shape} y{y.shape} do not match "
+                             f"{n_inputs} inputs, {n_outputs} outputs")
         if source.shape != (n,) or source.dtype.kind != "U" or stamp.shape != (n,) or stamp.dtype.kind != "i" \
                 or when.shape != (n,) or when.dtype != np.float64:
             raise ValueError("training set source/stamp/time arrays do not match its samples")
@@ -969,7 +976,7 @@ class Network:
             }
 
     @classmethod
-    def from_state(cls, state: Mapping[str, Any]) -> "Network":
+    def from_state(cls, state: Mapping[str, Any]) -> Network:
         """Rebuild from ``state()``; raises ValueError/KeyError/TypeError on malformed state."""
         if state.get("kind") != "novice-network" or state.get("format") != 1:
             raise ValueError(f"not a NOVICE network state (kind={state.get('kind')!r}, format={state.get('format')!r})")
@@ -978,13 +985,13 @@ class Network:
         options = NetOptions(**options_state)
         in_scaler = code_from_state(state["in_scaler"])
         if not isinstance(in_scaler, Scaler):
-            raise ValueError("input scaler must be linear")
+            raise ValueError("input scaler must be linear")  # noqa: TRY004 - a malformed state is a ValueError, as above
         set_state = state["training_set"]
         net = cls(str(state["name"]), state["inputs"], state["outputs"], state["hidden"], in_scaler,
                   code_from_state(state["out_code"]), int(state["seed"]), max_samples=int(set_state["max_size"]),
                   supersede_radius=float(set_state["supersede_radius"]),
                   eviction_neighbours=int(set_state["eviction_neighbours"]), options=options,
-                  init_range=tuple(float(v) for v in state["init_range"]))  # type: ignore[arg-type]
+                  init_range=tuple(float(v) for v in state["init_range"]))  # type: ignore[arg-type]  # read as a pair
         members = [MLP.from_state(m) for m in state["members"]]
         if len(members) != options.ensemble or any(m.sizes != net.sizes for m in members):
             raise ValueError(f"{net.name}: stored members do not match sizes {net.sizes} x {options.ensemble}")
@@ -1032,8 +1039,9 @@ def may_approach(net: Network, edge_left_y: float, edge_right_y: float) -> bool:
     return bool(net.predict([edge_left_y, edge_right_y])[0] > APPROACH_THRESHOLD)
 
 
-def _turning_net(name: str, inputs: list[str], input_range: tuple[float, float], rotation_range_deg: tuple[float, float],
-                 hidden: int, gaussian: bool, seed: int, max_samples: int, options: NetOptions) -> Network:
+def _turning_net(name: str, inputs: list[str], input_range: tuple[float, float],
+                 rotation_range_deg: tuple[float, float], hidden: int, gaussian: bool, seed: int, max_samples: int,
+                 options: NetOptions) -> Network:
     lo, hi = input_range
     code: Scaler | GaussianCode
     if gaussian:
@@ -1144,7 +1152,7 @@ def paper_networks(**factory_kwargs: Mapping[str, Any]) -> dict[str, Network]:
     ``factory_kwargs`` maps a factory's default name to its keyword arguments, e.g.
     ``paper_networks(reaching={"joint_ranges_deg": ...})``.
     """
-    factories = {
+    factories: dict[str, Callable[..., Network]] = {
         "approaching": approaching_net, "centering": centering_net, "paralleling": paralleling_net,
         "centering_gaussian": centering_gaussian_net, "paralleling_gaussian": paralleling_gaussian_net,
         "reaching": reaching_net, "adjusting": adjusting_net,
@@ -1156,8 +1164,27 @@ def paper_networks(**factory_kwargs: Mapping[str, Any]) -> dict[str, Network]:
 
 
 __all__ = [
-    "APPROACH_THRESHOLD", "GaussianCode", "MLP", "NetOptions", "Network", "OUTPUT_HIGH", "OUTPUT_LOW",
-    "PAPER_INIT_RANGE", "PAPER_LEARNING_RATE", "PAPER_MOMENTUM", "Scaler", "TrainingSet", "adjusting_net",
-    "approaching_net", "centering_gaussian_net", "centering_net", "code_from_state", "may_approach",
-    "paper_networks", "paralleling_gaussian_net", "paralleling_net", "reachable", "reaching_net",
+    "APPROACH_THRESHOLD",
+    "MLP",
+    "OUTPUT_HIGH",
+    "OUTPUT_LOW",
+    "PAPER_INIT_RANGE",
+    "PAPER_LEARNING_RATE",
+    "PAPER_MOMENTUM",
+    "GaussianCode",
+    "NetOptions",
+    "Network",
+    "Scaler",
+    "TrainingSet",
+    "adjusting_net",
+    "approaching_net",
+    "centering_gaussian_net",
+    "centering_net",
+    "code_from_state",
+    "may_approach",
+    "paper_networks",
+    "paralleling_gaussian_net",
+    "paralleling_net",
+    "reachable",
+    "reaching_net",
 ]

@@ -187,10 +187,10 @@ class Skills:
         if None in slopes:
             return Result("parallel", False, "table edge not seen in both images")
         for _ in range(max_turns):
-            slopes = [features.left.edge_slope, features.right.edge_slope]
-            if None in slopes:
+            left, right = features.left.edge_slope, features.right.edge_slope
+            if left is None or right is None:
                 break
-            error = (slopes[0] + slopes[1]) / 2.0
+            error = (left + right) / 2.0
             if abs(error) <= self.robot.config.parallel_threshold:
                 break
             rotation = float(self.nets.paralleling.predict([error, error])[0])
@@ -198,7 +198,7 @@ class Skills:
             rotations.append(rotation)
             after = self.robot.look()
             if self.learn and after.left.edge_slope is not None and after.right.edge_slope is not None:
-                change = [slopes[0] - after.left.edge_slope, slopes[1] - after.right.edge_slope]
+                change = [left - after.left.edge_slope, right - after.right.edge_slope]
                 self.learn_sample(self.nets.paralleling, change, [rotation])
             features = after
         return Result("parallel", True, data={"slopes": slopes, "rotation_deg": sum(rotations),
@@ -274,7 +274,8 @@ class Skills:
         data["error_px"] = reaching_error(seen, target)
         return Result("reach", True, data=data)
 
-    def _guarded_descent(self, above: list[float], joints: list[float], target: list[float]) -> tuple[list[float], float]:
+    def _guarded_descent(self, above: list[float], joints: list[float],
+                         target: list[float]) -> tuple[list[float], float]:
         """The reach posture, or a higher one on the way down to it, such that the grasp point
         does not end below the target in the images (``descent_fraction``), and that fraction.
 
@@ -336,7 +337,7 @@ class Skills:
                                                     "best_error_px": best[0], "probes": probes, **extra})
 
         while errors[-1] > threshold and step < steps:
-            error, joints, seen = best
+            _error, joints, seen = best
             if jacobian is None and stalls >= 2 and probes < 2 * 3:
                 jacobian = self._probe_jacobian(joints, seen)
                 probes += 3
@@ -513,7 +514,8 @@ class Skills:
         candidates.append([rotor, shoulder + cfg.raise_deg, elbow - cfg.raise_deg])
         raised = next((c for c in candidates if self.robot.posture_allowed(c)), None)
         if raised is None:
-            return Result("raise", False, "no lift within the arm's joint limits", {"joints_deg": [rotor, shoulder, elbow]})
+            return Result("raise", False, "no lift within the arm's joint limits",
+                          {"joints_deg": [rotor, shoulder, elbow]})
         self.robot.set_arm(raised)
         if before is None:
             return Result("raise", True)

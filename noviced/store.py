@@ -43,8 +43,9 @@ import logging
 import math
 import os
 import re
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -125,7 +126,7 @@ def fingerprint(config: Mapping[str, Any]) -> str:
 
 
 def _now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
 
 
 def _manifest_digest(body: Mapping[str, Any]) -> str:
@@ -168,7 +169,8 @@ def network_bytes(network: Network) -> bytes:
     meta = _flatten(network.state(), arrays)
     meta_bytes = json.dumps(meta, sort_keys=True, allow_nan=False).encode("utf-8")
     buffer = io.BytesIO()
-    np.savez(buffer, **{_META_KEY: np.frombuffer(meta_bytes, dtype=np.uint8)}, **arrays)
+    entries: dict[str, Any] = {_META_KEY: np.frombuffer(meta_bytes, dtype=np.uint8), **arrays}
+    np.savez(buffer, **entries)
     return buffer.getvalue()
 
 
@@ -182,7 +184,7 @@ def network_from_bytes(data: bytes, label: str) -> Network:
             raise ValueError("metadata entry is not a byte string")
         meta = json.loads(meta_array.tobytes().decode("utf-8"))
         if not isinstance(meta, dict):
-            raise ValueError("metadata is not a JSON object")
+            raise ValueError("metadata is not a JSON object")  # noqa: TRY004 - a malformed file is a ValueError, as above
         return Network.from_state(_unflatten(meta, arrays))
     except Exception as exc:  # numpy, zipfile, json and Network validation all fail differently
         raise CorruptStore(f"{label}: cannot be read as a NOVICE network ({type(exc).__name__}: {exc})") from exc
@@ -214,11 +216,13 @@ class Store:
 
     # --- saving ---
 
-    def save(self, networks: Iterable[Network] | Mapping[str, Network], fingerprint: str | None = None) -> dict[str, Any]:
+    def save(self, networks: Iterable[Network] | Mapping[str, Network],
+             fingerprint: str | None = None) -> dict[str, Any]:
         """Atomically replace the stored state by these networks; returns the new manifest body."""
         fp = fingerprint if fingerprint is not None else self.fingerprint
         if not fp:
-            raise StoreError("save needs the configuration fingerprint (Store(..., fingerprint=) or save(..., fingerprint=))")
+            raise StoreError("save needs the configuration fingerprint "
+                             "(Store(..., fingerprint=) or save(..., fingerprint=))")
         nets = list(networks.values()) if isinstance(networks, Mapping) else list(networks)
         names = [n.name for n in nets]
         if len(set(names)) != len(names):
@@ -325,7 +329,7 @@ class Store:
             body = manifest["body"]
             digest = manifest["sha256"]
             if not isinstance(body, dict) or not isinstance(digest, str):
-                raise ValueError("unexpected structure")
+                raise ValueError("unexpected structure")  # noqa: TRY004 - handled below as a corrupt manifest
         except Exception as exc:
             raise CorruptStore(f"{path}: not a valid manifest ({type(exc).__name__}: {exc})") from exc
         if _manifest_digest(body) != digest:
@@ -337,8 +341,8 @@ class Store:
         if not isinstance(networks, dict) or not isinstance(body.get("fingerprint"), str):
             raise CorruptStore(f"{path}: manifest lacks its fingerprint or network list")
         for name, entry in networks.items():
-            if not (isinstance(entry, dict) and isinstance(entry.get("file"), str) and isinstance(entry.get("sha256"), str)
-                    and isinstance(entry.get("bytes"), int)):
+            if not (isinstance(entry, dict) and isinstance(entry.get("file"), str)
+                    and isinstance(entry.get("sha256"), str) and isinstance(entry.get("bytes"), int)):
                 raise CorruptStore(f"{path}: manifest entry for {name!r} is malformed")
             match = _NETWORK_FILE.match(entry["file"])
             if match is None or match.group(1) != name or not entry["sha256"].startswith(match.group(2)):
@@ -354,12 +358,14 @@ class Store:
         """
         fp = fingerprint if fingerprint is not None else self.fingerprint
         if fp is None and not adopt:
-            raise StoreError("load needs the configuration fingerprint (Store(..., fingerprint=) or load(fingerprint)), "
+            raise StoreError("load needs the configuration fingerprint "
+                             "(Store(..., fingerprint=) or load(fingerprint)), "
                              "or adopt=True to take whatever is stored")
         body = self.manifest()
         stored_fp = body["fingerprint"]
         if stored_fp != fp:
             if not adopt:
+                assert fp is not None  # refused above without adopt
                 raise FingerprintMismatch(
                     f"{self.manifest_path}: the stored networks were trained for configuration {stored_fp[:12]} "
                     f"(saved {body.get('saved_at')}), this robot's configuration is {fp[:12]}: retrain, "
@@ -407,6 +413,13 @@ class Store:
 
 
 __all__ = [
-    "CorruptStore", "FingerprintMismatch", "MANIFEST", "NoStoredState", "Store", "StoreError", "fingerprint",
-    "network_bytes", "network_from_bytes",
+    "MANIFEST",
+    "CorruptStore",
+    "FingerprintMismatch",
+    "NoStoredState",
+    "Store",
+    "StoreError",
+    "fingerprint",
+    "network_bytes",
+    "network_from_bytes",
 ]

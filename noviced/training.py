@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
 from drivers import DeviceError
+from drivers.interfaces import Odometry
 from noviced import NovicedError
 from noviced.nets import Network
 from noviced.robot import Robot, bumped
@@ -295,20 +296,21 @@ def train_approaching(robot: Robot, approaching: Network, rng: np.random.Generat
                 report.samples += 1
                 progress("approaching", report.samples, report.wanted)
             # Dense near the table, where the decision is made; sparser farther away.
-            back = float(rng.uniform(0.3, 0.7)) * step if k < samples_per_heading // 2 else float(rng.uniform(0.6, 1.4)) * step
+            back = (float(rng.uniform(0.3, 0.7)) * step if k < samples_per_heading // 2
+                    else float(rng.uniform(0.6, 1.4)) * step)
             robot.base.move(-back)
             report.motions += 1
     _go_to(robot, start, 0.0, 0.0)
     return report
 
 
-def _distance_behind(home, odo) -> float:
+def _distance_behind(home: Odometry, odo: Odometry) -> float:
     """How far ``odo`` is behind the closest legal position, along its heading (mm)."""
     hx, hy = math.cos(home.heading_rad), math.sin(home.heading_rad)
     return -((odo.x_mm - home.x_mm) * hx + (odo.y_mm - home.y_mm) * hy)
 
 
-def _go_to(robot: Robot, home, along_mm: float, heading_deg: float) -> None:
+def _go_to(robot: Robot, home: Odometry, along_mm: float, heading_deg: float) -> None:
     """Drive back to ``along_mm`` on the home line and face home's heading (odometry only)."""
     odo = robot.base.odometry()
     goal_x = home.x_mm + along_mm * math.cos(home.heading_rad)

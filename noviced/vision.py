@@ -44,8 +44,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import overload
 
 import cv2
 import numpy as np
@@ -125,8 +126,9 @@ class VisionConfig:
     target_merge_gap_px: int = 6
     ambiguity_area_ratio: float = 0.3
     # A target is a compact blob of bounded size: a red cluster covering more than
-    # max_target_area_frac of the image (1500 px of a 256 x 240 one), longer than max_target_aspect times its width (either way) or filling less than
-    # min_target_fill of its bounding box is another red thing (a bin, a cabinet, a poster),
+    # max_target_area_frac of the image (1500 px of a 256 x 240 one), longer than
+    # max_target_aspect times its width (either way) or filling less than min_target_fill
+    # of its bounding box is another red thing (a bin, a cabinet, a poster),
     # not the target, and is ignored.
     max_target_area_frac: float = 0.025
     max_target_aspect: float = 2.5
@@ -277,11 +279,11 @@ class _Blob:
     x1: int
     y1: int
 
-    def gap(self, other: "_Blob") -> int:
+    def gap(self, other: _Blob) -> int:
         """Pixels between the two bounding boxes (Chebyshev; 0 when they touch or overlap)."""
         return max(other.x0 - self.x1 - 1, self.x0 - other.x1 - 1, other.y0 - self.y1 - 1, self.y0 - other.y1 - 1, 0)
 
-    def absorb(self, other: "_Blob") -> None:
+    def absorb(self, other: _Blob) -> None:
         total = self.area + other.area
         self.u = (self.u * self.area + other.u * other.area) / total
         self.v = (self.v * self.area + other.v * other.area) / total
@@ -315,7 +317,11 @@ class _Band:
     intercept: float
     slope: float
 
-    def at(self, u: float) -> float:
+    @overload
+    def at(self, u: float) -> float: ...
+    @overload
+    def at(self, u: np.ndarray) -> np.ndarray: ...
+    def at(self, u: float | np.ndarray) -> float | np.ndarray:
         return self.intercept + self.slope * u
 
 
@@ -586,7 +592,8 @@ class Vision:
         # A whole target seen inside the image wins over a piece of something cut by the border.
         inside = [c for c in clusters if not c.touches_border(width, height, cfg.border_margin_px)]
         largest = (inside or clusters)[0]
-        rivals = [c for c in (inside or clusters) if c is not largest and c.area >= cfg.ambiguity_area_ratio * largest.area]
+        rivals = [c for c in (inside or clusters)
+                  if c is not largest and c.area >= cfg.ambiguity_area_ratio * largest.area]
         if rivals:
             absent[TARGET] = ambiguous(1 + len(rivals))
             return None
@@ -610,7 +617,8 @@ class Vision:
         hsv = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2HSV)
         near = cv2.bitwise_and(neighbour.mask(hsv), cv2.bitwise_not(cue.mask(hsv)))
         ring = np.ones(near.shape, dtype=bool)
-        ring[max(0, blob.y0 - gap - y0):blob.y1 + gap + 1 - y0, max(0, blob.x0 - gap - x0):blob.x1 + gap + 1 - x0] = False
+        ring[max(0, blob.y0 - gap - y0):blob.y1 + gap + 1 - y0,
+             max(0, blob.x0 - gap - x0):blob.x1 + gap + 1 - x0] = False
         total = int(ring.sum())
         return total > 0 and int(np.count_nonzero(near[ring])) > cfg.max_fringe_fraction * total
 
@@ -715,9 +723,9 @@ class Vision:
                 continue
             for end_a, end_b in ((float(band.u[0]), float(other.u[-1])), (float(band.u[-1]), float(other.u[0]))):
                 joint = (end_a + end_b) / 2.0
-                if abs(end_a - end_b) <= 2 * step and abs(band.at(joint) - other.at(joint)) <= 2 * cfg.edge_outlier_px:
-                    if best is None or abs(other.slope) < abs(best.slope):
-                        best = other
+                if (abs(end_a - end_b) <= 2 * step and abs(band.at(joint) - other.at(joint)) <= 2 * cfg.edge_outlier_px
+                        and (best is None or abs(other.slope) < abs(best.slope))):
+                    best = other
         return best
 
     def _bands(self, regions: list[_Region]) -> list[_Band]:
@@ -881,7 +889,20 @@ class Vision:
         return refined
 
 __all__ = [
-    "HsvRange", "ImageFeatures", "StereoFeatures", "Vision", "VisionConfig", "ambiguous", "FEATURE_NAMES",
-    "GRIPPER", "TARGET", "EDGE_Y", "EDGE_SLOPE", "NOT_SEEN", "CUT_BY_BORDER", "ONE_PAD", "NO_BAND_AT_CENTRE",
+    "CUT_BY_BORDER",
+    "EDGE_SLOPE",
+    "EDGE_Y",
+    "FEATURE_NAMES",
+    "GRIPPER",
+    "NOT_SEEN",
+    "NO_BAND_AT_CENTRE",
     "OCCLUDED_AT_CENTRE",
+    "ONE_PAD",
+    "TARGET",
+    "HsvRange",
+    "ImageFeatures",
+    "StereoFeatures",
+    "Vision",
+    "VisionConfig",
+    "ambiguous",
 ]

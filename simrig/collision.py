@@ -24,9 +24,9 @@ two fingers) and the waist column on the platform never count.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import pybullet as p
 
@@ -193,7 +193,7 @@ class Probe:
                 if deepest[8] <= 0.0:
                     name = (self._name[link_a], other)
                     found[name] = Contact(name[0], other, -pair_gap,
-                                          tuple(v * 1000.0 for v in deepest[5]))  # type: ignore[arg-type]
+                                          tuple(v * 1000.0 for v in deepest[5]))
             if pair_gap > 0:
                 gaps[with_base] = min(gaps[with_base], pair_gap)
             self._seen[index] = (pose, pair_gap) if pair_gap > 0 else None
@@ -256,4 +256,4 @@ def travel_bound_mm(a: Pose, b: Pose, reach_mm: float, base_reach_mm: float, wit
     return moved
 
 
-__all__ = ["Probe", "Pose", "Contact", "travel_bound_mm", "ARM_LINKS", "STEP_TRAVEL_MM", "REFINE_S"]
+__all__ = ["ARM_LINKS", "REFINE_S", "STEP_TRAVEL_MM", "Contact", "Pose", "Probe", "travel_bound_mm"]

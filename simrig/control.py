@@ -18,8 +18,9 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Any, Callable
+from typing import Any
 
 from simrig.models import BaseModel
 from simrig.rig import Rig, RigError
@@ -101,7 +102,7 @@ class ControlServer:
                     raw = self.rfile.read(length) if length else b""
                     args = json.loads(raw) if raw.strip() else {}
                     if not isinstance(args, dict):
-                        raise ValueError("the request body must be a JSON object")
+                        raise ValueError("the request body must be a JSON object")  # noqa: TRY004 - handled below: a 400 reply
                 except (ValueError, UnicodeDecodeError) as exc:
                     self._reply(400, {"ok": False, "error": f"bad request body: {exc}"})
                     return
@@ -117,10 +118,10 @@ class ControlServer:
                 else:
                     self._reply(200, {"ok": True, "result": result})
 
-            def do_GET(self) -> None:  # noqa: N802 - http.server's naming
+            def do_GET(self) -> None:  # http.server's naming
                 self._handle("GET")
 
-            def do_POST(self) -> None:  # noqa: N802
+            def do_POST(self) -> None:
                 self._handle("POST")
 
         self._server = ThreadingHTTPServer(("127.0.0.1", port), Handler)

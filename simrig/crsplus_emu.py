@@ -24,7 +24,7 @@ import re
 import threading
 import time
 from collections import Counter, deque
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from simrig.clock import SimClock
 from simrig.models import ArmModel
@@ -541,9 +541,9 @@ class CrsPlusEmulator:
         fault = arm.fault
         error = arm.last_error if fault is None else FAULT_ERRORS.get(fault, E_COLLISION)
         return [
-            f"ERROR {error:03d} SPEED {arm.speed_pct:03d} HOMED {'Y' if arm.homed else 'N'} "
-            f"DONE {done * JOINTS} LIMP {limp}"
+            (f"ERROR {error:03d} SPEED {arm.speed_pct:03d} HOMED {'Y' if arm.homed else 'N'} "
+             f"DONE {done * JOINTS} LIMP {limp}")
         ]
 
 
-__all__ = ["CrsPlusEmulator", "world_pose", "PULSES_PER_DEGREE", "ERROR_TEXT", "E_COLLISION"]
+__all__ = ["ERROR_TEXT", "E_COLLISION", "PULSES_PER_DEGREE", "CrsPlusEmulator", "world_pose"]

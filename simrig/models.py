@@ -19,11 +19,12 @@ Realism knobs, each on by default:
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 from simrig.clock import SimClock
 from simrig.scene import Realism
@@ -259,7 +260,7 @@ class BaseParams:
     stop_decel_deg_s2: float = 720.0
 
     @classmethod
-    def from_realism(cls, realism: Realism) -> "BaseParams":
+    def from_realism(cls, realism: Realism) -> BaseParams:
         """The platform as a scene's ``[realism]`` knobs build it."""
         params = cls()
         if not realism.odometry_errors:
@@ -275,7 +276,8 @@ class BaseParams:
         return params
 
 
-def _arc(pose: tuple[float, float, float], ds_left: float, ds_right: float, wheelbase: float) -> tuple[float, float, float]:
+def _arc(pose: tuple[float, float, float], ds_left: float, ds_right: float,
+         wheelbase: float) -> tuple[float, float, float]:
     x, y, th = pose
     ds = (ds_left + ds_right) / 2.0
     dth = (ds_right - ds_left) / wheelbase
@@ -460,7 +462,7 @@ def _phases(v: list[_Piece], v_end: float, w: list[_Piece], w_end: float,
             breaks.add(t)
     times = [0.0] + sorted(b for b in breaks if b > 0)
     out = []
-    for t_a, t_b in zip(times, times[1:]):
+    for t_a, t_b in itertools.pairwise(times):
         lin, a_lin = _channel_at(v, v_end, t_a)
         ang, a_ang = _channel_at(w, w_end, t_a)
         out.append((t_b - t_a, lin - ang * half_b, lin + ang * half_b, a_lin - a_ang * half_b, a_lin + a_ang * half_b))
@@ -487,7 +489,8 @@ class BaseModel:
         self._rng = random.Random(f"labmate-slip-{seed}")
         self.faults: set[str] = set()
         self._t_start = clock.now()
-        start = _State(tuple(start_pose), (0.0, 0.0, 0.0), (0.0, 0.0))  # type: ignore[arg-type]
+        x, y, heading = start_pose  # (any sequence of three)
+        start = _State((x, y, heading), (0.0, 0.0, 0.0), (0.0, 0.0))
         self._segments = [self._segment(clock.now(), start, [(math.inf, 0.0, 0.0, 0.0, 0.0)], False, (0.0, 0.0))]
 
     # -- geometry ------------------------------------------------------------
@@ -543,15 +546,17 @@ class BaseModel:
         state, _ = current.at(at)
         phases = _phases(v, v_end, w, w_end, self.params.nominal_wheelbase_mm / 2.0)
         keep = slip is None
-        return self._push(self._segment(at, state, phases, velocity_mode, current.slip if keep else slip,
+        return self._push(self._segment(at, state, phases, velocity_mode, current.slip if slip is None else slip,
                                         blocked=current.blocked and keep))
 
-    def _split(self, at: float, blocked: bool | None = None, true_pose: tuple[float, float, float] | None = None) -> None:
+    def _split(self, at: float, blocked: bool | None = None,
+               true_pose: tuple[float, float, float] | None = None) -> None:
         """Continue the current profile from ``at`` with changed constants (geometry, block, pose)."""
         current = self._at(at)
         state, _ = current.at(at)
         if true_pose is not None:
-            state = _State(tuple(true_pose), state.odom_pose, state.ticks)  # type: ignore[arg-type]
+            x, y, heading = true_pose
+            state = _State((x, y, heading), state.odom_pose, state.ticks)
         self._push(self._segment(at, state, current.remaining(at), current.velocity_mode, current.slip,
                                  blocked=current.blocked if blocked is None else blocked))
 
@@ -699,4 +704,4 @@ class BaseModel:
             self._split(self.clock.now(), true_pose=pose)
 
 
-__all__ = ["ArmParams", "ArmModel", "BaseParams", "BaseModel", "ARM_JOINTS"]
+__all__ = ["ARM_JOINTS", "ArmModel", "ArmParams", "BaseModel", "BaseParams"]

@@ -14,7 +14,7 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from simrig import SimrigError
 from simrig.camera_server import CameraServer
@@ -153,10 +153,11 @@ class Rig:
                            **self._camera_clock)
         self.world.start()
         self._started.append(self.world)
-        if frame_sync:
+        if isinstance(self.arm, FrameSyncedArm):  # frame_sync
             self.arm.world = self.world
+        if isinstance(self.base, FrameSyncedBase):
             self.base.world = self.world
-        self.emulators = {
+        self.emulators: dict[str, LabmateEmulator | CrsPlusEmulator] = {
             "labmate": LabmateEmulator(self.links["labmate"], self.base, self.clock),
             "crsplus": CrsPlusEmulator(self.links["crsplus"], self.arm, self.clock),
         }
@@ -177,7 +178,7 @@ class Rig:
         if self._own_workdir:
             shutil.rmtree(self.workdir, ignore_errors=True)
 
-    def __enter__(self) -> "Rig":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -32,9 +32,10 @@ import queue
 import random
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -150,7 +151,8 @@ def _collision_box(size: tuple[float, float, float], xyz: tuple[float, float, fl
 
 
 def _inertial(mass: float = 0.5) -> str:
-    return f'<inertial><mass value="{mass}"/><inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>'
+    return (f'<inertial><mass value="{mass}"/>'
+            '<inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>')
 
 
 def board_visuals(board: CalibrationBoard) -> str:
@@ -203,7 +205,8 @@ def robot_urdf(scene: Scene, board: CalibrationBoard | None = None, collide_all:
     def link(name: str, visuals: str, collision: str = "", mass: float = 0.5) -> str:
         return f'<link name="{name}">{_inertial(mass)}{visuals}{collision}</link>'
 
-    def joint(name: str, kind: str, parent: str, child: str, xyz: tuple, axis: tuple, limit: tuple = (-6.3, 6.3)) -> str:
+    def joint(name: str, kind: str, parent: str, child: str, xyz: tuple, axis: tuple,
+              limit: tuple = (-6.3, 6.3)) -> str:
         return (
             f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
             f'<origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}"/><axis xyz="{axis[0]} {axis[1]} {axis[2]}"/>'
@@ -557,7 +560,7 @@ class World:
             else:
                 try:
                     box["result"] = fn()
-                except Exception as exc:  # handed back to the caller
+                except Exception as exc:  # noqa: BLE001 - handed back to the caller
                     box["error"] = exc
             done.set()
 
@@ -628,8 +631,8 @@ class World:
     def _apply_kinematics(self, t: float, reset_fingers: bool = False, teleport: bool = False) -> None:
         c = self._client
         x, y, heading = self.base.true_pose(at=t)
-        p.resetBasePositionAndOrientation(self.robot, [x / 1000, y / 1000, 0], p.getQuaternionFromEuler([0, 0, heading]),
-                                          physicsClientId=c)
+        p.resetBasePositionAndOrientation(self.robot, [x / 1000, y / 1000, 0],
+                                          p.getQuaternionFromEuler([0, 0, heading]), physicsClientId=c)
         angles = self.arm.link_deg(at=t)
         velocities = self.arm.joint_velocity_deg_s(at=t)
         # Stiff motors track the model's trajectory, so the links carry real
@@ -868,7 +871,8 @@ class World:
         position, rotation = cam.pose_world(self.base.true_pose(at=self._physics_time))
         eye = position / 1000.0
         forward, down = rotation[:, 2], rotation[:, 1]
-        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist(), physicsClientId=self._client)
+        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist(),
+                                   physicsClientId=self._client)
         proj = p.computeProjectionMatrixFOV(cam.vertical_fov_deg(), cam.width / cam.height, 0.02, 30.0,
                                             physicsClientId=self._client)
         _, _, rgba, _, _ = self._camera_image(side, cam.width, cam.height, view, proj,
@@ -917,7 +921,8 @@ class World:
         """Sensor noise of variance a + b * I per pixel and channel (read + shot noise), from a
         precomputed bank of standard normals at a random offset (cheap), scaled per grey level."""
         size = image.size
-        if getattr(self, "_noise_bank", None) is None or self._noise_bank.size < 2 * size:
+        bank: np.ndarray | None = getattr(self, "_noise_bank", None)
+        if bank is None or bank.size < 2 * size:
             self._noise_bank = self._noise_rng.standard_normal(4 * size).astype(np.float32)
         cams = self.scene.cameras
         sigma = np.sqrt(cams.read_noise_var + cams.shot_noise_gain * np.arange(256, dtype=np.float32))
@@ -961,8 +966,7 @@ class World:
     def request_frame(self, state_time: float) -> None:
         """Never drop the first capture exposed at or after robot time ``state_time`` (test harness:
         a change made by hand is shown at the next capture slot whatever the budgets say)."""
-        if state_time > self._frame_wanted_at:
-            self._frame_wanted_at = state_time
+        self._frame_wanted_at = max(self._frame_wanted_at, state_time)
 
     def invalidate(self) -> None:
         """Something the signature cannot see changed (a camera was moved): render again."""

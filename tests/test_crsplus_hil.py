@@ -246,7 +246,7 @@ def test_halt_from_another_thread_stops_a_long_move(rig: Rig, arm: CrsPlusArm) -
         try:
             arm.move_to([170, 90, 0, 0, 0])
             outcome["error"] = None
-        except BaseException as exc:  # handed to the test thread
+        except BaseException as exc:  # noqa: BLE001 - handed to the test thread
             outcome["error"] = exc
 
     mover = threading.Thread(target=long_move, name="test-long-move")
@@ -585,7 +585,8 @@ def _fk(joints: list[float]) -> list[float]:
     a1, a2, a3 = (math.radians(a) for a in (shoulder, shoulder + elbow, shoulder + elbow + pitch))
     reach = 254 * math.cos(a1) + 254 * math.cos(a2) + 160 * math.cos(a3)
     z = 254 * math.sin(a1) + 254 * math.sin(a2) + 160 * math.sin(a3)
-    return [reach * math.cos(math.radians(waist)), reach * math.sin(math.radians(waist)), z, shoulder + elbow + pitch, roll]
+    return [reach * math.cos(math.radians(waist)), reach * math.sin(math.radians(waist)), z,
+            shoulder + elbow + pitch, roll]
 
 
 def test_halt_line_typed_blind_during_motion(rig: Rig) -> None:

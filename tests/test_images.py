@@ -11,12 +11,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from test_vision import DOCKED, E_DY, G_NEAR_OPEN, SIDES, T_DU, T_DV, Rig, assert_consistent, inside, slope_tolerance
 
 from noviced.vision import Vision
 from simrig.camera_server import CameraServer
 from simrig.kinematics import grasp_posture
 from simrig.scene import Imaging, Scene
-from test_vision import DOCKED, E_DY, G_NEAR_OPEN, SIDES, T_DU, T_DV, Rig, assert_consistent, inside, slope_tolerance
 
 SEEDS = (1, 2, 5)
 
@@ -47,7 +47,8 @@ def test_distractors_are_in_view_and_vision_ignores_them(tmp_path: Path, seed: i
     vision = Vision()
     seen: set[str] = set()
     try:
-        assert {d.name for d in rig.world.distractors} == {"orange cup", "green book", "yellow floor tape", "red locker"}
+        assert {d.name for d in rig.world.distractors} == {"orange cup", "green book", "yellow floor tape",
+                                                            "red locker"}
         # Docked, the gripper above the target: T, G and E_Y against the truth.
         rig.place(DOCKED, (1480.0, 0.0))
         rig.move_arm(grasp_posture(rig.target_in_arm_frame() + [0.0, 0.0, 60.0], rig.scene.arm))

@@ -55,8 +55,8 @@ def _trained_networks(seed: int = 0) -> dict[str, Network]:
         "approaching": approaching_net(options=NetOptions(ensemble=2)),
     }
     for _ in range(40):
-        nets["reaching"].add(rng.uniform(0, 255, 4), [rng.uniform(-25, 25), rng.uniform(20, 80), rng.uniform(-110, -40)],
-                             "sweep")
+        nets["reaching"].add(rng.uniform(0, 255, 4),
+                             [rng.uniform(-25, 25), rng.uniform(20, 80), rng.uniform(-110, -40)], "sweep")
         d = rng.uniform(-120, 120, 2)
         nets["centering"].add(d, [float(np.clip(-0.1 * d.sum(), -20, 20))], "turn")
         nets["centering_gaussian"].add(d, [float(np.clip(-0.1 * d.sum(), -20, 20))], "turn")
@@ -435,6 +435,6 @@ def test_fuzz_edited_manifest_with_valid_self_checksum(pristine, edits):
         manifest = json.loads("".join(text))
         manifest["sha256"] = store_module._manifest_digest(manifest["body"])
         (directory / MANIFEST).write_text(json.dumps(manifest))
-    except Exception:
+    except Exception:  # noqa: BLE001 - whatever the rewrite fails on, the manifest is made corrupt
         (directory / MANIFEST).write_text("".join(text))  # no longer JSON: must fail as corrupt
     _load_only_store_errors(directory)

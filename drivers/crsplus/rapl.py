@@ -15,8 +15,8 @@ from __future__ import annotations
 import logging
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 from drivers import LimitViolation, ProtocolError
 from drivers.interfaces import ArmStatus
@@ -89,7 +89,7 @@ _ERROR_LINE = re.compile(r"([0-9]{3})-([A-Z][A-Z ]*)\.")
 _PULSES_ROW = re.compile(r"PULSES" + r" (-?[0-9]{1,9})" * JOINT_COUNT)
 _JOINTS_ROW = re.compile(r"JOINTS" + f" ({_ANGLE})" * JOINT_COUNT)
 _WORLD_ROW = re.compile(r"WORLD" + f" ({_ANGLE})" * 5)
-_FLAGS = r"([YN]{%d})" % JOINT_COUNT
+_FLAGS = rf"([YN]{{{JOINT_COUNT}}})"
 _STATUS_LINE = re.compile(
     r"ERROR ([0-9]{3}) SPEED ([0-9]{3}) HOMED ([YN]) DONE " + _FLAGS + " LIMP " + _FLAGS
 )
@@ -403,7 +403,7 @@ def parse_reply(data: bytes) -> Reply:
     return Reply(lines, error)
 
 
-def complete_lines(data: bytes) -> list[str]:
+def complete_lines(data: object) -> list[str]:
     """Lenient framing for reads: the lines of ``data`` that are both preceded and ended by CR LF.
 
     Used when a reply may be damaged: every segment between two line ends is
@@ -426,7 +426,7 @@ def complete_lines(data: bytes) -> list[str]:
 _PULSES_FIELD = re.compile(r"-?[0-9]{1,9}")
 _ANGLE_FIELD = re.compile(_ANGLE)
 _CODE_FIELD = re.compile(r"[0-9]{3}")
-_FLAGS_FIELD = re.compile(r"[YN]{%d}" % JOINT_COUNT)
+_FLAGS_FIELD = re.compile(rf"[YN]{{{JOINT_COUNT}}}")
 
 
 def _row_parts(line: object, label: str, count: int) -> list[str] | None:
@@ -471,9 +471,10 @@ class StatusFields:
     limp: tuple[bool, ...] | None
 
     def complete(self) -> ArmStatus | None:
-        if None in (self.last_error, self.speed_pct, self.homed, self.done, self.limp):
+        if (self.last_error is None or self.speed_pct is None or self.homed is None or self.done is None
+                or self.limp is None):
             return None
-        return ArmStatus(self.last_error, self.speed_pct, self.homed, self.done, self.limp)  # type: ignore[arg-type]
+        return ArmStatus(self.last_error, self.speed_pct, self.homed, self.done, self.limp)
 
 
 def status_fields(line: str) -> StatusFields | None:
@@ -495,46 +496,46 @@ def status_fields(line: str) -> StatusFields | None:
 
 
 __all__ = [
-    "DEVICE",
     "CR",
     "CR_ECHO",
-    "PROMPT",
     "CTRL_C",
     "CTRL_U",
-    "KILL_ANSWER",
-    "JOINT_COUNT",
-    "PULSES_PER_DEGREE",
+    "DEVICE",
     "ERROR_TEXTS",
-    "WorldPose",
+    "JOINT_COUNT",
+    "KILL_ANSWER",
+    "PROMPT",
+    "PULSES_PER_DEGREE",
     "PositionReport",
     "Reply",
+    "StatusFields",
+    "WorldPose",
+    "check_command_text",
+    "complete_lines",
     "format_number",
-    "quantize",
+    "forward_kinematics",
+    "grip",
+    "is_error_line",
+    "joints_fields",
+    "limp",
     "move_absolute",
     "move_incremental",
     "move_joint",
-    "set_speed",
-    "grip",
-    "limp",
     "nolimp",
-    "check_command_text",
-    "split_command",
-    "forward_kinematics",
-    "is_error_line",
     "parse_error_line",
-    "parse_pulses_row",
     "parse_joints_row",
-    "parse_world_row",
-    "pulses_agree",
-    "world_agrees",
     "parse_position",
-    "parse_status",
-    "parse_speed",
+    "parse_pulses_row",
     "parse_reply",
-    "complete_lines",
-    "pulses_fields",
-    "joints_fields",
+    "parse_speed",
+    "parse_status",
+    "parse_world_row",
     "pulse_agrees",
-    "StatusFields",
+    "pulses_agree",
+    "pulses_fields",
+    "quantize",
+    "set_speed",
+    "split_command",
     "status_fields",
+    "world_agrees",
 ]

@@ -21,7 +21,7 @@ import logging
 import math
 import struct
 from dataclasses import dataclass
-from typing import ClassVar, Union
+from typing import ClassVar, Self
 
 from drivers import LimitViolation, ProtocolError
 
@@ -261,7 +261,7 @@ class FrameDecoder:
         return None
 
 
-def _check_candidate(buf: bytearray, offset: int) -> Union[Frame, str]:
+def _check_candidate(buf: bytearray, offset: int) -> Frame | str:
     """A Frame if a complete valid frame starts at ``offset``, else why not ('short', 'length', 'end', 'crc')."""
     if len(buf) - offset < 3:
         return "short"
@@ -330,7 +330,7 @@ class Message:
         return struct.pack(layout, *(getattr(self, name) for name, _ in self.LAYOUT))
 
     @classmethod
-    def decode(cls, payload: bytes) -> "Message":
+    def decode(cls, payload: bytes) -> Self:
         try:
             data = bytes(payload)
         except TypeError:
@@ -362,7 +362,7 @@ class SetGeometry(Message):
     wheelbase_tenth_mm: int
 
     @classmethod
-    def from_units(cls, ticks_per_mm: float, wheelbase_mm: float) -> "SetGeometry":
+    def from_units(cls, ticks_per_mm: float, wheelbase_mm: float) -> SetGeometry:
         return cls(
             _scaled("SetGeometry", "ticks_per_mm", ticks_per_mm, 1e4),
             _scaled("SetGeometry", "wheelbase_mm", wheelbase_mm, 10),
@@ -386,7 +386,7 @@ class SetWatchdog(Message):
     timeout_ms: int
 
     @classmethod
-    def from_seconds(cls, timeout_s: float) -> "SetWatchdog":
+    def from_seconds(cls, timeout_s: float) -> SetWatchdog:
         return cls(_scaled("SetWatchdog", "timeout_s", timeout_s, 1000))
 
 
@@ -400,7 +400,7 @@ class Move(Message):
     speed_mm_s: int
 
     @classmethod
-    def from_units(cls, distance_mm: float, speed_mm_s: float) -> "Move":
+    def from_units(cls, distance_mm: float, speed_mm_s: float) -> Move:
         return cls(_scaled("Move", "distance_mm", distance_mm, 10), _scaled("Move", "speed_mm_s", speed_mm_s, 1))
 
     @property
@@ -418,7 +418,7 @@ class Turn(Message):
     rate_centideg_s: int
 
     @classmethod
-    def from_units(cls, angle_deg: float, rate_deg_s: float) -> "Turn":
+    def from_units(cls, angle_deg: float, rate_deg_s: float) -> Turn:
         return cls(_scaled("Turn", "angle_deg", angle_deg, 100), _scaled("Turn", "rate_deg_s", rate_deg_s, 100))
 
     @property
@@ -440,7 +440,7 @@ class SetVelocity(Message):
     angular_centideg_s: int
 
     @classmethod
-    def from_units(cls, linear_mm_s: float, angular_deg_s: float) -> "SetVelocity":
+    def from_units(cls, linear_mm_s: float, angular_deg_s: float) -> SetVelocity:
         return cls(
             _scaled("SetVelocity", "linear_mm_s", linear_mm_s, 1),
             _scaled("SetVelocity", "angular_deg_s", angular_deg_s, 100),
@@ -624,7 +624,7 @@ REQUEST_TYPES: dict[int, type[Message]] = {
     Command.GET_STATUS: GetStatus,
 }
 
-REPLY_TYPES: dict[int, type[Message]] = {
+REPLY_TYPES: dict[int, type[HelloReply | Ack | MotionReply | OdometryReply | StatusReply]] = {
     Command.HELLO: HelloReply,
     Command.SET_GEOMETRY: Ack,
     Command.SET_WATCHDOG: Ack,
@@ -637,7 +637,7 @@ REPLY_TYPES: dict[int, type[Message]] = {
     Command.GET_STATUS: StatusReply,
 }
 
-Reply = Union[HelloReply, Ack, MotionReply, OdometryReply, StatusReply, Nak]
+Reply = HelloReply | Ack | MotionReply | OdometryReply | StatusReply | Nak
 
 
 def encode_request(seq: int, request: Message) -> bytes:
@@ -668,7 +668,7 @@ def encode_reply(seq: int, request_command: int, reply: Message) -> bytes:
 def decode_reply(request_command: int, frame: Frame) -> Reply:
     """The reply a frame carries for ``request_command``: its ACK message, or a Nak."""
     if frame.command == NAK:
-        return Nak.decode(frame.payload)  # type: ignore[return-value]
+        return Nak.decode(frame.payload)
     reply_type = REPLY_TYPES.get(request_command)
     if reply_type is None:
         raise ProtocolError(f"labmate: no reply is defined for command 0x{request_command:02X}")
@@ -677,7 +677,7 @@ def decode_reply(request_command: int, frame: Frame) -> Reply:
             f"labmate: reply command byte 0x{frame.command:02X} does not answer "
             f"command 0x{request_command:02X} (expected 0x{request_command | REPLY_FLAG:02X} or NAK)"
         )
-    return reply_type.decode(frame.payload)  # type: ignore[return-value]
+    return reply_type.decode(frame.payload)
 
 
 def reply_frame_size(request_command: int) -> int:
@@ -687,49 +687,49 @@ def reply_frame_size(request_command: int) -> int:
 
 
 __all__ = [
-    "PROTOCOL_VERSION",
     "BAUD",
-    "START",
-    "END",
-    "NAK",
-    "REPLY_FLAG",
     "CRC_CHECK",
-    "Command",
-    "ErrorCode",
+    "END",
     "ERROR_TEXT",
     "FAULT_BITS",
-    "crc16",
-    "frame_size",
-    "line_time_s",
-    "Frame",
-    "encode_frame",
-    "DecoderStats",
-    "FrameDecoder",
-    "Message",
-    "Hello",
-    "SetGeometry",
-    "SetWatchdog",
-    "Move",
-    "Turn",
-    "SetVelocity",
-    "Stop",
+    "NAK",
+    "PROTOCOL_VERSION",
+    "REPLY_FLAG",
+    "REPLY_TYPES",
+    "REQUEST_TYPES",
+    "START",
+    "Ack",
     "ClearFaults",
+    "Command",
+    "DecoderStats",
+    "ErrorCode",
+    "Frame",
+    "FrameDecoder",
     "GetOdometry",
     "GetStatus",
-    "Ack",
+    "Hello",
     "HelloReply",
+    "Message",
     "MotionReply",
-    "OdometryReply",
-    "StatusReply",
+    "Move",
     "Nak",
+    "OdometryReply",
     "Reply",
-    "fault_names",
-    "fault_bitmask",
-    "REQUEST_TYPES",
-    "REPLY_TYPES",
-    "encode_request",
-    "decode_request",
-    "encode_reply",
+    "SetGeometry",
+    "SetVelocity",
+    "SetWatchdog",
+    "StatusReply",
+    "Stop",
+    "Turn",
+    "crc16",
     "decode_reply",
+    "decode_request",
+    "encode_frame",
+    "encode_reply",
+    "encode_request",
+    "fault_bitmask",
+    "fault_names",
+    "frame_size",
+    "line_time_s",
     "reply_frame_size",
 ]
