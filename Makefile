@@ -20,7 +20,7 @@ run: $(STAMP)
 # Two workers (pytest-xdist; loadgroup keeps each xdist_group-marked module on one worker);
 # XDIST= runs the suite serially (README).
 XDIST ?= -n 2 --dist loadgroup
-test: $(STAMP)
+test: $(STAMP) lint
 	$(PY) -m pytest -q --durations=12 $(XDIST)
 
 # Style and types (pyproject.toml: [tool.ruff], [tool.mypy]); not yet a prerequisite of test.

@@ -54,7 +54,7 @@ def wire_bytes(arm: Arm) -> tuple[int, int]:
     counted = getattr(arm, "wire_bytes", None)
     if counted is None:
         raise TypeError(f"{type(arm).__name__} does not count its wire bytes: this bench needs the crsplus driver")
-    return counted  # type: ignore[no-any-return]
+    return counted
 
 
 def measure(arm: Arm, call: Callable[[], object], count: int) -> tuple[list[float], float]:

@@ -11,8 +11,8 @@ How it is measured
 * One rig (``simrig.rig.Rig``, time scale 10 as in the HIL tests) with the standard scene,
   the robot docked 950 mm from the origin facing the table (as ``test_controller_hil``'s
   ``_standard_docked_scene``), reached through the real drivers (opened by the backend
-  registry from the rig's device sections, ``noviced.robot.rig_sections``) and ``noviced.vision``; nothing the robot does reads
-  the rig's ground truth, the bench does to judge it and to place targets.
+  registry from the rig's device sections, ``noviced.robot.rig_sections``) and ``noviced.vision``;
+  nothing the robot does reads the rig's ground truth, the bench does to judge it and to place targets.
 * Training, per seed: one sweep of 143 postures with ``noviced.training.train_reaching``
   (shoulder and elbow on a Halton sequence over the robot's configured bounds, rotor at
   random; a posture counts once both cameras see the gripper), made with the robot carried

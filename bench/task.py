@@ -145,7 +145,8 @@ def run(seeds: list[int], store: Path, quick: bool) -> dict[str, Any]:
 
 def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any]:
     """One scene docked from its start pose; the rig's truth followed for the path."""
-    from harness.demo import follow_truth as _follow, path_length_mm as _distance
+    from harness.demo import follow_truth as _follow
+    from harness.demo import path_length_mm as _distance
     from simrig.scene import Scene
 
     scene = Scene.from_seed(seed)

@@ -10,7 +10,8 @@ trace all work unchanged.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 
 class DriverError(Exception):
@@ -81,14 +82,19 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "SectionError",
-    *_REGISTRY_NAMES,
-    "DriverError",
-    "ProtocolError",
-    "DriverTimeout",
-    "DeviceError",
     "ArmCollision",
-    "LimitViolation",
+    "DeviceError",
     "Disconnected",
+    "DriverError",
+    "DriverTimeout",
+    "LimitViolation",
     "MotionInhibited",
+    "ProtocolError",
+    "SectionError",
+    "open_arm",
+    "open_base",
+    "open_cameras",
+    "parse_arm",
+    "parse_base",
+    "parse_cameras",
 ]

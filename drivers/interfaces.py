@@ -15,8 +15,9 @@ import abc
 import contextlib
 import math
 import time
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Self
 
 import numpy as np
 
@@ -260,7 +261,7 @@ class MobileBase(abc.ABC):
     @abc.abstractmethod
     def close(self) -> None: ...
 
-    def __enter__(self) -> "MobileBase":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -431,7 +432,7 @@ class Arm(abc.ABC):
     @abc.abstractmethod
     def close(self) -> None: ...
 
-    def __enter__(self) -> "Arm":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -496,16 +497,16 @@ def _check_magnitude(what: str, value: float, limit: float, unit: str) -> None:
 
 __all__ = [
     "JOINT_NAMES",
-    "LinkStats",
-    "Odometry",
-    "BaseStatus",
-    "BaseLimits",
-    "ArmStatus",
-    "JointLimits",
-    "Frame",
-    "StereoFrame",
-    "MobileBase",
     "Arm",
+    "ArmStatus",
+    "BaseLimits",
+    "BaseStatus",
+    "Frame",
     "FrameGrabber",
+    "JointLimits",
+    "LinkStats",
+    "MobileBase",
+    "Odometry",
+    "StereoFrame",
     "StereoPair",
 ]

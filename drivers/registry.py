@@ -61,15 +61,15 @@ def cameras_field(doc: str = "the cameras") -> Any:
 def parse_base(table: Mapping[str, Any], key: str = "devices.base") -> sections.BaseSection:
     """A platform section from a plain table; :class:`drivers.SectionError` names each bad key
     (``key`` is the table's dotted name in those messages)."""
-    return spec.parse_choice(BASES, DEFAULT_BASE, table, key)  # type: ignore[no-any-return]
+    return spec.parse_choice(BASES, DEFAULT_BASE, table, key)
 
 
 def parse_arm(table: Mapping[str, Any], key: str = "devices.arm") -> sections.ArmSection:
-    return spec.parse_choice(ARMS, DEFAULT_ARM, table, key)  # type: ignore[no-any-return]
+    return spec.parse_choice(ARMS, DEFAULT_ARM, table, key)
 
 
 def parse_cameras(table: Mapping[str, Any], key: str = "devices.cameras") -> sections.CameraSection:
-    return spec.parse_choice(CAMERAS, DEFAULT_CAMERAS, table, key)  # type: ignore[no-any-return]
+    return spec.parse_choice(CAMERAS, DEFAULT_CAMERAS, table, key)
 
 
 # -- opening ----------------------------------------------------------------------------------

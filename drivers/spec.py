@@ -135,13 +135,12 @@ class Number(Spec):
     def inside(self, value: float) -> bool:
         if self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo):
             return False
-        if self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi):
-            return False
-        return True
+        return self.hi is None or not (value >= self.hi if self.hi_open else value > self.hi)
 
     def parse(self, key: str, value: object, problems: Problems) -> Any:
         # TOML writes 20 for a float key naturally; the reverse (1.5 retries) is a mistake.
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or (self.integer and isinstance(value, float)):
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or (self.integer and isinstance(value, float))):
             problems.add(key, wrong_type("an integer" if self.integer else "a number", value))
             return INVALID
         if isinstance(value, float) and not math.isfinite(value):

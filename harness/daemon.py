@@ -14,7 +14,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from harness.rig import RigClient
 from noviced.bus import Client
@@ -116,7 +116,7 @@ class DaemonProcess:
 
     def novice(self, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
         """The command client, as a user runs it."""
-        return subprocess.run([*NOVICE, "--connect", self.endpoint, "--robot", self.robot, *args],
+        return subprocess.run([*NOVICE, "--connect", self.endpoint, "--robot", self.robot, *args], check=False,
                               stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s)
 
     def start_novice(self, *args: str) -> subprocess.Popen[str]:
@@ -131,8 +131,8 @@ class DaemonProcess:
     def rig(self) -> RigClient:
         """The rig's control interface (the daemon reports where it is, when it runs on one)."""
         info = self.status().get("rig")
-        if not isinstance(info, dict):
-            raise AssertionError("this daemon runs on no rig (status has no 'rig')")
+        if info is None:
+            raise LookupError("this daemon runs on no rig (status has no 'rig')")
         return RigClient(info["control"])
 
     def truth(self) -> dict[str, Any]:
@@ -158,7 +158,7 @@ class DaemonProcess:
         self._log.close()
         self.notify.close()
 
-    def __enter__(self) -> DaemonProcess:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *_exc: object) -> None:

@@ -46,8 +46,9 @@ close). All inline handlers therefore run one at a time on the command queryable
 slow inline handler delays every other command, ``stop`` included. Long commands must be
 served with ``worker=True``: each call then runs on its own thread (``bus-cmd-<verb>``) and the
 dispatcher is free at once. ``Bus.close()`` waits for the commands in flight, inline or on
-workers (bounded by its grace period), before it closes the session. Zenoh's own runtime threads are native (Rust) threads,
-invisible to :mod:`threading`, and belong to a process-wide runtime that outlives sessions.
+workers (bounded by its grace period), before it closes the session. Zenoh's own runtime
+threads are native (Rust) threads, invisible to :mod:`threading`, and belong to a
+process-wide runtime that outlives sessions.
 
 Access control (zenoh 1.10, checked against its config schema): ``transport/auth/usrpwd``
 authenticates a connecting session against a ``user:password`` dictionary file; the
@@ -73,7 +74,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import zenoh
 
@@ -194,7 +195,7 @@ def access_control_rules(
     streams = [f"{prefix}/state/**", f"{prefix}/camera/**", *kept]
     alive = [f"{prefix}/alive"]
     status = [f"{prefix}/cmd/{verb}" for verb in observer_verbs] + kept
-    rules = [
+    rules: list[dict[str, Any]] = [
         {"id": "commander-all", "permission": "allow", "flows": ["ingress", "egress"],
          "messages": list(_ALL_MESSAGES), "key_exprs": [f"{prefix}/**"]},
         # What an observer sends to the router ...
@@ -430,7 +431,7 @@ class Bus:
         are the caller's to undeclare; close() only closes the session."""
         return self._session
 
-    def __enter__(self) -> Bus:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *_exc: object) -> None:
@@ -783,7 +784,7 @@ class Client:
         self._subscriptions: list[Subscription] = []
         self._closed = False
 
-    def __enter__(self) -> Client:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *_exc: object) -> None:
@@ -847,8 +848,9 @@ class Client:
 
     @staticmethod
     def _decode(reply: zenoh.Reply, key: str, timeout: float, progress: int) -> dict:
-        sample = reply.ok
-        raw = (sample.payload if sample is not None else reply.err.payload).to_bytes()
+        sample, error = reply.ok, reply.err
+        payload = sample.payload if sample is not None else error.payload if error is not None else None
+        raw = payload.to_bytes() if payload is not None else b""
         try:
             message = json.loads(raw)
         except (UnicodeDecodeError, ValueError, RecursionError):

@@ -253,7 +253,8 @@ def _one_line(state: dict[str, Any]) -> str:
     joints = arm.get("actual_deg") or arm.get("commanded_deg") or []
     seen = "".join(f" {side[0].upper()}:{'T' if (vision.get(side) or {}).get('target') else '-'}"
                    f"{'G' if (vision.get(side) or {}).get('gripper') else '-'}"
-                   f"{'E' if (vision.get(side) or {}).get('edge_y') is not None else '-'}" for side in ("left", "right"))
+                   f"{'E' if (vision.get(side) or {}).get('edge_y') is not None else '-'}"
+                   for side in ("left", "right"))
     phase = "E-STOP" if job.get("estopped") else health.get("phase", "?")
     return (f"pose x {pose.get('x_mm', nan):8.1f} y {pose.get('y_mm', nan):8.1f} h {pose.get('heading_deg', nan):7.2f}"
             f" | arm {' '.join(f'{v:6.1f}' for v in joints[:3]) or '-'} | see{seen}"

@@ -33,9 +33,10 @@ import re
 import stat
 import sys
 import tomllib
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 from drivers import registry
 from drivers.interfaces import JOINT_NAMES
@@ -74,12 +75,36 @@ if TYPE_CHECKING:  # the controller modules pull in the networks; `--check` shou
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ConfigError", "Config", "JointLimitsDeg", "Devices",
-    "NavigationSettings", "ControllerSettings", "VisionSettings", "LoopSettings", "PublishSettings", "ZenohSettings",
-    "AuthUser", "AuthSettings", "SimSettings", "Credential", "KeyInfo",
-    "load", "from_dict", "to_dict", "default", "schema", "controller_config", "vision_config", "navigation_config",
-    "for_rig", "data_path", "read_credentials",
-    "ROBOT_NAME_PATTERN", "ROLES", "ZENOH_MODES", "main",
+    "ROBOT_NAME_PATTERN",
+    "ROLES",
+    "ZENOH_MODES",
+    "AuthSettings",
+    "AuthUser",
+    "Config",
+    "ConfigError",
+    "ControllerSettings",
+    "Credential",
+    "Devices",
+    "JointLimitsDeg",
+    "KeyInfo",
+    "LoopSettings",
+    "NavigationSettings",
+    "PublishSettings",
+    "SimSettings",
+    "VisionSettings",
+    "ZenohSettings",
+    "controller_config",
+    "data_path",
+    "default",
+    "for_rig",
+    "from_dict",
+    "load",
+    "main",
+    "navigation_config",
+    "read_credentials",
+    "schema",
+    "to_dict",
+    "vision_config",
 ]
 
 
@@ -120,7 +145,7 @@ class _Hsv(_Spec):
     def range_text(self) -> str:
         return "H 0..179, S 0..255, V 0..255"
 
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+    def parse(self, key: str, value: object, problems: _BaseProblems) -> Any:
         if (not isinstance(value, (list, tuple)) or len(value) != 3
                 or any(isinstance(v, bool) or not isinstance(v, int) for v in value)):
             problems.add(key, _wrong_type("[H, S, V]: three integers", value))
@@ -139,7 +164,7 @@ class _OddInt(_Number):
     def range_text(self) -> str:
         return f"odd, {super().range_text()}"
 
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+    def parse(self, key: str, value: object, problems: _BaseProblems) -> Any:
         parsed = super().parse(key, value, problems)
         if parsed is not _INVALID and parsed % 2 == 0:
             problems.add(key, f"{_shown(value)} is even; an odd aperture is needed")
@@ -154,7 +179,7 @@ class _Endpoints(_Spec):
     def range_text(self) -> str:
         return "each tcp/HOST:PORT or udp/HOST:PORT"
 
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+    def parse(self, key: str, value: object, problems: _BaseProblems) -> Any:
         if not isinstance(value, (list, tuple)):
             problems.add(key, _wrong_type("an array of endpoint strings", value))
             return _INVALID
@@ -186,7 +211,7 @@ class _Tables(_Spec):
     item: type = object
     type_text = "array of tables"
 
-    def parse(self, key: str, value: object, problems: _Problems) -> Any:
+    def parse(self, key: str, value: object, problems: _BaseProblems) -> Any:
         if not isinstance(value, (list, tuple)):
             problems.add(key, _wrong_type("an array of tables", value))
             return _INVALID
@@ -362,9 +387,10 @@ class VisionSettings:
     min_target_fill: float = _key(0.35, _float(0.0, 1.0), "a red cluster filling less of its bounding box is not "
                                   "the target")
     target_merge_gap_px: int = _key(6, _int(0, 50), "red blobs this close are one target split by an occluder", "px")
-    target_fringe_hsv_low: tuple[int, int, int] = _key((150, 170, 30), _Hsv(),
-                                                       "colours beside the target's (crimson, orange), lower [H, S, V]: "
-                                                       "a red cluster ringed by them is a seam of mixed pixels")
+    target_fringe_hsv_low: tuple[int, int, int] = _key(
+        (150, 170, 30), _Hsv(),
+        "colours beside the target's (crimson, orange), lower [H, S, V]: a red cluster ringed by them is a seam "
+        "of mixed pixels")
     target_fringe_hsv_high: tuple[int, int, int] = _key((22, 255, 255), _Hsv(), "colours beside the target's, upper "
                                                         "[H, S, V]")
     max_fringe_fraction: float = _key(0.25, _float(0.0, 1.0), "a red cluster whose surrounding ring is more than this "
@@ -676,7 +702,7 @@ def schema() -> list[KeyInfo]:
 
 
 # -- mapping onto the rest of the daemon ----------------------------------------------------
-def controller_config(cfg: Config) -> "ControllerConfig":
+def controller_config(cfg: Config) -> ControllerConfig:
     """The controller's settings: the configured keys over ControllerConfig's own defaults."""
     from noviced.robot import ControllerConfig
 
@@ -694,7 +720,7 @@ def controller_config(cfg: Config) -> "ControllerConfig":
     )
 
 
-def vision_config(cfg: Config) -> "VisionConfig":
+def vision_config(cfg: Config) -> VisionConfig:
     """The vision's thresholds: the configured keys over VisionConfig's own defaults."""
     from noviced.vision import HsvRange, VisionConfig
 
@@ -716,7 +742,7 @@ def vision_config(cfg: Config) -> "VisionConfig":
     )
 
 
-def navigation_config(cfg: Config) -> "NavigationConfig":
+def navigation_config(cfg: Config) -> NavigationConfig:
     """Navigation round the table: the configured keys over NavigationConfig's own defaults."""
     from noviced.master import NavigationConfig
 
@@ -737,7 +763,7 @@ def for_rig(cfg: Config, info: Mapping[str, Any]) -> Config:
     except (KeyError, TypeError) as exc:
         raise ConfigError([f"config: the rig's device list lacks {exc}"]) from None
     devices = cfg.devices
-    pointed = {}
+    pointed: dict[str, Any] = {}
     for name, section, changes in (("base", devices.base, {"port": base}), ("arm", devices.arm, {"port": arm}),
                                    ("cameras", devices.cameras, {"left": left, "right": right})):
         if all(hasattr(section, key) for key in changes):
@@ -799,8 +825,8 @@ def read_credentials(cfg: Config, environ: Mapping[str, str] | None = None) -> l
             reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
             problems.append(f"{key}: cannot read {path}: {reason}")
             continue
-        password = text[:-1] if text.endswith("\n") else text
-        password = password[:-1] if password.endswith("\r") else password
+        password = text.removesuffix("\n")
+        password = password.removesuffix("\r")
         if not password:
             problems.append(f"{key}: {path} is empty")
             continue

@@ -1,21 +1,24 @@
 """``noviced``, the long-running daemon: owns the devices, runs the control loop, publishes the
 robot's state and answers commands over Zenoh (``noviced.bus``), and tells systemd how it is.
 
-Start-up from the validated configuration (``noviced.config``) or ``--sim`` (the PyBullet rig as
-a child process): the bus first (``status`` answers while the devices are awaited), then the
-devices, retried with backoff until they answer (``noviced.devices``), then sd_notify
-``READY=1``. The control loop runs at ``loop.rate_hz`` with its period, lateness percentiles and
-overruns measured; it publishes ``state/pose``, ``state/arm``, ``state/job`` and
-``state/health`` from what the device supervisor last read (no serial I/O on the loop) and sends
-``WATCHDOG=1``; ``state/vision`` and the annotated ``camera/{left,right}`` frames come from their
-own thread (``noviced.feeds``). Commands: ``status``, ``config``, ``save``, ``stop`` (e-stop from
-the dispatcher thread: platform stop and arm halt, pre-empting any job, held until ``reset``),
-``reset`` (also clears the devices' latched faults: a bumper stop, the arm's collision stop), and the jobs ``train``, ``load``, ``dock``, the single operations ``approach``,
-``center``, ``parallel``, ``reach``, ``adjust`` and the manual ``move``, ``turn``, ``joints``,
-``grip`` — every argument checked before anything moves, one job at a time (another gets
-``busy``), none while a device is down (``device_down``). Zenoh user/password authentication
-with commander and observer roles (``auth``; the rules are ``noviced.bus.access_control_rules``).
-SIGTERM stops motion, parks the arm, saves the networks and exits 0. Under systemd:
+Start-up from the validated configuration (``noviced.config``): the bus first (``status``
+answers while the devices are awaited), then the devices, opened by the backend registry and
+retried with backoff until they answer (``noviced.devices``), then sd_notify ``READY=1``.
+``--sim`` hands over to the launcher ``harness.sim`` (the rig, a configuration written for
+it, this daemon on it). The control loop runs at ``loop.rate_hz`` with its period, lateness
+percentiles and overruns measured; it publishes ``state/pose``, ``state/arm``,
+``state/job`` and ``state/health`` from what the device supervisor last read (no serial I/O
+on the loop) and sends ``WATCHDOG=1``; ``state/vision`` and the annotated
+``camera/{left,right}`` frames come from their own thread (``noviced.feeds``).
+
+Commands are the command table's (``noviced.commands``: arguments, roles, error codes): the
+inline verbs answer on the bus's dispatcher (``stop`` holds both devices and stops them,
+pre-empting any job, until ``reset``, which also clears the devices' latched faults); the
+jobs run one at a time on the job runner (``noviced.jobs``), every argument checked before
+anything is queued, none while a device is down; ``cancel`` ends the running one. Their
+records are at ``job/<id>``. Zenoh user/password authentication with commander and observer
+roles (``auth``; the rules are ``noviced.bus.access_control_rules``). SIGTERM cancels the job,
+stops motion, parks the arm, saves the networks and exits 0. Under systemd:
 ``systemd/noviced.service``.
 """
 
@@ -205,7 +208,10 @@ class Daemon:
     def start(self) -> bool:
         """Wait for every device to answer (retrying with backoff; STATUS= says what is
         awaited), load the stored networks, start supervising; False if stopped first."""
-        if not self.devices.open(self._stop, say=lambda text: sd_notify(f"STATUS={text}\nWATCHDOG=1")):
+        def say(text: str) -> None:
+            sd_notify(f"STATUS={text}\nWATCHDOG=1")
+
+        if not self.devices.open(self._stop, say=say):
             return False
         cfg, devices = self.cfg, self.devices
         assert devices.base is not None and devices.arm is not None and devices.cameras is not None

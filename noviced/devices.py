@@ -1,6 +1,7 @@
 """The daemon's devices under supervision: opening the platform, the arm and the stereo
 cameras from their configuration sections through the backend registry (``drivers.registry``:
-the section's ``interface`` picks the driver, a virtual one included), retrying with exponential backoff until each answers; one
+the section's ``interface`` picks the driver, a virtual one included), retrying with
+exponential backoff until each answers; one
 supervisor thread that keeps the platform's odometry and status and the arm's encoder
 joints fresh (the serial round trips happen here, never on the control loop), notices a
 device that stops answering, stops the other one (the robot never moves half-controlled),
@@ -14,8 +15,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 from drivers import DeviceError, DriverError, LimitViolation, registry
 from drivers.interfaces import Arm, BaseStatus, MobileBase, Odometry, StereoPair

@@ -14,6 +14,7 @@ one is queued or running. Every change of state, and every progress message, is 
 from __future__ import annotations
 
 import collections
+import functools
 import logging
 import threading
 import time
@@ -83,8 +84,7 @@ class Job:
         seen = 0
         while True:
             with self._changed:
-                if not self._changed.wait_for(lambda seen=seen: len(self.progress) > seen or self.state in ENDED,
-                                              timeout):
+                if not self._changed.wait_for(functools.partial(self._news, seen), timeout):
                     return
                 fresh = self.progress[seen:]
                 ended = self.state in ENDED
@@ -92,6 +92,9 @@ class Job:
             seen += len(fresh)
             if ended and not fresh:
                 return
+
+    def _news(self, seen: int) -> bool:
+        return len(self.progress) > seen or self.state in ENDED
 
     def wait(self, timeout: float | None = None) -> bool:
         """Wait until the job has ended; whether it has."""
@@ -174,7 +177,7 @@ class JobRunner:
         if on_cancel is not None:
             try:
                 on_cancel(job)
-            except Exception:  # noqa: BLE001 - the job still ends by its own means
+            except Exception:
                 log.exception("cancelling job %d (%s)", job.id, job.name)
         return job
 
@@ -253,7 +256,7 @@ class JobRunner:
             outcome, state = {**result, "ok": True}, DONE
         except CommandError as exc:
             outcome, state = _failure(exc.code, exc.message), _ENDING.get(exc.code, FAILED)
-        except Exception as exc:  # noqa: BLE001 - a job's bug must not kill the runner
+        except Exception as exc:
             log.exception("job %d (%s) raised", job.id, job.name)
             outcome, state = _failure("internal", f"{type(exc).__name__}: {exc}"), FAILED
         return outcome, state
@@ -261,7 +264,7 @@ class JobRunner:
     def _changed(self, job: Job) -> None:
         try:
             self._on_change(job)
-        except Exception:  # noqa: BLE001 - reporting must not stop a job
+        except Exception:
             log.exception("reporting job %d", job.id)
 
 

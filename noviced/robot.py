@@ -12,8 +12,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any
 
 from drivers import ArmCollision, DeviceError, DriverTimeout, LimitViolation, registry
 from drivers.interfaces import Arm, MobileBase, StereoPair
@@ -115,7 +116,7 @@ def rig_sections(devices: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
 
 @contextlib.contextmanager
 def open_robot(devices: Mapping[str, Any], config: ControllerConfig | None = None,
-               speed_pct: int | None = None) -> Iterator["Robot"]:
+               speed_pct: int | None = None) -> Iterator[Robot]:
     """The three devices opened through the backend registry as a Robot; closed again, in
     reverse order, however the block ends. ``devices`` is a rig's info line (``labmate``
     and ``crsplus`` ports, ``cameras.left``/``right`` sources) or, with a ``base``, ``arm``

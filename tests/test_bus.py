@@ -621,7 +621,7 @@ def test_observer_reads_state_and_status_but_cannot_command(secured: tuple[Bus, 
 
 def test_observer_gets_status_errors_too(secured: tuple[Bus, str]) -> None:
     # Error replies go out with reply_err: the ACL's "reply" permission covers them too.
-    bus, endpoint = secured
+    _bus, endpoint = secured
     with Client(ROBOT, connect=endpoint, user="bob", password="bob-secret") as bob:
         (reply,) = raw_replies(bob, "status", b"[not an object]")
         assert reply["zenoh_error"] is True

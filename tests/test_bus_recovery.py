@@ -15,9 +15,9 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from noviced.bus import Bus, BusError, Client
-
 from test_bus import ROBOT, free_endpoint, wait_for
+
+from noviced.bus import Bus, BusError, Client
 
 _ROUTER = textwrap.dedent(
     """

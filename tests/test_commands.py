@@ -46,7 +46,7 @@ def test_validation_fills_defaults_and_resolves_ranges_from_the_configuration():
         "method": "network", "threshold_px": cfg.controller.reach_threshold_px, "max_steps": 12}
     limit = cfg.devices.base.max_move_mm
     assert commands.validate("move", {"mm": -limit}, cfg) == {"mm": -limit}
-    lo, hi = cfg.devices.arm.gripper_mm
+    _lo, hi = cfg.devices.arm.gripper_mm
     assert commands.validate("grip", {"mm": hi}, cfg) == {"mm": float(hi)}
     assert commands.validate("joints", {"deg": [0, 1, 2, 3, 4]}, cfg) == {"deg": [0.0, 1.0, 2.0, 3.0, 4.0]}
     assert commands.validate("cancel", {}, cfg) == {}
@@ -145,7 +145,7 @@ STATUS = {
 
 
 def test_status_for_people():
-    assert format_status(STATUS, now=NOW) == "\n".join([
+    assert format_status(STATUS, now=NOW).splitlines() == [
         "noviced 'novice': ready",
         "  hold:      none",
         "  job:       dock (job 4) running, running for 41 s; step 7 parallel ok",
@@ -155,7 +155,7 @@ def test_status_for_people():
         "             cameras  up for 4 min 59 s",
         "  loop:      50 Hz, 15000 ticks, 2 overruns; late p50 0.1 ms, p99 1.2 ms",
         "  rig:       pid 1234, control http://127.0.0.1:8123",
-    ])
+    ]
     stopped = dict(STATUS, estopped=True, held="the e-stop", rig=None, networks_loaded=False,
                    job=dict(STATUS["job"], state="estopped", ended=NOW - 3,
                             error={"code": "estopped", "message": "dock was stopped by the e-stop"}))

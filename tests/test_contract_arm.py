@@ -20,12 +20,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import ROBOT_BACKEND, contract_backends, on_hardware_skip, robot_section
 
 import drivers
 from drivers import ArmCollision, LimitViolation, MotionInhibited
 from drivers.interfaces import Arm
-
-from conftest import ROBOT_BACKEND, contract_backends, on_hardware_skip, robot_section
 
 pytestmark = [pytest.mark.hil, pytest.mark.hardware_safe]
 

@@ -16,12 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROBOT_BACKEND, contract_backends, robot_section
 
 import drivers
 from drivers import DriverError
 from drivers.interfaces import StereoPair
-
-from conftest import ROBOT_BACKEND, contract_backends, robot_section
 
 pytestmark = [pytest.mark.hil, pytest.mark.hardware_safe]
 

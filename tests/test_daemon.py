@@ -16,8 +16,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import pytest
 
@@ -181,7 +182,7 @@ def _wait_for_device(client: Client, name: str, state: str, timeout_s: float) ->
 def test_a_lost_arm_degrades_the_daemon_until_it_returns(daemon):
     client = daemon.connect()
     client.call("status")
-    daemon.rig().post("/fault/unplug", **{"device": "crsplus"})
+    daemon.rig().post("/fault/unplug", device="crsplus")
     down = _wait_for_device(client, "arm", "down", 10)
     assert down["phase"] == "degraded" and down["devices"]["arm"]["error"]
     assert down["devices"]["base"]["state"] == "up"
@@ -190,7 +191,7 @@ def test_a_lost_arm_degrades_the_daemon_until_it_returns(daemon):
     assert "arm" in refused["error"]["message"]
     assert client.call("move", {"mm": 50})["error"]["code"] == "device_down"
     assert daemon.truth()["platform"]["moving"] is False
-    daemon.rig().post("/fault/replug", **{"device": "crsplus"})
+    daemon.rig().post("/fault/replug", device="crsplus")
     back = _wait_for_device(client, "arm", "up", 40)
     assert back["phase"] == "ready"
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
@@ -209,7 +210,7 @@ def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes
     # The platform, unplugged while a move job drives it.
     worker, outcome = _job_in_background(client, "move", {"mm": -3000})
     time.sleep(0.5)
-    daemon.rig().post("/fault/unplug", **{"device": "labmate"})
+    daemon.rig().post("/fault/unplug", device="labmate")
     worker.join(60)
     assert outcome["ok"] is False and outcome["error"]["code"] == "device", outcome
     assert "labmate" in outcome["error"]["message"], outcome
@@ -217,19 +218,19 @@ def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes
     assert down["phase"] == "degraded" and "base" in down["held"], down
     assert daemon.truth()["arm"]["moving"] is False
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]})["error"]["code"] == "device_down"
-    daemon.rig().post("/fault/replug", **{"device": "labmate"})
+    daemon.rig().post("/fault/replug", device="labmate")
     back = _wait_for_device(client, "base", "up", 40)
     assert back["phase"] == "ready" and back["held"] is None, back
     assert client.call("move", {"mm": 20}, timeout=30)["ok"]
     # The arm, unplugged while a joints job swings it: the job fails, the platform is held.
     worker, outcome = _job_in_background(client, "joints", {"deg": [-170, 90, 0, 0, 0]})
     time.sleep(0.3)
-    daemon.rig().post("/fault/unplug", **{"device": "crsplus"})
+    daemon.rig().post("/fault/unplug", device="crsplus")
     worker.join(60)
     assert outcome["ok"] is False and outcome["error"]["code"] == "device", outcome
     down = _wait_for_device(client, "arm", "down", 10)
     assert "arm" in down["held"] and daemon.truth()["platform"]["moving"] is False
-    daemon.rig().post("/fault/replug", **{"device": "crsplus"})
+    daemon.rig().post("/fault/replug", device="crsplus")
     back = _wait_for_device(client, "arm", "up", 40)
     assert back["phase"] == "ready" and back["held"] is None, back
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
@@ -238,21 +239,21 @@ def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes
 def test_a_stalled_or_missing_camera_is_reported_and_its_stale_frame_never_shown(daemon):
     client = daemon.connect()
     client.call("status")
-    daemon.rig().post("/fault/camera/freeze", **{"camera": "left", "mode": "stall"})
+    daemon.rig().post("/fault/camera/freeze", camera="left", mode="stall")
     down = _wait_for_device(client, "cameras", "down", 15)
     assert "left" in down["devices"]["cameras"]["error"] and down["phase"] == "degraded"
     vision = _collect(client, 1.5).get("state/vision", [])
     assert vision and all("left" in v.get("error", "") for v in vision), vision[-1:]
-    daemon.rig().post("/fault/camera/freeze", **{"camera": "left", "mode": None})
+    daemon.rig().post("/fault/camera/freeze", camera="left", mode=None)
     _wait_for_device(client, "cameras", "up", 20)
     vision = _collect(client, 1.5)["state/vision"]
     assert "error" not in vision[-1] and vision[-1]["left"]["age_s"] < 1.0
     # A camera gone altogether (its stream refused): reported the same way, and back after.
-    daemon.rig().post("/fault/camera/disconnect", **{"camera": "right"})
+    daemon.rig().post("/fault/camera/disconnect", camera="right")
     down = _wait_for_device(client, "cameras", "down", 15)
     assert "right" in down["devices"]["cameras"]["error"], down["devices"]["cameras"]
     assert client.call("reach")["error"]["code"] == "device_down"  # no decision on what it cannot see
-    daemon.rig().post("/fault/camera/reconnect", **{"camera": "right"})
+    daemon.rig().post("/fault/camera/reconnect", camera="right")
     _wait_for_device(client, "cameras", "up", 30)
 
 
@@ -279,7 +280,7 @@ def test_absent_devices_are_awaited_with_backoff_and_sigterm_still_exits_0(tmp_p
             while time.monotonic() < deadline and not any("waiting for" in m for m in messages):
                 try:
                     messages.append(notify.recv(4096).decode())
-                except socket.timeout:
+                except TimeoutError:
                     assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
             waiting = next(m for m in messages if "waiting for" in m)
             assert "base" in waiting and "arm" in waiting and "cameras" in waiting, waiting

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import xml.etree.ElementTree as ElementTree
 from pathlib import Path
+from xml.etree import ElementTree
 
 import pytest
 
@@ -38,7 +38,7 @@ def test_the_hil_suite_runs_its_hardware_safe_subset_on_a_configuration(tmp_path
         done = subprocess.run(
             [sys.executable, "-m", "pytest", "-p", "no:xdist", "-p", "no:cacheprovider", "-q", "-rs",
              f"--robot={robot}", f"--junitxml={report}", *SUITE],
-            cwd=ROOT, capture_output=True, text=True, timeout=900)
+            cwd=ROOT, capture_output=True, text=True, timeout=900, check=False)
     assert done.returncode == 0, done.stdout[-6000:] + done.stderr[-2000:]
     cases = ElementTree.parse(report).getroot().iter("testcase")
     outcome: dict[str, str] = {}
@@ -75,6 +75,6 @@ def test_a_broken_robot_configuration_is_a_usage_error_naming_the_key(tmp_path: 
     robot.write_text('[devices.base]\ninterface = "labmate"\nport = "/dev/ttyS0"\nspeed = 3\n')
     done = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:xdist", "-p", "no:cacheprovider", "-q",
                            f"--robot={robot}", "tests/test_contract_base.py"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+                          cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 4, (done.returncode, done.stdout[-2000:], done.stderr[-2000:])  # usage error
     assert "devices.base.speed" in done.stderr + done.stdout, done.stderr[-2000:]

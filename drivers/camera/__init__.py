@@ -9,4 +9,4 @@ from __future__ import annotations
 from drivers.camera.grabber import LINK_DOWN, LINK_STALLED, LINK_UP, VideoCaptureGrabber
 from drivers.camera.stereo import StereoCamera
 
-__all__ = ["VideoCaptureGrabber", "StereoCamera", "LINK_UP", "LINK_STALLED", "LINK_DOWN"]
+__all__ = ["LINK_DOWN", "LINK_STALLED", "LINK_UP", "StereoCamera", "VideoCaptureGrabber"]

@@ -44,7 +44,7 @@ import ssl
 import threading
 import time
 import urllib.parse
-from typing import Any
+from typing import Any, Self
 
 import cv2
 import numpy as np
@@ -308,20 +308,21 @@ class VideoCaptureGrabber(FrameGrabber):
         else:
             log.debug("%s: closed", self._label)
 
-    def __enter__(self) -> "VideoCaptureGrabber":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
     # -- opening ---------------------------------------------------------
-    def _open(self) -> cv2.VideoCapture:
+    def _open(self) -> cv2.VideoCapture | _MjpegHttpCapture:
         """Open the source and read back its size.
 
         Raises Disconnected (absent, refused, ended) or DriverTimeout (connected but
         silent until the open timeout), naming the camera.
         """
         width, height = self.requested_size
+        capture: cv2.VideoCapture | _MjpegHttpCapture
         if self.backend == "v4l2":
             capture = self._open_v4l2(width, height)
         elif self.backend == "mjpeg-http":
@@ -392,7 +393,7 @@ class VideoCaptureGrabber(FrameGrabber):
             log.warning("%s: asked for %s, frames are %dx%d", self._label, asked, *delivered)
 
     # -- the reader thread -----------------------------------------------
-    def _run(self, capture: cv2.VideoCapture | None, opened_at: float) -> None:
+    def _run(self, capture: cv2.VideoCapture | _MjpegHttpCapture | None, opened_at: float) -> None:
         backoff = self._backoff[0]
         first_after_open = True
         try:
@@ -520,7 +521,7 @@ class _MjpegHttpCapture:
         deadline = time.monotonic() + open_timeout_s
         try:
             sock = socket.create_connection((parts.hostname, port), timeout=open_timeout_s)
-        except socket.timeout:
+        except TimeoutError:
             raise _OpenTimedOut(f"{label}: no connection within the {open_timeout_s:.1f} s open timeout") from None
         except OSError as exc:
             raise Disconnected(f"{label}: cannot connect to the stream: {exc}") from exc
@@ -543,15 +544,16 @@ class _MjpegHttpCapture:
             if "multipart/" not in content_type.lower() or "boundary=" not in content_type:
                 raise Disconnected(f"{label}: not an MJPEG stream (Content-Type {content_type!r})")
             boundary = content_type.split("boundary=", 1)[1].split(";", 1)[0].strip().strip('"')
-            self._boundary = boundary[2:] if boundary.startswith("--") else boundary
+            self._boundary = boundary.removeprefix("--")
             sock.settimeout(max(0.001, deadline - time.monotonic()))
             self._first = self._read_part()  # probes a real frame, as VideoCapture's open does
             if self._first is None:
                 raise Disconnected(f"{label}: stream ended before its first frame")
             sock.settimeout(read_timeout_s)
-        except socket.timeout:
+        except TimeoutError:
             self.release()
-            raise _OpenTimedOut(f"{label}: stream sent no frame within the {open_timeout_s:.1f} s open timeout") from None
+            raise _OpenTimedOut(
+                f"{label}: stream sent no frame within the {open_timeout_s:.1f} s open timeout") from None
         except (OSError, ValueError) as exc:
             self.release()
             raise Disconnected(f"{label}: cannot read the stream: {exc}") from exc
@@ -623,8 +625,8 @@ class _MjpegHttpCapture:
 
     def read(self) -> tuple[bool, np.ndarray | None]:
         if self._first is not None:
-            image, self._first = self._first, None
-            return True, image
+            first, self._first = self._first, None
+            return True, first
         try:
             image = self._read_part()
         except (OSError, ValueError) as exc:  # a timeout is an OSError too
@@ -648,5 +650,11 @@ class _MjpegHttpCapture:
                     pass
 
 
-__all__ = ["VideoCaptureGrabber", "LINK_UP", "LINK_STALLED", "LINK_DOWN", "FFMPEG_LOW_LATENCY_OPTIONS",
-           "TIMESTAMP_HEADER"]
+__all__ = [
+    "FFMPEG_LOW_LATENCY_OPTIONS",
+    "LINK_DOWN",
+    "LINK_STALLED",
+    "LINK_UP",
+    "TIMESTAMP_HEADER",
+    "VideoCaptureGrabber",
+]

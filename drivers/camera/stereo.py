@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
+from typing import Any, Self
 
 from drivers import DriverError, DriverTimeout
 from drivers.interfaces import FrameGrabber, StereoFrame, StereoPair
@@ -45,7 +45,7 @@ class StereoCamera(StereoPair):
         self._closed = False
 
     @classmethod
-    def open(cls, left_source: str, right_source: str, width: int = 256, **grabber_options: Any) -> "StereoCamera":
+    def open(cls, left_source: str, right_source: str, width: int = 256, **grabber_options: Any) -> StereoCamera:
         """Open two :class:`VideoCaptureGrabber`s named 'left' and 'right' (sources as for the grabber)."""
         from drivers.camera.grabber import VideoCaptureGrabber
 
@@ -143,7 +143,7 @@ class StereoCamera(StereoPair):
         if error is not None:
             raise error
 
-    def __enter__(self) -> "StereoCamera":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

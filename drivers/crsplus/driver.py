@@ -25,8 +25,9 @@ import enum
 import logging
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence, TypeVar
+from typing import TypeVar
 
 import serial
 
@@ -134,7 +135,7 @@ class CrsPlusArm(Arm):
         self.motion_timeout_s = float(motion_timeout_s)
         self._home_on_connect = home
         self._reply_gap_s = max(0.1, 2.0 * self.echo_timeout_s)
-        self._port: serial.SerialBase | None = None
+        self._port: serial.Serial | None = None
         self._closed = False
         self._lock = threading.RLock()  # one transaction at a time
         self._write_lock = threading.Lock()  # halt() writes Ctrl-C without the transaction lock
@@ -185,7 +186,7 @@ class CrsPlusArm(Arm):
         max_retries: int = 10,
         home: bool = True,
         motion_timeout_s: float = 60.0,
-    ) -> "CrsPlusArm":
+    ) -> CrsPlusArm:
         """Open the port, get a prompt, send NOHELP, HOME if the controller is not homed.
 
         The first prompt is waited for up to ``motion_timeout_s``: the arm may be
@@ -208,7 +209,7 @@ class CrsPlusArm(Arm):
         if port is not None:
             try:
                 port.close()
-            except Exception as exc:  # closing a dead port must not hide the reason we close
+            except Exception as exc:  # noqa: BLE001 - closing a dead port must not hide the reason we close
                 log.debug("crsplus: error closing %s: %s", self.url, exc)
 
     def reconnect(self, timeout_s: float = 10.0) -> None:
@@ -276,7 +277,7 @@ class CrsPlusArm(Arm):
         if port is not None:
             try:
                 port.close()
-            except Exception as exc:  # the port is already broken; closing it is best effort
+            except Exception as exc:  # noqa: BLE001 - the port is already broken; closing it is best effort
                 log.debug("crsplus: error closing broken port: %s", exc)
 
     def _ensure_open(self) -> None:
@@ -310,7 +311,7 @@ class CrsPlusArm(Arm):
     # ======================================================================================
     # Bytes
     # ======================================================================================
-    def _live_port(self) -> serial.SerialBase:
+    def _live_port(self) -> serial.Serial:
         port = self._port
         if port is None:
             raise Disconnected("crsplus: port is closed")
@@ -502,7 +503,8 @@ class CrsPlusArm(Arm):
             if not long_wait and now - last_rx >= self._reply_gap_s:
                 self._timeouts += 1
                 return False
-            if long_wait and self._halt_requested.is_set() and self._motion_active and now - last_ctrl_c >= _HALT_REPEAT_S:
+            if (long_wait and self._halt_requested.is_set() and self._motion_active
+                    and now - last_ctrl_c >= _HALT_REPEAT_S):
                 self._write(rapl.CTRL_C)
                 last_ctrl_c = now
             if long_wait and now >= probe_at and now - last_rx >= probe_interval:
@@ -641,9 +643,9 @@ class CrsPlusArm(Arm):
                 if joints is None or pulses is None:
                     continue
                 for joint, (value, count) in enumerate(zip(joints, pulses)):
-                    if value is not None and count is not None and rapl.pulse_agrees(joint, count, value):
-                        if confirmed[joint] is None:
-                            confirmed[joint] = value
+                    if (value is not None and count is not None and rapl.pulse_agrees(joint, count, value)
+                            and confirmed[joint] is None):
+                        confirmed[joint] = value
                 break
             if None in confirmed:
                 return None
@@ -667,7 +669,8 @@ class CrsPlusArm(Arm):
 
     def _status(self) -> ArmStatus:
         expected = [
-            rapl.COLLISION_STOP if self._fault_latched else None if self._fault_latched is None else self._known_last_error,
+            (rapl.COLLISION_STOP if self._fault_latched
+             else None if self._fault_latched is None else self._known_last_error),
             self._known_speed,
             self._known_homed,
             (True,) * rapl.JOINT_COUNT,  # STATUS is only answered between motions
@@ -707,7 +710,8 @@ class CrsPlusArm(Arm):
             raise
         self._known_homed = True
 
-    def _motion(self, line: str, expected: list[float] | None, before: list[float] | None, kind: _Kind = _Kind.MOTION) -> None:
+    def _motion(self, line: str, expected: list[float] | None, before: list[float] | None,
+                kind: _Kind = _Kind.MOTION) -> None:
         """Run a motion (or gripper) line; returns once it has stopped.
 
         ``expected``/``before``: the commanded position after/before the move,
@@ -932,7 +936,11 @@ class CrsPlusArm(Arm):
                     except ProtocolError:
                         continue
                     result = vote.result()
-                    return _UNCONFIRMED if result is None else int(result[0])  # type: ignore[arg-type]
+                    if result is None:
+                        return _UNCONFIRMED
+                    speed = result[0]
+                    assert isinstance(speed, int)  # what rapl.parse_speed offered
+                    return speed
                 return None
 
             value = self._read(rapl.SPEED_QUERY, accept)

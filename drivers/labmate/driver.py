@@ -75,7 +75,8 @@ class LabmateBase(MobileBase):
         _require(wheelbase_mm > 0 and math.isfinite(wheelbase_mm), f"wheelbase_mm {wheelbase_mm!r} must be > 0")
         _require(0 <= watchdog_s <= 60 and math.isfinite(watchdog_s), f"watchdog_s {watchdog_s!r} outside 0..60 s")
         _require(0 < reply_timeout_s <= 10, f"reply_timeout_s {reply_timeout_s!r} outside (0, 10] s")
-        _require(isinstance(max_retries, int) and 0 <= max_retries <= 100, f"max_retries {max_retries!r} outside 0..100")
+        _require(isinstance(max_retries, int) and 0 <= max_retries <= 100,
+                 f"max_retries {max_retries!r} outside 0..100")
         _require(
             0 < default_speed_mm_s <= self.limits.max_linear_mm_s,
             f"default_speed_mm_s {default_speed_mm_s!r} outside (0, {self.limits.max_linear_mm_s}]",
@@ -107,7 +108,7 @@ class LabmateBase(MobileBase):
         self._seq_lock = threading.Lock()
         self._presend: dict[int, codec.Frame | None] = {}  # early-sent seq -> its reply, if seen
         self._stops_sent = 0
-        self._port: serial.SerialBase | None = None
+        self._port: serial.Serial | None = None
         self._closed = False
         self._decoder = codec.FrameDecoder()
         self._seq = 0
@@ -134,7 +135,7 @@ class LabmateBase(MobileBase):
         max_retries: int = 16,
         default_speed_mm_s: float = 200,
         default_turn_deg_s: float = 45,
-    ) -> "LabmateBase":
+    ) -> LabmateBase:
         """Open the line, run the connect handshake and return the driver.
 
         ``reply_timeout_s`` is the slack allowed for the device on top of the
@@ -155,7 +156,8 @@ class LabmateBase(MobileBase):
     def _move(self, distance_mm: float, speed_mm_s: float | None, wait: bool) -> None:
         speed = self.default_speed_mm_s if speed_mm_s is None else speed_mm_s
         if not speed > 0:
-            raise LimitViolation(f"{DEVICE}: move speed {speed!r} mm/s must be > 0 (the sign of the distance sets the direction)")
+            raise LimitViolation(
+                f"{DEVICE}: move speed {speed!r} mm/s must be > 0 (the sign of the distance sets the direction)")
         request = codec.Move.from_units(distance_mm, speed)
         if request.speed_mm_s < 1:
             raise LimitViolation(f"{DEVICE}: move speed {speed!r} mm/s rounds to 0 mm/s on the wire")
@@ -166,7 +168,8 @@ class LabmateBase(MobileBase):
     def _turn(self, angle_deg: float, speed_deg_s: float | None, wait: bool) -> None:
         rate = self.default_turn_deg_s if speed_deg_s is None else speed_deg_s
         if not rate > 0:
-            raise LimitViolation(f"{DEVICE}: turn rate {rate!r} deg/s must be > 0 (the sign of the angle sets the direction)")
+            raise LimitViolation(
+                f"{DEVICE}: turn rate {rate!r} deg/s must be > 0 (the sign of the angle sets the direction)")
         request = codec.Turn.from_units(angle_deg, rate)
         if request.rate_centideg_s < 1:
             raise LimitViolation(f"{DEVICE}: turn rate {rate!r} deg/s rounds to 0 on the wire")
@@ -299,7 +302,8 @@ class LabmateBase(MobileBase):
                     f"this codec speaks {codec.PROTOCOL_VERSION}"
                 )
             self.firmware = hello
-            if self.limits.max_linear_mm_s > hello.max_linear_mm_s or self.limits.max_angular_deg_s > hello.max_angular_deg_s:
+            if (self.limits.max_linear_mm_s > hello.max_linear_mm_s
+                    or self.limits.max_angular_deg_s > hello.max_angular_deg_s):
                 log.warning(
                     "%s: configured limits (%.0f mm/s, %.1f deg/s) exceed the firmware's (%d mm/s, %.1f deg/s); "
                     "the device will refuse faster commands", DEVICE, self.limits.max_linear_mm_s,

@@ -13,7 +13,7 @@ import logging
 import math
 import threading
 import time
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -121,7 +121,7 @@ class VirtualCameras(StereoPair):
         self.left.close()
         self.right.close()
 
-    def __enter__(self) -> VirtualCameras:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
