@@ -23,7 +23,7 @@ XDIST ?= -n 2 --dist loadgroup
 test: $(STAMP) lint
 	$(PY) -m pytest -q --durations=12 $(XDIST)
 
-# Style and types (pyproject.toml: [tool.ruff], [tool.mypy]); not yet a prerequisite of test.
+# Style and types (pyproject.toml: [tool.ruff], [tool.mypy]); make test runs it first.
 lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
