@@ -77,7 +77,8 @@ class NavigationConfig:
     speed_mm_s: float = 300.0
     # A bumper stop during navigation (a corner turn or a drive meeting the table): back off
     # this much, re-plan what is left of the motion from odometry and go on, at most this many
-    # times for one motion (a drive also side-steps this much away from the table first).
+    # times for one motion (a drive also side-steps this much away from the table first; a
+    # turn that meets the table again backs off this much more each time).
     bumper_backoff_mm: float = 120.0
     bumper_retries: int = 3
 
@@ -767,7 +768,10 @@ class Controller:
     def _nav_turn(self, angle_deg: float, record: Callable) -> None:
         """Turn by ``angle_deg`` in place; a bumper stop part way (a front corner sweeping into
         the table) is backed off from, and the rest of the turn, re-planned from odometry, is
-        made from there. Only a stop that persists after ``bumper_retries`` back-offs raises."""
+        made from there. The same corner meeting the table again means the back-off left it
+        too close: each retry backs off one ``bumper_backoff_mm`` more (the issue-11 run with a
+        10 mm navigation back-off met it four times at 120 mm each). Only a stop that persists
+        after ``bumper_retries`` back-offs raises."""
         nav, base = self.navigation, self.robot.base
         goal = base.odometry().heading_rad + math.radians(angle_deg)
         for attempt in range(nav.bumper_retries + 1):
@@ -780,7 +784,7 @@ class Controller:
             except DeviceError as exc:
                 if not bumped(exc) or attempt == nav.bumper_retries:
                     raise
-                self._back_off_bumper(record, "navigation turn", nav.bumper_backoff_mm)
+                self._back_off_bumper(record, "navigation turn", nav.bumper_backoff_mm * (attempt + 1))
 
     def _nav_drive(self, distance_mm: float, away: float, record: Callable) -> None:
         """Drive ``distance_mm`` along a table edge; after a bumper stop (the table nearer than
