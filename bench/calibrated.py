@@ -11,8 +11,8 @@ How it is measured (everything on the rig through the real drivers):
    arm is commanded through a fixed set of postures (``POSES``; one that still ends in a
    collision stop is acknowledged, counted and left out); at each the two images are grabbed
    and the board's inner corners found (``cv2.findChessboardCorners`` + ``cornerSubPix``,
-   ``noviced.baselines.find_board``).
-   ``noviced.baselines.calibrate_from_board`` then fits each camera's intrinsics
+   ``bench.baselines.find_board``).
+   ``bench.baselines.calibrate_from_board`` then fits each camera's intrinsics
    (``cv2.calibrateCamera``), places every corner in the platform frame by the arm's
    NOMINAL forward kinematics of the COMMANDED joints (``ArmBuild()``'s data-sheet lengths)
    and solves each camera's pose from all corners at once (``cv2.solvePnP``), with
@@ -50,10 +50,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 import numpy as np
 
-from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions
-from bench.reaching import DOCKED_X_MM, SIDES, Session, find_placements, reach_once
-from drivers import DriverError
-from noviced.baselines import (
+from bench.baselines import (
     ArmCalibration,
     BaselineError,
     BoardView,
@@ -62,6 +59,9 @@ from noviced.baselines import (
     calibrate_from_board,
     find_board,
 )
+from bench.common import FINGERPRINT, acknowledge_stop, copy_of, ensure_trained, take_collisions
+from bench.reaching import DOCKED_X_MM, SIDES, Session, find_placements, reach_once
+from drivers import DriverError
 from noviced.master import Controller
 from noviced.skills import Skills
 from simrig.calibration import calibration_of

@@ -56,7 +56,7 @@ How it is measured
 * Pixels and millimetres: here one pixel of reaching error is roughly 3 mm at the target
   (the paper's note under Table 1 has 15 px for about 10 mm), so the px columns are not
   the paper's physical accuracy; the mm table is the physical comparison.
-* The calibrated baseline (``noviced.baselines.CalibratedReacher`` with
+* The calibrated baseline (``bench.baselines.CalibratedReacher`` with
   ``simrig.calibration.calibration_of(scene)``, the rig's exact build) reaches the same
   placements the same way, once per seed.
 
@@ -105,10 +105,10 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 import numpy as np
 
+from bench.baselines import CalibratedReacher, Calibration
 from bench.common import acknowledge_stop, take_collisions
 from bench.plots import pyplot, save
 from drivers import DriverError, registry
-from noviced.baselines import CalibratedReacher, Calibration
 from noviced.master import TrainingPlan, build_networks
 from noviced.nets import Network, TrainingSet, reaching_net
 from noviced.robot import ControllerConfig, Robot, rig_sections

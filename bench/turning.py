@@ -13,7 +13,7 @@ The methods (all from the same trained store, ``bench.common.ensure_trained``):
   ``nets.extra["centering_gaussian"]`` / ``["paralleling_gaussian"]``; ``Controller.train_all``
   trains them on the very turns the pre-processed nets learn from.
 * ``linear`` — linear interpolation of geometry measurements (paper 5.2.2):
-  ``noviced.baselines.linear_centering()`` / ``linear_paralleling()`` (mode "sum"). Baselines
+  ``bench.baselines.linear_centering()`` / ``linear_paralleling()`` (mode "sum"). Baselines
   are not stored, so each is fitted here from the stored pre-processed net's own training
   set (the same observed turns ``train_turning`` fed it: x = the change of the two
   measurements, y = the rotation), sample by sample through ``add`` as ``train_turning``
@@ -71,9 +71,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.baselines import LinearTurning, linear_centering, linear_paralleling
 from bench.common import FINGERPRINT, TRAINING_SEED, copy_of, ensure_trained
 from bench.plots import pyplot, save
-from noviced.baselines import LinearTurning, linear_centering, linear_paralleling
 from noviced.master import Controller, TrainingPlan
 from noviced.nets import Network
 from noviced.robot import Robot, open_robot
@@ -469,7 +469,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     exp.notes.append("One turn each from the same start poses (robot carried there on the table's centre line, "
                      "turned by each start offset); residual = |error| after it, mean over the offsets, spread their "
                      "standard deviation. Methods: novice = the pre-processed 2-4-1 nets; gaussian = the 15-unit "
-                     "Gaussian-output nets trained on the same turns; linear = noviced.baselines.LinearTurning fitted "
+                     "Gaussian-output nets trained on the same turns; linear = bench.baselines.LinearTurning fitted "
                      f"from those same stored turns ({lin.get('centering', {}).get('samples_kept', '?')} centering, "
                      f"{lin.get('paralleling', {}).get('samples_kept', '?')} paralleling).")
     geo = raw.get("geometry", {})

@@ -1,4 +1,4 @@
-"""The rig's build written out as a calibration for ``noviced.baselines.Calibration``.
+"""The rig's build written out as a calibration for ``bench.baselines.Calibration``.
 
 ``calibration_of(scene)`` is what a user would measure by hand on the real robot, but
 exact: both cameras' intrinsics, distortion and pose on the platform as

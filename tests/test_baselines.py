@@ -1,4 +1,4 @@
-"""The paper's non-learned alternatives (noviced.baselines): linear interpolation of geometry
+"""The paper's non-learned alternatives (bench.baselines): linear interpolation of geometry
 measurements for turning, and the calibrated inverse-perspective + inverse-kinematics reacher.
 
 Most of this runs on the rig's own camera model and ground-truth kinematics without
@@ -26,8 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from noviced import NovicedError
-from noviced.baselines import (
+from bench.baselines import (
     BaselineError,
     CalibratedReacher,
     Calibration,
@@ -37,6 +36,7 @@ from noviced.baselines import (
     linear_centering,
     linear_paralleling,
 )
+from noviced import NovicedError
 from noviced.nets import adjusting_net, approaching_net, centering_net, reachable, reaching_net
 from noviced.robot import ControllerConfig, full_posture
 from noviced.skills import Networks, Skills, reaching_error
@@ -495,7 +495,7 @@ def test_calibrated_reacher_on_the_rig(tmp_path: Path):
 
 
 def test_gripper_pose_matches_the_rigs_forward_kinematics():
-    from noviced.baselines import ArmCalibration, gripper_pose
+    from bench.baselines import ArmCalibration, gripper_pose
     from simrig.scene import ArmBuild
 
     build = ArmBuild()
@@ -510,7 +510,7 @@ def test_gripper_pose_matches_the_rigs_forward_kinematics():
 def test_calibrate_from_board_recovers_the_cameras_from_projected_corners():
     import cv2
 
-    from noviced.baselines import ArmCalibration, BoardView, calibrate_from_board, gripper_pose
+    from bench.baselines import ArmCalibration, BoardView, calibrate_from_board, gripper_pose
     from simrig.scene import ArmBuild, CalibrationBoard
 
     exact = Calibration.from_dict(calibration_of(Scene()))

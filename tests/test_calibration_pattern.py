@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from noviced.baselines import find_board
+from bench.baselines import find_board
 from noviced.robot import open_robot
 from simrig.rig import Rig
 from simrig.scene import CalibrationBoard, Scene, SceneError
