@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import drivers
 from drivers import ArmCollision, DeviceError
-from drivers.crsplus import CrsPlusArm
+from noviced.robot import rig_sections
 from simrig.clock import SimClock
 from simrig.kinematics import grasp_posture, world_to_arm
 from simrig.models import ArmModel, BaseModel
@@ -41,7 +42,7 @@ def docked_rig(tmp_path: Path):
 @pytest.mark.slow
 def test_a_move_into_the_table_stops_where_it_touched_and_holds_until_cleared(docked_rig: Rig) -> None:
     table_mm = docked_rig.scene.table.height_mm
-    with CrsPlusArm.open(docked_rig.info()["crsplus"]) as arm:
+    with drivers.open_arm(rig_sections(docked_rig.info())["arm"]) as arm:
         arm.set_speed(100)
         arm.move_to(ABOVE_TABLE)
         assert docked_rig.truth()["collisions"] == []

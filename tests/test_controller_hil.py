@@ -16,11 +16,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from drivers.camera import StereoCamera
-from drivers.crsplus import CrsPlusArm
-from drivers.labmate import LabmateBase
+import drivers
 from noviced.master import Controller
-from noviced.robot import ControllerConfig, Robot
+from noviced.robot import ControllerConfig, Robot, rig_sections
 from noviced.skills import HEURISTIC, Skills
 from noviced.vision import Vision
 from simrig.rig import Rig
@@ -33,10 +31,10 @@ pytestmark = [pytest.mark.hil, pytest.mark.xdist_group("controller-hil")]
 class Session:
     def __init__(self, rig: Rig, data_dir, fingerprint: str) -> None:
         self.rig = rig
-        info = rig.info()
-        self.base = LabmateBase.open(info["labmate"])
-        self.arm = CrsPlusArm.open(info["crsplus"])
-        self.cameras = StereoCamera.open(info["cameras"]["left"], info["cameras"]["right"])
+        sections = rig_sections(rig.info())
+        self.base = drivers.open_base(sections["base"])
+        self.arm = drivers.open_arm(sections["arm"])
+        self.cameras = drivers.open_cameras(sections["cameras"])
         self.robot = Robot(self.base, self.arm, self.cameras, Vision(), ControllerConfig())
         self.arm.set_speed(100)
         self.controller = Controller(self.robot, data_dir, fingerprint=fingerprint, seed=0)

@@ -22,9 +22,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.crsplus import CrsPlusArm
-from drivers.labmate import LabmateBase
-from noviced.robot import open_robot
+import drivers
+from noviced.robot import open_robot, rig_sections
 from simrig.rig import Rig
 from simrig.scene import Scene
 
@@ -126,8 +125,9 @@ def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
     rig = Rig(Scene(), time_scale=20.0, workdir=tmp_path / "rig", frame_sync=False)
     try:
         info = rig.info()
-        base = LabmateBase.open(info["labmate"])
-        arm = CrsPlusArm.open(info["crsplus"])
+        sections = rig_sections(info)
+        base = drivers.open_base(sections["base"])
+        arm = drivers.open_arm(sections["arm"])
         try:
             arm.set_speed(100)
             for device in ("labmate", "crsplus"):
@@ -236,7 +236,7 @@ def test_novice_rig_prints_its_devices_serves_and_cleans_up(tmp_path):
         assert truth["platform"]["pose"]["x_mm"] == 0.0
         with urllib.request.urlopen(info["cameras"]["left"].rsplit("/", 1)[0] + "/", timeout=10) as resp:
             assert resp.status == 200
-        with CrsPlusArm.open(info["crsplus"]) as arm:
+        with drivers.open_arm(rig_sections(info)["arm"]) as arm:
             assert arm.status().homed
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=20) == 0
@@ -262,7 +262,8 @@ def test_the_control_interface_says_when_the_stop_and_the_halt_reached_the_emula
         assert empty["labmate"]["stop"] == [] and empty["crsplus"]["halt"] == []
         assert empty["platform_moving"] is False and empty["arm_moving"] is False
         info = rig.info()
-        with LabmateBase.open(info["labmate"]) as base, CrsPlusArm.open(info["crsplus"]) as arm:
+        sections = rig_sections(info)
+        with drivers.open_base(sections["base"]) as base, drivers.open_arm(sections["arm"]) as arm:
             base.move(-2000.0, wait=False)
             assert control.request("GET", "/wire")["platform_moving"] is True
             sent = time.monotonic()
