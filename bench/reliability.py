@@ -37,11 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import random
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -54,6 +50,8 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.common import FINGERPRINT, copy_of, ensure_trained, take_collisions
+from harness import DaemonProcess, device_config
+from noviced.bus import Client
 
 if TYPE_CHECKING:
     from bench.results import Experiment
@@ -242,59 +240,19 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
 # --- kill -9 -------------------------------------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+def killed_daemon(info: dict[str, Any], data_dir: Path, workdir: Path) -> DaemonProcess:
+    """``noviced`` on a running rig's devices and ``data_dir``, as a process to be killed."""
+    return DaemonProcess(workdir, robot=ROBOT, data_dir=data_dir, args=(), config_text=device_config(info))
 
 
-class KilledDaemon:
-    """``noviced`` on a rig's devices and a data directory, as a subprocess to be killed."""
+def _ready(daemon: DaemonProcess, timeout_s: float) -> Client:
+    daemon.wait_ready(timeout_s)
+    return daemon.client()
 
-    def __init__(self, info: dict[str, Any], data_dir: Path, workdir: Path, port: int) -> None:
-        self.port = port
-        config = workdir / "noviced.toml"
-        config.write_text(
-            f'robot = "{ROBOT}"\ndata_dir = "{data_dir}"\n'
-            f'[devices.base]\nport = "{info["labmate"]}"\n[devices.arm]\nport = "{info["crsplus"]}"\n'
-            f'[devices.cameras]\nleft = "{info["cameras"]["left"]}"\nright = "{info["cameras"]["right"]}"\n'
-            f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
-        self.log = (workdir / "noviced.log").open("a")
-        self.proc = subprocess.Popen([sys.executable, "-m", "noviced.daemon", "--config", str(config)],
-                                     stdout=subprocess.DEVNULL, stderr=self.log, start_new_session=True)
-        self.client: Any = None
 
-    def ready(self, timeout_s: float) -> Any:
-        from noviced.bus import BusError, Client
-
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"noviced exited with {self.proc.returncode} before it was ready")
-            try:
-                if self.client is None:
-                    self.client = Client(ROBOT, connect=f"tcp/127.0.0.1:{self.port}")
-                if self.client.call("status", timeout=2.0).get("phase") == "ready":
-                    return self.client
-            except BusError:
-                pass
-            time.sleep(0.2)
-        raise RuntimeError(f"noviced not ready after {timeout_s:.0f} s")
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            os.kill(self.proc.pid, signal.SIGKILL)
-        self.proc.wait()
-        self.close()
-
-    def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
-            self.client = None
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-        self.log.close()
+def _kill(daemon: DaemonProcess) -> None:
+    daemon.kill()
+    daemon.close()
 
 
 def _reaching_stamps(data_dir: Path) -> tuple[int, list[str]]:
@@ -350,13 +308,13 @@ def kill_cycles(store: Path, kills: int, seed: int = 0) -> list[dict[str, Any]]:
         stamps, _ = _reaching_stamps(data_dir)
         for cycle in range(kills):
             action = ACTIONS[cycle % len(ACTIONS)]
-            daemon = KilledDaemon(info, data_dir, Path(tmp), _free_port())
+            daemon = killed_daemon(info, data_dir, Path(tmp))
             row: dict[str, Any] = {"cycle": cycle, "action": action}
             job: threading.Thread | None = None
             acked: list[int] = []
             try:
                 started = time.monotonic()
-                client = daemon.ready(120.0)
+                client = _ready(daemon, 120.0)
                 row["ready_s"] = time.monotonic() - started
                 truth = rig.truth()
                 row["still_at_ready"] = not truth["platform"]["moving"] and not truth["arm"]["moving"]
@@ -371,7 +329,7 @@ def kill_cycles(store: Path, kills: int, seed: int = 0) -> list[dict[str, Any]]:
             except Exception as exc:  # noqa: BLE001 - a cycle that failed is a measurement
                 row["error"] = f"{type(exc).__name__}: {exc}"
             finally:
-                daemon.kill()
+                _kill(daemon)
                 if job is not None:
                     job.join(30.0)  # its call ends once the daemon is gone and the client closed
             found, problems = _reaching_stamps(data_dir)
@@ -384,14 +342,14 @@ def kill_cycles(store: Path, kills: int, seed: int = 0) -> list[dict[str, Any]]:
                      cycle + 1, kills, action, row.get("ready_s", float("nan")), row.get("still_at_ready"),
                      row["reaching_samples_acked"], row["reaching_samples_found"], problems or "none")
         # One more start: the robot still and the store loaded after the last kill.
-        daemon = KilledDaemon(info, data_dir, Path(tmp), _free_port())
+        daemon = killed_daemon(info, data_dir, Path(tmp))
         try:
-            daemon.ready(120.0)
+            _ready(daemon, 120.0)
             truth = rig.truth()
             rows.append({"cycle": kills, "action": "final start", "problems": [],
                          "still_at_ready": not truth["platform"]["moving"] and not truth["arm"]["moving"]})
         finally:
-            daemon.kill()
+            _kill(daemon)
     return rows
 
 

@@ -49,8 +49,10 @@ class DaemonProcess:
     free loopback port, stores into ``data_dir`` (when given) and appends ``config_text``.
 
     ``args`` are the daemon's command line after ``--config`` (``["--sim", "--seed", "3"]``
-    runs it on a rig of its own through ``harness.sim``). Nothing waits here: call
-    ``wait_ready()``."""
+    runs it on a rig of its own through ``harness.sim``; ``()`` with ``device_config(info)``
+    in ``config_text`` runs it on a rig already running). Nothing waits here: call
+    ``wait_ready()``. Several may run one after another in one ``workdir`` (the log is
+    appended to)."""
 
     def __init__(self, workdir: Path, *, robot: str = "novice", args: Sequence[str] = ("--sim",),
                  config_text: str = "", data_dir: Path | None = None) -> None:
@@ -63,13 +65,14 @@ class DaemonProcess:
         self.config.write_text(f'robot = "{robot}"\ndata_dir = "{self.data_dir}"\n'
                                f'[zenoh]\nlisten = ["{self.endpoint}"]\n' + config_text)
         self.notify_path = workdir / "notify.sock"
+        self.notify_path.unlink(missing_ok=True)  # a daemon before this one in the same directory
         self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.notify.bind(str(self.notify_path))
         self.notify.settimeout(0.5)
         self.messages: list[str] = []
         self.log_path = workdir / "noviced.log"
         # Its log to a file: a pipe nobody reads would block the daemon once full.
-        self._log = self.log_path.open("w")
+        self._log = self.log_path.open("a")
         env = dict(os.environ, NOTIFY_SOCKET=str(self.notify_path))
         self.proc = subprocess.Popen([*NOVICED, "--config", str(self.config), *args], env=env,
                                      stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT)
@@ -151,6 +154,12 @@ class DaemonProcess:
                 self.proc.kill()
                 self.proc.wait()
         return self.proc.returncode
+
+    def kill(self) -> None:
+        """SIGKILL, as a power cut would end it: nothing of its own shutdown runs."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
 
     def close(self) -> None:
         self.forget_client()

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+from collections.abc import Mapping
 from typing import Any, Self
 
 log = logging.getLogger(__name__)
@@ -64,6 +65,14 @@ class RigProcess:
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
+
+
+def device_config(info: Mapping[str, Any]) -> str:
+    """The ``[devices.*]`` tables (TOML) that reach a running rig's devices (its info line)."""
+    from harness.toml import to_toml
+    from noviced.robot import rig_sections
+
+    return to_toml({"devices": rig_sections(info)})
 
 
 class RigClient:

@@ -12,17 +12,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import logging
-import math
 import shutil
 import sys
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 from harness.rig import RigProcess
+from harness.toml import to_toml
 from noviced import config as configuration
 from noviced.daemon import run
 
@@ -38,49 +36,6 @@ def rig_arguments(cfg: configuration.Config, scene: Path | None = None, seed: in
     elif seed is not None or cfg.sim.seed is not None:
         out += ["--seed", str(seed if seed is not None else cfg.sim.seed)]
     return out
-
-
-def to_toml(data: Mapping[str, Any]) -> str:
-    """``data`` (``noviced.config.to_dict``: tables, arrays of tables, scalars, lists) as TOML;
-    unset keys (None) are left out, so the file's reader applies their defaults."""
-    lines: list[str] = []
-
-    def table(name: str, mapping: Mapping[str, Any], header: str) -> None:
-        if name:
-            lines.extend(["", header])
-        for key, value in mapping.items():
-            if value is not None and not isinstance(value, Mapping) and not _tables(value):
-                lines.append(f"{key} = {_value(value)}")
-        for key, value in mapping.items():
-            child = f"{name}.{key}" if name else key
-            if isinstance(value, Mapping):
-                table(child, value, f"[{child}]")
-            elif _tables(value):
-                for item in value:
-                    table(child, item, f"[[{child}]]")
-
-    table("", data, "")
-    return "\n".join(lines).lstrip("\n") + "\n"
-
-
-def _tables(value: Any) -> bool:
-    return isinstance(value, (list, tuple)) and bool(value) and all(isinstance(v, Mapping) for v in value)
-
-
-def _value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f"{value} has no place in a configuration file")
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)  # a TOML basic string: JSON's escapes are TOML's
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} {value!r} to TOML")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -16,7 +16,7 @@ from xml.etree import ElementTree
 import pytest
 
 from harness import RigProcess
-from harness.sim import to_toml
+from harness.toml import to_toml
 from noviced import config as configuration
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow]
