@@ -59,7 +59,6 @@ import os
 import random
 import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -73,10 +72,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from bench.plots import pyplot, save
-from harness import RigClient as _RigControl
-from harness import free_port as _free_port
-from harness.demo import connect_when_ready as _connect
-from harness.demo import stop_daemon as _stop_daemon
+from harness import DaemonProcess, RigClient
 from noviced import config as configuration
 from noviced.bus import Client
 
@@ -111,51 +107,35 @@ def _fmt(value: float | None, width: int = 8, digits: int = 1) -> str:
 # --- the daemon under test ----------------------------------------------------------------
 
 
-class DaemonUnderTest:
-    """``noviced --sim`` as a subprocess on a free loopback port, its log in a file; close()
-    stops it with SIGTERM (then SIGKILL) and makes sure its rig child is gone too."""
+class DaemonUnderTest(DaemonProcess):
+    """``noviced --sim`` through the harness, on a free loopback port, its log in a file;
+    close() stops it with SIGTERM (then SIGKILL) and makes sure its rig child is gone too."""
 
     def __init__(self, workdir: Path, time_scale: float, seed: int | None, window_ticks: int) -> None:
-        self.workdir = workdir
-        self.port = _free_port()
-        self.config = workdir / "noviced.toml"
         sim = f"time_scale = {float(time_scale)}\n" + (f"seed = {int(seed)}\n" if seed is not None else "")
         # The daemon sets scouting/multicast/enabled=false itself (no key can enable it).
-        self.config.write_text(f'robot = "{ROBOT}"\ndata_dir = "{workdir / "data"}"\n'
-                               f'[zenoh]\nmode = "router"\nlisten = ["tcp/127.0.0.1:{self.port}"]\n'
-                               f"[loop]\ntiming_window = {int(window_ticks)}\n[sim]\n{sim}")
-        self.log_path = workdir / "noviced.log"
-        self._log = open(self.log_path, "w")  # noqa: SIM115 - held open for the process's life; closed in stop()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "noviced.daemon", "--sim", "--config", str(self.config)],
-            stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
+        super().__init__(workdir, robot=ROBOT, args=("--sim",),
+                         config_text=f"[loop]\ntiming_window = {int(window_ticks)}\n[sim]\n{sim}")
         self.rig_pid: int | None = None
-        self.client: Client | None = None
 
     def connect(self) -> Client:
-        self.client = _connect(Client, self.port, self.proc)
-        self.rig_pid = self.client.call("status")["rig"]["pid"]
-        return self.client
+        self.wait_ready(120.0)
+        client = self.client()
+        self.rig_pid = client.call("status")["rig"]["pid"]
+        return client
 
     def log_tail(self, lines: int = 30) -> str:
-        try:
-            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
-        except OSError:
-            return ""
+        return "\n".join(self.log_text(100_000).splitlines()[-lines:])
 
-    def close(self) -> int | None:
-        if self.client is not None:
-            try:
-                self.client.close()
-            except Exception as exc:  # noqa: BLE001 - the processes matter more
-                log.warning("closing the client: %s", exc)
-            self.client = None
-        code = _stop_daemon(self.proc)
+    def finish(self) -> int | None:
+        """Stop it (SIGTERM, then SIGKILL), its rig too; the daemon's exit code."""
+        self.forget_client()
+        code = self.stop(20.0)
         if self.rig_pid is not None and _alive(self.rig_pid):
             # The daemon normally takes its rig down; a killed daemon leaves it (own session).
             log.warning("the rig (pid %d) outlived the daemon: stopping it", self.rig_pid)
             _terminate(self.rig_pid)
-        self._log.close()
+        self.close()
         return code
 
 
@@ -185,7 +165,7 @@ class Rig:
 
     def __init__(self, url: str) -> None:
         self.url = url.rstrip("/")
-        self.reader = _RigControl(url)
+        self.reader = RigClient(url)
         self.wire_rtt_s: list[float] = []  # round trips of GET /wire: how responsive the rig is
 
     def get(self, path: str) -> Any:
@@ -701,7 +681,7 @@ def run(quick: bool, repeats: int, rate_s: float, idle_s: float, move_s: float, 
         sys.stderr.write(f"bench.daemon failed; the daemon's log ends:\n{daemon.log_tail()}\n")
         raise
     finally:
-        results["daemon_exit"] = daemon.close()
+        results["daemon_exit"] = daemon.finish()
         results["wall_s"] = time.monotonic() - started
     return results
 
