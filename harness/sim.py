@@ -11,7 +11,6 @@ running rig would read, which is how a lab tries its own set-up of the rig by ha
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import shutil
 import sys
@@ -22,7 +21,7 @@ from pathlib import Path
 from harness.rig import RigProcess
 from harness.toml import to_toml
 from noviced import config as configuration
-from noviced.daemon import run
+from noviced.daemon import configured, run
 
 log = logging.getLogger(__name__)
 
@@ -47,14 +46,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--data-dir", type=Path, help="override data_dir")
     parser.add_argument("--write-config", type=Path, help="keep the configuration written for the rig here")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        cfg = configuration.load(args.config) if args.config else configuration.default()
-    except configuration.ConfigError as exc:
-        sys.stderr.write(f"noviced: {exc}\n")
+    # Absolute: the file written below may be read from anywhere.
+    cfg = configured(args.config, args.data_dir.resolve() if args.data_dir else None)
+    if cfg is None:
         return 2
-    if args.data_dir is not None:
-        cfg = dataclasses.replace(cfg, data_dir=str(args.data_dir.resolve()))
     scratch = None if args.write_config else Path(tempfile.mkdtemp(prefix="noviced-sim-"))
     written = args.write_config or (scratch / "noviced.toml" if scratch else Path("noviced.toml"))
     try:

@@ -700,6 +700,18 @@ def run(cfg: configuration.Config, rig_info: Mapping[str, Any] | None = None) ->
             daemon.shutdown()
 
 
+def configured(path: Path | None, data_dir: Path | None) -> configuration.Config | None:
+    """The configuration a command line names (``--config``, else the defaults) with its
+    ``--data-dir``, logging set up; None, with the reasons on stderr, if the file is wrong."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        cfg = configuration.load(path) if path else configuration.default()
+    except configuration.ConfigError as exc:
+        sys.stderr.write(f"noviced: {exc}\n")
+        return None
+    return cfg if data_dir is None else dataclasses.replace(cfg, data_dir=str(data_dir))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = argparse.ArgumentParser(prog="noviced", description="the NOVICE robot daemon")
@@ -717,15 +729,8 @@ def main(argv: list[str] | None = None) -> int:
         os.execv(sys.executable, [sys.executable, "-m", "harness.sim", *(a for a in argv if a != "--sim")])
     if args.scene or args.seed is not None or args.time_scale is not None:
         parser.error("--scene, --seed and --time-scale go with --sim")
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        cfg = configuration.load(args.config) if args.config else configuration.default()
-    except configuration.ConfigError as exc:
-        sys.stderr.write(f"noviced: {exc}\n")
-        return 2
-    if args.data_dir is not None:
-        cfg = dataclasses.replace(cfg, data_dir=str(args.data_dir))
-    return run(cfg)
+    cfg = configured(args.config, args.data_dir)
+    return 2 if cfg is None else run(cfg)
 
 
 if __name__ == "__main__":
