@@ -613,7 +613,7 @@ def test_arbitrary_payload_bytes_get_one_envelope_reply_and_the_daemon_keeps_ans
 def test_a_payload_nested_past_the_parsers_depth_is_a_bad_payload_not_silence() -> None:
     # Found by the fuzz test above: json.loads raises RecursionError (not a ValueError) on
     # deep nesting; the dispatcher caught it, logged it and dropped the query unanswered, so
-    # the client said "no daemon answered". noviced/bus.py now answers bad_payload.
+    # the client said "no daemon answered". noviced.bus now answers bad_payload.
     with offline_daemon() as offline:
         for raw in (nested(100_000, b"[", b"]"), b'{"mm":' + b"[" * 50_000, nested(5000, b'{"a":', b"}", b"1")):
             for verb in ("move", "status"):
@@ -625,7 +625,7 @@ def test_a_payload_nested_past_the_parsers_depth_is_a_bad_payload_not_silence() 
 
 
 def test_a_client_survives_a_reply_or_a_sample_nested_past_the_parsers_depth() -> None:
-    # The same RecursionError on the client side of noviced/bus.py: it escaped Client.call as
+    # The same RecursionError on the client side of noviced.bus: it escaped Client.call as
     # a non-BusError, and it ended a subscription's draining thread (no more samples, ever).
     deep = nested(100_000, b"[", b"]")
     with offline_daemon() as offline:

@@ -317,7 +317,7 @@ def test_handler_exception_is_internal_logged_and_survived(
     assert final["ok"] is False
     assert final["error"]["code"] == "internal"
     assert "division by zero in the handler" in final["error"]["message"]
-    logged = [r for r in caplog.records if r.name == "noviced.bus" and r.exc_info]
+    logged = [r for r in caplog.records if r.name == "noviced.bus.server" and r.exc_info]
     assert logged and logged[0].exc_info[0] is ZeroDivisionError
     assert client.call("status") == {"ok": True, "state": "idle"}  # the queryable lives on
 

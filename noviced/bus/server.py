@@ -1,0 +1,388 @@
+"""The daemon's side of the bus: ``Bus`` (publishers, the command queryable with its reply
+envelope and worker threads, job records, the liveliness token) and ``Replies``, the reply
+channel a command handler gets."""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Self
+
+import zenoh
+
+from noviced.bus.session import (
+    _CHUNK,
+    _RESERVED,
+    DEFAULT_ENDPOINT,
+    DEFAULT_ROBOT,
+    JSON,
+    BusAuth,
+    BusClosed,
+    BusConfigError,
+    BusError,
+    CommandError,
+    PayloadError,
+    _check_suffix,
+    _dumps,
+    _error,
+    _open,
+    key_prefix,
+    zenoh_config,
+)
+
+log = logging.getLogger(__name__)
+
+Handler = Callable[[dict, "Replies"], "Mapping[str, Any] | None"]
+Lookup = Callable[[str], "Mapping[str, Any] | None"]
+
+
+class Replies:
+    """The reply channel of one command, given to its handler as ``reply``.
+
+    ``reply(dict)`` sends a progress reply, if the query asked for progress (the selector
+    parameter ``progress``), else drops it: a query that did not ask gets only the final
+    reply. ``wait``: whether the query asked to wait for a job's outcome (parameter ``wait``).
+    """
+
+    def __init__(self, send: Callable[[dict], None], *, progress: bool, wait: bool) -> None:
+        self._send = send
+        self.progress = progress
+        self.wait = wait
+
+    def __call__(self, message: dict) -> None:
+        if not isinstance(message, Mapping):
+            raise PayloadError(f"progress must be a dict, got {type(message).__name__}")
+        if self.progress:
+            self._send(message)
+        else:
+            _dumps(message)  # a handler's bad progress fails the same, asked for or not
+
+
+@dataclass(frozen=True)
+class _Verb:
+    handler: Handler
+    worker: bool
+    any_payload: bool = False
+
+
+class Bus:
+    """The daemon's side: publishers, the command queryable and the liveliness token.
+
+    Opens its session at construction (router mode listening on tcp/127.0.0.1:7447 by
+    default; ``mode="client"`` or ``"peer"`` with ``connect`` joins an existing ``zenohd``),
+    declares ``novice/<robot>/cmd/*`` and the ``novice/<robot>/alive`` token at once. Verbs not
+    yet served are answered ``unknown_verb``, so serve them right after construction.
+    """
+
+    def __init__(
+        self,
+        robot: str = DEFAULT_ROBOT,
+        *,
+        mode: str = "router",
+        listen: str | Sequence[str] | None = None,
+        connect: str | Sequence[str] = (),
+        auth: BusAuth | None = None,
+        max_workers: int = 8,
+        close_grace: float = 5.0,
+    ) -> None:
+        self.robot = robot
+        self.prefix = key_prefix(robot)
+        if listen is None:
+            listen = [DEFAULT_ENDPOINT] if mode == "router" else []
+        config = zenoh_config(mode, listen, connect, auth, robot=robot)
+        self._max_workers = max_workers
+        self._close_grace = close_grace
+        self._lock = threading.Lock()  # verbs, workers, running count, closed flag
+        self._idle = threading.Condition(self._lock)  # signalled when a command finishes
+        self._running = 0  # commands in flight, inline and on workers
+        self._pub_lock = threading.Lock()  # publishers: a put must not race their undeclare
+        self._verbs: dict[str, _Verb] = {}
+        self._records: dict[str, zenoh.Queryable] = {}
+        self._workers: set[threading.Thread] = set()
+        self._publishers: dict[tuple[str, str], zenoh.Publisher] = {}
+        self._closed = False
+        self._local = threading.local()  # marks threads running a handler
+        self._session = _open(config, f"{mode}, listen={list(listen)}, connect={list(connect)}")
+        try:
+            self._cmd_prefix = f"{self.prefix}/cmd/"
+            self._queryable = self._session.declare_queryable(
+                f"{self.prefix}/cmd/*", self._on_query)
+            self._token = self._session.liveliness().declare_token(f"{self.prefix}/alive")
+        except BaseException:
+            self._session.close()
+            raise
+        log.info("bus open: %s mode, robot %r, listen %s, connect %s",
+                 mode, robot, list(listen), list(connect))
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The underlying session, for diagnostics and benchmarks. Entities declared on it
+        are the caller's to undeclare; close() only closes the session."""
+        return self._session
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # --- publishing -------------------------------------------------------------------------
+
+    def publish_json(self, key_suffix: str, obj: Any, *, declared: bool = True) -> None:
+        """Publish ``obj`` as JSON on ``novice/<robot>/<key_suffix>`` (e.g. ``state/pose``).
+
+        ``declared=False``: a one-off put with no publisher kept, for keys that change
+        (``job/<id>``), so the publishers do not grow without bound."""
+        if declared:
+            self._put(key_suffix, _dumps(obj), JSON)
+            return
+        _check_suffix(key_suffix, wildcards=False)
+        payload = _dumps(obj)
+        with self._pub_lock:
+            if self._closed:
+                raise BusClosed("bus is closed")
+            self._session.put(f"{self.prefix}/{key_suffix}", payload, encoding=zenoh.Encoding(JSON))
+
+    def publish_bytes(
+        self, key_suffix: str, data: bytes, encoding: str = "application/octet-stream"
+    ) -> None:
+        """Publish raw bytes (e.g. ``camera/left`` with ``encoding="image/jpeg"``)."""
+        self._put(key_suffix, bytes(data), encoding)
+
+    def _put(self, suffix: str, payload: bytes, encoding: str) -> None:
+        with self._pub_lock:
+            if self._closed:
+                raise BusClosed("bus is closed")
+            publisher = self._publishers.get((suffix, encoding))
+            if publisher is None:
+                _check_suffix(suffix, wildcards=False)
+                # Default congestion control for publishers is DROP: a stalled subscriber
+                # costs samples, never the control loop's time.
+                publisher = self._session.declare_publisher(
+                    f"{self.prefix}/{suffix}", encoding=zenoh.Encoding(encoding))
+                self._publishers[(suffix, encoding)] = publisher
+            publisher.put(payload)
+
+    # --- commands ---------------------------------------------------------------------------
+
+    def serve(self, verb: str, handler: Handler, *, worker: bool = False, any_payload: bool = False) -> None:
+        """Answer ``novice/<robot>/cmd/<verb>`` with ``handler(args, reply) -> dict | None``.
+
+        ``reply(dict)`` sends a progress reply; the returned dict is the final reply (None
+        means ``{}``). ``worker=False`` runs the handler on the command dispatcher's thread
+        (keep it short: it holds up every other command); ``worker=True`` gives each call its
+        own thread, for jobs that take seconds or more. ``any_payload=True``: a payload that
+        is not a JSON object is logged and the handler runs with no arguments (the e-stop:
+        a garbled stop must still stop).
+        """
+        if not isinstance(verb, str) or not _CHUNK.fullmatch(verb):
+            raise BusConfigError(f"verb {verb!r}: use letters, digits, '_', '.', '-'")
+        with self._lock:
+            if self._closed:
+                raise BusClosed("bus is closed")
+            if verb in self._verbs:
+                raise BusConfigError(f"verb {verb!r} is already served")
+            self._verbs[verb] = _Verb(handler, worker, any_payload)
+
+    def serve_records(self, kind: str, lookup: Lookup) -> None:
+        """Answer a get on ``novice/<robot>/<kind>/<id>`` with one reply, ``{"ok": true,
+        <kind>: lookup(id)}``, or the error ``not_found`` when ``lookup`` returns None.
+        ``lookup`` runs on zenoh's callback thread: it must be quick and never block."""
+        if not isinstance(kind, str) or not _CHUNK.fullmatch(kind) or kind == "cmd":
+            raise BusConfigError(f"record kind {kind!r}: one plain key chunk, not 'cmd'")
+        prefix = f"{self.prefix}/{kind}/"
+
+        def answer(query: zenoh.Query) -> None:
+            try:
+                key = str(query.key_expr)
+                name = key[len(prefix):] if key.startswith(prefix) else ""
+                if not _CHUNK.fullmatch(name):
+                    self._send(query, _error("not_found", f"{key}: query one concrete {kind}"))
+                    return
+                record = lookup(name)
+                if record is None:
+                    self._send(query, _error("not_found", f"no {kind} {name!r}"))
+                else:
+                    self._send(query, {"ok": True, kind: dict(record)})
+            except Exception:
+                log.exception("record query failed for %s", query.key_expr)
+            finally:
+                query.drop()
+
+        with self._lock:
+            if self._closed:
+                raise BusClosed("bus is closed")
+            if kind in self._records:
+                raise BusConfigError(f"records {kind!r} are already served")
+            self._records[kind] = self._session.declare_queryable(f"{prefix}*", answer)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        # Runs on zenoh-python's callback thread: never raise out of it, always finish the
+        # query (drop) unless a worker thread took it over.
+        handed_over = False
+        try:
+            key = str(query.key_expr)
+            verb = key[len(self._cmd_prefix):] if key.startswith(self._cmd_prefix) else ""
+            if not _CHUNK.fullmatch(verb):
+                # A wildcard query (cmd/*, cmd/**) names no verb; reply_err needs no key.
+                self._send(query, _error("unknown_verb", f"{key}: query one concrete verb"))
+                return
+            with self._lock:
+                entry = self._verbs.get(verb)
+            if entry is None:
+                self._send(query, _error("unknown_verb", f"unknown verb {verb!r}"))
+                return
+            args = self._parse_args(query)
+            if isinstance(args, str) and entry.any_payload:
+                log.warning("cmd/%s: %s; acted on with no arguments", verb, args)
+                args = {}
+            if isinstance(args, str):
+                self._send(query, _error("bad_payload", args))
+                return
+            with self._lock:
+                # Counted here, under the lock that close() takes to set _closed, so close()
+                # either refuses a command or waits for it; never neither.
+                if self._closed:
+                    refusal = _error("shutting_down", "the daemon is closing its bus")
+                elif entry.worker and len(self._workers) >= self._max_workers:
+                    refusal = _error("overloaded", f"{self._max_workers} commands already running")
+                else:
+                    refusal = None
+                    self._running += 1
+                    if entry.worker:
+                        thread = threading.Thread(
+                            target=self._run_worker, args=(query, verb, entry.handler, args),
+                            name=f"bus-cmd-{verb}")
+                        self._workers.add(thread)
+                        thread.start()
+                        handed_over = True
+            if refusal is not None:
+                self._send(query, refusal)
+            elif not entry.worker:
+                try:
+                    self._run(query, verb, entry.handler, args)
+                finally:
+                    self._finished()
+        except Exception:
+            log.exception("command dispatch failed for %s", query.key_expr)
+        finally:
+            if not handed_over:
+                query.drop()
+
+    @staticmethod
+    def _parse_args(query: zenoh.Query) -> dict | str:
+        """The arguments, or the text of a bad_payload error."""
+        payload = query.payload
+        raw = payload.to_bytes() if payload is not None else b""
+        if not raw.strip():
+            return {}
+        try:
+            args = json.loads(raw)
+        except (UnicodeDecodeError, ValueError) as exc:
+            return f"payload is not JSON: {exc}"
+        except RecursionError:
+            # json.loads raises this, not a ValueError, on deep nesting ("[" * 100000); left
+            # to the dispatcher's catch-all, the query went unanswered ("no daemon answered").
+            return "payload is not JSON this daemon reads: nested too deeply"
+        if not isinstance(args, dict):
+            return f"arguments must be a JSON object, got {type(args).__name__}"
+        return args
+
+    def _run_worker(self, query: zenoh.Query, verb: str, handler: Handler, args: dict) -> None:
+        try:
+            self._run(query, verb, handler, args)
+        finally:
+            query.drop()
+            with self._lock:
+                self._workers.discard(threading.current_thread())
+            self._finished()
+
+    def _finished(self) -> None:
+        with self._idle:
+            self._running -= 1
+            self._idle.notify_all()
+
+    def _run(self, query: zenoh.Query, verb: str, handler: Handler, args: dict) -> None:
+        finished = threading.Event()
+
+        def send(progress: dict) -> None:
+            if finished.is_set():
+                raise BusError(f"{verb}: reply() after the command finished")
+            self._send(query, {**progress, "ok": True, "progress": True}, strict=True)
+
+        parameters = query.parameters
+        reply = Replies(send, progress="progress" in parameters, wait="wait" in parameters)
+        self._local.in_handler = True
+        try:
+            result = handler(args, reply)
+            if result is None:
+                result = {}
+            if not isinstance(result, Mapping):
+                raise PayloadError(f"handler returned {type(result).__name__}, not a dict")
+            final = {k: v for k, v in result.items() if k not in _RESERVED}
+            final["ok"] = True
+            _dumps(final)  # fail here, as internal, rather than in _send
+        except CommandError as exc:
+            log.info("command %s failed: %s", verb, exc)
+            final = _error(exc.code, exc.message)
+        except Exception as exc:
+            log.exception("command %s raised", verb)
+            final = _error("internal", f"{type(exc).__name__}: {exc}")
+        finally:
+            self._local.in_handler = False
+            finished.set()
+        self._send(query, final)
+
+    def _send(self, query: zenoh.Query, message: dict, strict: bool = False) -> None:
+        payload = _dumps(message)
+        try:
+            if message.get("ok"):
+                query.reply(query.key_expr, payload, encoding=JSON)
+            else:
+                query.reply_err(payload, encoding=JSON)
+        except zenoh.ZError as exc:
+            # The session closed under a late worker, or the querier is gone.
+            if strict:
+                raise BusError(f"reply failed: {exc}") from exc
+            log.warning("reply to %s failed: %s", query.key_expr, exc)
+
+    # --- lifecycle --------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Refuse new commands (``shutting_down``), wait for those in flight, inline or on
+        workers (close_grace seconds at most), undeclare the queryable, token and publishers,
+        close the session. Idempotent. Not from a handler: it would wait for itself.
+
+        A handler still running gets BusClosed from publish_* and its replies go nowhere.
+        """
+        if getattr(self._local, "in_handler", False):
+            raise BusError("Bus.close() called from a command handler")
+        with self._pub_lock, self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        deadline = time.monotonic() + self._close_grace
+        with self._idle:
+            # Before the undeclare: zenoh-python's undeclare does not wait for a callback
+            # in progress (measured), and the session must outlive the replies.
+            if not self._idle.wait_for(lambda: self._running == 0, self._close_grace):
+                log.warning("%d command(s) still running %g s into close: %s", self._running,
+                            self._close_grace, sorted(t.name for t in self._workers))
+            workers = list(self._workers)
+        self._queryable.undeclare()
+        for queryable in self._records.values():
+            queryable.undeclare()
+        self._records.clear()
+        for thread in workers:
+            # Each has finished its command; this only lets its last lines run.
+            thread.join(max(0.05, deadline - time.monotonic()))
+        self._token.undeclare()
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+        self._publishers.clear()
+        self._session.close()
+        log.info("bus closed (robot %r)", self.robot)
