@@ -63,7 +63,6 @@ import sys
 import tempfile
 import threading
 import time
-import urllib.request
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -178,10 +177,7 @@ class Rig:
         return reply
 
     def post(self, path: str, **args: Any) -> Any:
-        request = urllib.request.Request(f"{self.url}{path}", data=json.dumps(args).encode(), method="POST",
-                                         headers={"Content-Type": "application/json"})
-        with urllib.request.urlopen(request, timeout=10.0) as reply:
-            return json.loads(reply.read())["result"]
+        return self.reader.post(path, **args)
 
     def carry_to_start(self) -> None:
         start = self.get("/scene")["robot"]
