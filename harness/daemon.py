@@ -55,7 +55,7 @@ class DaemonProcess:
     appended to)."""
 
     def __init__(self, workdir: Path, *, robot: str = "novice", args: Sequence[str] = ("--sim",),
-                 config_text: str = "", data_dir: Path | None = None) -> None:
+                 config_text: str = "", data_dir: Path | None = None, log_to_terminal: bool = False) -> None:
         self.workdir = workdir
         self.robot = robot
         self.port = free_port()
@@ -71,11 +71,13 @@ class DaemonProcess:
         self.notify.settimeout(0.5)
         self.messages: list[str] = []
         self.log_path = workdir / "noviced.log"
-        # Its log to a file: a pipe nobody reads would block the daemon once full.
-        self._log = self.log_path.open("a")
+        # Its log to a file (a pipe nobody reads would block the daemon once full), or to
+        # this process's own terminal.
+        self._log = None if log_to_terminal else self.log_path.open("a")
         env = dict(os.environ, NOTIFY_SOCKET=str(self.notify_path))
         self.proc = subprocess.Popen([*NOVICED, "--config", str(self.config), *args], env=env,
-                                     stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT)
+                                     stdin=subprocess.DEVNULL, stdout=self._log,
+                                     stderr=None if self._log is None else subprocess.STDOUT)
         self._client: Client | None = None
 
     # -- systemd's view ---------------------------------------------------------------------
@@ -101,6 +103,8 @@ class DaemonProcess:
                                  f"{self.log_text()}")
 
     def log_text(self, tail: int = 4000) -> str:
+        if self._log is None:
+            return "(its log went to the terminal)"
         self._log.flush()
         return self.log_path.read_text(errors="replace")[-tail:]
 
@@ -164,8 +168,10 @@ class DaemonProcess:
     def close(self) -> None:
         self.forget_client()
         self.stop()
-        self._log.close()
+        if self._log is not None:
+            self._log.close()
         self.notify.close()
+        self.notify_path.unlink(missing_ok=True)
 
     def __enter__(self) -> Self:
         return self

@@ -19,9 +19,6 @@ import itertools
 import json
 import logging
 import math
-import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -32,7 +29,7 @@ import cv2
 
 from drivers import DriverError, registry
 from drivers.interfaces import StereoPair
-from harness.daemon import free_port as _free_port
+from harness.daemon import DaemonProcess
 from harness.rig import RigClient
 from noviced import NovicedError
 
@@ -42,105 +39,62 @@ def run_job(out: Path, data_dir: Path, seed: int, time_scale: float) -> dict[str
     """Start ``noviced --sim``, train (unless its data directory holds networks), dock and
     grasp through the ``novice`` client's bus, shut the daemon down; returns the summary
     written to ``out/summary.json``."""
-    from noviced.bus import Client
-
     out.mkdir(parents=True, exist_ok=True)
-    port = _free_port()
-    config = out / "noviced.toml"
-    config.write_text(f'robot = "novice"\ndata_dir = "{data_dir.resolve()}"\n'
-                      f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n'
-                      f"[sim]\nseed = {int(seed)}\ntime_scale = {float(time_scale)}\n")
-    summary: dict[str, Any] = {"config": str(config)}
-    daemon = subprocess.Popen([sys.executable, "-m", "noviced.daemon", "--sim", "--config", str(config)],
-                              start_new_session=True)
+    daemon = DaemonProcess(out, robot="novice", args=("--sim",), data_dir=data_dir.resolve(), log_to_terminal=True,
+                           config_text=f"[sim]\nseed = {int(seed)}\ntime_scale = {float(time_scale)}\n")
+    summary: dict[str, Any] = {"config": str(daemon.config)}
     try:
-        client = connect_when_ready(Client, port, daemon)
-        with client:
-            status = client.call("status")
-            info = status["rig"]
-            summary["rig"] = info
-            control = RigClient(info["control"])
-            cameras = registry.open_cameras({"interface": "videocapture", "left": info["cameras"]["left"],
-                                             "right": info["cameras"]["right"]})
-            with contextlib.closing(cameras):
-                _save_pair(cameras, out, "start")
-                started, robot_started = time.monotonic(), control.truth()["time_s"]
-                if status["networks_loaded"]:
-                    summary["training"] = {"loaded_from": str(data_dir)}
-                    log.info("networks loaded from %s (delete it to train from nothing)", data_dir)
-                else:
-                    log.info("novice train: all five networks from nothing (a few minutes)")
-                    trained = client.call("train", timeout=3600, check=True,
-                                          on_progress=lambda m: _progress(m["procedure"], m["done"], m["wanted"]))
-                    summary["training"] = {"reports": trained["reports"], "wall_s": time.monotonic() - started,
-                                           "robot_s": control.truth()["time_s"] - robot_started}
-                path: list[dict[str, float]] = []
-                stop = threading.Event()
-                follower = threading.Thread(target=follow_truth, args=(control, path, stop), name="path-follower",
-                                            daemon=True)
-                docked, robot_docked = time.monotonic(), control.truth()["time_s"]
-                follower.start()
-                try:
-                    log.info("novice dock")
-                    reply = client.call("dock", timeout=1800)
-                finally:
-                    stop.set()
-                    follower.join()
-                truth = control.truth()
-                error = reply.get("error") or {}
-                summary["dock"] = {"ok": bool(reply.get("ok")), "reason": reply.get("reason") or error.get("message"),
-                                   "navigated": reply.get("navigated"),
-                                   "first_reach_error_px": reply.get("first_reach_error_px"),
-                                   "adjust_steps": reply.get("adjust_steps"), "steps": reply.get("steps"),
-                                   "held_and_lifted": bool(truth["target"]["held_and_lifted"]),
-                                   "wall_s": time.monotonic() - docked, "robot_s": truth["time_s"] - robot_docked,
-                                   "distance_mm": path_length_mm(path)}
-                summary["path"] = path
-                summary["scene"] = control.get("/scene")
-                _save_pair(cameras, out, "end")
-            summary["health"] = client.call("status").get("loop")
+        daemon.wait_ready(120.0)
+        client = daemon.client()
+        status = client.call("status")
+        info = status["rig"]
+        summary["rig"] = info
+        control = RigClient(info["control"])
+        cameras = registry.open_cameras({"interface": "videocapture", "left": info["cameras"]["left"],
+                                         "right": info["cameras"]["right"]})
+        with contextlib.closing(cameras):
+            _save_pair(cameras, out, "start")
+            started, robot_started = time.monotonic(), control.truth()["time_s"]
+            if status["networks_loaded"]:
+                summary["training"] = {"loaded_from": str(data_dir)}
+                log.info("networks loaded from %s (delete it to train from nothing)", data_dir)
+            else:
+                log.info("novice train: all five networks from nothing (a few minutes)")
+                trained = client.call("train", timeout=3600, check=True,
+                                      on_progress=lambda m: _progress(m["procedure"], m["done"], m["wanted"]))
+                summary["training"] = {"reports": trained["reports"], "wall_s": time.monotonic() - started,
+                                       "robot_s": control.truth()["time_s"] - robot_started}
+            path: list[dict[str, float]] = []
+            stop = threading.Event()
+            follower = threading.Thread(target=follow_truth, args=(control, path, stop), name="path-follower",
+                                        daemon=True)
+            docked, robot_docked = time.monotonic(), control.truth()["time_s"]
+            follower.start()
+            try:
+                log.info("novice dock")
+                reply = client.call("dock", timeout=1800)
+            finally:
+                stop.set()
+                follower.join()
+            truth = control.truth()
+            error = reply.get("error") or {}
+            summary["dock"] = {"ok": bool(reply.get("ok")), "reason": reply.get("reason") or error.get("message"),
+                               "navigated": reply.get("navigated"),
+                               "first_reach_error_px": reply.get("first_reach_error_px"),
+                               "adjust_steps": reply.get("adjust_steps"), "steps": reply.get("steps"),
+                               "held_and_lifted": bool(truth["target"]["held_and_lifted"]),
+                               "wall_s": time.monotonic() - docked, "robot_s": truth["time_s"] - robot_docked,
+                               "distance_mm": path_length_mm(path)}
+            summary["path"] = path
+            summary["scene"] = control.get("/scene")
+            _save_pair(cameras, out, "end")
+        summary["health"] = client.call("status").get("loop")
     finally:
-        summary["daemon_exit"] = stop_daemon(daemon)
+        summary["daemon_exit"] = daemon.stop(20.0)
+        daemon.close()
     plot_path(summary.get("path", []), summary.get("scene"), out / "path.png")
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
-
-
-def connect_when_ready(client_class: Any, port: int, daemon: subprocess.Popen, timeout_s: float = 120.0) -> Any:
-    """A client once the daemon answers ``status`` with every device up (it starts the rig
-    first; the bus answers while the devices are still being opened)."""
-    from noviced.bus import BusError
-
-    deadline = time.monotonic() + timeout_s
-    client = None
-    while time.monotonic() < deadline:
-        if daemon.poll() is not None:
-            if client is not None:
-                client.close()
-            raise RuntimeError(f"noviced exited with {daemon.returncode} before it was ready (see its log above)")
-        try:
-            client = client or client_class("novice", connect=f"tcp/127.0.0.1:{port}")
-            if client.call("status", timeout=5).get("phase") == "ready":
-                return client
-        except BusError:
-            if client is not None:
-                client.close()
-            client = None
-        time.sleep(0.5)
-    if client is not None:
-        client.close()
-    raise RuntimeError(f"noviced was not ready within {timeout_s:.0f} s")
-
-
-def stop_daemon(daemon: subprocess.Popen) -> int | None:
-    if daemon.poll() is None:
-        daemon.send_signal(signal.SIGTERM)
-        try:
-            daemon.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.killpg(daemon.pid, signal.SIGKILL)
-            daemon.wait()
-    return daemon.returncode
 
 
 def follow_truth(control: RigClient, path: list[dict[str, float]], stop: threading.Event) -> None:
