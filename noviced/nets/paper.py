@@ -13,23 +13,13 @@ import numpy as np
 from noviced.nets.coding import (
     GaussianCode,
     Scaler,
-    code_from_state,
 )
 from noviced.nets.mlp import (
     APPROACH_THRESHOLD,
-    MLP,
-    OUTPUT_HIGH,
-    OUTPUT_LOW,
-    PAPER_INIT_RANGE,
-    PAPER_LEARNING_RATE,
-    PAPER_MOMENTUM,
 )
 from noviced.nets.network import (
     NetOptions,
     Network,
-)
-from noviced.nets.training_set import (
-    TrainingSet,
 )
 
 log = logging.getLogger(__name__)
@@ -191,30 +181,3 @@ def paper_networks(**factory_kwargs: Mapping[str, Any]) -> dict[str, Network]:
     if unknown:
         raise ValueError(f"unknown networks {sorted(unknown)}; known: {sorted(factories)}")
     return {name: factory(**dict(factory_kwargs.get(name, {}))) for name, factory in factories.items()}
-
-
-__all__ = [
-    "APPROACH_THRESHOLD",
-    "MLP",
-    "OUTPUT_HIGH",
-    "OUTPUT_LOW",
-    "PAPER_INIT_RANGE",
-    "PAPER_LEARNING_RATE",
-    "PAPER_MOMENTUM",
-    "GaussianCode",
-    "NetOptions",
-    "Network",
-    "Scaler",
-    "TrainingSet",
-    "adjusting_net",
-    "approaching_net",
-    "centering_gaussian_net",
-    "centering_net",
-    "code_from_state",
-    "may_approach",
-    "paper_networks",
-    "paralleling_gaussian_net",
-    "paralleling_net",
-    "reachable",
-    "reaching_net",
-]
