@@ -289,13 +289,17 @@ def validate(name: str, args: Mapping[str, Any], config: Any = None) -> dict[str
     return check_args(name, verb(name).args, args, config)
 
 
-def check_args(name: str, declared: Sequence[Arg], args: Mapping[str, Any], config: Any = None) -> dict[str, Any]:
-    """``args`` checked against the arguments ``declared`` for verb ``name`` (see :func:`validate`)."""
-    known = {arg.name for arg in declared}
+def refuse_unknown(name: str, args: Mapping[str, Any], known: set[str]) -> None:
+    """:class:`CommandError` ``bad_args`` naming every key of ``args`` not in ``known``."""
     unknown = sorted(set(args) - known)
     if unknown:
         raise CommandError("bad_args", f"{name}: unknown argument(s) {', '.join(unknown)} "
                                        f"(known: {', '.join(sorted(known)) or 'none'})")
+
+
+def check_args(name: str, declared: Sequence[Arg], args: Mapping[str, Any], config: Any = None) -> dict[str, Any]:
+    """``args`` checked against the arguments ``declared`` for verb ``name`` (see :func:`validate`)."""
+    refuse_unknown(name, args, {arg.name for arg in declared})
     out: dict[str, Any] = {}
     for arg in declared:
         if arg.name in args:

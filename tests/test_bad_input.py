@@ -20,7 +20,7 @@ What is here, all without a rig:
   moves nothing; an accepted one moves exactly what was asked; ``status`` answers after.
   The client side too: a reply or a state sample nested past the parser's depth is a
   ``BusError`` or a dropped sample, never an escaping ``RecursionError``.
-- The command table's argument validation (``noviced.commands.check_args``) called directly.
+- The command table's argument validation (``noviced.commands.check_args``, ``refuse_unknown``) called directly.
 - The operations (``noviced.skills``) with networks that predict anything at all: a reach the
   network puts outside the configured joint bounds is refused with no arm command; adjusting
   never sends a posture outside the arm's limits; a turn a network predicts beyond the
@@ -734,7 +734,20 @@ def test_integer_returns_an_in_range_int_or_raises_command_error_naming_the_key(
 
 @fuzz(800)
 @given(args=st.dictionaries(JUNK_KEYS, JUNK, max_size=5), allowed=st.sets(JUNK_KEYS, max_size=4))
-def test_unknown_keys_are_refused_exactly_and_named(args: dict[str, Any], allowed: set[str]) -> None:
+def test_no_args_refuses_exactly_the_unknown_keys_and_names_them(args: dict[str, Any], allowed: set[str]) -> None:
+    unknown = set(args) - allowed
+    try:
+        commands.refuse_unknown("verb", args, allowed)
+    except CommandError as exc:
+        assert unknown and exc.code == "bad_args"
+        assert all(name in exc.message for name in unknown), (unknown, exc.message)
+    else:
+        assert not unknown
+
+
+@fuzz(800)
+@given(args=st.dictionaries(JUNK_KEYS, JUNK, max_size=5), allowed=st.sets(JUNK_KEYS, max_size=4))
+def test_check_args_refuses_unknown_keys_before_it_judges_values(args: dict[str, Any], allowed: set[str]) -> None:
     unknown = set(args) - allowed
     try:
         commands.check_args("verb", [commands.Arg(name, "number", "") for name in sorted(allowed)], args)
