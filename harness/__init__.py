@@ -8,6 +8,7 @@ daemon never imports it, and it never imports PyBullet: the rig runs in its own 
 """
 
 from harness.daemon import DaemonProcess, free_port
+from harness.errors import HarnessError
 from harness.rig import RigClient, RigProcess, device_config
 
-__all__ = ["DaemonProcess", "RigClient", "RigProcess", "device_config", "free_port"]
+__all__ = ["DaemonProcess", "HarnessError", "RigClient", "RigProcess", "device_config", "free_port"]

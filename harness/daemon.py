@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Self
 
+from harness.errors import HarnessError
 from harness.rig import RigClient
 from noviced.bus import Client
 
@@ -79,6 +80,7 @@ class DaemonProcess:
                                      stdin=subprocess.DEVNULL, stdout=self._log,
                                      stderr=None if self._log is None else subprocess.STDOUT)
         self._client: Client | None = None
+        self._rig: RigClient | None = None  # its address is the daemon's for its life
 
     # -- systemd's view ---------------------------------------------------------------------
     def wait_for(self, text: str, timeout_s: float) -> bool:
@@ -97,9 +99,9 @@ class DaemonProcess:
         return False
 
     def wait_ready(self, timeout_s: float = 120.0) -> None:
-        """Wait for ``READY=1``; raise with the daemon's log if it does not come."""
+        """Wait for ``READY=1``; :class:`HarnessError` with the daemon's log if it does not come."""
         if not self.wait_for("READY=1", timeout_s):
-            raise AssertionError(f"noviced not ready (exit {self.proc.poll()}, notified {self.messages}):\n"
+            raise HarnessError(f"noviced not ready (exit {self.proc.poll()}, notified {self.messages}):\n"
                                  f"{self.log_text()}")
 
     def log_text(self, tail: int = 4000) -> str:
@@ -137,10 +139,12 @@ class DaemonProcess:
 
     def rig(self) -> RigClient:
         """The rig's control interface (the daemon reports where it is, when it runs on one)."""
-        info = self.status().get("rig")
-        if info is None:
-            raise LookupError("this daemon runs on no rig (status has no 'rig')")
-        return RigClient(info["control"])
+        if self._rig is None:
+            info = self.status().get("rig")
+            if info is None:
+                raise HarnessError("this daemon runs on no rig (status has no 'rig')")
+            self._rig = RigClient(info["control"])
+        return self._rig
 
     def truth(self) -> dict[str, Any]:
         return self.rig().truth()

@@ -30,6 +30,7 @@ import cv2
 from drivers import DriverError, registry
 from drivers.interfaces import StereoPair
 from harness.daemon import DaemonProcess
+from harness.errors import HarnessError
 from harness.rig import RigClient
 from noviced import NovicedError
 
@@ -169,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     data_dir = args.data_dir or args.out / "data"
     try:
         summary = run_job(args.out, data_dir, args.seed, args.time_scale)
-    except (DriverError, RuntimeError, NovicedError) as exc:
+    except (DriverError, HarnessError, NovicedError) as exc:
         log.error("the job failed: %s", exc)
         return 1
     out = args.out.resolve()

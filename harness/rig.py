@@ -11,9 +11,12 @@ import signal
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from collections.abc import Mapping
 from typing import Any, Self
+
+from harness.errors import HarnessError
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +47,7 @@ class RigProcess:
             elif self.proc.poll() is not None:
                 break
         self.close()
-        raise RuntimeError("novice-rig did not start (see its messages above)")
+        raise HarnessError("novice-rig did not start (see its messages above)")
 
     def client(self) -> RigClient:
         return RigClient(self.info["control"])
@@ -85,14 +88,23 @@ class RigClient:
         self.timeout_s = timeout_s
 
     def get(self, path: str) -> Any:
-        with urllib.request.urlopen(f"{self.url}{path}", timeout=self.timeout_s) as reply:
-            return json.loads(reply.read())["result"]
+        return self._request(urllib.request.Request(f"{self.url}{path}"))
 
     def post(self, path: str, **args: Any) -> Any:
-        request = urllib.request.Request(f"{self.url}{path}", data=json.dumps(args).encode(), method="POST",
-                                         headers={"Content-Type": "application/json"})
-        with urllib.request.urlopen(request, timeout=self.timeout_s) as reply:
-            return json.loads(reply.read())["result"]
+        return self._request(urllib.request.Request(f"{self.url}{path}", data=json.dumps(args).encode(),
+                                                    method="POST", headers={"Content-Type": "application/json"}))
+
+    def _request(self, request: urllib.request.Request) -> Any:
+        """The ``result`` of a reply ``{"ok": true, "result": ...}``; :class:`HarnessError`
+        with the rig's reason for anything else (``{"ok": false, "error": ...}``, 4xx/5xx)."""
+        try:
+            with urllib.request.urlopen(request, timeout=self.timeout_s) as reply:
+                body = json.loads(reply.read())
+        except urllib.error.HTTPError as exc:
+            body = json.loads(exc.read() or b"{}")
+        if body.get("ok") is not True:
+            raise HarnessError(f"rig {request.get_method()} {request.full_url}: {body.get('error', body)}")
+        return body["result"]
 
     def truth(self) -> dict[str, Any]:
         truth: dict[str, Any] = self.get("/truth")

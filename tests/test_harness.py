@@ -48,3 +48,45 @@ def test_the_rig_arguments_come_from_the_command_line_else_the_sim_section() -> 
     assert rig_arguments(seeded) == ["--time-scale", "5.0", "--seed", "8"]
     assert rig_arguments(seeded, seed=3, time_scale=10.0) == ["--time-scale", "10.0", "--seed", "3"]
     assert rig_arguments(seeded, scene=Path("open.toml")) == ["--time-scale", "5.0", "--scene", "open.toml"]
+
+
+def test_the_rig_client_raises_the_rigs_refusal_and_returns_its_result() -> None:
+    import json
+    import threading
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    from harness import HarnessError, RigClient
+
+    class Control(BaseHTTPRequestHandler):
+        def _reply(self, code: int, body: dict) -> None:
+            data = json.dumps(body).encode()
+            self.send_response(code)
+            self.send_header("Content-Length", str(len(data)))
+            self.end_headers()
+            self.wfile.write(data)
+
+        def do_GET(self) -> None:
+            self._reply(200, {"ok": True, "result": {"time_s": 1.5}} if self.path == "/truth"
+                        else {"ok": False, "error": "refused, with a 200"})
+
+        def do_POST(self) -> None:
+            self.rfile.read(int(self.headers["Content-Length"]))
+            self._reply(400, {"ok": False, "error": "no such fault"})
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Control)
+    thread = threading.Thread(target=server.serve_forever, name="fake-rig-control")
+    thread.start()
+    try:
+        rig = RigClient(f"http://127.0.0.1:{server.server_address[1]}")
+        assert rig.truth() == {"time_s": 1.5}
+        with pytest.raises(HarnessError, match="refused, with a 200"):
+            rig.get("/scene")
+        with pytest.raises(HarnessError, match="no such fault"):
+            rig.post("/fault/unplug", device="nothing")
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join()
