@@ -53,10 +53,6 @@ class Job:
     _changed: threading.Condition = field(default_factory=threading.Condition, repr=False)
 
     @property
-    def ended_ok(self) -> bool:
-        return self.state == DONE
-
-    @property
     def cancel_requested(self) -> bool:
         return self.cancel_reason is not None
 
