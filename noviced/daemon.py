@@ -50,7 +50,7 @@ from drivers import (
     LimitViolation,
     MotionInhibited,
 )
-from drivers.interfaces import Arm, MobileBase
+from drivers.interfaces import Arm, MobileBase, Odometry
 from noviced import NovicedError, commands
 from noviced import config as configuration
 from noviced.bus import Bus, BusAuth, CommandError, Handler, Replies
@@ -274,9 +274,8 @@ class Daemon:
                                    on_cancel=self._cancel_motion)
             if not reply.wait:
                 return {"job": job.record(outcome=False), "key": f"{self.bus.prefix}/job/{job.id}"}
-            for message in job.follow():
+            for message in job.follow():  # returns once the job has ended, its outcome set
                 reply(message)
-            job.wait()
             outcome = job.outcome or {}
             if not outcome.get("ok"):
                 error = outcome.get("error") or {}
@@ -488,7 +487,7 @@ class Daemon:
     def _job_dock(self, args: dict[str, Any], progress: Progress) -> dict[str, Any]:
         numbers = itertools.count(1)
         started = time.monotonic()
-        path = _PathLength(self._base)
+        path = _PathLength(lambda: self.devices.odometry)
 
         def step(record: dict[str, Any]) -> None:
             path.extend()
@@ -647,21 +646,18 @@ class Daemon:
 
 
 class _PathLength:
-    """The platform's path length over a job, from its odometry read after each step (the
-    straight line between two readings: a step's moves are straight or turns in place)."""
+    """The platform's path length over a job: the straight lines between its positions after
+    each step (a step's moves are straight or turns in place), as the device supervisor last
+    read its odometry (no round trip of its own on the job's line)."""
 
-    def __init__(self, base: MobileBase) -> None:
-        self._base = base
+    def __init__(self, odometry: Callable[[], Odometry | None]) -> None:
+        self._odometry = odometry
         self.length_mm = 0.0
         self._last = self._read()
 
     def _read(self) -> tuple[float, float] | None:
-        try:
-            odo = self._base.odometry()
-        except DriverError as exc:
-            log.debug("odometry for the path length: %s", exc)
-            return None
-        return odo.x_mm, odo.y_mm
+        odo = self._odometry()
+        return None if odo is None else (odo.x_mm, odo.y_mm)
 
     def extend(self) -> None:
         now = self._read()
