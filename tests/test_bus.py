@@ -437,34 +437,53 @@ def test_close_waits_for_a_running_worker() -> None:
         caller.join(3.0)
 
 
-def test_close_finishes_an_inline_command_and_refuses_the_queued_one() -> None:
+def test_close_finishes_an_inline_command_and_refuses_the_queued_one(default_zenoh) -> None:
     bus, endpoint = open_bus()
-    client = Client(ROBOT, connect=endpoint)
-    with closing(client):
-        started = threading.Event()
+    with closing(bus):
+        started, release = threading.Event(), threading.Event()
 
         def slow(args: dict, reply: Callable[[dict], None]) -> dict:
             started.set()
-            time.sleep(2.5)
+            release.wait(20.0)
             return {"late": True}
 
         bus.serve("slow", slow)
         bus.serve("job", lambda args, reply: {}, worker=True)
-        results: dict[str, dict] = {}
-        callers = [threading.Thread(target=lambda v=verb: results.__setitem__(
-            v, client.call(v, timeout=6.0))) for verb in ("slow", "job")]
-        callers[0].start()
-        assert started.wait(3.0)
-        callers[1].start()  # queued behind the inline handler on the dispatcher's thread
-        # Nothing shows when the query has reached the daemon's queue: leave it ample time
-        # (a loaded machine took more than 0.1 s, and once on two test workers more than
-        # 0.6 s), well inside the slow handler's 2.5 s.
-        time.sleep(2.0)
-        bus.close()
-        for caller in callers:
-            caller.join(6.0)
-        assert results["slow"] == {"ok": True, "late": True}
-        assert results["job"]["error"]["code"] == "shutting_down"
+        # Both from one session, so one link: the second query waits behind the inline handler
+        # on the dispatcher's thread. get() returns once a query is handed to the link.
+        session = default_zenoh.open(endpoint)
+        slow_replies = session.get(f"novice/{ROBOT}/cmd/slow")
+        assert started.wait(5.0)
+        queued_replies = session.get(f"novice/{ROBOT}/cmd/job")
+        # The inline handler runs until released, so the queued query has all the time a loaded
+        # machine needs to reach the daemon's socket; close() is then under way before it ends.
+        time.sleep(0.5)
+        closer = threading.Thread(target=bus.close)
+        closer.start()
+
+        def closed() -> bool:
+            try:
+                bus.publish_json("state/probe", {})
+            except BusClosed:
+                return True
+            return False
+
+        assert wait_for(closed, 5.0)
+        assert closer.is_alive()  # waiting for the inline handler
+        release.set()
+        closer.join(15.0)
+        assert not closer.is_alive()
+
+        def decoded(replies: object) -> list[dict]:
+            out = []
+            for reply in replies:  # type: ignore[attr-defined]
+                sample = reply.ok if reply.ok is not None else reply.err
+                out.append(json.loads(sample.payload.to_bytes()))
+            return out
+
+        assert decoded(slow_replies) == [{"ok": True, "late": True}]
+        [refused] = decoded(queued_replies)
+        assert refused["ok"] is False and refused["error"]["code"] == "shutting_down", refused
 
 
 def test_close_is_idempotent_and_final(bus_client: tuple[Bus, Client]) -> None:

@@ -36,6 +36,9 @@ from noviced.bus.session import (
 
 log = logging.getLogger(__name__)
 
+# How long close() waits with no query being dispatched before it undeclares the queryable.
+_CLOSE_QUIET_S = 0.2
+
 Handler = Callable[[dict, "Replies"], "Mapping[str, Any] | None"]
 Lookup = Callable[[str], "Mapping[str, Any] | None"]
 
@@ -99,6 +102,8 @@ class Bus:
         self._lock = threading.Lock()  # verbs, workers, running count, closed flag
         self._idle = threading.Condition(self._lock)  # signalled when a command finishes
         self._running = 0  # commands in flight, inline and on workers
+        self._dispatching = 0  # zenoh callbacks in _on_query right now
+        self._dispatched_at = time.monotonic()  # when the last of them returned
         self._pub_lock = threading.Lock()  # publishers: a put must not race their undeclare
         self._verbs: dict[str, _Verb] = {}
         self._records: dict[str, zenoh.Queryable] = {}
@@ -224,6 +229,8 @@ class Bus:
         # Runs on zenoh-python's callback thread: never raise out of it, always finish the
         # query (drop) unless a worker thread took it over.
         handed_over = False
+        with self._idle:
+            self._dispatching += 1
         try:
             key = str(query.key_expr)
             verb = key[len(self._cmd_prefix):] if key.startswith(self._cmd_prefix) else ""
@@ -272,6 +279,10 @@ class Bus:
         finally:
             if not handed_over:
                 query.drop()
+            with self._idle:
+                self._dispatching -= 1
+                self._dispatched_at = time.monotonic()
+                self._idle.notify_all()
 
     @staticmethod
     def _parse_args(query: zenoh.Query) -> dict | str:
@@ -372,6 +383,14 @@ class Bus:
             if not self._idle.wait_for(lambda: self._running == 0, self._close_grace):
                 log.warning("%d command(s) still running %g s into close: %s", self._running,
                             self._close_grace, sorted(t.name for t in self._workers))
+            # Queries that waited on a link behind an inline command reach _on_query only once
+            # it returns, and are refused there; undeclared before, they would get no answer
+            # at all (1 in 5 on the close test). Close once dispatch has been quiet a moment.
+            while time.monotonic() < deadline:
+                quiet_s = time.monotonic() - self._dispatched_at
+                if self._dispatching == 0 and quiet_s >= _CLOSE_QUIET_S:
+                    break
+                self._idle.wait(max(0.01, _CLOSE_QUIET_S - quiet_s))
             workers = list(self._workers)
         self._queryable.undeclare()
         for queryable in self._records.values():
