@@ -34,7 +34,7 @@ from noviced.nets import (
     paralleling_net,
     reaching_net,
 )
-from noviced.robot import Robot, bumped, collided
+from noviced.robot import Robot, back_away, bumped, collided
 from noviced.skills import HEURISTIC, Networks, Result, Skills
 from noviced.store import NoStoredState, Store
 from noviced.trainer import BackgroundTrainer
@@ -310,7 +310,9 @@ class Controller:
         committed: tuple[bool, bool] | None = None  # a search direction kept after the same camera reversed it
         committed_turns = 0
         explored = False  # a mini reaching sweep was made in this dock
-        squared_here = False  # squared up to this side's edge after touching it out of reach
+        # Squarings up to this side's edge after touching it out of reach, and whether one
+        # brought the target to the middle of the view.
+        line_ups, lined_up = 0, False
         lost_centering = 0  # centering turns that lost the target in a camera
         for _ in range(max_steps):
             features = robot.look()
@@ -448,16 +450,19 @@ class Controller:
                     explored = True
                     touched = False
                     continue
-                if touched and not squared_here and self._skewed(features):
+                if touched and not lined_up and line_ups < MAX_LINE_UPS and self._skewed(features):
                     # The bumper met the edge with the platform askew, so one front corner
                     # touched first and the arm's waist stands farther from the edge than it
                     # would square on: back off (room to turn), square up, step along the
                     # edge until the target is ahead (centering alone would turn the platform
-                    # askew again), and come up to the edge again.
+                    # askew again), and come up to the edge again. A squaring near the table's
+                    # corner can swing by 10 deg and lose the target while stepping (seed 8,
+                    # 1 run in 8 on a loaded host): the dock then comes up again as before and
+                    # tries once more from there.
                     record(Result("reach", False, "target out of reach", {"joints_deg": joints, "target_px": target}))
                     self._back_off_bumper_room(record)
-                    self._line_up(record)
-                    squared_here = True
+                    lined_up = self._line_up(record)
+                    line_ups += 1
                     touched = False
                     continue
                 record(Result("reach", False, "target out of reach", {"joints_deg": joints, "target_px": target,
@@ -468,7 +473,7 @@ class Controller:
                 self._navigate(features, record)
                 result.navigated = True
                 touched = False
-                squared_here = False
+                line_ups, lined_up = 0, False
                 continue
             try:
                 record(skills.approach(features))
@@ -491,27 +496,9 @@ class Controller:
                       {"backed_off_mm": distance_mm}))
 
     def _reverse(self, distance_mm: float, speed_mm_s: float | None = None) -> None:
-        """Back ``distance_mm`` away from the table, a latched bumper fault acknowledged first.
-
-        The bumper's switch can close as the platform comes to rest against the table, after
-        the motion was reported complete: its fault then latches a moment later, and the
-        first motion after an acknowledgement sent too early is refused for it (bench seeds
-        100 and 101: the back-off after an approach step's bumper stop). A refused back-off
-        (the platform has not moved) is acknowledged and sent once more; one that a bumper
-        ended part way (the rear met something) raises, as any other fault does."""
-        base = self.robot.base
-        for attempt in range(2):
-            base.clear_faults()
-            before = base.odometry()
-            try:
-                base.move(-distance_mm, speed_mm_s=speed_mm_s)
-                return
-            except DeviceError as exc:
-                after = base.odometry()
-                moved = math.hypot(after.x_mm - before.x_mm, after.y_mm - before.y_mm)
-                if not bumped(exc) or moved > 1.0 or attempt:
-                    raise
-                log.warning("backing off: %s; acknowledged again", exc)
+        """Back ``distance_mm`` away from the table (``robot.back_away``: a bumper that trips
+        again after the touch is acknowledged and the rest backed; one that persists raises)."""
+        back_away(self.robot.base, distance_mm, speed_mm_s)
 
     def _skewed(self, features: StereoFeatures) -> bool:
         """Whether the edge in view says the platform is not square to it (the two images'
@@ -819,6 +806,7 @@ class Controller:
 
 
 MAX_COMMITTED_SEARCH_TURNS = 5  # turns of SEARCH_TURN_DEG kept in one direction after a reversal
+MAX_LINE_UPS = 2  # squarings up to one side's edge per dock, while none has brought the target ahead
 MAX_LOST_CENTERING = 3  # centering turns that lose the target, per dock, before it ends
 
 

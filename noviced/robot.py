@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -90,6 +91,36 @@ class ControllerConfig:
 def bumped(exc: DeviceError) -> bool:
     """Whether a platform motion was ended by its bumper meeting something (the table)."""
     return "bumper" in exc.faults
+
+
+def back_away(base: MobileBase, distance_mm: float, speed_mm_s: float | None = None, attempts: int = 3) -> None:
+    """Back ``distance_mm`` straight away from what the bumper just touched, its latched fault
+    acknowledged first.
+
+    A bumper can trip again after the stop that ended the motion: the platform brakes on into
+    the table after the fault, and the switch closes anew once the first fault is acknowledged,
+    its fault stop latching a debounce later. The back-off is then refused (the platform has
+    not moved) or ended a few millimetres out (``MOVE ended by fault: bumper``; seed 8's side
+    edge, 3 runs in 8). Either is acknowledged and the rest of the back-off, measured from
+    odometry, sent again, ``attempts`` motions in all; a bumper stop that persists raises, as
+    any other fault does."""
+    start = base.odometry()
+    for attempt in range(attempts):
+        base.clear_faults()
+        now = base.odometry()
+        backed = -((now.x_mm - start.x_mm) * math.cos(start.heading_rad)
+                   + (now.y_mm - start.y_mm) * math.sin(start.heading_rad))
+        remaining = distance_mm - backed
+        if remaining < 1.0:
+            return
+        try:
+            base.move(-remaining, speed_mm_s=speed_mm_s)
+            return
+        except DeviceError as exc:
+            if not bumped(exc) or attempt == attempts - 1:
+                raise
+            log.warning("backing off: %s (%.0f of %.0f mm backed); acknowledged, the rest sent again",
+                        exc, backed, distance_mm)
 
 
 def collided(exc: DeviceError) -> bool:

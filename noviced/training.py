@@ -21,7 +21,7 @@ from drivers import DeviceError
 from drivers.interfaces import Odometry
 from noviced import NovicedError
 from noviced.nets import Network
-from noviced.robot import Robot, bumped
+from noviced.robot import Robot, back_away, bumped
 from noviced.vision import StereoFeatures
 
 log = logging.getLogger(__name__)
@@ -258,8 +258,7 @@ def find_closest_legal_position(robot: Robot, speed_mm_s: float = 120.0, margin_
     except DeviceError as exc:
         if not bumped(exc):
             raise
-        robot.base.clear_faults()
-        robot.base.move(-margin_mm)
+        back_away(robot.base, margin_mm)
         return
     raise TrainingError(f"approaching: no table touched within {max_travel_mm:.0f} mm")
 

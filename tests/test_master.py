@@ -1,9 +1,16 @@
 """Decisions of the master controller that need no rig: which way round the table, which way
-to turn for a target one camera has lost."""
+to turn for a target one camera has lost, how it backs away from a table just touched."""
 
 from __future__ import annotations
 
+import math
+
+import pytest
+
+from drivers import DeviceError
+from drivers.virtual import VirtualBase
 from noviced.master import _nearer_corner, _target_offset
+from noviced.robot import back_away, bumped
 from noviced.skills import Skills, TargetDisparity
 from noviced.vision import ImageFeatures, StereoFeatures
 
@@ -87,3 +94,61 @@ def test_the_disparity_memory_ignores_one_camera_looks_and_forgets_the_oldest():
     for disparity in (10.0, 10.0, 10.0, 50.0, 50.0, 50.0):
         memory.observe(pair(at(100.0 + disparity), at(100.0)))
     assert len(memory) == 4 and memory.at_row(40.0) == 50.0
+
+
+class RetrippingBase(VirtualBase):
+    """A platform whose bumper trips again after the touch, ``trips`` times: each of those
+    backwards moves ends ``short_mm`` out with a bumper fault stop, as the rig's does when the
+    switch closes anew while the platform brakes into the table."""
+
+    def __init__(self, trips: int, short_mm: float = 4.0, fault: str = "bumper") -> None:
+        super().__init__()
+        self.trips, self.short_mm, self.fault = trips, short_mm, fault
+        self.moves: list[float] = []
+
+    def _move(self, distance_mm: float, speed_mm_s: float | None, wait: bool) -> None:
+        self.moves.append(distance_mm)
+        if distance_mm < 0 and self.trips > 0:
+            self.trips -= 1
+            super()._move(-self.short_mm, speed_mm_s, wait)
+            self.fault_stop(self.fault)
+            raise DeviceError("virtual base", 4, f"MOVE ended by fault: {self.fault}", faults=(self.fault,))
+        super()._move(distance_mm, speed_mm_s, wait)
+
+
+def _backed_mm(base: VirtualBase) -> float:
+    odometry = base.odometry()
+    return -odometry.x_mm  # the platform starts at the origin facing +x
+
+
+def test_a_back_off_that_the_bumper_ends_again_is_acknowledged_and_the_rest_backed():
+    base = RetrippingBase(trips=2)
+    base.fault_stop("bumper")  # the touch that ended the approach, still latched
+    try:
+        back_away(base, 120.0)
+        assert base.moves == pytest.approx([-120.0, -116.0, -112.0])
+        assert _backed_mm(base) == pytest.approx(120.0, abs=1e-6)
+        assert base.status().faults == ()
+    finally:
+        base.close()
+
+
+def test_a_bumper_stop_that_persists_while_backing_off_raises_after_three_motions():
+    base = RetrippingBase(trips=5)
+    try:
+        with pytest.raises(DeviceError) as raised:
+            back_away(base, 120.0)
+        assert bumped(raised.value)
+        assert len(base.moves) == 3 and math.isclose(_backed_mm(base), 12.0, abs_tol=1e-6), base.moves
+    finally:
+        base.close()
+
+
+def test_another_fault_while_backing_off_raises_at_once():
+    base = RetrippingBase(trips=1, fault="estop")
+    try:
+        with pytest.raises(DeviceError) as raised:
+            back_away(base, 120.0)
+        assert not bumped(raised.value) and base.moves == [-120.0]
+    finally:
+        base.close()
