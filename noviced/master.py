@@ -34,7 +34,7 @@ from noviced.nets import (
     paralleling_net,
     reaching_net,
 )
-from noviced.robot import Robot, back_away, bumped, collided
+from noviced.robot import Robot, back_away, bumped, collided, turn_back
 from noviced.skills import HEURISTIC, Networks, Result, Skills
 from noviced.store import NoStoredState, Store
 from noviced.trainer import BackgroundTrainer
@@ -754,15 +754,16 @@ class Controller:
 
     def _nav_turn(self, angle_deg: float, record: Callable) -> None:
         """Turn by ``angle_deg`` in place; a bumper stop part way (a front corner sweeping into
-        the table) is backed off from, and the rest of the turn, re-planned from odometry, is
-        made from there. The same corner meeting the table again means the back-off left it
+        the table) is turned back from a little (``robot.turn_back``) and backed off from, and
+        the rest of the turn, re-planned from odometry, is made from there. The same corner meeting the table again means the back-off left it
         too close: each retry backs off one ``bumper_backoff_mm`` more (the issue-11 run with a
         10 mm navigation back-off met it four times at 120 mm each). Only a stop that persists
         after ``bumper_retries`` back-offs raises."""
         nav, base = self.navigation, self.robot.base
         goal = base.odometry().heading_rad + math.radians(angle_deg)
         for attempt in range(nav.bumper_retries + 1):
-            remaining = math.degrees(_wrap(goal - base.odometry().heading_rad))
+            heading = base.odometry().heading_rad
+            remaining = math.degrees(_wrap(goal - heading))
             if abs(remaining) < 0.2:
                 return
             try:
@@ -771,6 +772,7 @@ class Controller:
             except DeviceError as exc:
                 if not bumped(exc) or attempt == nav.bumper_retries:
                     raise
+                turn_back(base, math.degrees(_wrap(base.odometry().heading_rad - heading)))
                 self._back_off_bumper(record, "navigation turn", nav.bumper_backoff_mm * (attempt + 1))
 
     def _nav_drive(self, distance_mm: float, away: float, record: Callable) -> None:

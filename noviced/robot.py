@@ -13,7 +13,7 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -93,6 +93,20 @@ def bumped(exc: DeviceError) -> bool:
     return "bumper" in exc.faults
 
 
+def _acknowledging_bumper(base: MobileBase, attempts: int, what: str, send: Callable[[], None]) -> None:
+    """``send()`` the rest of a motion away from what the bumper touched, its latched fault
+    acknowledged first; again, up to ``attempts`` motions, while a bumper stop ends it."""
+    for attempt in range(attempts):
+        base.clear_faults()
+        try:
+            send()
+            return
+        except DeviceError as exc:
+            if not bumped(exc) or attempt == attempts - 1:
+                raise
+            log.warning("%s: %s; acknowledged, the rest sent again", what, exc)
+
+
 def back_away(base: MobileBase, distance_mm: float, speed_mm_s: float | None = None, attempts: int = 3) -> None:
     """Back ``distance_mm`` straight away from what the bumper just touched, its latched fault
     acknowledged first.
@@ -100,27 +114,38 @@ def back_away(base: MobileBase, distance_mm: float, speed_mm_s: float | None = N
     A bumper can trip again after the stop that ended the motion: the platform brakes on into
     the table after the fault, and the switch closes anew once the first fault is acknowledged,
     its fault stop latching a debounce later. The back-off is then refused (the platform has
-    not moved) or ended a few millimetres out (``MOVE ended by fault: bumper``; seed 8's side
-    edge, 3 runs in 8). Either is acknowledged and the rest of the back-off, measured from
-    odometry, sent again, ``attempts`` motions in all; a bumper stop that persists raises, as
-    any other fault does."""
+    not moved) or ended a few millimetres out (``MOVE ended by fault: bumper``). Either is
+    acknowledged and the rest of the back-off, measured from odometry, sent again,
+    ``attempts`` motions in all; a bumper stop that persists raises, as any other fault does."""
     start = base.odometry()
-    for attempt in range(attempts):
-        base.clear_faults()
+
+    def send() -> None:
         now = base.odometry()
         backed = -((now.x_mm - start.x_mm) * math.cos(start.heading_rad)
                    + (now.y_mm - start.y_mm) * math.sin(start.heading_rad))
-        remaining = distance_mm - backed
-        if remaining < 1.0:
-            return
-        try:
-            base.move(-remaining, speed_mm_s=speed_mm_s)
-            return
-        except DeviceError as exc:
-            if not bumped(exc) or attempt == attempts - 1:
-                raise
-            log.warning("backing off: %s (%.0f of %.0f mm backed); acknowledged, the rest sent again",
-                        exc, backed, distance_mm)
+        if distance_mm - backed >= 1.0:
+            base.move(-(distance_mm - backed), speed_mm_s=speed_mm_s)
+
+    _acknowledging_bumper(base, attempts, f"backing off {distance_mm:.0f} mm", send)
+
+
+def turn_back(base: MobileBase, turned_deg: float, release_deg: float = 5.0, attempts: int = 3) -> None:
+    """Undo the last ``release_deg`` (at most ``turned_deg``) of a turn in place that the bumper
+    ended: a corner of the platform swept into the table. Backing straight away does not
+    always free such a corner (with the platform turned near parallel to the edge it slides
+    along it, still pressing: seed 8's side-step turn, three back-offs each ended at once);
+    turning back retraces the sweep. Retried as ``back_away`` is."""
+    angle = -math.copysign(min(abs(turned_deg), release_deg), turned_deg)
+    if abs(angle) < 0.2:
+        return
+    goal = base.odometry().heading_rad + math.radians(angle)
+
+    def send() -> None:
+        remaining = math.degrees(math.remainder(goal - base.odometry().heading_rad, math.tau))
+        if abs(remaining) >= 0.2:
+            base.turn(remaining)
+
+    _acknowledging_bumper(base, attempts, f"turning back {angle:.1f} deg", send)
 
 
 def collided(exc: DeviceError) -> bool:

@@ -10,7 +10,7 @@ import pytest
 from drivers import DeviceError
 from drivers.virtual import VirtualBase
 from noviced.master import _nearer_corner, _target_offset
-from noviced.robot import back_away, bumped
+from noviced.robot import back_away, bumped, turn_back
 from noviced.skills import Skills, TargetDisparity
 from noviced.vision import ImageFeatures, StereoFeatures
 
@@ -150,5 +150,17 @@ def test_another_fault_while_backing_off_raises_at_once():
         with pytest.raises(DeviceError) as raised:
             back_away(base, 120.0)
         assert not bumped(raised.value) and base.moves == [-120.0]
+    finally:
+        base.close()
+
+
+@pytest.mark.parametrize(("turned", "heading_after"), [(40.0, 35.0), (-40.0, -35.0), (3.0, 0.0), (0.1, 0.1)])
+def test_a_turn_the_bumper_ended_is_turned_back_a_little(turned, heading_after):
+    base = VirtualBase()
+    try:
+        base.turn(turned)
+        base.fault_stop("bumper")
+        turn_back(base, turned)
+        assert math.degrees(base.odometry().heading_rad) == pytest.approx(heading_after, abs=1e-6)
     finally:
         base.close()
