@@ -755,10 +755,11 @@ class Controller:
     def _nav_turn(self, angle_deg: float, record: Callable) -> None:
         """Turn by ``angle_deg`` in place; a bumper stop part way (a front corner sweeping into
         the table) is turned back from a little (``robot.turn_back``) and backed off from, and
-        the rest of the turn, re-planned from odometry, is made from there. The same corner meeting the table again means the back-off left it
-        too close: each retry backs off one ``bumper_backoff_mm`` more (the issue-11 run with a
-        10 mm navigation back-off met it four times at 120 mm each). Only a stop that persists
-        after ``bumper_retries`` back-offs raises."""
+        the rest of the turn, re-planned from odometry, is made from there. The same corner
+        meeting the table again means the back-off left it too close: each retry backs off one
+        ``bumper_backoff_mm`` more (the issue-11 run with a 10 mm navigation back-off met it four
+        times at 120 mm each). Only a stop that persists after ``bumper_retries`` back-offs
+        raises."""
         nav, base = self.navigation, self.robot.base
         goal = base.odometry().heading_rad + math.radians(angle_deg)
         for attempt in range(nav.bumper_retries + 1):

@@ -24,6 +24,8 @@ from noviced.vision import StereoFeatures, Vision
 log = logging.getLogger(__name__)
 # The second wait of a look whose first grab timed out (wall seconds).
 LATE_CAMERA_WAIT_S = 5.0
+# Longest wait (wall seconds) for the platform to come to rest after a bumper stop.
+SETTLE_WAIT_S = 5.0
 
 
 @dataclass
@@ -97,6 +99,12 @@ def _acknowledging_bumper(base: MobileBase, attempts: int, what: str, send: Call
     """``send()`` the rest of a motion away from what the bumper touched, its latched fault
     acknowledged first; again, up to ``attempts`` motions, while a bumper stop ends it."""
     for attempt in range(attempts):
+        # Braking after a fault stop, the platform still moves towards what it met: a motion
+        # the other way sent now brakes first and presses on (seed 8's turn-backs tripped
+        # again at 12.8 mm of compression each). Let it come to rest first.
+        settle_until = time.monotonic() + SETTLE_WAIT_S
+        while base.status().moving and time.monotonic() < settle_until:
+            time.sleep(0.01)
         base.clear_faults()
         try:
             send()
