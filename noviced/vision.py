@@ -205,9 +205,11 @@ class VisionConfig:
     # towards the robot, a pole) and is ignored.
     max_edge_slope: float = 1.2
     # At a corner, the band meeting the middle one that is flatter by corner_slope_margin
-    # (|dv/du|) is the edge the robot faces; its E_Y at M_X is extrapolated over at most
-    # max_edge_extrapolation_px beyond its end.
+    # (|dv/du|) and spans min_facing_edge_columns is the edge the robot faces; its E_Y at M_X
+    # is extrapolated over at most max_edge_extrapolation_px beyond its end. (Where a band's
+    # top rounds into the corner, a piece of a dozen columns can split off, flatter: seed 8.)
     corner_slope_margin: float = 0.2
+    min_facing_edge_columns: int = 36
     max_edge_extrapolation_px: float = 40.0
 
     def __post_init__(self) -> None:
@@ -709,7 +711,8 @@ class Vision:
 
     def _facing_partner(self, band: _Band, bands: list[_Band]) -> _Band | None:
         """The band meeting ``band`` at a table corner that the robot faces more squarely
-        (flatter in the image by ``corner_slope_margin`` at least), or None.
+        (flatter in the image by ``corner_slope_margin`` at least, and ``min_facing_edge_columns``
+        long), or None.
 
         Seen from outside the table, the edge the robot faces (within 45 deg of square) runs
         across the image flatter than the edge meeting it at the corner, which runs away from
@@ -719,7 +722,8 @@ class Vision:
         step = cfg.edge_column_step
         best = None
         for other in bands:
-            if other is band or abs(other.slope) + cfg.corner_slope_margin > abs(band.slope):
+            if (other is band or abs(other.slope) + cfg.corner_slope_margin > abs(band.slope)
+                    or float(other.u[-1] - other.u[0]) < cfg.min_facing_edge_columns):
                 continue
             for end_a, end_b in ((float(band.u[0]), float(other.u[-1])), (float(band.u[-1]), float(other.u[0]))):
                 joint = (end_a + end_b) / 2.0

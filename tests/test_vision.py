@@ -24,6 +24,7 @@ No assertion is on speed (bench/vision.py measures it).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Iterator
@@ -543,6 +544,27 @@ def test_at_a_corner_left_of_the_centre_the_flatter_edge_the_robot_faces_gives_t
     first, last = features.edge_span
     step = vision.config.edge_column_step
     assert first <= step and 96.0 - step <= last <= 96.0 + step  # ends at the corner: the corner is to the right
+
+
+def test_a_short_flat_piece_at_the_corner_is_not_taken_for_the_facing_edge(vision):
+    """Seed 8's right image, the platform askew to the side edge (slope +0.46 across the middle)
+    with the table's corner at column 186 and the near edge rising from it (-0.38). Where the
+    band's top rounds into the corner, a piece of a dozen columns 0.33 flatter can split off; taken for
+    the edge faced, it gave paralleling a slope of 0.125 (3 turns, 0.3 deg in all) and the dock
+    went round the table again. An edge the robot faces spans more than a corner's rounding."""
+    image = canvas()
+    start, bend = (-0.5, 60.0), (170.5, 60.0 + 0.455 * 171.0)
+    corner = (186.5, bend[1] + 0.125 * 16.0)
+    end = (255.5, corner[1] - 0.38 * 69.0)
+    for a, b in ((start, bend), (bend, corner), (corner, end)):
+        convex(image, YELLOW, [a, b, (b[0], b[1] + 10.0), (a[0], a[1] + 10.0)])
+    features = vision.features(image)
+    assert features.edge_slope == pytest.approx(0.455, abs=0.02)
+    first, last = features.edge_span
+    assert first <= vision.config.edge_column_step and last >= 127.5
+    # The piece is there, and it was only its length that kept it from being taken.
+    lenient = Vision(dataclasses.replace(vision.config, min_facing_edge_columns=0)).features(image)
+    assert lenient.edge_slope == pytest.approx(0.125, abs=0.02), lenient
 
 
 def test_an_edge_hidden_at_the_centre_column_has_no_height(vision):
