@@ -22,7 +22,8 @@ paralleling 2-4-1 (the paper's Figure 4 draws a small hidden layer; 4 units fit 
 near-linear maps to a fraction of a degree, bench section 5); their Gaussian variants
 2-8-15 (more hidden units, because 15 output units share them); reaching 4-16-3;
 adjusting 8-16-3 (as wide as reaching: the inverse differential kinematics is about as
-hard as the reaching map, over a small region).
+hard as the reaching map, over a small region). Each size is a key of the configuration
+file's ``[networks]`` section (``NetworksConfig``), these by default.
 
 Scaling (documented choice)
 ---------------------------
@@ -98,6 +99,8 @@ from noviced.nets.paper import (
     DEFAULT_IMAGE_SIZE,
     DEFAULT_JOINT_RANGES_DEG,
     JOINT_OUTPUTS,
+    PAPER_SIZES,
+    NetworksConfig,
     adjusting_net,
     approaching_net,
     centering_gaussian_net,
@@ -129,9 +132,11 @@ __all__ = [
     "PAPER_INIT_RANGE",
     "PAPER_LEARNING_RATE",
     "PAPER_MOMENTUM",
+    "PAPER_SIZES",
     "GaussianCode",
     "NetOptions",
     "Network",
+    "NetworksConfig",
     "OutputCode",
     "Params",
     "Scaler",

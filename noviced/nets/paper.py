@@ -1,15 +1,23 @@
 """The five networks with the paper's shapes (approaching 2-3-1, centering and paralleling
-2-4-1 and their Gaussian variants, reaching 4-16-3, adjusting 8-16-3) and their factories."""
+2-4-1 and their Gaussian variants, reaching 4-16-3, adjusting 8-16-3) and their factories.
+
+The hidden-layer sizes are the configuration file's ``[networks]`` section
+(:class:`NetworksConfig`, declared with the ``drivers.spec`` toolkit); its defaults are the
+sizes above and the factories' own. ``DEFAULT_IMAGE_SIZE`` is the image size a factory
+assumes when given none (the daemon passes the cameras' size, ``noviced.config.image_size``).
+"""
 
 from __future__ import annotations
 
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
+from drivers.spec import integer, key
 from noviced.nets.coding import (
     GaussianCode,
     Scaler,
@@ -28,6 +36,33 @@ log = logging.getLogger(__name__)
 # ---------------------------------------------------------------------------------------
 
 DEFAULT_IMAGE_SIZE = (256, 240)  # (columns, rows): the paper's 256 columns; the rig's rows
+
+
+def _hidden(default: int, net: str) -> Any:
+    return key(default, integer(1, 256), f"hidden units of the {net} network", "units")
+
+
+@dataclass(frozen=True)
+class NetworksConfig:
+    """Hidden-layer sizes of the networks (``[networks]``); the paper gives approaching's 3
+    and reaching's 16, the others are choices (``noviced.nets``). A store trained with other
+    sizes is refused on load (they are part of the daemon's store fingerprint)."""
+
+    approaching_hidden: int = _hidden(3, "approaching (2-H-1: edge heights -> may approach; the paper's 3)")
+    centering_hidden: int = _hidden(4, "centering (2-H-1: centre errors -> rotation)")
+    paralleling_hidden: int = _hidden(4, "paralleling (2-H-1: slope errors -> rotation)")
+    reaching_hidden: int = _hidden(16, "reaching (4-H-3: target in both images -> joints; the paper's 16)")
+    adjusting_hidden: int = _hidden(16, "adjusting (8-H-3: gripper and its desired change -> joint increments; "
+                                        "as wide as reaching)")
+    centering_gaussian_hidden: int = _hidden(8, "Gaussian-output centering comparison (2-H-15)")
+    paralleling_gaussian_hidden: int = _hidden(8, "Gaussian-output paralleling comparison (2-H-15)")
+
+    def hidden(self) -> dict[str, int]:
+        """Hidden units by network name (``approaching``, ..., ``paralleling_gaussian``)."""
+        return {f.name.removesuffix("_hidden"): getattr(self, f.name) for f in fields(self)}
+
+
+PAPER_SIZES = NetworksConfig()
 # Placeholder sweep ranges (rig convention: shoulder elevation from the horizontal, elbow
 # relative to the upper arm, negative = elbow up). The reaching procedure passes its own.
 DEFAULT_JOINT_RANGES_DEG = ((-25.0, 25.0), (20.0, 80.0), (-110.0, -40.0))
@@ -43,13 +78,14 @@ def _input_scaler(lo: Sequence[float], hi: Sequence[float], options: NetOptions)
     return Scaler(lo, hi, *options.input_range)
 
 
-def approaching_net(*, image_height: int = DEFAULT_IMAGE_SIZE[1], seed: int = 11, max_samples: int = 300,
-                    options: NetOptions = NetOptions(), name: str = "approaching") -> Network:
+def approaching_net(*, image_height: int = DEFAULT_IMAGE_SIZE[1], hidden: int = PAPER_SIZES.approaching_hidden,
+                    seed: int = 11, max_samples: int = 300, options: NetOptions = NetOptions(),
+                    name: str = "approaching") -> Network:
     """2-3-1: table-edge heights (E_LY, E_RY, pixels) -> may approach (physical 1 legal, 0 illegal).
 
     The output is encoded 0 -> 0.25, 1 -> 0.75; the decision threshold is 0.5 (``may_approach``).
     """
-    return Network(name, ["E_LY", "E_RY"], ["may_approach"], 3,
+    return Network(name, ["E_LY", "E_RY"], ["may_approach"], hidden,
                    _input_scaler([0.0, 0.0], [image_height - 1.0] * 2, options), Scaler.for_outputs([0.0], [1.0]),
                    seed, max_samples=max_samples, options=options)
 
@@ -73,8 +109,8 @@ def _turning_net(name: str, inputs: list[str], input_range: tuple[float, float],
 
 
 def centering_net(*, image_width: int = DEFAULT_IMAGE_SIZE[0], rotation_range_deg: tuple[float, float] = (-20.0, 20.0),
-                  hidden: int = 4, seed: int = 12, max_samples: int = 200, options: NetOptions = NetOptions(),
-                  name: str = "centering") -> Network:
+                  hidden: int = PAPER_SIZES.centering_hidden, seed: int = 12, max_samples: int = 200,
+                  options: NetOptions = NetOptions(), name: str = "centering") -> Network:
     """2-4-1 pre-processed: center errors (dT_LX, dT_RX, pixels, +-width/2) -> platform rotation (deg)."""
     half = image_width / 2.0
     return _turning_net(name, ["dT_LX", "dT_RX"], (-half, half), rotation_range_deg, hidden, False, seed,
@@ -82,7 +118,8 @@ def centering_net(*, image_width: int = DEFAULT_IMAGE_SIZE[0], rotation_range_de
 
 
 def paralleling_net(*, slope_error_range: tuple[float, float] = (-0.3, 0.3),
-                    rotation_range_deg: tuple[float, float] = (-30.0, 30.0), hidden: int = 4, seed: int = 13,
+                    rotation_range_deg: tuple[float, float] = (-30.0, 30.0),
+                    hidden: int = PAPER_SIZES.paralleling_hidden, seed: int = 13,
                     max_samples: int = 200, options: NetOptions = NetOptions(), name: str = "paralleling") -> Network:
     """2-4-1 pre-processed: slope errors (dS_L, dS_R, in the vision's slope unit) -> platform rotation (deg).
 
@@ -95,7 +132,8 @@ def paralleling_net(*, slope_error_range: tuple[float, float] = (-0.3, 0.3),
 
 
 def centering_gaussian_net(*, image_width: int = DEFAULT_IMAGE_SIZE[0],
-                           rotation_range_deg: tuple[float, float] = (-20.0, 20.0), hidden: int = 8, seed: int = 14,
+                           rotation_range_deg: tuple[float, float] = (-20.0, 20.0),
+                           hidden: int = PAPER_SIZES.centering_gaussian_hidden, seed: int = 14,
                            max_samples: int = 200, options: NetOptions = NetOptions(),
                            name: str = "centering_gaussian") -> Network:
     """2-8-15: the centering net with the paper's 15-unit Gaussian output layer (``GaussianCode``)."""
@@ -105,7 +143,8 @@ def centering_gaussian_net(*, image_width: int = DEFAULT_IMAGE_SIZE[0],
 
 
 def paralleling_gaussian_net(*, slope_error_range: tuple[float, float] = (-0.3, 0.3),
-                             rotation_range_deg: tuple[float, float] = (-30.0, 30.0), hidden: int = 8, seed: int = 15,
+                             rotation_range_deg: tuple[float, float] = (-30.0, 30.0),
+                             hidden: int = PAPER_SIZES.paralleling_gaussian_hidden, seed: int = 15,
                              max_samples: int = 200, options: NetOptions = NetOptions(),
                              name: str = "paralleling_gaussian") -> Network:
     """2-8-15: the paralleling net with the paper's 15-unit Gaussian output layer."""
@@ -114,7 +153,8 @@ def paralleling_gaussian_net(*, slope_error_range: tuple[float, float] = (-0.3, 
 
 
 def reaching_net(*, image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE,
-                 joint_ranges_deg: Sequence[tuple[float, float]] = DEFAULT_JOINT_RANGES_DEG, hidden: int = 16,
+                 joint_ranges_deg: Sequence[tuple[float, float]] = DEFAULT_JOINT_RANGES_DEG,
+                 hidden: int = PAPER_SIZES.reaching_hidden,
                  seed: int = 16, max_samples: int = 500, options: NetOptions = NetOptions(),
                  name: str = "reaching") -> Network:
     """4-16-3: target in both images (T_LX, T_LY, T_RX, T_RY, pixels) -> rotor, shoulder, elbow (deg).
@@ -141,7 +181,8 @@ def reachable(joints: Sequence[float] | np.ndarray, bounds: Sequence[tuple[float
 
 
 def adjusting_net(*, image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE, max_change_px: float = 40.0,
-                  max_increment_deg: Sequence[float] = (5.0, 5.0, 5.0), hidden: int = 16, seed: int = 17,
+                  max_increment_deg: Sequence[float] = (5.0, 5.0, 5.0),
+                  hidden: int = PAPER_SIZES.adjusting_hidden, seed: int = 17,
                   max_samples: int = 1000, options: NetOptions = NetOptions(), name: str = "adjusting") -> Network:
     """8-16-3: gripper in both images and desired change (pixels) -> joint increments (deg).
 
