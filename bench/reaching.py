@@ -110,7 +110,7 @@ from bench.common import acknowledge_stop, take_collisions
 from bench.plots import pyplot, save
 from drivers import DriverError, registry
 from noviced.master import TrainingPlan, build_networks
-from noviced.nets import Network, TrainingSet, reaching_net
+from noviced.nets import DEFAULT_IMAGE_SIZE, Network, TrainingSet, reaching_net
 from noviced.robot import ControllerConfig, Robot, rig_sections
 from noviced.skills import Skills, reaching_error
 from noviced.training import TrainingError, halton, train_reaching
@@ -336,7 +336,7 @@ def train_seed(session: Session, seed: int, sizes: tuple[int, ...], steps: int) 
                             "nets": {}}
     nets = {}
     for size in sizes:
-        net = reaching_net(image_size=(256, 240), joint_ranges_deg=robot.config.bounds(), seed=seed + 16)
+        net = reaching_net(image_size=DEFAULT_IMAGE_SIZE, joint_ranges_deg=robot.config.bounds(), seed=seed + 16)
         for k in order[:size]:
             x, y = recorder.samples[k]
             net.add(x, y, source="training")

@@ -25,7 +25,10 @@ import numpy as np
 from drivers import DeviceError
 from noviced.journal import Replay
 from noviced.nets import (
+    DEFAULT_IMAGE_SIZE,
+    PAPER_SIZES,
     Network,
+    NetworksConfig,
     adjusting_net,
     approaching_net,
     centering_gaussian_net,
@@ -111,30 +114,38 @@ class DockResult:
     final_error_px: float | None = None
 
 
-def build_networks(robot: Robot, seed: int = 0) -> Networks:
-    """Fresh, untrained networks sized for this robot's cameras and joint bounds."""
-    size = (256, 240)
+def build_networks(robot: Robot, seed: int = 0, image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE,
+                   sizes: NetworksConfig = PAPER_SIZES) -> Networks:
+    """Fresh, untrained networks for the cameras' ``image_size`` (columns, rows), this robot's
+    joint bounds and the hidden-layer ``sizes`` (the ``[networks]`` section)."""
+    width, height = image_size
     bounds = robot.config.bounds()
     return Networks(
-        approaching=approaching_net(image_height=size[1], seed=seed + 11),
-        centering=centering_net(image_width=size[0], seed=seed + 12),
-        paralleling=paralleling_net(seed=seed + 13),
-        reaching=reaching_net(image_size=size, joint_ranges_deg=bounds, seed=seed + 16),
-        adjusting=adjusting_net(image_size=size, max_increment_deg=(robot.config.adjust_perturbation_deg,) * 3,
-                                seed=seed + 17),
-        extra={"centering_gaussian": centering_gaussian_net(image_width=size[0], seed=seed + 14),
-               "paralleling_gaussian": paralleling_gaussian_net(seed=seed + 15)},
+        approaching=approaching_net(image_height=height, hidden=sizes.approaching_hidden, seed=seed + 11),
+        centering=centering_net(image_width=width, hidden=sizes.centering_hidden, seed=seed + 12),
+        paralleling=paralleling_net(hidden=sizes.paralleling_hidden, seed=seed + 13),
+        reaching=reaching_net(image_size=image_size, joint_ranges_deg=bounds, hidden=sizes.reaching_hidden,
+                              seed=seed + 16),
+        adjusting=adjusting_net(image_size=image_size, max_increment_deg=(robot.config.adjust_perturbation_deg,) * 3,
+                                hidden=sizes.adjusting_hidden, seed=seed + 17),
+        extra={"centering_gaussian": centering_gaussian_net(image_width=width, hidden=sizes.centering_gaussian_hidden,
+                                                            seed=seed + 14),
+               "paralleling_gaussian": paralleling_gaussian_net(hidden=sizes.paralleling_gaussian_hidden,
+                                                                seed=seed + 15)},
     )
 
 
 class Controller:
-    """Networks + robot: train from nothing, store and reload, dock and reach."""
+    """Networks + robot: train from nothing, store and reload, dock and reach. Fresh networks
+    are built for ``image_size`` with the hidden-layer ``sizes``; stored ones bring their own
+    (the daemon's store fingerprint covers both, so a store of other sizes is refused)."""
 
     def __init__(self, robot: Robot, data_dir: Path | str | None = None, fingerprint: str | None = None,
                  seed: int = 0, learn: bool = True, adjust_method: str = HEURISTIC,
-                 navigation: NavigationConfig | None = None) -> None:
+                 navigation: NavigationConfig | None = None, image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE,
+                 sizes: NetworksConfig = PAPER_SIZES) -> None:
         self.robot = robot
-        self.nets = build_networks(robot, seed)
+        self.nets = build_networks(robot, seed, image_size, sizes)
         self.rng = np.random.default_rng(seed)
         self.store = Store(data_dir, fingerprint) if data_dir is not None else None
         self.fingerprint = fingerprint

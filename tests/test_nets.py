@@ -344,6 +344,33 @@ def test_factories_have_the_papers_shapes_and_rule():
     assert adjusting_net().inputs[4:] == ["dG_LX", "dG_LY", "dG_RX", "dG_RY"]
 
 
+def test_build_networks_takes_the_image_size_and_the_hidden_sizes():
+    """The controller's networks: the paper's shapes for a 256 x 240 image by default; the
+    configured image size sets their pixel ranges and the [networks] section their hidden units."""
+    import dataclasses
+
+    from noviced.master import build_networks
+    from noviced.nets import DEFAULT_IMAGE_SIZE, PAPER_SIZES, NetworksConfig
+    from noviced.robot import Robot
+    from noviced.vision import Vision
+
+    robot = Robot(base=None, arm=None, cameras=None, vision=Vision())  # type: ignore[arg-type]
+    paper = build_networks(robot)
+    assert DEFAULT_IMAGE_SIZE == (256, 240) and PAPER_SIZES == NetworksConfig()
+    assert {net.name: net.sizes for net in paper.all()} == {
+        name: net.sizes for name, net in paper_networks().items()}
+    assert paper.reaching.in_scaler.hi.tolist() == [255.0, 239.0] * 2
+    sizes = dataclasses.replace(PAPER_SIZES, approaching_hidden=5, reaching_hidden=24, centering_gaussian_hidden=6)
+    other = build_networks(robot, image_size=(320, 200), sizes=sizes)
+    assert {net.name: net.hidden[0] for net in other.all()} == {
+        "approaching": 5, "centering": 4, "paralleling": 4, "reaching": 24, "adjusting": 16,
+        "centering_gaussian": 6, "paralleling_gaussian": 8}
+    assert other.reaching.in_scaler.hi.tolist() == [319.0, 199.0] * 2
+    assert other.adjusting.in_scaler.hi.tolist()[:4] == [319.0, 199.0] * 2
+    assert other.approaching.in_scaler.hi.tolist() == [199.0, 199.0]
+    assert other.centering.in_scaler.hi.tolist() == [160.0, 160.0]
+
+
 def test_reaching_net_learns_a_stereo_arm_from_63_samples():
     rig = StereoArm()
     pixels, joints = rig.sweep(63, np.random.default_rng(63))
