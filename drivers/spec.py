@@ -106,7 +106,7 @@ class Spec:
         """The documentation row(s) of the key ``name`` declared by field ``f`` with this spec."""
         default = None if f.default is MISSING else self.dump(f.default)
         yield KeyInfo(name, self.type_text, default, self.range_text(), f.metadata["unit"], f.metadata["doc"],
-                      interface)
+                      interface, _required(f))
 
 
 @dataclass(frozen=True)
@@ -424,7 +424,8 @@ def dump(obj: Any) -> dict[str, Any]:
 @dataclass(frozen=True)
 class KeyInfo:
     """One key of the file, for documentation: type, default, allowed values, meaning;
-    ``interface``: the backend whose section has this key ("" when every section has it)."""
+    ``interface``: the backend whose section has this key ("" when every section has it);
+    ``required``: the key has no default (``default`` is None then, as for a default of none)."""
 
     key: str
     type: str
@@ -433,6 +434,7 @@ class KeyInfo:
     unit: str
     doc: str
     interface: str = ""
+    required: bool = False
 
 
 def walk(cls: type, prefix: str, interface: str = "") -> Iterator[KeyInfo]:

@@ -19,7 +19,9 @@ problem in the file is collected and reported together, one per line, so an oper
 fixes the file in one pass. Every key is optional: the defaults drive the simulated rig.
 Multicast scouting is always off (DESIGN.md network rules) and no key can turn it on.
 
-``python -m noviced.config --check FILE`` prints ``ok`` or the problems (exit 0 / 2).
+``python -m noviced.config --check FILE`` prints ``ok`` or the problems (exit 0 / 2);
+``python -m noviced.config --reference docs/configuration.md`` rewrites that file's key
+tables from the schema (``reference_table``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import ipaddress
+import json
 import logging
 import os
 import re
@@ -102,9 +105,11 @@ __all__ = [
     "main",
     "navigation_config",
     "read_credentials",
+    "reference_table",
     "schema",
     "to_dict",
     "vision_config",
+    "with_reference",
 ]
 
 
@@ -701,6 +706,48 @@ def schema() -> list[KeyInfo]:
     return list(_walk(Config, ""))
 
 
+# -- the reference tables of docs/configuration.md ------------------------------------------
+REFERENCE_TABLES = ("virtual", "every")  # <!-- reference: NAME --> ... <!-- end reference --> in the doc
+_REFERENCE = re.compile(r"(<!-- reference: (?P<name>[a-z]+) -->\n)(?P<table>.*?)(<!-- end reference -->)", re.DOTALL)
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "&#124;")
+
+
+def _default_cell(info: KeyInfo) -> str:
+    if info.required:
+        return "(required)"
+    return "`none`" if info.default is None else f"`{json.dumps(info.default)}`"
+
+
+def reference_table(name: str) -> str:
+    """One Markdown table of the schema: ``every`` key of the file with the default backend of
+    each device, or the keys of the ``virtual`` backends' sections."""
+    if name not in REFERENCE_TABLES:
+        raise ValueError(f"unknown reference table {name!r}; known: {', '.join(REFERENCE_TABLES)}")
+    keys = schema()
+    default_backend = {info.key.removesuffix(".interface"): info.default for info in keys
+                       if info.key.startswith("devices.") and info.key.endswith(".interface") and not info.interface}
+    rows = ["| key | type | default | range | meaning |", "| --- | --- | --- | --- | --- |"]
+    for info in keys:
+        device = ".".join(info.key.split(".")[:2])
+        if name == "virtual" and info.interface != "virtual":
+            continue
+        if name == "every" and info.interface not in ("", default_backend.get(device)):
+            continue
+        allowed = f"`{info.range}`" if "{" in info.range else info.range  # a pattern, as code
+        rows.append(f"| `{info.key}` | {_cell(info.type)} | {_default_cell(info)} | "
+                    f"{_cell(' '.join(part for part in (allowed, info.unit) if part))} | {_cell(info.doc)} |")
+    return "\n".join(rows) + "\n"
+
+
+def with_reference(text: str) -> str:
+    """``text`` (docs/configuration.md) with each ``<!-- reference: NAME -->`` table made anew
+    from the schema."""
+    return _REFERENCE.sub(lambda m: m[1] + reference_table(m["name"]) + m[4], text)
+
+
 # -- mapping onto the rest of the daemon ----------------------------------------------------
 def controller_config(cfg: Config) -> ControllerConfig:
     """The controller's settings: the configured keys over ControllerConfig's own defaults."""
@@ -841,12 +888,25 @@ def read_credentials(cfg: Config, environ: Mapping[str, str] | None = None) -> l
     return found
 
 
-# -- python -m noviced.config --check FILE --------------------------------------------------
+# -- python -m noviced.config --check FILE | --reference DOC ---------------------------------
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m noviced.config",
                                      description="Validate a noviced configuration file.")
-    parser.add_argument("--check", metavar="FILE", required=True, help="the TOML file to validate")
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument("--check", metavar="FILE", help="the TOML file to validate")
+    what.add_argument("--reference", metavar="DOC", type=Path,
+                      help="rewrite the key tables of DOC (docs/configuration.md) from the schema")
     args = parser.parse_args(argv)
+    if args.reference is not None:
+        text = args.reference.read_text(encoding="utf-8")
+        if not _REFERENCE.search(text):
+            sys.stdout.write(f"{args.reference}: no <!-- reference: NAME --> table to rewrite\n")
+            return 2
+        updated = with_reference(text)
+        if updated != text:
+            args.reference.write_text(updated, encoding="utf-8")
+        sys.stdout.write(f"{args.reference}: {'rewritten' if updated != text else 'up to date'}\n")
+        return 0
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="%(levelname)s %(message)s")
     try:
         load(args.check)

@@ -50,6 +50,23 @@ def test_example_and_docs_name_every_key() -> None:
         assert re.search(rf"^(# )?(\[\[auth\.)?{re.escape(name)}\b", example, re.MULTILINE), info.key
 
 
+def test_the_docs_key_tables_are_the_schemas(tmp_path: Path) -> None:
+    text = DOC.read_text()
+    assert text.count("<!-- reference: ") == len(config.REFERENCE_TABLES) == 2
+    assert config.with_reference(text) == text, "run python -m noviced.config --reference docs/configuration.md"
+    every = config.reference_table("every")
+    assert "| `controller.navigation.search_legs` | integer | `8` | 1..50 |" in every
+    assert "| `auth.users[].name` | string | (required) | `[A-Za-z0-9_.@-]{1,64}` |" in every
+    assert "devices.cameras.frame_rate_hz" in config.reference_table("virtual") and "frame_rate_hz" not in every
+    stale = tmp_path / "configuration.md"
+    stale.write_text(text.replace("| `robot` | string |", "| `robot` | text |"))
+    command = [sys.executable, "-m", "noviced.config", "--reference", str(stale)]
+    rewritten = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=60, check=False)
+    assert (rewritten.returncode, rewritten.stdout) == (0, f"{stale}: rewritten\n") and stale.read_text() == text
+    again = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=60, check=False)
+    assert (again.returncode, again.stdout) == (0, f"{stale}: up to date\n")
+
+
 def test_default_round_trips_through_to_dict_and_json() -> None:
     cfg = config.default()
     data = config.to_dict(cfg)
