@@ -1,16 +1,17 @@
 """The daemon's configuration: one TOML file, its schema, and its strict validation.
 
-This module owns the daemon's configuration file: every key outside ``[devices]``, the
-key's type, default, allowed range and meaning (kept beside the field, rendered in
-``docs/configuration.md`` and ``systemd/noviced.example.toml``), the checks across
-sections, and the mapping of those values onto what the rest of the daemon takes. Each
-``[devices.*]`` table is declared and validated by the backend its ``interface`` key
-names (``drivers.registry``; the keys every backend of a kind shares, such as the
-limits, are ``drivers.sections``), and ``drivers.registry.open_base`` & co. open a device
-from its parsed section. The validation toolkit itself is ``drivers.spec``. Also here: the
-controller's dataclasses (:func:`controller_config`, :func:`navigation_config`), the vision's
-thresholds (:func:`vision_config`), the
-emulated rig's device paths (:func:`for_rig`) and the users' passwords
+This module owns the daemon's configuration file as a whole: the daemon's own sections
+(robot name, data directory, loop, publishing, Zenoh, authentication, the emulated rig:
+each key's type, default, allowed range and meaning kept beside its field), the checks
+across sections, and the file's documentation (``docs/configuration.md``'s tables, made
+from the schema; ``systemd/noviced.example.toml``). Every other section is declared by its
+consumer and used as parsed: ``[controller]`` is ``noviced.robot.ControllerConfig`` (with
+its ``NavigationConfig``), ``[vision]`` ``noviced.vision.VisionConfig``; each
+``[devices.*]`` table is the section class of the backend its ``interface`` key names
+(``drivers.registry``; the keys every backend of a kind shares, such as the limits, are
+``drivers.sections``), opened by ``drivers.registry.open_base`` & co. The declaration and
+validation toolkit is ``drivers.spec``. Also here: the emulated rig's device paths
+(:func:`for_rig`), the data directory (:func:`data_path`) and the users' passwords
 (:func:`read_credentials`).
 
 Validation is Klipper-style: at start-up an unknown key, a wrong type or an out-of-range
@@ -37,25 +38,21 @@ import stat
 import sys
 import tomllib
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import MISSING, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from drivers import registry
 from drivers.interfaces import JOINT_NAMES
-from drivers.sections import PHYSICAL as _PHYSICAL
 from drivers.sections import ArmSection, BaseSection, CameraSection, JointLimitsDeg
 from drivers.spec import INVALID as _INVALID
 from drivers.spec import Bool as _Bool
 from drivers.spec import Choice as _Choice
 from drivers.spec import KeyInfo
-from drivers.spec import Number as _Number
 from drivers.spec import OrNone as _Optional
-from drivers.spec import Pair as _Pair
 from drivers.spec import Problems as _BaseProblems
 from drivers.spec import Spec as _Spec
 from drivers.spec import Str as _Str
-from drivers.spec import Vector as _Vector
 from drivers.spec import dump as _dump
 from drivers.spec import integer as _int
 from drivers.spec import key as _key
@@ -69,11 +66,8 @@ from drivers.spec import unknown as _spec_unknown
 from drivers.spec import walk as _walk_keys
 from drivers.spec import wrong_type as _wrong_type
 from noviced import NovicedError
-
-if TYPE_CHECKING:  # the controller modules pull in the networks; `--check` should not need them
-    from noviced.master import NavigationConfig
-    from noviced.robot import ControllerConfig
-    from noviced.vision import VisionConfig
+from noviced.robot import ControllerConfig
+from noviced.vision import VisionConfig
 
 log = logging.getLogger(__name__)
 
@@ -85,30 +79,24 @@ __all__ = [
     "AuthUser",
     "Config",
     "ConfigError",
-    "ControllerSettings",
     "Credential",
     "Devices",
     "JointLimitsDeg",
     "KeyInfo",
     "LoopSettings",
-    "NavigationSettings",
     "PublishSettings",
     "SimSettings",
-    "VisionSettings",
     "ZenohSettings",
-    "controller_config",
     "data_path",
     "default",
     "for_rig",
     "from_dict",
     "load",
     "main",
-    "navigation_config",
     "read_credentials",
     "reference_table",
     "schema",
     "to_dict",
-    "vision_config",
     "with_reference",
 ]
 
@@ -141,42 +129,6 @@ class _Problems(_BaseProblems):
 
 
 # -- value specifications (the toolkit is drivers.spec; these are the daemon's own) -------------
-@dataclass(frozen=True)
-class _Hsv(_Spec):
-    """[H, S, V] integers in OpenCV's HSV ranges (H 0..179, S and V 0..255)."""
-
-    type_text = "[int, int, int]"
-
-    def range_text(self) -> str:
-        return "H 0..179, S 0..255, V 0..255"
-
-    def parse(self, key: str, value: object, problems: _BaseProblems) -> Any:
-        if (not isinstance(value, (list, tuple)) or len(value) != 3
-                or any(isinstance(v, bool) or not isinstance(v, int) for v in value)):
-            problems.add(key, _wrong_type("[H, S, V]: three integers", value))
-            return _INVALID
-        h, s, v = value
-        if not (0 <= h <= 179 and 0 <= s <= 255 and 0 <= v <= 255):
-            problems.add(key, f"{_shown(value)} is out of range {self.range_text()}")
-            return _INVALID
-        return (h, s, v)
-
-
-@dataclass(frozen=True)
-class _OddInt(_Number):
-    """An odd integer (a filter's aperture)."""
-
-    def range_text(self) -> str:
-        return f"odd, {super().range_text()}"
-
-    def parse(self, key: str, value: object, problems: _BaseProblems) -> Any:
-        parsed = super().parse(key, value, problems)
-        if parsed is not _INVALID and parsed % 2 == 0:
-            problems.add(key, f"{_shown(value)} is even; an odd aperture is needed")
-            return _INVALID
-        return parsed
-
-
 @dataclass(frozen=True)
 class _Endpoints(_Spec):
     type_text = "array of strings"
@@ -316,120 +268,6 @@ class Devices:
 
 
 @dataclass(frozen=True)
-class NavigationSettings:
-    """Going round the table (``noviced.master.NavigationConfig``)."""
-
-    backoff_mm: float = _key(300.0, _float(0.0, 2000.0, lo_open=True), "back-off from the table before turning", "mm")
-    past_table_mm: float = _key(1200.0, _float(0.0, 5000.0, lo_open=True),
-                                "along the near edge, past its corner with room to turn", "mm")
-    forward_mm: float = _key(900.0, _float(0.0, 5000.0, lo_open=True),
-                             "along the side edge before the first look", "mm")
-    search_step_mm: float = _key(200.0, _float(0.0, 2000.0, lo_open=True),
-                                 "further along the side edge between looks", "mm")
-    search_legs: int = _key(8, _int(1, 50), "looks along the side edge before giving up")
-    speed_mm_s: float = _key(300.0, _float(0.0, 1500.0, lo_open=True), "driving speed while navigating", "mm/s")
-    creep_speed_mm_s: float = _key(120.0, _float(0.0, 1500.0, lo_open=True),
-                                   "speed of the last creep up to the table", "mm/s")
-    creep_max_mm: float = _key(200.0, _float(0.0, 1000.0, lo_open=True), "longest creep up to the table", "mm")
-    bumper_backoff_mm: float = _key(120.0, _float(0.0, 1000.0, lo_open=True),
-                                    "back-off after a bumper stop on the way round, then the rest re-planned", "mm")
-
-
-@dataclass(frozen=True)
-class ControllerSettings:
-    """What an operator tunes in the learned controller (``noviced.robot.ControllerConfig``)."""
-
-    rotor_deg: tuple[float, float] = _key((-25.0, 25.0), _Pair(*_PHYSICAL.bounds_deg[0]),
-                                          "reaching bounds of the rotor (waist); inside the arm's joint limits", "deg")
-    shoulder_deg: tuple[float, float] = _key((20.0, 110.0), _Pair(*_PHYSICAL.bounds_deg[1]),
-                                             "reaching bounds of the shoulder", "deg")
-    elbow_deg: tuple[float, float] = _key((-125.0, -5.0), _Pair(*_PHYSICAL.bounds_deg[2]),
-                                          "reaching bounds of the elbow", "deg")
-    park_deg: tuple[float, ...] = _key((0.0, 90.0, 0.0, 0.0, 0.0), _Vector(5, "inside the arm's joint limits"),
-                                       "all five joints while driving: out of both cameras' view", "deg")
-    gripper_open_mm: float = _key(75.0, _float(*_PHYSICAL.gripper_mm), "opening before a grasp", "mm")
-    gripper_closed_mm: float = _key(0.0, _float(*_PHYSICAL.gripper_mm), "commanded width to grasp", "mm")
-    approach_step_mm: float = _key(60.0, _float(1.0, 500.0), "one approaching step towards the table", "mm")
-    approach_speed_mm_s: float = _key(250.0, _float(0.0, 1500.0, lo_open=True), "speed of approaching steps", "mm/s")
-    center_threshold_px: float = _key(6.0, _float(0.5, 64.0), "target this close to the image middle is centred",
-                                      "px")
-    parallel_threshold: float = _key(0.01, _float(0.001, 0.5),
-                                     "mean edge slope counted as square to the table (0.01 ~ 2 deg)", "rows/col")
-    reach_threshold_px: float = _key(4.0, _float(0.5, 50.0), "adjust when the reaching error exceeds this", "px")
-    grasp_tolerance_px: float = _key(6.0, _float(0.5, 50.0),
-                                     "grasp anyway within this when adjusting stops short; >= reach_threshold_px", "px")
-    reach_margin_deg: float = _key(4.0, _float(0.0, 30.0), "approach further while a reach is this close to a bound",
-                                   "deg")
-    max_adjust_steps: int = _key(8, _int(0, 100), "adjusting steps per reach")
-    max_reach_attempts: int = _key(3, _int(1, 20), "reach-adjust-grasp attempts in one dock")
-    table_clearance_px: float = _key(1.5, _float(0.0, 50.0),
-                                     "a reach's descent, or a downward adjusting correction, stops before the grasp "
-                                     "point is this far below the target in both images (the fingertips reach 10 mm "
-                                     "below it)", "px")
-    navigation: NavigationSettings = _section(NavigationSettings, "navigation round the table")
-
-
-@dataclass(frozen=True)
-class VisionSettings:
-    """The vision's thresholds (``noviced.vision.VisionConfig``): the cues' colours in OpenCV HSV
-    and the shapes that tell them from other things of those colours. Defaults fit the rig;
-    README "Tuning vision on real cameras" and ``python -m noviced.vision_tune`` fit them to
-    real ones."""
-
-    target_hsv_low: tuple[int, int, int] = _key((176, 150, 50), _Hsv(),
-                                                "target (red) colour, lower [H, S, V]; H above high wraps through 180")
-    target_hsv_high: tuple[int, int, int] = _key((6, 255, 255), _Hsv(), "target colour, upper [H, S, V]")
-    gripper_hsv_low: tuple[int, int, int] = _key((45, 100, 40), _Hsv(), "finger pads (green), lower [H, S, V]")
-    gripper_hsv_high: tuple[int, int, int] = _key((74, 255, 255), _Hsv(), "finger pads, upper [H, S, V]")
-    edge_hsv_low: tuple[int, int, int] = _key((20, 150, 60), _Hsv(), "table edge band (yellow), lower [H, S, V]")
-    edge_hsv_high: tuple[int, int, int] = _key((34, 255, 255), _Hsv(), "edge band, upper [H, S, V]")
-    cleanup_aperture_px: int = _key(3, _OddInt(True, 1, 15), "majority filter on each colour mask; 1: none", "px")
-    min_target_area_px: int = _key(12, _int(1, 10000), "smaller red blobs are noise", "px")
-    max_target_area_frac: float = _key(0.025, _float(0.0, 1.0, lo_open=True),
-                                       "a red cluster covering more of the image is not the target", "of image")
-    max_target_aspect: float = _key(2.5, _float(1.0, 20.0), "a red cluster longer than this times its width is "
-                                    "not the target")
-    min_target_fill: float = _key(0.35, _float(0.0, 1.0), "a red cluster filling less of its bounding box is not "
-                                  "the target")
-    target_merge_gap_px: int = _key(6, _int(0, 50), "red blobs this close are one target split by an occluder", "px")
-    target_fringe_hsv_low: tuple[int, int, int] = _key(
-        (150, 170, 30), _Hsv(),
-        "colours beside the target's (crimson, orange), lower [H, S, V]: a red cluster ringed by them is a seam "
-        "of mixed pixels")
-    target_fringe_hsv_high: tuple[int, int, int] = _key((22, 255, 255), _Hsv(), "colours beside the target's, upper "
-                                                        "[H, S, V]")
-    max_fringe_fraction: float = _key(0.25, _float(0.0, 1.0), "a red cluster whose surrounding ring is more than this "
-                                      "of target_fringe colours is not the target; 1: rule off", "of ring")
-    max_fringe_area_px: int = _key(50, _int(0, 10000), "the target_fringe rule judges red clusters up to this size "
-                                   "only (a bigger one beside the cup is the target)", "px")
-    ambiguity_area_ratio: float = _key(0.3, _float(0.0, 1.0, lo_open=True),
-                                       "a second target-like cluster this big (of the largest) makes T ambiguous")
-    min_pad_area_px: int = _key(4, _int(1, 10000), "smaller green blobs are noise", "px")
-    min_pad_px: int = _key(30, _int(1, 10000), "a green cluster (fragments joined) smaller than this is no pad (a "
-                           "colour seam along a teal edge)", "px")
-    max_pad_area_frac: float = _key(0.0065, _float(0.0, 1.0, lo_open=True),
-                                    "a green cluster covering more of the image is no finger pad", "of image")
-    pad_closing_px: int = _key(5, _OddInt(True, 1, 15), "closing that joins a pad's fragments; 1: none", "px")
-    min_pad_separation: float = _key(1.0, _float(0.0, 100.0),
-                                     "two pads at least this far apart, in sqrt(pad area)")
-    max_pad_separation: float = _key(12.0, _float(0.0, 100.0, lo_open=True),
-                                     "two pads at most this far apart, in sqrt(pad area)")
-    max_pad_area_ratio: float = _key(4.0, _float(1.0, 100.0),
-                                     "a green cluster smaller than the biggest by more than this is no pad")
-    max_edge_slope: float = _key(1.2, _float(0.0, 100.0, lo_open=True),
-                                 "a yellow band steeper than this (abs dv/du) is not a table edge", "rows/col")
-    min_edge_columns: int = _key(12, _int(2, 4096), "shortest edge band", "px")
-    edge_outlier_px: float = _key(2.0, _float(0.1, 50.0),
-                                  "band columns farther than this off its line are occluded or another edge", "px")
-    corner_slope_margin: float = _key(0.2, _float(0.0, 10.0),
-                                      "at a table corner, the band meeting the middle one and flatter by this "
-                                      "(abs dv/du) is the edge faced", "rows/col")
-    max_edge_extrapolation_px: float = _key(40.0, _float(0.0, 256.0),
-                                            "the faced edge's E_Y is its line extrapolated at most this far to M_X",
-                                            "px")
-
-
-@dataclass(frozen=True)
 class LoopSettings:
     rate_hz: float = _key(20.0, _float(1.0, 200.0), "control loop rate (timing measured: period, jitter, overruns)",
                           "Hz")
@@ -502,8 +340,8 @@ class Config:
                          "networks and training sets; a relative path is taken from $STATE_DIRECTORY "
                          "(systemd StateDirectory=) if set, else the working directory")
     devices: Devices = _section(Devices, "the devices")
-    controller: ControllerSettings = _section(ControllerSettings, "the learned controller")
-    vision: VisionSettings = _section(VisionSettings, "the vision's thresholds")
+    controller: ControllerConfig = _section(ControllerConfig, "the learned controller")
+    vision: VisionConfig = _section(VisionConfig, "the vision's thresholds")
     loop: LoopSettings = _section(LoopSettings, "the control loop")
     publish: PublishSettings = _section(PublishSettings, "state publishing")
     zenoh: ZenohSettings = _section(ZenohSettings, "Zenoh")
@@ -559,22 +397,11 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
                        ("controller.navigation.creep_speed_mm_s", nav.creep_speed_mm_s)):
         at_most(key, value, "devices.base.max_speed_mm_s", base.max_speed_mm_s)
     # Each of these is one move command; the driver would refuse a longer one mid-job.
-    for name in ("backoff_mm", "past_table_mm", "forward_mm", "search_step_mm", "creep_max_mm"):
+    for name in ("backoff_mm", "past_table_mm", "forward_mm", "search_step_mm", "creep_max_mm", "creep_margin_mm",
+                 "bumper_backoff_mm"):
         at_most(f"controller.navigation.{name}", getattr(nav, name), "devices.base.max_move_mm", base.max_move_mm)
-    at_most("controller.approach_step_mm", ctl.approach_step_mm, "devices.base.max_move_mm", base.max_move_mm)
-
-    vis = cfg.vision
-    if ok("vision.min_pad_separation", "vision.max_pad_separation") and \
-            not vis.min_pad_separation < vis.max_pad_separation:
-        problems.add("vision.min_pad_separation", f"{_num(vis.min_pad_separation)} must be below "
-                     f"vision.max_pad_separation ({_num(vis.max_pad_separation)})")
-    for cue in ("target", "gripper", "edge", "target_fringe"):
-        low_key, high_key = f"vision.{cue}_hsv_low", f"vision.{cue}_hsv_high"
-        low, high = getattr(vis, f"{cue}_hsv_low"), getattr(vis, f"{cue}_hsv_high")
-        # The hue may wrap (red: 176..6); saturation and value may not.
-        if ok(low_key, high_key) and not (low[1] <= high[1] and low[2] <= high[2]):
-            problems.add(low_key, f"{_shown(list(low))}: S and V must not exceed {high_key}'s "
-                         f"{_shown(list(high))}")
+    for name in ("approach_step_mm", "training_backoff_mm"):
+        at_most(f"controller.{name}", getattr(ctl, name), "devices.base.max_move_mm", base.max_move_mm)
 
     limits = arm.joint_limits_deg
     for key, (low, high), joint in (("controller.rotor_deg", ctl.rotor_deg, "waist"),
@@ -594,15 +421,6 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
         value = getattr(ctl, key.rsplit(".", 1)[1])
         if ok(key, "devices.arm.gripper_mm") and not grip_low <= value <= grip_high:
             problems.add(key, f"{_num(value)} is outside devices.arm.gripper_mm {_shown([grip_low, grip_high])}")
-    if ok("controller.gripper_open_mm", "controller.gripper_closed_mm") and \
-            not ctl.gripper_closed_mm < ctl.gripper_open_mm:
-        problems.add("controller.gripper_closed_mm",
-                     f"{_num(ctl.gripper_closed_mm)} must be below controller.gripper_open_mm "
-                     f"({_num(ctl.gripper_open_mm)})")
-    if ok("controller.grasp_tolerance_px", "controller.reach_threshold_px") and \
-            ctl.grasp_tolerance_px < ctl.reach_threshold_px:
-        problems.add("controller.grasp_tolerance_px", f"{_num(ctl.grasp_tolerance_px)} is below "
-                     f"controller.reach_threshold_px ({_num(ctl.reach_threshold_px)})")
 
     # State is sampled by the control loop: a topic cannot be fresher than the loop.
     for name in ("pose", "arm", "vision", "job", "health"):
@@ -749,54 +567,6 @@ def with_reference(text: str) -> str:
 
 
 # -- mapping onto the rest of the daemon ----------------------------------------------------
-def controller_config(cfg: Config) -> ControllerConfig:
-    """The controller's settings: the configured keys over ControllerConfig's own defaults."""
-    from noviced.robot import ControllerConfig
-
-    ctl = cfg.controller
-    return dataclasses.replace(
-        ControllerConfig(),
-        rotor_deg=ctl.rotor_deg, shoulder_deg=ctl.shoulder_deg, elbow_deg=ctl.elbow_deg, park_deg=ctl.park_deg,
-        arm_speed_pct=cfg.devices.arm.speed_pct,
-        gripper_open_mm=ctl.gripper_open_mm, gripper_closed_mm=ctl.gripper_closed_mm,
-        approach_step_mm=ctl.approach_step_mm, approach_speed_mm_s=ctl.approach_speed_mm_s,
-        center_threshold_px=ctl.center_threshold_px, parallel_threshold=ctl.parallel_threshold,
-        reach_threshold_px=ctl.reach_threshold_px, grasp_tolerance_px=ctl.grasp_tolerance_px,
-        reach_margin_deg=ctl.reach_margin_deg, max_adjust_steps=ctl.max_adjust_steps,
-        max_reach_attempts=ctl.max_reach_attempts, table_clearance_px=ctl.table_clearance_px,
-    )
-
-
-def vision_config(cfg: Config) -> VisionConfig:
-    """The vision's thresholds: the configured keys over VisionConfig's own defaults."""
-    from noviced.vision import HsvRange, VisionConfig
-
-    v = cfg.vision
-    return dataclasses.replace(
-        VisionConfig(),
-        target_hsv=HsvRange(v.target_hsv_low, v.target_hsv_high),
-        gripper_hsv=HsvRange(v.gripper_hsv_low, v.gripper_hsv_high),
-        edge_hsv=HsvRange(v.edge_hsv_low, v.edge_hsv_high),
-        cleanup_aperture_px=v.cleanup_aperture_px, min_target_area_px=v.min_target_area_px,
-        max_target_area_frac=v.max_target_area_frac, max_target_aspect=v.max_target_aspect,
-        min_target_fill=v.min_target_fill, target_merge_gap_px=v.target_merge_gap_px,
-        ambiguity_area_ratio=v.ambiguity_area_ratio, min_pad_area_px=v.min_pad_area_px,
-        max_pad_area_frac=v.max_pad_area_frac, pad_closing_px=v.pad_closing_px,
-        min_pad_separation=v.min_pad_separation, max_pad_separation=v.max_pad_separation,
-        max_pad_area_ratio=v.max_pad_area_ratio,
-        max_edge_slope=v.max_edge_slope, min_edge_columns=v.min_edge_columns, edge_outlier_px=v.edge_outlier_px,
-        corner_slope_margin=v.corner_slope_margin, max_edge_extrapolation_px=v.max_edge_extrapolation_px,
-    )
-
-
-def navigation_config(cfg: Config) -> NavigationConfig:
-    """Navigation round the table: the configured keys over NavigationConfig's own defaults."""
-    from noviced.master import NavigationConfig
-
-    nav = cfg.controller.navigation
-    return dataclasses.replace(NavigationConfig(), **{f.name: getattr(nav, f.name) for f in fields(nav)})
-
-
 def for_rig(cfg: Config, info: Mapping[str, Any]) -> Config:
     """The same configuration with the devices pointed at a running rig (``novice-rig``'s JSON line).
 

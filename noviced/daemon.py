@@ -215,10 +215,9 @@ class Daemon:
             return False
         cfg, devices = self.cfg, self.devices
         assert devices.base is not None and devices.arm is not None and devices.cameras is not None
-        vision = Vision(configuration.vision_config(cfg))
-        self.robot = Robot(devices.base, devices.arm, devices.cameras, vision, configuration.controller_config(cfg))
-        controller = Controller(self.robot, configuration.data_path(cfg), fingerprint=store_fingerprint(cfg),
-                                navigation=configuration.navigation_config(cfg))
+        vision = Vision(cfg.vision)
+        self.robot = Robot(devices.base, devices.arm, devices.cameras, vision, cfg.controller)
+        controller = Controller(self.robot, configuration.data_path(cfg), fingerprint=store_fingerprint(cfg))
         try:
             self.loaded = controller.load(adopt=False)
         except BaseException:

@@ -37,7 +37,7 @@ from noviced.nets import (
     paralleling_net,
     reaching_net,
 )
-from noviced.robot import Robot, back_away, bumped, collided, turn_back
+from noviced.robot import NavigationConfig, Robot, back_away, bumped, collided, turn_back
 from noviced.skills import HEURISTIC, Networks, Result, Skills
 from noviced.store import NoStoredState, Store
 from noviced.trainer import BackgroundTrainer
@@ -60,30 +60,6 @@ SEARCH_TURN_DEG = 6.0  # a look-around turn when only one camera sees the target
 # Background refinement after a training set changes (about 1.5 s of one core at duty 0.5),
 # then none until it changes again: an idle robot costs no CPU.
 SETTLE_STEPS = 20000
-
-
-@dataclass
-class NavigationConfig:
-    backoff_mm: float = 300.0  # room to turn in place before driving along the edge
-    past_table_mm: float = 1200.0  # along the near edge: past its corner with room to turn
-    forward_mm: float = 900.0  # along the side edge before the first look at the table
-    search_step_mm: float = 200.0  # then this much further between looks
-    search_legs: int = 8
-    accept_offset_px: float = 40.0  # stop along the side edge once the target is this close to the middle
-    # An edge band ending this far inside the image ends at a corner (nearer the border, lens
-    # distortion bends a straight band's ends enough to split it).
-    corner_margin_px: float = 40.0
-    # The last centimetres up to the table, when no full approach step is allowed.
-    creep_speed_mm_s: float = 120.0
-    creep_margin_mm: float = 30.0
-    creep_max_mm: float = 200.0
-    speed_mm_s: float = 300.0
-    # A bumper stop during navigation (a corner turn or a drive meeting the table): back off
-    # this much, re-plan what is left of the motion from odometry and go on, at most this many
-    # times for one motion (a drive also side-steps this much away from the table first; a
-    # turn that meets the table again backs off this much more each time).
-    bumper_backoff_mm: float = 120.0
-    bumper_retries: int = 3
 
 
 @dataclass
@@ -151,7 +127,7 @@ class Controller:
         self.fingerprint = fingerprint
         self.skills = Skills(robot, self.nets, learn=learn)
         self.adjust_method = adjust_method
-        self.navigation = navigation or NavigationConfig()
+        self.navigation = navigation or robot.config.navigation
         # Online refinement (paper 5): the trainer keeps fitting every set while the robot works.
         self.trainer = (BackgroundTrainer(self.nets.all(), duty=0.5, settle_steps=SETTLE_STEPS, seed=seed, start=False)
                         if learn else None)

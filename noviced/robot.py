@@ -1,5 +1,8 @@
 """The robot as the learned controller sees it: the three devices, vision, and the few
 facts an operator configures — joint bounds for reaching, the wrist rule, thresholds.
+``ControllerConfig`` (with its ``NavigationConfig``) is the configuration file's
+``[controller]`` section itself: each field is a key, declared with the ``drivers.spec``
+toolkit (default, range, meaning, unit).
 
 No geometry is given here. The wrist rule (keep the gripper pointing down) is a
 statement about how RAPL-II joint angles compose — each joint is measured from the
@@ -19,6 +22,8 @@ from typing import Any
 
 from drivers import ArmCollision, DeviceError, DriverTimeout, LimitViolation, registry
 from drivers.interfaces import Arm, MobileBase, StereoPair
+from drivers.sections import PHYSICAL
+from drivers.spec import Pair, Problems, Vector, integer, join, key, num, number, section
 from noviced.vision import StereoFeatures, Vision
 
 log = logging.getLogger(__name__)
@@ -28,66 +33,148 @@ LATE_CAMERA_WAIT_S = 5.0
 SETTLE_WAIT_S = 5.0
 
 
-@dataclass
+@dataclass(frozen=True)
+class NavigationConfig:
+    """Going round the table (``[controller.navigation]``; ``noviced.master`` drives it): the
+    distances are the operator's, no table geometry is estimated (paper Figure 10)."""
+
+    backoff_mm: float = key(300.0, number(0.0, 2000.0, lo_open=True),
+                            "back-off from the table before turning: room to turn in place", "mm")
+    past_table_mm: float = key(1200.0, number(0.0, 5000.0, lo_open=True),
+                               "along the near edge, past its corner with room to turn", "mm")
+    forward_mm: float = key(900.0, number(0.0, 5000.0, lo_open=True),
+                            "along the side edge before the first look at the table", "mm")
+    search_step_mm: float = key(200.0, number(0.0, 2000.0, lo_open=True),
+                                "further along the side edge between looks (halved on each overshoot)", "mm")
+    search_legs: int = key(8, integer(1, 50), "looks along the side edge before giving up")
+    accept_offset_px: float = key(40.0, number(0.0, 2048.0, lo_open=True),
+                                  "stop along the side edge (or lining up) once the target is this close to the "
+                                  "middle of the view", "px")
+    corner_margin_px: float = key(40.0, number(0.0, 2048.0),
+                                  "an edge band ending this far inside the image ends at a table corner (nearer the "
+                                  "border, lens distortion bends a straight band's ends enough to split it)", "px")
+    speed_mm_s: float = key(300.0, number(0.0, 1500.0, lo_open=True), "driving speed while navigating", "mm/s")
+    creep_speed_mm_s: float = key(120.0, number(0.0, 1500.0, lo_open=True),
+                                  "speed of the last creep up to the table, when no full approach step is allowed",
+                                  "mm/s")
+    creep_max_mm: float = key(200.0, number(0.0, 1000.0, lo_open=True), "longest creep up to the table", "mm")
+    creep_margin_mm: float = key(30.0, number(0.0, 500.0, lo_open=True),
+                                 "back-off once a creep (or a search or approach step) touches the table", "mm")
+    bumper_backoff_mm: float = key(120.0, number(0.0, 1000.0, lo_open=True),
+                                   "back-off after a bumper stop on the way round (a drive also side-steps this "
+                                   "much away from the table), then the rest re-planned; a turn meeting the table "
+                                   "again backs off this much more each time", "mm")
+    bumper_retries: int = key(3, integer(0, 20),
+                              "bumper stops backed off from in one motion before the dock ends with the fault")
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
-    """What an operator sets; the defaults suit the CRS Plus on the Labmate (and the rig)."""
+    """What an operator sets (``[controller]``); the defaults suit the CRS Plus on the Labmate
+    (and the rig). The arm's speed is ``devices.arm.speed_pct`` alone: the daemon sets it
+    when the arm opens."""
 
     # The reaching network's output bounds: a posture is reachable iff every joint is inside.
-    rotor_deg: tuple[float, float] = (-25.0, 25.0)
-    shoulder_deg: tuple[float, float] = (20.0, 110.0)
-    elbow_deg: tuple[float, float] = (-125.0, -5.0)
-    # Posture out of both cameras' view, used while driving and turning.
-    park_deg: tuple[float, ...] = (0.0, 90.0, 0.0, 0.0, 0.0)
-    arm_speed_pct: int = 100
-    gripper_open_mm: float = 75.0
-    gripper_closed_mm: float = 0.0
+    rotor_deg: tuple[float, float] = key((-25.0, 25.0), Pair(*PHYSICAL.bounds_deg[0]),
+                                         "reaching bounds of the rotor (waist); inside the arm's joint limits", "deg")
+    shoulder_deg: tuple[float, float] = key((20.0, 110.0), Pair(*PHYSICAL.bounds_deg[1]),
+                                            "reaching bounds of the shoulder", "deg")
+    elbow_deg: tuple[float, float] = key((-125.0, -5.0), Pair(*PHYSICAL.bounds_deg[2]),
+                                         "reaching bounds of the elbow", "deg")
+    park_deg: tuple[float, ...] = key((0.0, 90.0, 0.0, 0.0, 0.0), Vector(5, "inside the arm's joint limits"),
+                                      "all five joints while driving: out of both cameras' view", "deg")
+    gripper_open_mm: float = key(75.0, number(*PHYSICAL.gripper_mm), "opening before a grasp", "mm")
+    gripper_closed_mm: float = key(0.0, number(*PHYSICAL.gripper_mm),
+                                   "commanded width to grasp; below gripper_open_mm", "mm")
     # Operations.
-    approach_step_mm: float = 60.0
-    approach_speed_mm_s: float = 250.0
-    center_threshold_px: float = 6.0
-    parallel_threshold: float = 0.01  # mean edge slope (rows per column) counted as square (~2 deg)
+    approach_step_mm: float = key(60.0, number(1.0, 500.0), "one approaching step towards the table", "mm")
+    approach_speed_mm_s: float = key(250.0, number(0.0, 1500.0, lo_open=True), "speed of approaching steps", "mm/s")
+    center_threshold_px: float = key(6.0, number(0.5, 64.0), "target this close to the image middle is centred",
+                                     "px")
+    parallel_threshold: float = key(0.01, number(0.001, 0.5),
+                                    "mean edge slope counted as square to the table (0.01 ~ 2 deg)", "rows/col")
     # Figure 10's REACH_THRESHOLD: adjust only when the reaching error would endanger the grasp.
     # The fingers open 75 mm round a 40 mm target (+-17 mm); at the docked distance a pixel is
     # about 3 mm, so 4 px keeps a margin. Adjusting can go finer (the accuracy test asks 1.5 px).
-    reach_threshold_px: float = 4.0
-    reach_margin_deg: float = 4.0  # approach further while a reach would be this close to a joint bound
-    max_adjust_steps: int = 8
-    probe_deg: float = 1.5  # joint motion of each probe when adjusting measures the local image Jacobian
-    probe_max_step_deg: float = 3.0  # largest joint change of one Jacobian step
-    max_reach_attempts: int = 3  # reach-adjust-grasp attempts in one dock before giving up
-    hover_px: float = 14.0  # reach first to this many pixels above the target, then descend
+    reach_threshold_px: float = key(4.0, number(0.5, 50.0), "adjust when the reaching error exceeds this", "px")
+    grasp_tolerance_px: float = key(6.0, number(0.5, 50.0),
+                                    "grasp anyway within this when adjusting stops short; >= reach_threshold_px", "px")
+    reach_margin_deg: float = key(4.0, number(0.0, 30.0), "approach further while a reach is this close to a bound",
+                                  "deg")
+    max_adjust_steps: int = key(8, integer(0, 100), "adjusting steps per reach")
+    max_reach_attempts: int = key(3, integer(1, 20), "reach-adjust-grasp attempts in one dock")
     # A reach's descent, and every adjusting correction, stops before the grasp point ends this
     # many pixels below the target's centre in both images (Skills.descent_fraction): the centre
     # is 20 mm above the table top and the fingertips 10 mm below the grasp point, so they touch
     # the top 10 mm (about 3.3 px at the docked distance) below the centre. 1.5 px leaves ~5 mm
     # (bench seed 107 ended a reach at 3.3 px and touched the table while adjusting).
-    table_clearance_px: float = 1.5
-    raise_deg: float = 12.0  # shoulder up (and elbow down as much): the posture a reach arrives from
+    table_clearance_px: float = key(1.5, number(0.0, 50.0),
+                                    "a reach's descent, or a downward adjusting correction, stops before the grasp "
+                                    "point is this far below the target in both images (the fingertips reach 10 mm "
+                                    "below it)", "px")
+    probe_deg: float = key(1.5, number(0.0, 10.0, lo_open=True),
+                           "joint motion of each probe when adjusting measures the local image Jacobian (after two "
+                           "stalled corrections)", "deg")
+    probe_max_step_deg: float = key(3.0, number(0.0, 20.0, lo_open=True),
+                                    "largest joint change of one step along the probed Jacobian", "deg")
+    raise_deg: float = key(12.0, number(0.0, 45.0, lo_open=True),
+                           "shoulder up and elbow down by this: the posture a reach arrives from (and the lift where "
+                           "the forearm cannot turn up)", "deg")
     # The lift after a grasp: the forearm up by this about the elbow (Skills.raise_arm), down to
     # raise_deg where the arm's limits allow no more. (The raise_deg shoulder move lifted a held
     # target only 18 mm at seed 101's far reach, and lowered it past a vertical upper arm.)
-    lift_deg: float = 20.0
-    held_rise_px: float = 5.0  # a held target moves at least this much in both images when raised
-    grasp_tolerance_px: float = 6.0  # grasp anyway if adjusting stops short of the threshold but within this
+    lift_deg: float = key(20.0, number(0.0, 60.0, lo_open=True),
+                          "the lift after a grasp: the forearm up by this about the elbow", "deg")
+    held_rise_px: float = key(5.0, number(0.0, 100.0, lo_open=True),
+                              "a held target moves at least this much in both images when lifted (and not down by "
+                              "more)", "px")
     # Adaptation (paper 7): an observation a network misses by more than this replaces the
     # stored samples within stale_radius (fraction of each input's span) around it.
-    reaching_stale_deg: float = 2.0
-    approaching_stale: float = 0.5  # the approaching network's output: 1 legal, 0 illegal
-    stale_radius: float = 0.12
-    explore_samples: int = 22  # postures of the mini sweep when the reaching map looks stale
-    explore_train_steps: int = 30000  # presentations right after it, before the next reach
-    relearn_samples: int = 63  # when the sweep shows the whole map moved, re-learn to this many
-    relearn_train_steps: int = 60000
+    reaching_stale_deg: float = key(2.0, number(0.0, 90.0, lo_open=True),
+                                    "a reach the reaching network misses by more than this makes its neighbours stale",
+                                    "deg")
+    approaching_stale: float = key(0.5, number(0.0, 1.0, lo_open=True),
+                                   "the same for the approaching network's output (1 legal, 0 illegal)")
+    stale_radius: float = key(0.12, number(0.0, 1.0),
+                              "stale samples within this of the new one are replaced", "of input span")
+    explore_samples: int = key(22, integer(1, 500), "postures of the mini sweep when the reaching map looks stale")
+    explore_train_steps: int = key(30000, integer(0, 10_000_000),
+                                   "presentations right after that sweep, before the next reach")
+    relearn_samples: int = key(63, integer(1, 500),
+                               "when the sweep shows the whole map moved, re-learn it with this many samples")
+    relearn_train_steps: int = key(60000, integer(0, 10_000_000), "presentations after a re-learn")
     # A target view this far (px, or 5 spreads) off the stereo relation of the robot's own
     # gripper sightings means a camera has moved: re-learn before believing "out of reach".
-    stereo_residual_px: float = 6.0
+    stereo_residual_px: float = key(6.0, number(0.0, 100.0, lo_open=True),
+                                    "a target view this far (or 5 spreads) off the stereo relation of the gripper's "
+                                    "sightings means a camera moved: re-learn before believing out of reach", "px")
     # Training.
-    training_backoff_mm: float = 500.0
-    adjust_perturbation_deg: float = 4.0
-    turn_training_deg: tuple[float, float] = (-12.0, 12.0)
+    training_backoff_mm: float = key(500.0, number(0.0, 5000.0, lo_open=True),
+                                     "back from the table for a reaching sweep (lower postures would meet the table "
+                                     "top)", "mm")
+    adjust_perturbation_deg: float = key(4.0, number(0.0, 20.0, lo_open=True),
+                                         "largest perturbation per joint when training adjusting, and the adjusting "
+                                         "network's output range", "deg")
+    turn_training_deg: tuple[float, float] = key((-12.0, 12.0), Pair(-20.0, 20.0),
+                                                 "random turns of the turning procedure (inside the centering "
+                                                 "network's +-20 deg output range)", "deg")
+    navigation: NavigationConfig = section(NavigationConfig, "navigation round the table")
 
     def bounds(self) -> list[tuple[float, float]]:
         return [self.rotor_deg, self.shoulder_deg, self.elbow_deg]
+
+    def validate(self, prefix: str, problems: Problems) -> None:
+        """Checks across the section's own keys (each only when both parsed; the toolkit's
+        hook): a closed gripper below the open one, the grasp tolerance not below the reach
+        threshold. The checks against the devices are ``noviced.config``'s."""
+        open_key, closed_key = join(prefix, "gripper_open_mm"), join(prefix, "gripper_closed_mm")
+        if problems.usable(open_key, closed_key) and not self.gripper_closed_mm < self.gripper_open_mm:
+            problems.add(closed_key, f"{num(self.gripper_closed_mm)} must be below {open_key} "
+                                     f"({num(self.gripper_open_mm)})")
+        tolerance_key, threshold_key = join(prefix, "grasp_tolerance_px"), join(prefix, "reach_threshold_px")
+        if problems.usable(tolerance_key, threshold_key) and self.grasp_tolerance_px < self.reach_threshold_px:
+            problems.add(tolerance_key, f"{num(self.grasp_tolerance_px)} is below {threshold_key} "
+                                        f"({num(self.reach_threshold_px)})")
 
 
 def bumped(exc: DeviceError) -> bool:

@@ -10,8 +10,8 @@ u to the right, v down).
 The scene provides three low-level cues in distinct colours; other things in the room may
 share or neighbour them, so each cue is also told by its shape (``VisionConfig``: a target is a
 compact blob of bounded size, pads are small blobs in a plausible pair, an edge band is a
-long straight band across the image, no steeper than ``max_edge_slope``). The thresholds come
-from the configuration file's ``[vision]`` section (``noviced.config.vision_config``):
+long straight band across the image, no steeper than ``max_edge_slope``). ``VisionConfig`` is
+the configuration file's ``[vision]`` section itself (every threshold a key):
 
 * the target is a red object: T is the centroid (image moments) of its red pixels;
 * the gripper carries a green pad on each finger tip and the grasp point lies
@@ -42,16 +42,32 @@ holds the whole blob.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import overload
+from typing import Any, overload
 
 import cv2
 import numpy as np
 
 from drivers.interfaces import StereoFrame
+from drivers.spec import (
+    INVALID,
+    Bool,
+    Choice,
+    Number,
+    Problems,
+    Spec,
+    integer,
+    join,
+    key,
+    num,
+    number,
+    shown,
+    wrong_type,
+)
 
 log = logging.getLogger(__name__)
 
@@ -93,8 +109,53 @@ class HsvRange:
 
 
 @dataclass(frozen=True)
+class _Hsv(Spec):
+    """[H, S, V] integers in OpenCV's HSV ranges (H 0..179, S and V 0..255)."""
+
+    type_text = "[int, int, int]"
+
+    def range_text(self) -> str:
+        return "H 0..179, S 0..255, V 0..255"
+
+    def parse(self, key: str, value: object, problems: Problems) -> Any:
+        if (not isinstance(value, (list, tuple)) or len(value) != 3
+                or any(isinstance(v, bool) or not isinstance(v, int) for v in value)):
+            problems.add(key, wrong_type("[H, S, V]: three integers", value))
+            return INVALID
+        h, s, v = value
+        if not (0 <= h <= 179 and 0 <= s <= 255 and 0 <= v <= 255):
+            problems.add(key, f"{shown(value)} is out of range {self.range_text()}")
+            return INVALID
+        return (h, s, v)
+
+
+@dataclass(frozen=True)
+class _OddInt(Number):
+    """An odd integer (a filter's aperture)."""
+
+    def range_text(self) -> str:
+        return f"odd, {super().range_text()}"
+
+    def parse(self, key: str, value: object, problems: Problems) -> Any:
+        parsed = super().parse(key, value, problems)
+        if parsed is not INVALID and parsed % 2 == 0:
+            problems.add(key, f"{shown(value)} is even; an odd aperture is needed")
+            return INVALID
+        return parsed
+
+
+def _hsv(default: tuple[int, int, int], doc: str) -> Any:
+    return key(default, _Hsv(), doc)
+
+
+CUES = ("target", "gripper", "edge", "target_fringe")  # the colour ranges: <cue>_hsv_low / _high
+
+
+@dataclass(frozen=True)
 class VisionConfig:
-    """Thresholds of the vision, with defaults tuned on the rig's rendered images.
+    """Thresholds of the vision (``[vision]``: each field is a key), with defaults tuned on the
+    rig's rendered images. Each colour range is two keys, ``<cue>_hsv_low`` and
+    ``<cue>_hsv_high``; the ``<cue>_hsv`` properties give it as an :class:`HsvRange`.
 
     The rig's cue colours (simrig.world TARGET_RGBA, MARKER_RGBA, EDGE_RGBA) measure, with
     flat/diffuse shading and 2 grey levels of noise: target H 0..2 / 178..179, S >= 214,
@@ -106,33 +167,42 @@ class VisionConfig:
     'ambiguous: 2 blobs' in every look from one place); 176 keeps them out.
     """
 
-    target_hsv: HsvRange = HsvRange((176, 150, 50), (6, 255, 255))
-    gripper_hsv: HsvRange = HsvRange((45, 100, 40), (74, 255, 255))
-    edge_hsv: HsvRange = HsvRange((20, 150, 60), (34, 255, 255))
+    target_hsv_low: tuple[int, int, int] = _hsv((176, 150, 50), "target (red) colour, lower [H, S, V]; H above "
+                                                "high wraps through 180")
+    target_hsv_high: tuple[int, int, int] = _hsv((6, 255, 255), "target colour, upper [H, S, V]")
+    gripper_hsv_low: tuple[int, int, int] = _hsv((45, 100, 40), "finger pads (green), lower [H, S, V]")
+    gripper_hsv_high: tuple[int, int, int] = _hsv((74, 255, 255), "finger pads, upper [H, S, V]")
+    edge_hsv_low: tuple[int, int, int] = _hsv((20, 150, 60), "table edge band (yellow), lower [H, S, V]")
+    edge_hsv_high: tuple[int, int, int] = _hsv((34, 255, 255), "edge band, upper [H, S, V]")
     # A median (majority) filter of this aperture on each mask removes isolated noise pixels
     # and fills pinholes without shifting a blob's centroid; 1 disables it.
-    cleanup_aperture_px: int = 3
+    cleanup_aperture_px: int = key(3, _OddInt(True, 1, 15), "majority filter on each colour mask; 1: none", "px")
     # Coarse pass sampling step; 1 skips the coarse pass and examines every pixel.
-    coarse_step: int = 4
+    coarse_step: int = key(4, integer(1, 32), "coarse pass: every n-th pixel each way shows where a cue may be (any "
+                           "blob n pixels wide and tall is found); 1: every pixel, no coarse pass", "px")
     # How far beyond a coarse hit's sampling cell the full-resolution search extends.
-    search_margin_px: int = 3
+    search_margin_px: int = key(3, integer(0, 64), "full-resolution search this far beyond a coarse hit's cell", "px")
     # A blob whose bounding box comes this close to the image border is cut by it.
-    border_margin_px: int = 1
+    border_margin_px: int = key(1, integer(0, 64), "a blob this close to the image border is cut by it (its "
+                                "feature reported absent)", "px")
     # Target. Red blobs smaller than min_target_area_px are noise; blobs within
     # target_merge_gap_px of each other (bounding boxes) are one target split by an occluder
     # (a finger in front of it); a second cluster at least ambiguity_area_ratio of the
     # largest one's area makes the target ambiguous (a smaller one is ignored).
-    min_target_area_px: int = 12
-    target_merge_gap_px: int = 6
-    ambiguity_area_ratio: float = 0.3
+    min_target_area_px: int = key(12, integer(1, 10000), "smaller red blobs are noise", "px")
     # A target is a compact blob of bounded size: a red cluster covering more than
     # max_target_area_frac of the image (1500 px of a 256 x 240 one), longer than
     # max_target_aspect times its width (either way) or filling less than min_target_fill
     # of its bounding box is another red thing (a bin, a cabinet, a poster),
     # not the target, and is ignored.
-    max_target_area_frac: float = 0.025
-    max_target_aspect: float = 2.5
-    min_target_fill: float = 0.35
+    max_target_area_frac: float = key(0.025, number(0.0, 1.0, lo_open=True),
+                                      "a red cluster covering more of the image is not the target", "of image")
+    max_target_aspect: float = key(2.5, number(1.0, 20.0), "a red cluster longer than this times its width is "
+                                   "not the target")
+    min_target_fill: float = key(0.35, number(0.0, 1.0), "a red cluster filling less of its bounding box is not "
+                                 "the target")
+    target_merge_gap_px: int = key(6, integer(0, 50), "red blobs this close are one target split by an occluder",
+                                   "px")
     # Colour fringes. Where a saturated thing of a hue just beside the target's meets
     # something else (a crimson locker's foot on the brown table top, an orange cup's rim),
     # JPEG's chroma subsampling and the renderer's (or a lens's) blur leave a seam of mixed
@@ -146,11 +216,21 @@ class VisionConfig:
     # it round it (its own boundary, mixed with the table, is less saturated); a sliver of one
     # mostly hidden behind the cup is lost (its centroid would be biased anyway).
     # max_fringe_fraction 1 disables the rule.
-    target_fringe_hsv: HsvRange = HsvRange((150, 170, 30), (22, 255, 255))
-    max_fringe_fraction: float = 0.25
-    max_fringe_area_px: int = 50
-    fringe_gap_px: int = 2
-    fringe_ring_px: int = 3
+    target_fringe_hsv_low: tuple[int, int, int] = _hsv(
+        (150, 170, 30),
+        "colours beside the target's (crimson, orange), lower [H, S, V]: a red cluster ringed by them is a seam "
+        "of mixed pixels")
+    target_fringe_hsv_high: tuple[int, int, int] = _hsv((22, 255, 255), "colours beside the target's, upper "
+                                                        "[H, S, V]")
+    max_fringe_fraction: float = key(0.25, number(0.0, 1.0), "a red cluster whose surrounding ring is more than "
+                                     "this of target_fringe colours is not the target; 1: rule off", "of ring")
+    max_fringe_area_px: int = key(50, integer(0, 10000), "the target_fringe rule judges red clusters up to this "
+                                  "size only (a bigger one beside the cup is the target)", "px")
+    fringe_gap_px: int = key(2, integer(0, 50), "that ring starts this far off the cluster's bounding box (past "
+                             "its own mixed boundary pixels)", "px")
+    fringe_ring_px: int = key(3, integer(1, 50), "width of that ring", "px")
+    ambiguity_area_ratio: float = key(0.3, number(0.0, 1.0, lo_open=True),
+                                      "a second target-like cluster this big (of the largest) makes T ambiguous")
     # Gripper. Green blobs smaller than min_pad_area_px are noise. The rig's pads show dark
     # speckle where the finger's face shows through them, splitting a pad: a closing of
     # pad_closing_px (ellipse) and merging blobs within pad_merge_gap_px join the fragments.
@@ -161,30 +241,38 @@ class VisionConfig:
     # plausible when their centroids lie between min_ and max_pad_separation times the square
     # root of the larger pad's area apart (both scale alike with distance; the fragments of
     # one pad lie closer, two unrelated green things farther).
-    min_pad_area_px: int = 4
+    min_pad_area_px: int = key(4, integer(1, 10000), "smaller green blobs are noise", "px")
     # A green cluster (fragments joined) smaller than min_pad_px is no pad: a finger pad in the
     # controller's workspace covers 108 px or more of a 256 x 240 image (median 162, measured on
     # the rig over random postures in the reaching bounds), while the seams of mixed pixels along a teal
     # book's edge, which JPEG and blur put in the pads' range, cover 4-21.
-    min_pad_px: int = 30
-    pad_closing_px: int = 5
-    pad_merge_gap_px: int = 2
-    max_pad_area_ratio: float = 4.0
-    min_pad_separation: float = 1.0
-    max_pad_separation: float = 12.0
+    min_pad_px: int = key(30, integer(1, 10000), "a green cluster (fragments joined) smaller than this is no pad "
+                          "(a colour seam along a teal edge)", "px")
     # A green cluster covering more than max_pad_area_frac of the image is no finger pad (a
     # book, a plant) and is ignored; a pad seen from the arm's working distance covers 100-200
     # pixels of a 256 x 240 image (the limit, 0.0065, is 400 of them).
-    max_pad_area_frac: float = 0.0065
+    max_pad_area_frac: float = key(0.0065, number(0.0, 1.0, lo_open=True),
+                                   "a green cluster covering more of the image is no finger pad", "of image")
+    pad_closing_px: int = key(5, _OddInt(True, 1, 15), "closing that joins a pad's fragments; 1: none", "px")
+    pad_merge_gap_px: int = key(2, integer(0, 50), "green blobs this close are fragments of one pad", "px")
+    min_pad_separation: float = key(1.0, number(0.0, 100.0),
+                                    "two pads at least this far apart, in sqrt(pad area); below max_pad_separation")
+    max_pad_separation: float = key(12.0, number(0.0, 100.0, lo_open=True),
+                                    "two pads at most this far apart, in sqrt(pad area)")
+    max_pad_area_ratio: float = key(4.0, number(1.0, 100.0),
+                                    "a green cluster smaller than the biggest by more than this is no pad")
     # One green blob is both pads together (a closed gripper) or a lone pad whose twin is
     # hidden behind the forearm or the near finger; the two look alike (measured on the rig:
     # a lone pad taken for G is 13-28 px off), so by default a lone blob is reported absent.
     # True accepts it as G (the blob's centroid): for a gripper known to be closed.
-    single_pad_blob: bool = False
+    single_pad_blob: bool = key(False, Bool(), "a lone green blob is G (its centroid): for a gripper known to be "
+                                "closed; false: absent (a lone pad taken for G is 13-28 px off on the rig)")
     # G from two pads: "midpoint" of the pads' centroids (the grasp point lies midway between
     # them; the pads' visible areas differ with the view, which pulls the union's centroid
     # towards the bigger one: up to 9 px on the rig) or "union", the centroid of all their pixels.
-    gripper_point: str = "midpoint"
+    gripper_point: str = key("midpoint", Choice(("midpoint", "union")),
+                             "G from two pads: the midpoint of their centroids, or the centroid of their union "
+                             "(pulled towards the bigger pad: up to 9 px on the rig)")
     # Edge. The band's top boundary is measured, at full vertical resolution, in the image's
     # columns that are multiples of edge_column_step. A band piece spans min_edge_columns
     # columns at least. A column whose top boundary lies more than edge_outlier_px below the
@@ -194,23 +282,75 @@ class VisionConfig:
     # sub-pixel, over the measured columns within edge_window_px of M_X; it needs one of them
     # within a column step of M_X and 2 x min_edge_side_columns in all (else the band is hidden
     # at the centre column and E_Y would be a guess).
-    edge_column_step: int = 4
-    min_edge_columns: int = 12
-    edge_outlier_px: float = 2.0
-    edge_merge_px: float = 2.5
-    edge_window_px: int = 20
-    min_edge_side_columns: int = 2
     # A table edge seen by a robot facing the table runs across the image: a yellow band
     # steeper than max_edge_slope (|dv/du|) is something else (tape on the floor running
     # towards the robot, a pole) and is ignored.
-    max_edge_slope: float = 1.2
+    max_edge_slope: float = key(1.2, number(0.0, 100.0, lo_open=True),
+                                "a yellow band steeper than this (abs dv/du) is not a table edge", "rows/col")
+    edge_column_step: int = key(4, integer(1, 64), "the band's top boundary is measured in every n-th column", "px")
+    min_edge_columns: int = key(12, integer(2, 4096), "shortest edge band", "px")
+    edge_outlier_px: float = key(2.0, number(0.1, 50.0),
+                                 "band columns farther than this off its line are occluded or another edge", "px")
+    edge_merge_px: float = key(2.5, number(0.0, 50.0), "band pieces whose lines agree within this are one band cut "
+                               "by an occluder", "px")
+    edge_window_px: int = key(20, integer(1, 4096), "E_Y is fitted over the measured columns within this of M_X",
+                              "px")
+    min_edge_side_columns: int = key(2, integer(1, 100), "E_Y needs a measured column within a column step of M_X "
+                                     "and twice this many within edge_window_px (else it would be a guess)")
     # At a corner, the band meeting the middle one that is flatter by corner_slope_margin
     # (|dv/du|) and spans min_facing_edge_columns is the edge the robot faces; its E_Y at M_X
     # is extrapolated over at most max_edge_extrapolation_px beyond its end. (Where a band's
     # top rounds into the corner, a piece of a dozen columns can split off, flatter: seed 8.)
-    corner_slope_margin: float = 0.2
-    min_facing_edge_columns: int = 36
-    max_edge_extrapolation_px: float = 40.0
+    corner_slope_margin: float = key(0.2, number(0.0, 10.0),
+                                     "at a table corner, the band meeting the middle one and flatter by this "
+                                     "(abs dv/du) is the edge faced", "rows/col")
+    min_facing_edge_columns: int = key(36, integer(0, 4096),
+                                       "the band faced at a table corner spans at least this many columns (a piece "
+                                       "split off where a band's top rounds into the corner is shorter)", "px")
+    max_edge_extrapolation_px: float = key(40.0, number(0.0, 4096.0),
+                                           "the faced edge's E_Y is its line extrapolated at most this far to M_X",
+                                           "px")
+
+    @property
+    def target_hsv(self) -> HsvRange:
+        return HsvRange(self.target_hsv_low, self.target_hsv_high)
+
+    @property
+    def gripper_hsv(self) -> HsvRange:
+        return HsvRange(self.gripper_hsv_low, self.gripper_hsv_high)
+
+    @property
+    def edge_hsv(self) -> HsvRange:
+        return HsvRange(self.edge_hsv_low, self.edge_hsv_high)
+
+    @property
+    def target_fringe_hsv(self) -> HsvRange:
+        return HsvRange(self.target_fringe_hsv_low, self.target_fringe_hsv_high)
+
+    def with_colours(self, **ranges: HsvRange) -> VisionConfig:
+        """This configuration with the colour ranges of some cues replaced
+        (``with_colours(target=HsvRange(...))``; the cues are :data:`CUES`)."""
+        unknown = set(ranges) - set(CUES)
+        if unknown:
+            raise ValueError(f"unknown cues {sorted(unknown)}; known: {', '.join(CUES)}")
+        changes: dict[str, tuple[int, int, int]] = {}
+        for cue, colour in ranges.items():
+            changes[f"{cue}_hsv_low"], changes[f"{cue}_hsv_high"] = colour.lower, colour.upper
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+    def validate(self, prefix: str, problems: Problems) -> None:
+        """Checks across the section's keys (the spec toolkit's hook; each only when its keys
+        parsed): the pads' separations in order; no range's S or V above its upper end (the hue
+        may wrap: red's 176..6)."""
+        low_key, high_key = join(prefix, "min_pad_separation"), join(prefix, "max_pad_separation")
+        if problems.usable(low_key, high_key) and not self.min_pad_separation < self.max_pad_separation:
+            problems.add(low_key, f"{num(self.min_pad_separation)} must be below {high_key} "
+                                  f"({num(self.max_pad_separation)})")
+        for cue in CUES:
+            low_key, high_key = join(prefix, f"{cue}_hsv_low"), join(prefix, f"{cue}_hsv_high")
+            low, high = getattr(self, f"{cue}_hsv_low"), getattr(self, f"{cue}_hsv_high")
+            if problems.usable(low_key, high_key) and not (low[1] <= high[1] and low[2] <= high[2]):
+                problems.add(low_key, f"{shown(list(low))}: S and V must not exceed {high_key}'s {shown(list(high))}")
 
     def __post_init__(self) -> None:
         if self.coarse_step < 1 or self.edge_column_step < 1:
@@ -893,6 +1033,7 @@ class Vision:
         return refined
 
 __all__ = [
+    "CUES",
     "CUT_BY_BORDER",
     "EDGE_SLOPE",
     "EDGE_Y",

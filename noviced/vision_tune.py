@@ -17,11 +17,9 @@ room (docs/configuration.md, README "Tuning vision on real cameras").
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 from collections.abc import Sequence
-from typing import Any
 
 import cv2
 import numpy as np
@@ -32,11 +30,10 @@ from noviced.vision import HsvRange, ImageFeatures, Vision, VisionConfig
 log = logging.getLogger(__name__)
 
 # Loose search ranges: wide in hue around each cue's nominal colour, low saturation and value.
-LOOSE = dataclasses.replace(
-    VisionConfig(),
-    target_hsv=HsvRange((168, 110, 30), (9, 255, 255)),
-    gripper_hsv=HsvRange((38, 80, 25), (80, 255, 255)),
-    edge_hsv=HsvRange((18, 110, 40), (40, 255, 255)),
+LOOSE = VisionConfig().with_colours(
+    target=HsvRange((168, 110, 30), (9, 255, 255)),
+    gripper=HsvRange((38, 80, 25), (80, 255, 255)),
+    edge=HsvRange((18, 110, 40), (40, 255, 255)),
 )
 HUE_MARGIN = 3
 SV_MARGIN = 40
@@ -116,12 +113,11 @@ def fit(images: Sequence[np.ndarray]) -> tuple[VisionConfig, dict[str, int]]:
     found = {cue: len(chunks) for cue, chunks in gathered.items()}
     if not any(found.values()):
         raise TuneError("no cue found in any frame: is the gripper, the target or the edge in view?")
-    changes: dict[str, Any] = {}
-    for cue, field_name, wraps in (("target", "target_hsv", True), ("gripper", "gripper_hsv", False),
-                                   ("edge", "edge_hsv", False)):
+    changes: dict[str, HsvRange] = {}
+    for cue, wraps in (("target", True), ("gripper", False), ("edge", False)):
         if gathered[cue]:
-            changes[field_name] = fit_range(np.concatenate(gathered[cue]), wraps)
-    return dataclasses.replace(VisionConfig(), **changes), found
+            changes[cue] = fit_range(np.concatenate(gathered[cue]), wraps)
+    return VisionConfig().with_colours(**changes), found
 
 
 def snippet(config: VisionConfig) -> str:

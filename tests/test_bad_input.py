@@ -248,7 +248,7 @@ def networks(**roles: PredictingNet) -> Networks:
 def robot_with(base: RecordingBase, arm: RecordingArm, vision: SeenVision,
                config: ControllerConfig | None = None) -> Robot:
     cameras: Any = FakeCameras()
-    return Robot(base, arm, cameras, vision, config or configuration.controller_config(CFG))  # type: ignore[arg-type]
+    return Robot(base, arm, cameras, vision, config or CFG.controller)  # type: ignore[arg-type]
 
 
 def base_limits(cfg: configuration.Config = CFG) -> Any:
@@ -763,7 +763,7 @@ def test_check_args_refuses_unknown_keys_before_it_judges_values(args: dict[str,
 
 
 # -- limits before the wire when a network predicts the motion -------------------------------------
-REACH_BOUNDS = configuration.controller_config(CFG).bounds()
+REACH_BOUNDS = CFG.controller.bounds()
 WILD = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-400.0, 400.0))
 JOINTS3 = st.one_of(
     st.tuples(*(around(lo, hi, lookalikes=False) for lo, hi in REACH_BOUNDS)).map(list),

@@ -3,6 +3,7 @@ key, several errors at once, the mappings onto drivers and controller, credentia
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import logging
@@ -55,7 +56,7 @@ def test_the_docs_key_tables_are_the_schemas(tmp_path: Path) -> None:
     assert text.count("<!-- reference: ") == len(config.REFERENCE_TABLES) == 2
     assert config.with_reference(text) == text, "run python -m noviced.config --reference docs/configuration.md"
     every = config.reference_table("every")
-    assert "| `controller.navigation.search_legs` | integer | `8` | 1..50 |" in every
+    assert "| `controller.navigation.bumper_retries` | integer | `3` | 0..20 |" in every
     assert "| `auth.users[].name` | string | (required) | `[A-Za-z0-9_.@-]{1,64}` |" in every
     assert "devices.cameras.frame_rate_hz" in config.reference_table("virtual") and "frame_rate_hz" not in every
     stale = tmp_path / "configuration.md"
@@ -309,19 +310,27 @@ def test_every_numeric_key_names_itself_on_a_wrong_type(key: str, interface: str
 
 
 # -- mapping onto the controller and the drivers --------------------------------------------
-def test_controller_and_navigation_defaults_match_the_dataclasses() -> None:
+def test_the_controller_section_is_the_controllers_own_config() -> None:
     from noviced.master import NavigationConfig
     from noviced.robot import ControllerConfig
 
-    assert config.controller_config(config.default()) == ControllerConfig()
-    assert config.navigation_config(config.default()) == NavigationConfig()
-    cfg = config.from_dict({"controller": {"approach_step_mm": 40, "rotor_deg": [-20, 20],
-                                           "navigation": {"search_legs": 3}},
+    assert type(config.default().controller) is ControllerConfig
+    assert config.default().controller == ControllerConfig()
+    assert config.default().controller.navigation == NavigationConfig()
+    cfg = config.from_dict({"controller": {"approach_step_mm": 40, "rotor_deg": [-20, 20], "probe_deg": 2.5,
+                                           "navigation": {"search_legs": 3, "bumper_retries": 1}},
                             "devices": {"arm": {"speed_pct": 30}}})
-    ctl = config.controller_config(cfg)
-    assert (ctl.approach_step_mm, ctl.rotor_deg, ctl.arm_speed_pct) == (40.0, (-20.0, 20.0), 30)
+    ctl = cfg.controller
+    assert (ctl.approach_step_mm, ctl.rotor_deg, ctl.probe_deg) == (40.0, (-20.0, 20.0), 2.5)
     assert ctl.bounds()[0] == (-20.0, 20.0)
-    assert config.navigation_config(cfg).search_legs == 3
+    assert (ctl.navigation.search_legs, ctl.navigation.bumper_retries) == (3, 1)
+    # One source for the arm's speed: the arm's own section (the daemon sets it when the arm opens).
+    assert cfg.devices.arm.speed_pct == 30 and not hasattr(ctl, "arm_speed_pct")
+    # Every field of the runtime classes is a key of the file, with a documented meaning.
+    documented = {info.key for info in config.schema()}
+    for prefix, cls in (("controller", ControllerConfig), ("controller.navigation", NavigationConfig)):
+        for f in dataclasses.fields(cls):
+            assert f"{prefix}.{f.name}" in documented or f.name == "navigation", f.name
 
 
 def test_driver_options_fit_the_open_signatures_and_defaults() -> None:
@@ -439,15 +448,50 @@ def test_check_command_exit_codes(tmp_path: Path) -> None:
 
 
 # -- the vision's thresholds ------------------------------------------------------------------
-def test_vision_keys_map_onto_the_vision_config() -> None:
-    from noviced.vision import HsvRange, VisionConfig
+def test_the_vision_section_is_the_visions_own_config() -> None:
+    from noviced.vision import HsvRange, Vision, VisionConfig
 
-    assert config.vision_config(config.default()) == VisionConfig()
+    assert type(config.default().vision) is VisionConfig and config.default().vision == VisionConfig()
     cfg = config.from_dict({"vision": {"target_hsv_low": [170, 120, 40], "max_pad_area_frac": 0.01,
-                                       "max_edge_slope": 0.8}})
-    vision = config.vision_config(cfg)
+                                       "max_edge_slope": 0.8, "target_fringe_hsv_high": [20, 255, 255],
+                                       "max_fringe_fraction": 0.5, "min_pad_px": 20, "coarse_step": 2,
+                                       "gripper_point": "union", "single_pad_blob": True}})
+    vision = cfg.vision
     assert vision.target_hsv == HsvRange((170, 120, 40), (6, 255, 255))
+    assert vision.target_fringe_hsv == HsvRange((150, 170, 30), (20, 255, 255))
     assert vision.max_pad_area_frac == 0.01 and vision.max_edge_slope == 0.8
+    assert (vision.max_fringe_fraction, vision.min_pad_px, vision.coarse_step) == (0.5, 20, 2)
+    assert (vision.gripper_point, vision.single_pad_blob) == ("union", True)
+    assert Vision(vision).config is vision  # what the daemon hands its one Vision
+    # The colour ranges keep the file's low/high keys; with_colours sets both from a range.
+    assert VisionConfig().with_colours(edge=HsvRange((1, 2, 3), (4, 5, 6))).edge_hsv_low == (1, 2, 3)
+    documented = {info.key for info in config.schema()}
+    assert all(f"vision.{f.name}" in documented for f in dataclasses.fields(VisionConfig))
+
+
+def test_every_configuration_the_repository_shows_still_loads() -> None:
+    """The example file and the daemon configuration snippets of the README and the docs."""
+    import tomllib
+
+    assert config.load(EXAMPLE) == config.default()
+    snippets = [block for doc in (REPO / "README.md", DOC)
+                for block in re.findall(r"```toml\n(.*?)```", doc.read_text(), re.DOTALL)]
+    assert len(snippets) >= 3
+    for snippet in snippets:
+        config.from_dict(tomllib.loads(snippet))
+
+
+def test_bad_controller_keys_are_named() -> None:
+    assert only_problem({"controller": {"probe_deg": 0}}) == \
+        "config key controller.probe_deg: 0 is out of range (0, 10]"
+    assert only_problem({"controller": {"navigation": {"bumper_retries": -1}}}) == \
+        "config key controller.navigation.bumper_retries: -1 is out of range 0..20"
+    assert only_problem({"controller": {"turn_training_deg": [-30, 10]}}).startswith(
+        "config key controller.turn_training_deg: [-30, 10] is out of range -20..20")
+    assert only_problem({"controller": {"navigation": {"accept_offset_px": "wide"}}}).startswith(
+        "config key controller.navigation.accept_offset_px: expected a number")
+    assert only_problem({"controller": {"arm_speed_pct": 50}}).startswith(
+        "config key controller.arm_speed_pct: unknown key")  # the arm's speed is devices.arm.speed_pct
 
 
 def test_bad_vision_keys_are_named() -> None:
@@ -456,3 +500,8 @@ def test_bad_vision_keys_are_named() -> None:
     assert "even" in only_problem({"vision": {"pad_closing_px": 4}})
     assert "vision.min_pad_separation" in only_problem({"vision": {"min_pad_separation": 20.0}})
     assert "S and V" in only_problem({"vision": {"edge_hsv_low": [20, 150, 60], "edge_hsv_high": [34, 100, 255]}})
+    assert only_problem({"vision": {"gripper_point": "centroid"}}) == \
+        'config key vision.gripper_point: "centroid" is not one of midpoint, union'
+    assert only_problem({"vision": {"coarse_step": 0}}) == "config key vision.coarse_step: 0 is out of range 1..32"
+    assert only_problem({"vision": {"single_pad_blob": 1}}).startswith(
+        "config key vision.single_pad_blob: expected true or false")

@@ -210,8 +210,8 @@ def test_vision_tune_fits_thresholds_that_find_the_cues(tmp_path: Path, capsys: 
         rig.close()
     assert vision_tune.main(frames) == 0
     out = capsys.readouterr()
-    fitted = config.vision_config(config.from_dict(tomllib.loads(out.out)))
-    assert fitted != config.vision_config(config.default())  # fitted, not the defaults echoed
+    fitted = config.from_dict(tomllib.loads(out.out)).vision
+    assert fitted != config.default().vision  # fitted, not the defaults echoed
     vision = Vision(fitted)
     for path, (points, edge) in zip(frames, truths):
         features = vision.features(cv2.imread(path))
