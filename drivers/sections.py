@@ -177,10 +177,11 @@ def arm_limits(section: ArmSection) -> JointLimits:
 
 # -- the cameras ----------------------------------------------------------------------------
 def width() -> Any:
-    return key(256, integer(16, 4096), "image width requested (the networks are sized for 256)", "px")
+    return key(256, integer(16, 4096), "image width requested, and the networks' image width", "px")
 
 
-def height(doc: str = "image height requested; none: 3/4 of the width (a stream sends its own)") -> Any:
+def height(doc: str = "image height requested, and the networks' (none: 3/4 of the width requested, a stream "
+                      "sends its own; the networks assume the rig's 240)") -> Any:
     return key(None, OrNone(integer(16, 4096)), doc, "px")
 
 

@@ -6,7 +6,9 @@ each key's type, default, allowed range and meaning kept beside its field), the 
 across sections, and the file's documentation (``docs/configuration.md``'s tables, made
 from the schema; ``systemd/noviced.example.toml``). Every other section is declared by its
 consumer and used as parsed: ``[controller]`` is ``noviced.robot.ControllerConfig`` (with
-its ``NavigationConfig``), ``[vision]`` ``noviced.vision.VisionConfig``; each
+its ``NavigationConfig``), ``[vision]`` ``noviced.vision.VisionConfig``, ``[networks]``
+``noviced.nets.NetworksConfig`` (the networks' image size is the cameras',
+:func:`image_size`); each
 ``[devices.*]`` table is the section class of the backend its ``interface`` key names
 (``drivers.registry``; the keys every backend of a kind shares, such as the limits, are
 ``drivers.sections``), opened by ``drivers.registry.open_base`` & co. The declaration and
@@ -66,6 +68,7 @@ from drivers.spec import unknown as _spec_unknown
 from drivers.spec import walk as _walk_keys
 from drivers.spec import wrong_type as _wrong_type
 from noviced import NovicedError
+from noviced.nets import DEFAULT_IMAGE_SIZE, NetworksConfig
 from noviced.robot import ControllerConfig
 from noviced.vision import VisionConfig
 
@@ -91,6 +94,7 @@ __all__ = [
     "default",
     "for_rig",
     "from_dict",
+    "image_size",
     "load",
     "main",
     "read_credentials",
@@ -342,6 +346,7 @@ class Config:
     devices: Devices = _section(Devices, "the devices")
     controller: ControllerConfig = _section(ControllerConfig, "the learned controller")
     vision: VisionConfig = _section(VisionConfig, "the vision's thresholds")
+    networks: NetworksConfig = _section(NetworksConfig, "the networks' hidden-layer sizes")
     loop: LoopSettings = _section(LoopSettings, "the control loop")
     publish: PublishSettings = _section(PublishSettings, "state publishing")
     zenoh: ZenohSettings = _section(ZenohSettings, "Zenoh")
@@ -588,6 +593,14 @@ def for_rig(cfg: Config, info: Mapping[str, Any]) -> Config:
         else:
             log.info("config key devices.%s.interface: %s, not on the rig", name, section.interface)
     return dataclasses.replace(cfg, devices=dataclasses.replace(devices, **pointed))
+
+
+def image_size(cfg: Config) -> tuple[int, int]:
+    """The image size (columns, rows) the networks are built for: ``devices.cameras.width`` x
+    ``height``. With ``height`` none (the camera's own: a stream sends its size, the rig's
+    cameras 240 rows) the rows are ``noviced.nets.DEFAULT_IMAGE_SIZE``'s."""
+    cams = cfg.devices.cameras
+    return cams.width, cams.height if cams.height is not None else DEFAULT_IMAGE_SIZE[1]
 
 
 def data_path(cfg: Config, environ: Mapping[str, str] | None = None) -> Path:

@@ -58,6 +58,7 @@ from noviced.devices import Devices, answered
 from noviced.feeds import VisionFeed
 from noviced.jobs import Job, JobRunner
 from noviced.master import NETWORKS, Controller, TrainingPlan, plain
+from noviced.nets import PAPER_SIZES
 from noviced.robot import Robot
 from noviced.skills import Result
 from noviced.training import target_vector
@@ -105,10 +106,24 @@ def watchdog_interval_s(default_s: float = 1.0) -> float:
 
 
 def store_fingerprint(cfg: configuration.Config) -> str:
-    """What the stored networks depend on: the arm's joint limits and the cameras' size (a
-    store written under another fingerprint is refused on load)."""
+    """What the stored networks depend on: the arm's joint limits, the cameras' size (the
+    networks' image size, ``config.image_size``) and the networks' hidden-layer sizes; a
+    store written under another fingerprint is refused on load. The hidden sizes appear only
+    where they differ from the paper's, so a store written before they were configurable
+    still loads."""
     arm, cams = cfg.devices.arm, cfg.devices.cameras
-    return f"{FINGERPRINT_PREFIX}:{asdict(arm.joint_limits_deg)}:{cams.width}x{cams.height}"
+    fingerprint = f"{FINGERPRINT_PREFIX}:{asdict(arm.joint_limits_deg)}:{cams.width}x{cams.height}"
+    if cfg.networks != PAPER_SIZES:
+        fingerprint += ":hidden " + " ".join(f"{name}={units}" for name, units in cfg.networks.hidden().items())
+    return fingerprint
+
+
+def controller_for(cfg: configuration.Config, robot: Robot) -> Controller:
+    """The daemon's controller on ``robot``: its networks for the configured image size and
+    hidden-layer sizes, stored in the data directory under :func:`store_fingerprint` (not
+    loaded yet)."""
+    return Controller(robot, configuration.data_path(cfg), fingerprint=store_fingerprint(cfg),
+                      image_size=configuration.image_size(cfg), sizes=cfg.networks)
 
 
 class LoopTiming:
@@ -217,7 +232,7 @@ class Daemon:
         assert devices.base is not None and devices.arm is not None and devices.cameras is not None
         vision = Vision(cfg.vision)
         self.robot = Robot(devices.base, devices.arm, devices.cameras, vision, cfg.controller)
-        controller = Controller(self.robot, configuration.data_path(cfg), fingerprint=store_fingerprint(cfg))
+        controller = controller_for(cfg, self.robot)
         try:
             self.loaded = controller.load(adopt=False)
         except BaseException:

@@ -333,6 +333,56 @@ def test_the_controller_section_is_the_controllers_own_config() -> None:
             assert f"{prefix}.{f.name}" in documented or f.name == "navigation", f.name
 
 
+def test_the_networks_section_and_the_image_size_reach_the_daemons_networks(tmp_path: Path) -> None:
+    from noviced.daemon import controller_for, store_fingerprint
+    from noviced.nets import DEFAULT_IMAGE_SIZE, PAPER_SIZES, NetworksConfig
+    from noviced.robot import Robot
+    from noviced.vision import Vision
+
+    assert config.default().networks == PAPER_SIZES == NetworksConfig()
+    assert config.image_size(config.default()) == DEFAULT_IMAGE_SIZE == (256, 240)
+    cfg = config.from_dict({"data_dir": str(tmp_path), "networks": {"reaching_hidden": 24, "approaching_hidden": 5},
+                            "devices": {"cameras": {"width": 320, "height": 200}}})
+    assert (cfg.networks.reaching_hidden, cfg.networks.approaching_hidden, cfg.networks.adjusting_hidden) == (24, 5, 16)
+    assert config.image_size(cfg) == (320, 200)
+    robot = Robot(base=None, arm=None, cameras=None, vision=Vision(), config=cfg.controller)  # type: ignore[arg-type]
+    with controller_for(cfg, robot) as controller:
+        assert controller.fingerprint == store_fingerprint(cfg)
+        assert controller.store is not None and controller.store.data_dir == tmp_path
+        nets = controller.nets
+        assert (nets.reaching.hidden, nets.approaching.hidden, nets.adjusting.hidden) == ([24], [5], [16])
+        assert nets.reaching.in_scaler.hi.tolist() == [319.0, 199.0, 319.0, 199.0]
+        assert nets.approaching.in_scaler.hi.tolist() == [199.0, 199.0]
+    # Only the width given: the networks keep the rig's 240 rows.
+    assert config.image_size(config.from_dict({"devices": {"cameras": {"width": 320}}})) == (320, 240)
+    assert only_problem({"networks": {"reaching_hidden": 0}}) == \
+        "config key networks.reaching_hidden: 0 is out of range 1..256"
+    assert only_problem({"networks": {"adjusting_hidden": 16.5}}) == \
+        "config key networks.adjusting_hidden: expected an integer, got float 16.5"
+    assert only_problem({"networks": {"hidden": 16}}).startswith("config key networks.hidden: unknown key")
+
+
+def test_the_store_fingerprint_changes_with_the_network_and_image_sizes() -> None:
+    """A store trained at other sizes is refused on load, not taken as if it fitted; the
+    default configuration's fingerprint is what it was before the sizes were configurable
+    (stores trained then still load)."""
+    from noviced.daemon import store_fingerprint
+    from noviced.nets import NetworksConfig
+
+    default = store_fingerprint(config.default())
+    limits = ("{'waist': (-175.0, 175.0), 'shoulder': (-90.0, 110.0), 'elbow': (-125.0, 125.0), "
+              "'wrist_pitch': (-110.0, 110.0), 'wrist_roll': (-180.0, 180.0)}")
+    assert default == f"noviced:{limits}:256xNone"
+    changes = [{"devices": {"cameras": {"width": 320}}}, {"devices": {"cameras": {"height": 240}}},
+               {"devices": {"cameras": {"height": 200}}},
+               *({"networks": {f"{name}_hidden": 7}} for name in NetworksConfig().hidden()),
+               {"devices": {"arm": {"joint_limits_deg": {"waist": [-90, 90]}}}}]
+    prints = [store_fingerprint(config.from_dict(change)) for change in changes]
+    assert default not in prints and len(set(prints)) == len(prints), prints
+    # What does not size the networks leaves it alone.
+    assert store_fingerprint(config.from_dict({"vision": {"coarse_step": 2}, "robot": "lab-2"})) == default
+
+
 def test_driver_options_fit_the_open_signatures_and_defaults() -> None:
     """Each real backend's section maps onto its driver's open() with the driver's own defaults."""
     from drivers.camera import StereoCamera

@@ -74,7 +74,8 @@ class VirtualCameraSection:
 
     interface: str = interface_key(INTERFACE, "the cameras' backend")
     width: int = sections.width()
-    height: int | None = sections.height("image height; none: 3/4 of the width")
+    height: int | None = sections.height("image height, and the networks' (none: 3/4 of the width; the networks "
+                                         "assume 240)")
     frame_rate_hz: float = key(30.0, number(1.0, 240.0), "frames per second of each camera", "Hz")
 
     def open(self) -> VirtualCameras:

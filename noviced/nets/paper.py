@@ -38,8 +38,8 @@ log = logging.getLogger(__name__)
 DEFAULT_IMAGE_SIZE = (256, 240)  # (columns, rows): the paper's 256 columns; the rig's rows
 
 
-def _hidden(default: int, net: str) -> Any:
-    return key(default, integer(1, 256), f"hidden units of the {net} network", "units")
+def _hidden(default: int, net: str, shape: str) -> Any:
+    return key(default, integer(1, 256), f"hidden units H of the {net} network ({shape})", "units")
 
 
 @dataclass(frozen=True)
@@ -48,14 +48,14 @@ class NetworksConfig:
     and reaching's 16, the others are choices (``noviced.nets``). A store trained with other
     sizes is refused on load (they are part of the daemon's store fingerprint)."""
 
-    approaching_hidden: int = _hidden(3, "approaching (2-H-1: edge heights -> may approach; the paper's 3)")
-    centering_hidden: int = _hidden(4, "centering (2-H-1: centre errors -> rotation)")
-    paralleling_hidden: int = _hidden(4, "paralleling (2-H-1: slope errors -> rotation)")
-    reaching_hidden: int = _hidden(16, "reaching (4-H-3: target in both images -> joints; the paper's 16)")
-    adjusting_hidden: int = _hidden(16, "adjusting (8-H-3: gripper and its desired change -> joint increments; "
-                                        "as wide as reaching)")
-    centering_gaussian_hidden: int = _hidden(8, "Gaussian-output centering comparison (2-H-15)")
-    paralleling_gaussian_hidden: int = _hidden(8, "Gaussian-output paralleling comparison (2-H-15)")
+    approaching_hidden: int = _hidden(3, "approaching", "2-H-1: edge heights -> may approach; the paper's 3")
+    centering_hidden: int = _hidden(4, "centering", "2-H-1: centre errors -> rotation")
+    paralleling_hidden: int = _hidden(4, "paralleling", "2-H-1: slope errors -> rotation")
+    reaching_hidden: int = _hidden(16, "reaching", "4-H-3: target in both images -> joints; the paper's 16")
+    adjusting_hidden: int = _hidden(16, "adjusting", "8-H-3: gripper and its desired change -> joint increments; "
+                                                     "as wide as reaching")
+    centering_gaussian_hidden: int = _hidden(8, "Gaussian-output centering comparison", "2-H-15")
+    paralleling_gaussian_hidden: int = _hidden(8, "Gaussian-output paralleling comparison", "2-H-15")
 
     def hidden(self) -> dict[str, int]:
         """Hidden units by network name (``approaching``, ..., ``paralleling_gaussian``)."""
@@ -63,6 +63,7 @@ class NetworksConfig:
 
 
 PAPER_SIZES = NetworksConfig()
+
 # Placeholder sweep ranges (rig convention: shoulder elevation from the horizontal, elbow
 # relative to the upper arm, negative = elbow up). The reaching procedure passes its own.
 DEFAULT_JOINT_RANGES_DEG = ((-25.0, 25.0), (20.0, 80.0), (-110.0, -40.0))
