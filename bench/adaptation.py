@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench.common import FINGERPRINT, ensure_trained, take_collisions
+from bench.common import FINGERPRINT, copy_of, ensure_trained, take_collisions
 from bench.plots import pyplot, save
 from noviced.master import Controller, DockResult
 from noviced.robot import Robot, open_robot
@@ -67,9 +67,9 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
                            "unit": {"first_reach_error_px": "px (paper eq. 1, mean of both images)",
                                     "wall_s": "s", "robot_s": "s of robot time"}}
     for seed in scenes:
-        controller = Controller(robot, store_dir, fingerprint=FINGERPRINT, seed=seed)
+        # Each scene starts from the trained state: its controller learns on a copy of the store.
+        controller = Controller(robot, copy_of(store_dir), fingerprint=FINGERPRINT, seed=seed)
         controller.load()
-        controller.keep_in_memory()  # each scene starts from the trained state
         rig.reset_cameras()
         rig.rotate_camera("left", "y", 4.0)
         rig.rotate_camera("right", "x", 4.0)

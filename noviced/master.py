@@ -216,14 +216,6 @@ class Controller:
         if self.store is not None:
             self.store.save(self.nets.all(), self.fingerprint)
 
-    def keep_in_memory(self) -> None:
-        """Learn in memory only from now on: nothing more is journaled or saved, so the
-        stored state stays as it is (a trial that must not change it)."""
-        if self.store is not None:
-            self.store.journal.detach(self.nets.all())
-            self.store.journal.close()
-            self.store = None
-
     def load(self, adopt: bool = False) -> bool:
         """Load the stored networks, then replay the sample journal on top of them (the
         samples taken since the last save; onto fresh networks when nothing was saved).

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 from collections.abc import Iterator
 
 import numpy as np
@@ -293,19 +294,23 @@ def test_restart_loads_the_store_and_reaches_as_well(trained, tmp_path):
         trained.robot.park()
 
 
-def test_adapts_to_knocked_cameras_within_three_sequences(trained):
+def test_adapts_to_knocked_cameras_within_three_sequences(trained, tmp_path):
     """Paper 7: the left camera turned 4° about y and the right 4° about x after training;
     with online training on, within three docking sequences the robot docks and grasps
-    with no corrective adjusting step. A controller loaded from the stored state adapts
-    (so the module's own controller is left as trained); the cameras are put back after."""
+    with no corrective adjusting step. A controller loaded from a copy of the stored state
+    adapts (so the module's own controller and its store are left as trained); the cameras
+    are put back after."""
     rig = trained.rig
     trained.controller.save()
-    adapting = Controller(trained.robot, trained.controller.store.data_dir, fingerprint=trained.fingerprint, seed=5)
+    # The stored, unperturbed state stays for the other tests: the adapting controller saves
+    # and journals into a throwaway copy of it.
+    scratch = tmp_path / "adapting"
+    shutil.copytree(trained.controller.store.data_dir, scratch)
+    adapting = Controller(trained.robot, scratch, fingerprint=trained.fingerprint, seed=5)
     sequences = []
     reasons: list[str] = []
     try:
         assert adapting.load()
-        adapting.keep_in_memory()  # the stored, unperturbed state stays for the other tests
         rig.rotate_camera("left", "y", 4.0)
         rig.rotate_camera("right", "x", 4.0)
         for _ in range(4):

@@ -246,22 +246,29 @@ def test_kill_9_at_random_moments_loses_at_most_the_sample_being_written(tmp_pat
     assert restarts_from_a_save > 40  # saves happened between the kills: snapshot + journal exercised
 
 
-def test_the_controller_loads_replays_and_can_keep_a_trial_out_of_the_store(tmp_path):
-    """Controller.load = saved state + journal; keep_in_memory stops journaling, so a trial
-    (a perturbed camera, say) leaves the stored state for the next loader as it was."""
+def test_the_controller_loads_replays_and_a_trial_on_a_copy_leaves_the_store_as_it_was(tmp_path):
+    """Controller.load = saved state + journal. A trial that must not change the stored state
+    (a perturbed camera, say) runs on a throwaway copy of the data directory: it loads and
+    learns as any controller does, its samples go to the copy's journal, and the next loader
+    of the original finds it as it was."""
+    import shutil
+
     from noviced.master import Controller
     from noviced.robot import Robot
     from noviced.vision import Vision
 
+    store, scratch = tmp_path / "store", tmp_path / "trial"
     robot = Robot(base=None, arm=None, cameras=None, vision=Vision())  # type: ignore[arg-type]
-    with Controller(robot, tmp_path, fingerprint=FP, seed=0, learn=False) as first:
+    with Controller(robot, store, fingerprint=FP, seed=0, learn=False) as first:
         first.nets.reaching.add([10, 20, 30, 40], [0, 60, -80], source="sweep")
         first.save()
         first.nets.reaching.add([110, 120, 130, 140], [1, 61, -79], source="online")  # journaled only
-    with Controller(robot, tmp_path, fingerprint=FP, seed=0, learn=False) as trial:
+    shutil.copytree(store, scratch)
+    with Controller(robot, scratch, fingerprint=FP, seed=0, learn=False) as trial:
         assert trial.load() and len(trial.nets.reaching.training_set) == 2
         assert trial.recovered is not None and trial.recovered.applied == 1
-        trial.keep_in_memory()
         trial.nets.reaching.add([200, 100, 210, 100], [20, 40, -50], source="online")
-    with Controller(robot, tmp_path, fingerprint=FP, seed=0, learn=False) as later:
+    with Controller(robot, store, fingerprint=FP, seed=0, learn=False) as later:
         assert later.load() and len(later.nets.reaching.training_set) == 2
+    with Controller(robot, scratch, fingerprint=FP, seed=0, learn=False) as trial_again:
+        assert trial_again.load() and len(trial_again.nets.reaching.training_set) == 3  # the trial's own
