@@ -758,7 +758,11 @@ class Controller:
     def _nav_drive(self, distance_mm: float, away: float, record: Callable) -> None:
         """Drive ``distance_mm`` along a table edge; after a bumper stop (the table nearer than
         planned), back off, side-step away from the table (a turn towards ``away``, +1 left,
-        a short drive, the turn back) and drive what is left of the leg along the heading."""
+        a short drive, the turn back) and drive what is left of the leg along the heading.
+        A leg that meets the table again runs towards it (its heading dead-reckoned a few
+        degrees off the edge's): each retry side-steps one ``bumper_backoff_mm`` further (with
+        a 10 mm navigation back-off, three 120 mm side-steps of one leg each met the table
+        again and the dock ended as a device fault)."""
         nav, base = self.navigation, self.robot.base
         start = base.odometry()
         for attempt in range(nav.bumper_retries + 1):
@@ -777,7 +781,7 @@ class Controller:
                 self._back_off_bumper(record, "navigation drive", nav.bumper_backoff_mm)
                 self._nav_turn(90.0 * away, record)
                 try:
-                    base.move(nav.bumper_backoff_mm, speed_mm_s=nav.speed_mm_s)
+                    base.move(nav.bumper_backoff_mm * (attempt + 1), speed_mm_s=nav.speed_mm_s)
                 except DeviceError as again:
                     # Driving away from the edge met it again (at a corner, the platform still
                     # touching): back off that too and drive the leg on from here.

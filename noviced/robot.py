@@ -62,8 +62,8 @@ class NavigationConfig:
                                  "back-off once a creep (or a search or approach step) touches the table", "mm")
     bumper_backoff_mm: float = key(120.0, number(0.0, 1000.0, lo_open=True),
                                    "back-off after a bumper stop on the way round (a drive also side-steps this "
-                                   "much away from the table), then the rest re-planned; a turn meeting the table "
-                                   "again backs off this much more each time", "mm")
+                                   "much away from the table), then the rest re-planned; a turn or a drive meeting "
+                                   "the table again backs off or side-steps this much more each time", "mm")
     bumper_retries: int = key(3, integer(0, 20),
                               "bumper stops backed off from in one motion before the dock ends with the fault")
 
