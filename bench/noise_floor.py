@@ -1,0 +1,220 @@
+"""Vision noise floor: how far the gripper's grasp point G and the target T wander between
+looks at a still scene, and where vision puts them against the rig's truth, in the images'
+pixels and, through the rig's camera models, in millimetres at the gripper.
+
+Run ``python -m bench.noise_floor [--quick] [--looks N] [--out DIR]``. Figures are measured
+and printed, nothing is asserted. ``DIR/noise_floor.json`` holds the raw measurements.
+
+How it is measured
+------------------
+* ``bench.reaching.Session``: the standard scene, the robot docked 950 mm from the table,
+  time scale 10, the real drivers and ``noviced.vision`` with its defaults, every realism
+  effect on (image noise, lighting, JPEG, distractors, cameras on their own clock).
+* Placements: ``bench.reaching.find_placements``'s regions (the target wholly on the table,
+  seen by both cameras, its true grasp posture inside the controller's bounds). At each, the
+  target is put there and the arm, gripper open, is moved to the true posture that holds the
+  grasp point ``HOVER_MM`` above the target's centre (``simrig.kinematics.grasp_posture``):
+  where an adjusting loop ends, with both pads and the target in view.
+* Then ``looks`` stereo pairs, each exposed after the previous one was taken (so no frame
+  counts twice), each through ``Vision.stereo``; nothing moves. Per placement and image:
+  - spread: the standard deviation of G and of T over the looks (u and v, px), and of the
+    reaching error (paper eq. 1, the mean of both images' G-T distances) that adjusting
+    compares with its threshold;
+  - bias: the mean of G (and of T) against the rig's true image point of the grasp point (the
+    middle of the finger pads) and of the target's centre.
+* Millimetres: the rig's camera models (``simrig.world`` cameras' ``project``) give each
+  image's 2 x 3 Jacobian of the image point (px per mm) at the true grasp point and at the
+  target's centre; a look's deviation in both images (4 numbers) is mapped to the 3-D
+  displacement that explains it best (least squares over both images' Jacobians: what a
+  stereo measurement of that point would read). The spread in mm is the RMS length of those
+  displacements about their mean; the bias in mm is the length of the displacement of the
+  mean look. The controller knows none of this geometry; the bench uses it to judge.
+* Looks where a feature is absent are counted (``absent``), never filled in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.reaching import REGIONS, SIDES, Session, find_placements
+from noviced.skills import reaching_error
+from simrig.kinematics import grasp_posture, world_to_arm
+
+HOVER_MM = 30.0  # the grasp point above the target's centre: both pads and the target in view
+QUICK_REGIONS = ("centre", "left", "bottom-right")
+STEP_MM = 1.0  # finite difference for the camera Jacobians
+_T0 = time.monotonic()
+
+
+def say(message: str) -> None:
+    sys.stderr.write(f"[noise_floor {time.monotonic() - _T0:5.0f} s] {message}\n")
+    sys.stderr.flush()
+
+
+def jacobians(session: Session, point_mm: np.ndarray) -> dict[str, np.ndarray]:
+    """Each camera's 2 x 3 Jacobian (px per mm) of the image point at ``point_mm`` (world)."""
+    pose = session.rig.base.true_pose()
+    out = {}
+    for side in SIDES:
+        cam = session.rig.world.cameras[side]
+        columns = []
+        for axis in range(3):
+            step = np.zeros(3)
+            step[axis] = STEP_MM
+            ahead, behind = cam.project(point_mm + step, pose), cam.project(point_mm - step, pose)
+            columns.append((np.asarray(ahead) - np.asarray(behind)) / (2 * STEP_MM))
+        out[side] = np.stack(columns, axis=1)
+    return out
+
+
+def stereo_mm(deviations: np.ndarray, jac: dict[str, np.ndarray]) -> np.ndarray:
+    """3-D displacements (mm) that best explain per-look image deviations (rows: left u, v,
+    right u, v) through both images' Jacobians."""
+    stacked = np.vstack([jac[side] for side in SIDES])  # 4 x 3
+    solution, *_ = np.linalg.lstsq(stacked, deviations.T, rcond=None)
+    return np.asarray(solution.T)
+
+
+def _spread_and_bias(looks: list[list[float]], truth: list[float], jac: dict[str, np.ndarray]) -> dict[str, Any]:
+    """``looks``: [left u, v, right u, v] per look; ``truth``: the same for the true point."""
+    seen = np.asarray(looks, dtype=float)
+    mean = seen.mean(axis=0)
+    about_mean = stereo_mm(seen - mean, jac)
+    bias = stereo_mm((mean - np.asarray(truth))[None, :], jac)[0]
+    return {
+        "looks": len(looks),
+        "std_px": {side: [round(float(v), 3) for v in seen[:, 2 * k:2 * k + 2].std(axis=0, ddof=1)]
+                   for k, side in enumerate(SIDES)},
+        "bias_px": {side: [round(float(v), 3) for v in (mean - np.asarray(truth))[2 * k:2 * k + 2]]
+                    for k, side in enumerate(SIDES)},
+        "spread_mm": round(float(np.sqrt((about_mean ** 2).sum(axis=1).mean())), 3),
+        "bias_mm": round(float(np.linalg.norm(bias)), 3),
+    }
+
+
+def measure_placement(session: Session, place: tuple[float, float], looks: int) -> dict[str, Any]:
+    rig, robot = session.rig, session.robot
+    truth = session.place_target(place)
+    centre = np.asarray(truth["target"]["position_mm"], dtype=float)
+    hover = centre + np.array([0.0, 0.0, HOVER_MM])
+    posture = grasp_posture(world_to_arm(hover, rig.base.true_pose(), rig.scene.arm), rig.scene.arm)
+    robot.set_arm(posture[:3])
+    session.shown()
+    truth = rig.truth()
+    images = truth["image"]
+    true_g = [float(v) for side in SIDES for v in images[side]["gripper"]]
+    true_t = [float(v) for side in SIDES for v in images[side]["target"]]
+    grip_point = np.asarray(truth["arm"]["grasp_point_mm"], dtype=float)
+    g_looks: list[list[float]] = []
+    t_looks: list[list[float]] = []
+    errors: list[float] = []
+    absent: dict[str, int] = {}
+    since = time.monotonic()
+    for _ in range(looks):
+        pair = session.cameras.grab(after=since)
+        since = max(pair.left.capture_time, pair.right.capture_time)
+        features = robot.vision.stereo(pair)
+        g = [features.left.gripper, features.right.gripper]
+        t = [features.left.target, features.right.target]
+        for name, points in (("gripper", g), ("target", t)):
+            if any(p is None for p in points):
+                absent[name] = absent.get(name, 0) + 1
+        if all(p is not None for p in g):
+            g_looks.append([float(v) for p in g for v in p])  # type: ignore[union-attr]
+        if all(p is not None for p in t):
+            t_looks.append([float(v) for p in t for v in p])  # type: ignore[union-attr]
+        if all(p is not None for p in g + t):
+            errors.append(reaching_error(g_looks[-1], t_looks[-1]))
+    out: dict[str, Any] = {
+        "table_mm": list(place), "hover_mm": HOVER_MM, "posture_deg": [round(float(j), 2) for j in posture[:3]],
+        "looks": looks, "absent": absent,
+        "true_error_px": round(reaching_error(true_g, true_t), 3),
+        "distance_true_mm": round(float(np.linalg.norm(grip_point - centre)), 2),
+    }
+    if len(g_looks) >= 2:
+        out["gripper"] = _spread_and_bias(g_looks, true_g, jacobians(session, grip_point))
+    if len(t_looks) >= 2:
+        out["target"] = _spread_and_bias(t_looks, true_t, jacobians(session, centre))
+    if len(errors) >= 2:
+        out["error_px"] = {"mean": round(float(np.mean(errors)), 3), "std": round(float(np.std(errors, ddof=1)), 3)}
+    return out
+
+
+def summarize(raw: dict[str, Any]) -> dict[str, Any]:
+    """Means over the placements that measured each figure, with how many did."""
+    rows = list(raw["placements"].values())
+
+    def mean_of(path: tuple[str, str]) -> dict[str, Any]:
+        values = [r[path[0]][path[1]] for r in rows if path[0] in r]
+        return {"mean": round(float(np.mean(values)), 3) if values else None, "n": len(values)}
+
+    error_std = [r["error_px"]["std"] for r in rows if "error_px" in r]
+    return {
+        "gripper_spread_mm": mean_of(("gripper", "spread_mm")),
+        "gripper_bias_mm": mean_of(("gripper", "bias_mm")),
+        "target_spread_mm": mean_of(("target", "spread_mm")),
+        "target_bias_mm": mean_of(("target", "bias_mm")),
+        "error_std_px": {"mean": round(float(np.mean(error_std)), 3) if error_std else None, "n": len(error_std)},
+        "placements": len(rows),
+        "looks_per_placement": raw["looks"],
+    }
+
+
+def run(out_dir: Path, regions: tuple[str, ...], looks: int) -> dict[str, Any]:
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        session = Session(Path(tmp))
+        try:
+            placements = find_placements(session.rig, session.robot, regions)
+            measured = {}
+            for region, placement in placements.items():
+                place = (float(placement["table_mm"][0]), float(placement["table_mm"][1]))
+                measured[region] = measure_placement(session, place, looks)
+                row = measured[region]
+                say(f"{region:>13}: G spread {row.get('gripper', {}).get('spread_mm', math.nan):.2f} mm, "
+                    f"bias {row.get('gripper', {}).get('bias_mm', math.nan):.2f} mm; "
+                    f"T spread {row.get('target', {}).get('spread_mm', math.nan):.2f} mm, "
+                    f"bias {row.get('target', {}).get('bias_mm', math.nan):.2f} mm; "
+                    f"error {row.get('error_px', {}).get('std', math.nan):.2f} px std; absent {row['absent']}")
+            session.robot.park()
+        finally:
+            session.close()
+    raw: dict[str, Any] = {"looks": looks, "regions": list(regions), "hover_mm": HOVER_MM, "placements": measured,
+                           "wall_time_s": round(time.monotonic() - started, 1)}
+    raw["summary"] = summarize(raw)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "noise_floor.json"
+    path.write_text(json.dumps(raw, indent=1))
+    raw["_path"] = str(path)
+    return raw
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.noise_floor", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help=f"regions {', '.join(QUICK_REGIONS)} only")
+    parser.add_argument("--looks", type=int, default=30, help="looks per placement (default 30)")
+    parser.add_argument("--out", type=Path, default=Path("bench/out"), help="where noise_floor.json goes")
+    args = parser.parse_args(argv)
+    if args.looks < 2:
+        parser.error("--looks must be at least 2")
+    raw = run(args.out, QUICK_REGIONS if args.quick else tuple(REGIONS), args.looks)
+    summary = raw["summary"]
+    say(f"\nnoise floor over {summary['placements']} placements x {summary['looks_per_placement']} looks:")
+    for name, value in summary.items():
+        if isinstance(value, dict):
+            say(f"  {name}: {value['mean']} (n={value['n']})")
+    say(f"JSON: {raw['_path']}   wall time {raw['wall_time_s']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
