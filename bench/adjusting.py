@@ -219,6 +219,7 @@ def train_seed(session: Session, store_reaching: Network, seed: int, sizes: tupl
             net.train(plan.train_steps["adjusting"], np.random.default_rng(1000 * seed + 100 + size))
             info["adjusting"][str(size)] = {"perturbations": size // 2, "samples": len(net.training_set),
                                             "motions": report.motions, "rejected": dict(report.rejected),
+                                            "skipped": dict(report.skipped),
                                             "collect_s": round(collect_s, 1),
                                             "train_s": round(time.monotonic() - t1, 1),
                                             "fit_rms_deg": round(net.error(), 3)}

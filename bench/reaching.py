@@ -331,7 +331,8 @@ def train_seed(session: Session, seed: int, sizes: tuple[int, ...], steps: int) 
         say(f"seed {seed}: warning: sweep samples not matched to the Halton sequence; prefixes in visiting order")
         order, prefix_order = list(range(len(recorder.samples))), "visiting order"
     info: dict[str, Any] = {"seed": seed, "collected": report.samples, "motions": report.motions,
-                            "looks": report.looks, "rejected": dict(report.rejected), "sweep_s": round(sweep_s, 1),
+                            "looks": report.looks, "rejected": dict(report.rejected), "skipped": dict(report.skipped),
+                            "sweep_s": round(sweep_s, 1),
                             "prefix_order": prefix_order,
                             "nets": {}}
     nets = {}
@@ -345,7 +346,8 @@ def train_seed(session: Session, seed: int, sizes: tuple[int, ...], steps: int) 
         info["nets"][str(size)] = {"samples_kept": len(net.training_set), "train_s": round(time.monotonic() - t1, 1)}
         nets[size] = net
     say(f"seed {seed}: {report.samples} postures in {sweep_s:.0f} s ({report.motions} moves, "
-        f"rejected {dict(report.rejected)}); nets trained {steps} steps each")
+        f"motions without a sample {dict(report.rejected)}, not tried {dict(report.skipped)}); nets trained {steps} "
+        f"steps each")
     return nets, info
 
 

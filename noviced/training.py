@@ -40,7 +40,8 @@ class TrainingReport:
     wanted: int
     motions: int = 0
     looks: int = 0
-    rejected: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)  # motions made that gave no sample, by why
+    skipped: dict[str, int] = field(default_factory=dict)  # candidates not moved to, by why
     # Approaching: how far ahead of the start, along the start heading, the closest legal
     # position was found (mm); where the other procedures can see the table edge well.
     closest_legal_mm: float | None = None
@@ -49,6 +50,35 @@ class TrainingReport:
 
     def reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1
+
+    def skip(self, why: str) -> None:
+        self.skipped[why] = self.skipped.get(why, 0) + 1
+
+
+class VisibilityMemory:
+    """Which sweep postures showed the gripper in both images, to predict a posture's before
+    moving there: one whose ``neighbours`` nearest visited postures, all within ``radius``
+    (joints scaled by their bounds' spans), showed it in neither sweep look is predicted
+    unseen. Far from every visited posture nothing is predicted, so unexplored parts of the
+    ranges are still tried. Only this sweep's own looks count: after a camera is knocked the
+    old ones would be wrong."""
+
+    def __init__(self, bounds: list[tuple[float, float]], neighbours: int = 3, radius: float = 0.2) -> None:
+        self.span = np.array([hi - lo for lo, hi in bounds], dtype=float)
+        self.neighbours, self.radius = neighbours, radius
+        self.postures: list[np.ndarray] = []
+        self.seen: list[bool] = []
+
+    def add(self, joints: list[float], seen: bool) -> None:
+        self.postures.append(np.asarray(joints, dtype=float) / self.span)
+        self.seen.append(seen)
+
+    def predicted_unseen(self, joints: list[float]) -> bool:
+        if len(self.postures) < self.neighbours:
+            return False
+        distance = np.linalg.norm(np.stack(self.postures) - np.asarray(joints, dtype=float) / self.span, axis=1)
+        nearest = np.argsort(distance)[:self.neighbours]
+        return bool(distance[nearest].max() <= self.radius and not any(self.seen[k] for k in nearest))
 
 
 def _quiet(_: str, __: int, ___: int) -> None:
@@ -96,14 +126,18 @@ def target_vector(features: StereoFeatures) -> list[float] | None:
 
 def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random.Generator,
                    progress: Progress = _quiet, max_attempts_factor: int = 6, source: str = "training",
-                   stale_error_deg: float | None = None) -> TrainingReport:
+                   stale_error_deg: float | None = None, predict_visibility: bool = True) -> TrainingReport:
     """Sweep the arm and keep each posture whose gripper both cameras see (paper 5.3.2).
 
+    A candidate outside the arm's joint limits is skipped without moving, and so, with
+    ``predict_visibility``, is one this sweep's own looks so far predict shows no gripper
+    (:class:`VisibilityMemory`): in a blind sweep most motions saw no gripper in both images.
     With ``stale_error_deg`` (a sweep made to re-learn a changed mapping), each sample the
     network misses by more than that replaces the stored samples around it (``Network.add``).
     """
     report = TrainingReport("reaching", 0, samples)
     bounds = robot.config.bounds()
+    memory = VisibilityMemory(bounds)
     offset = 1 + len(reaching.training_set)  # continue the sequence when topping up a set
     attempts = 0
     while report.samples < samples and attempts < samples * max_attempts_factor:
@@ -111,7 +145,10 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
         for joints in batch:
             attempts += 1
             if not robot.posture_allowed(joints):
-                report.reject("posture outside the arm's joint limits")
+                report.skip("posture outside the arm's joint limits")
+                continue
+            if predict_visibility and memory.predicted_unseen(joints):
+                report.skip("predicted unseen: the nearest postures visited showed no gripper")
                 continue
             came_from = robot.arm_joints3()
             stopped = robot.set_arm_until_contact(joints)
@@ -127,6 +164,7 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
             features = robot.look()
             report.looks += 1
             seen = gripper_vector(features)
+            memory.add(joints, seen is not None)
             if seen is None:
                 report.reject("gripper not seen in both images")
                 continue
@@ -142,7 +180,8 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
                 break
     if report.samples < samples:
         raise TrainingError(f"reaching: only {report.samples} of {samples} postures showed the gripper in both "
-                            f"images after {attempts} tries ({report.rejected})")
+                            f"images after {attempts} tries (motions without a sample: {report.rejected}; "
+                            f"not tried: {report.skipped})")
     return report
 
 
@@ -162,7 +201,7 @@ def train_adjusting(robot: Robot, adjusting: Network, perturbations: int, rng: n
         delta = [float(rng.uniform(-min(limit, hi), min(limit, hi))) for _, hi in bounds]
         moved = [j + d for j, d in zip(base_joints, delta)]
         if not (robot.within_bounds(moved) and robot.posture_allowed(moved)):
-            report.reject("perturbation leaves the joint bounds")
+            report.skip("perturbation leaves the joint bounds")
             continue
         came_from = robot.arm_joints3()
         if robot.set_arm_until_contact(base_joints) is not None:
@@ -189,7 +228,8 @@ def train_adjusting(robot: Robot, adjusting: Network, perturbations: int, rng: n
         report.samples += 2
         progress("adjusting", report.samples, 2 * perturbations)
     if report.samples < 2 * perturbations:
-        raise TrainingError(f"adjusting: only {report.samples} samples after {tries} perturbations ({report.rejected})")
+        raise TrainingError(f"adjusting: only {report.samples} samples after {tries} perturbations (motions without "
+                            f"a sample: {report.rejected}; not tried: {report.skipped})")
     return report
 
 
