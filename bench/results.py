@@ -22,7 +22,11 @@ many measurements the value summarises; ``paper`` the paper's figure for the sam
 ``"lower"``, ``"higher"``, ``"nearer 1"`` (a ratio whose ideal is 1) or ``""`` (not judged:
 a count of trials, a setting, an injected fault's count). ``Experiment.add`` fills it from
 ``direction`` when the experiment does not say; ``compare`` uses it to find the figures that
-got worse than in an earlier (the published) document.
+got worse than in an earlier (the published) document. Optional: ``paper_basis`` says how the
+paper's figure was had when the paper does not print it so (its px converted to mm by its own
+15 px ≈ 10 mm: ``paper_px_to_mm``); ``over`` what the value is measured over (seeds, scenes,
+placements; the experiment's ``over`` when empty, its ``basis`` the longer form for its
+section); ``was`` the name an earlier run gave the figure, which ``compare`` also matches.
 Plots and sources are file names relative to the results file.
 """
 
@@ -55,6 +59,9 @@ class Figure:
     note: str = ""
     headline: bool = False  # shown in the report's (and the README's) headline table
     better: str = ""  # "lower", "higher", "nearer 1" or "" (not judged); see direction()
+    paper_basis: str = ""  # how ``paper`` was had when the paper does not print it so (a unit conversion)
+    over: str = ""  # what the value is measured over (seeds, scenes, placements); else the experiment's
+    was: str = ""  # the name an earlier (published) run gave this figure: compare() matches it too
 
 
 @dataclass
@@ -68,10 +75,13 @@ class Experiment:
     notes: list[str] = field(default_factory=list)
     wall_s: float | None = None
     source: str | None = None
+    basis: str = ""  # what its figures are measured over (how many seeds, scenes, placements), from the raw data
+    over: str = ""  # the same, short, for its rows in the headline table (a figure's own ``over`` wins)
 
     def add(self, name: str, values: Iterable[float | None], unit: str, seeds: list[int] | None = None,
             method: str = "novice", paper: float | None = None, note: str = "",
-            headline: bool = False, better: str | None = None) -> Figure:
+            headline: bool = False, better: str | None = None, paper_basis: str = "", over: str = "",
+            was: str = "") -> Figure:
         """A figure from measurements: their mean, their spread over seeds, how many; which way
         is better from ``direction`` unless ``better`` says."""
         measured = [float(v) for v in values if v is not None and math.isfinite(float(v))]
@@ -79,9 +89,42 @@ class Experiment:
                         seeds=list(self.seeds if seeds is None else seeds), method=method, n=len(measured),
                         spread=statistics.stdev(measured) if len(measured) > 1 else None, paper=paper,
                         note=note or ("" if measured else "nothing measurable"), headline=headline,
-                        better=direction(name, unit) if better is None else better)
+                        better=direction(name, unit) if better is None else better, paper_basis=paper_basis,
+                        over=over, was=was)
         self.figures.append(figure)
         return figure
+
+
+# The paper's own scale, under its Table 1: "15 pixels correspond to approximately 10 mm" (its
+# pixel is about 0.67 mm at the gripper; this rig's is about 3 mm at the docked target).
+PAPER_PX_PER_10_MM = 15.0
+
+
+def paper_px_to_mm(px: float) -> float:
+    """A figure the paper gives in its pixels, in mm by its own 15 px ≈ 10 mm (to 0.1 mm, the
+    precision of its table): Table 1's 21.7 / 16.3 / 12.6 / 11.7 px are 14.5 / 10.9 / 8.4 / 7.8 mm."""
+    return round(px * 10.0 / PAPER_PX_PER_10_MM, 1)
+
+
+def paper_mm_basis(px: float) -> str:
+    """The ``paper_basis`` of a figure ``paper_px_to_mm(px)``: says it is converted, and from what."""
+    return f"converted: the paper's {px:g} px at its 15 px ≈ 10 mm"
+
+
+def seeds_text(seeds: Iterable[int], noun: str = "seed") -> str:
+    """``3 seeds (0, 1, 2)``, ``1 seed (0)``, ``50 seeds (100–147, 152, 153)``: how many, and
+    which (runs of more than three consecutive seeds shortened); ``no seed`` when there are none."""
+    values = sorted({int(s) for s in seeds})
+    if not values:
+        return f"no {noun}"
+    runs: list[list[int]] = []
+    for value in values:
+        if runs and value == runs[-1][-1] + 1:
+            runs[-1].append(value)
+        else:
+            runs.append([value])
+    which = ", ".join(f"{r[0]}–{r[-1]}" if len(r) > 3 else ", ".join(map(str, r)) for r in runs)
+    return f"{len(values)} {noun}{'' if len(values) == 1 else 's'} ({which})"
 
 
 BETTER = ("lower", "higher", "nearer 1", "")
@@ -173,6 +216,8 @@ def compare(before: dict[str, Any], now: dict[str, Any]) -> tuple[list[Change], 
     for exp in now.get("experiments", []):
         for fig in exp.get("figures", []):
             key = _figure_key(exp["key"], fig)
+            if key not in earlier and fig.get("was"):  # renamed since: matched by the name it had then
+                key = _figure_key(exp["key"], {**fig, "name": fig["was"]})
             old = earlier.get(key)
             if old is None or key in seen:
                 continue
@@ -227,6 +272,8 @@ def validate(doc: Any) -> None:
                 need(isinstance(exp.get(key), list) and all(isinstance(p, str) for p in exp[key]),
                      f"{where}.{key}", "must be a list of strings")
             need(exp.get("wall_s") is None or _number(exp["wall_s"]), f"{where}.wall_s", "must be a number or null")
+            for key in ("basis", "over"):  # optional (older documents lack them)
+                need(isinstance(exp.get(key, ""), str), f"{where}.{key}", "must be a string")
             figures = exp.get("figures")
             if not need(isinstance(figures, list) and bool(figures), f"{where}.figures", "must be a non-empty list"):
                 continue
@@ -246,6 +293,8 @@ def validate(doc: Any) -> None:
                     need(fig.get(key) is None or _number(fig[key]), f"{at}.{key}", "must be a number or null")
                 need(isinstance(fig.get("headline"), bool), f"{at}.headline", "must be true or false")
                 need(fig.get("better", "") in BETTER, f"{at}.better", f"must be one of {BETTER}")
+                for key in ("paper_basis", "over", "was"):  # optional (older documents lack them)
+                    need(isinstance(fig.get(key, ""), str), f"{at}.{key}", "must be a string")
                 need(fig.get("n") is None or (isinstance(fig["n"], int) and fig["n"] >= 0), f"{at}.n",
                      "must be a count or null")
     if problems:

@@ -77,3 +77,14 @@ def test_the_report_lists_and_marks_what_got_worse_with_both_values():
     better = report.markdown([exp], quick=False, generated="now", changes=compare(now_doc, now_doc)[0],
                              baseline=now_doc)
     assert "0 worse" in better and "**(worse" not in better
+
+
+def test_a_renamed_figure_is_compared_under_the_name_it_had():
+    before = _doc({"robot time": 90.0})
+    exp = Experiment("task", "The task", "5.4", [0])
+    exp.add("loading the store, robot time", [95.5], "s", was="robot time")
+    changes, missing = compare(before, json.loads(json.dumps(document([exp], False, "now", 2))))
+    assert missing == [] and [(c.name, c.before, c.now, c.worse) for c in changes] == [
+        ("loading the store, robot time", 90.0, 95.5, True)]
+    text = report.markdown([exp], quick=False, generated="now", changes=changes, missing=missing, baseline=before)
+    assert "| loading the store, robot time | s | 95.5 **(worse; published 90)** |  |" in text
