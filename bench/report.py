@@ -6,14 +6,15 @@ Each experiment is a module run as ``python -m bench.<module> [--quick] --out DI
 process (one that crashes cannot skew the next); it writes its raw measurements to
 ``DIR/<key>.json`` and its ``summarize(raw, out_dir)`` turns them into a
 ``bench.results.Experiment`` (figures, plots). ``--only`` picks experiments, ``--reuse`` skips
-running one whose raw file exists (to rebuild the report), ``--readme`` copies the report and
-its plots to ``docs/bench/`` and rewrites the README's headline table between its
-``<!-- bench:headline -->`` markers.
+running one whose raw file exists (to rebuild the report), ``--readme`` copies the report,
+results.json, the raw files, the baseline and the plots to ``docs/bench/`` and rewrites the
+README's headline table between its ``<!-- bench:headline -->`` markers.
 
 The report compares every figure with the published run (``--baseline``, by default the
-committed ``docs/bench/results.json`` as it is before this run publishes over it): a figure
-that got worse in its own direction (``bench.results.direction``) is marked in its table and
-listed, with both values, in the section "Worse than the published run".
+committed ``docs/bench/results.json`` as it is before this run publishes over it, kept beside
+the report as ``baseline.json``): a figure that got worse in its own direction
+(``bench.results.direction``) is marked in its table and listed, with both values, in the
+section "Worse than the published run".
 
 Experiments run ``--jobs`` at a time (default 2: each keeps about 0.6 of a core busy, the rest
 of its time the rig's clock waits on robot time), each one's output going to
@@ -37,12 +38,12 @@ import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from tqdm import tqdm
 
-from bench.results import WHAT_WORSE_MEANS, Change, Experiment, Figure, compare, document, validate
+from bench.results import WHAT_WORSE_MEANS, Change, Experiment, Figure, compare, document, seeds_text, validate
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +51,9 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = ROOT / "bench" / "out"
 PUBLISHED = ROOT / "docs" / "bench" / "results.json"
 HEADLINE_BEGIN, HEADLINE_END = "<!-- bench:headline -->", "<!-- /bench:headline -->"
+BASELINE_COPY = "baseline.json"  # the published results this run is compared with, kept beside the report
+# Every px figure is in this rig's pixels: the unit column says so (the paper's are 4-5 times smaller).
+RIG_PX = "this rig's px"
 
 
 @dataclass(frozen=True)
@@ -170,14 +174,40 @@ def _cell(figure: Figure | None, worse: Change | None = None) -> str:
     return text
 
 
+def unit_label(unit: str) -> str:
+    """The unit column: ``px`` says whose pixels they are."""
+    return RIG_PX if unit == "px" else unit
+
+
+def paper_cell(figure: Figure | None) -> str:
+    """The paper column: its figure; for a px row, marked as the paper's own pixels; for one the
+    paper does not print in this unit, how it was had (``paper_basis``: converted)."""
+    if figure is None or figure.paper is None:
+        return ""
+    text = f"{figure.paper:.3g}"
+    if figure.paper_basis:
+        return f"{text} ({figure.paper_basis})"
+    return f"{text} (the paper's px)" if figure.unit == "px" else text
+
+
+def measured_over(figure: Figure) -> str:
+    """The headline's "measured over" cell: the figure's own ``over``, else how many seeds and
+    measurements it has."""
+    if figure.over:
+        return figure.over
+    return f"{seeds_text(figure.seeds)}, n = {figure.n}" if figure.n is not None else seeds_text(figure.seeds)
+
+
 def worse_than(changes: list[Change]) -> Worse:
     """The changes that are worse, by figure."""
     return {(c.experiment, c.method, c.name, c.unit): c for c in changes if c.worse}
 
 
-def table(experiment: Experiment, names: list[str] | None = None, worse: Worse | None = None) -> list[str]:
+def table(experiment: Experiment, names: list[str] | None = None, worse: Worse | None = None,
+          over: bool = False) -> list[str]:
     """Markdown rows: one per figure name, NOVICE and the paper, then one column per peer; a
-    figure in ``worse`` carries its published value."""
+    figure in ``worse`` carries its published value; with ``over``, a column after the unit
+    says what each row is measured over (``measured_over`` of NOVICE's figure, else the first)."""
     worse = worse or {}
     rows: dict[tuple[str, str], dict[str, Figure]] = {}
     peers: list[str] = []
@@ -187,34 +217,48 @@ def table(experiment: Experiment, names: list[str] | None = None, worse: Worse |
         rows.setdefault((figure.name, figure.unit), {})[figure.method] = figure
         if figure.method != "novice" and figure.method not in peers:
             peers.append(figure.method)
-    header = ["figure", "unit", "NOVICE (ours)", "paper", *peers]
+    header = ["figure", "unit", *(["measured over"] if over else []), "NOVICE (ours)", "paper", *peers]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for (name, unit), by_method in rows.items():
         ours = by_method.get("novice")
-        paper = next((f.paper for f in by_method.values() if f.paper is not None), None)
+        paper = next((f for f in by_method.values() if f.paper is not None), None)
         def mark(method: str) -> Change | None:
             return worse.get((experiment.key, method, name, unit))  # noqa: B023 - called at once, within this iteration
 
-        cells = [name, unit, _cell(ours, mark("novice")), "" if paper is None else f"{paper:.3g}"]
+        basis = [measured_over(ours or next(iter(by_method.values())))] if over else []
+        cells = [name, unit_label(unit), *basis, _cell(ours, mark("novice")), paper_cell(paper)]
         cells += [_cell(by_method.get(peer), mark(peer)) for peer in peers]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
 def headline(experiments: list[Experiment], worse: Worse | None = None) -> list[str]:
-    """The figures marked headline, across experiments."""
+    """The figures marked headline, across experiments, each row saying what it is measured
+    over (the figure's ``over``, else its experiment's). Within an experiment the px rows come
+    last: millimetres (rig truth) first, this rig's pixels after."""
     chosen = Experiment("headline", "Headline", "-", [])
-    chosen.figures = [f for e in experiments for f in e.figures if f.headline]
+    for e in experiments:
+        mine = [replace(f, over=f.over or e.over) for f in e.figures if f.headline]
+        chosen.figures += sorted(mine, key=lambda f: f.unit == "px")  # stable: the experiment's order otherwise
     # The headline table is one pseudo-experiment: re-key the worse figures to it.
     by_figure = {(key[1], key[2], key[3]): c for key, c in (worse or {}).items()
                  if any(f.headline and f.method == key[1] and f.name == key[2] and f.unit == key[3]
                         for e in experiments if e.key == key[0] for f in e.figures)}
     marks = {("headline", *key): c for key, c in by_figure.items()}
-    return table(chosen, worse=marks) if chosen.figures else []
+    return table(chosen, worse=marks, over=True) if chosen.figures else []
+
+
+# Said above the headline table (and the README's): why its px rows are not the comparison.
+PIXEL_SCALES = ("Accuracy is in millimetres by the rig's truth first; the rows in px that follow are this rig's "
+                "pixels, about four times the paper's: near 3 mm each at the docked target (the reaching section "
+                "gives this run's ratio) against the paper's 0.67 mm (its own 15 px ≈ 10 mm, under Table 1). So a "
+                "px row does not compare like with like; the mm rows do, the paper's mm being its px converted by "
+                "that scale (the paper column says so where it is). \"measured over\" is how many seeds, scenes "
+                "and placements each row's figure comes from, from the raw files.")
 
 
 def worse_section(changes: list[Change], missing: list[tuple[str, str, str, str]], baseline: dict | None,
-                  baseline_name: str) -> list[str]:
+                  baseline_name: str = BASELINE_COPY) -> list[str]:
     """The section "Worse than the published run": every figure that got worse, both values."""
     lines = ["## Worse than the published run", ""]
     if baseline is None:
@@ -222,7 +266,10 @@ def worse_section(changes: list[Change], missing: list[tuple[str, str, str, str]
     worse = [c for c in changes if c.worse]
     judged = [c for c in changes if c.better and c.before is not None]
     run = "quick" if baseline.get("quick") else "full"
-    lines += [f"Compared with the published {run} run of {baseline.get('generated_utc', '?')} (`{baseline_name}`): "
+    where = ("its results.json, kept beside this file" if baseline_name == BASELINE_COPY
+             else "its results.json")
+    lines += [f"Compared with the published {run} run of {baseline.get('generated_utc', '?')} ({where}: "
+              f"`{baseline_name}`): "
               f"{len(changes)} figures in both, {len(judged)} of them judged (the others are counts of trials "
               f"or settings, not results), {len(worse)} worse. Worse means: "
               + "; ".join(f"{k}: {v}" for k, v in WHAT_WORSE_MEANS.items())
@@ -247,7 +294,7 @@ def worse_section(changes: list[Change], missing: list[tuple[str, str, str, str]
 
 def markdown(experiments: list[Experiment], quick: bool, generated: str, changes: list[Change] | None = None,
              missing: list[tuple[str, str, str, str]] | None = None, baseline: dict | None = None,
-             baseline_name: str = "docs/bench/results.json") -> str:
+             baseline_name: str = BASELINE_COPY) -> str:
     lines = [f"# NOVICE benchmark report ({'quick' if quick else 'full'} run, {generated})", "",
              "Every figure is measured on the PyBullet rig through the real drivers, with all of its realism on",
              "(`simrig.scene.Realism`'s defaults: the arm stops on a collision until cleared, the cameras run on",
@@ -257,13 +304,13 @@ def markdown(experiments: list[Experiment], quick: bool, generated: str, changes
     worse = worse_than(changes or [])
     head = headline(experiments, worse)
     if head:
-        lines += ["## Headline", "", *head, ""]
+        lines += ["## Headline", "", PIXEL_SCALES, "", *head, ""]
     lines += worse_section(changes or [], missing or [], baseline, baseline_name)
     for experiment in experiments:
-        seeds = ", ".join(map(str, experiment.seeds)) or "-"
-        wall = f", {experiment.wall_s:.0f} s wall" if experiment.wall_s is not None else ""
+        basis = experiment.basis or seeds_text(experiment.seeds)
+        wall = f"; {experiment.wall_s:.0f} s wall" if experiment.wall_s is not None else ""
         lines += [f"## {experiment.title}", "",
-                  (f"Paper: {experiment.paper_section}. Seeds: {seeds}{wall}. Raw: `{experiment.source}`."), "",
+                  (f"Paper: {experiment.paper_section}. Measured over: {basis}{wall}. Raw: `{experiment.source}`."), "",
                   *table(experiment, worse=worse), ""]
         lines += [f"- {note}" for note in experiment.notes]
         lines += [f"![{plot}]({plot})" for plot in experiment.plots]
@@ -273,14 +320,16 @@ def markdown(experiments: list[Experiment], quick: bool, generated: str, changes
 
 def publish(readme: Path, out: Path, experiments: list[Experiment], generated: str, quick: bool,
             worse: Worse | None = None) -> bool:
-    """Copy the report, results.json, each experiment's raw measurements (the report cites
-    them beside it) and the plots to ``docs/bench/`` beside ``readme`` (the committed copy:
-    ``bench/out`` is not) and rewrite the README's headline table and plot list between its
-    markers; False if the README has no markers."""
+    """Copy the report, results.json, each experiment's raw measurements and the published
+    results it was compared with (the report cites them beside it) and the plots to
+    ``docs/bench/`` beside ``readme`` (the committed copy: ``bench/out`` is not) and rewrite
+    the README's headline table and plot list between its markers; False if the README has
+    no markers."""
     docs = readme.parent / "docs" / "bench"
     docs.mkdir(parents=True, exist_ok=True)
     raw = [e.source for e in experiments if e.source and (out / e.source).is_file()]
-    for name in ("report.md", "results.json", *raw, *(p for e in experiments for p in e.plots)):
+    compared = [BASELINE_COPY] if (out / BASELINE_COPY).is_file() else []  # the report names it beside itself
+    for name in ("report.md", "results.json", *raw, *compared, *(p for e in experiments for p in e.plots)):
         shutil.copyfile(out / name, docs / name)
     text = readme.read_text()
     pattern = re.compile(re.escape(HEADLINE_BEGIN) + ".*?" + re.escape(HEADLINE_END), re.DOTALL)
@@ -291,7 +340,7 @@ def publish(readme: Path, out: Path, experiments: list[Experiment], generated: s
     body = "\n".join([HEADLINE_BEGIN,
                       (f"*From `{run}` ({generated}); the whole report with every figure: "
                        "[docs/bench/report.md](docs/bench/report.md).*"),
-                      "", *headline(experiments, worse), "", *plots, HEADLINE_END])
+                      "", PIXEL_SCALES, "", *headline(experiments, worse), "", *plots, HEADLINE_END])
     readme.write_text(pattern.sub(lambda _: body, text))
     return True
 
@@ -332,13 +381,19 @@ def main(argv: list[str] | None = None) -> int:
                                                              "benchmarks always run alone)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    baseline_text = ""
     try:  # read now: --readme overwrites it at the end
-        baseline = json.loads(args.baseline.read_text())
+        baseline_text = args.baseline.read_text()
+        baseline = json.loads(baseline_text)
     except (OSError, ValueError) as exc:
         log.warning("no published run to compare with (%s): %s", args.baseline, exc)
         baseline = None
     specs = [s for s in EXPERIMENTS if args.only is None or s.key in args.only]
     args.out.mkdir(parents=True, exist_ok=True)
+    if baseline is None:
+        (args.out / BASELINE_COPY).unlink(missing_ok=True)
+    else:  # the report names it beside itself (publish copies it on)
+        (args.out / BASELINE_COPY).write_text(baseline_text)
     earlier = _earlier_wall_times(args.out / "results.json") if args.reuse else {}
     store = args.store or args.out / "store"
     walls: dict[str, float | None] = {}
@@ -379,12 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     validate(doc)
     (args.out / "results.json").write_text(json.dumps(doc, indent=2))
     changes, missing = compare(baseline, doc) if baseline is not None else ([], [])
-    try:
-        baseline_name = str(args.baseline.resolve().relative_to(ROOT))
-    except ValueError:
-        baseline_name = str(args.baseline)
-    (args.out / "report.md").write_text(markdown(experiments, args.quick, generated, changes, missing, baseline,
-                                                 baseline_name))
+    (args.out / "report.md").write_text(markdown(experiments, args.quick, generated, changes, missing, baseline))
     worse = worse_than(changes)
     if worse:
         log.warning("%d figures worse than the published run (report.md: \"Worse than the published run\")",

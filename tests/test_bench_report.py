@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from bench import report
-from bench.results import Experiment, SchemaError, document, validate
+from bench.results import Experiment, SchemaError, document, seeds_text, validate
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -93,7 +93,8 @@ def test_the_readme_headline_is_rewritten_between_its_markers(tmp_path):
     assert report.publish(readme, out, [experiment], "now", quick=False)
     text = readme.read_text()
     assert "old table" not in text and text.startswith("intro\n") and text.endswith("rest\n")
-    assert "| error | px | 2 ± 1.4 | 12.6 |" in text and "other" not in text
+    assert "| error | this rig's px | 2 seeds (0, 1), n = 2 | 2 ± 1.4 | 12.6 (the paper's px) |" in text
+    assert "other" not in text and report.PIXEL_SCALES in text
     assert "![x.png](docs/bench/x.png)" in text and (tmp_path / "docs" / "bench" / "x.png").read_bytes() == b"png"
     assert not report.publish(tmp_path / "docs" / "bench" / "report.md", out, [experiment], "now", quick=True)
 
@@ -124,5 +125,42 @@ def test_publish_copies_the_report_its_raw_measurements_and_plots(tmp_path):
     assert report.publish(readme, out, [exp], "now", quick=False)
     docs = root / "docs" / "bench"
     assert sorted(p.name for p in docs.iterdir()) == ["report.md", "results.json", "task-times.png", "task.json"]
+    (out / report.BASELINE_COPY).write_text('{"experiments": []}')  # the run it was compared with: named beside it
+    assert report.publish(readme, out, [exp], "now", quick=False)
+    assert (docs / report.BASELINE_COPY).read_text() == '{"experiments": []}'
     text = readme.read_text()
     assert "old" not in text and "grasped and held (rig truth), all scenes" in text and text.endswith("rest\n")
+
+
+def test_each_section_and_headline_row_says_what_it_is_measured_over():
+    exp = Experiment("reaching", "Reaching", "5.3.3", [0, 1, 2])
+    exp.basis = "3 seeds (0, 1, 2) × 7 placements"
+    exp.over = "3 seeds (0, 1, 2) × 7 placements"
+    exp.add("first reach, 63 samples (true image points)", [3.0, 4.0, 4.5], "px", paper=12.6, headline=True)
+    exp.add("first reach, 63 samples", [10.0, 12.0, 13.0], "mm", paper=8.4, paper_basis="converted: its 12.6 px",
+            headline=True)
+    one = Experiment("turning", "Turning", "5.2", [0])  # no basis given: the seeds say it
+    one.add("residual", [1.0, 2.0], "deg", headline=True)
+    one.add("own", [1.0], "deg", headline=True, over="1 seed (0), 22 turns")
+    text = report.markdown([exp, one], quick=False, generated="now")
+    assert "Measured over: 3 seeds (0, 1, 2) × 7 placements." in text
+    assert "Measured over: 1 seed (0)." in text
+    head = text.split("## Headline", 1)[1].split("\n## ", 1)[0]
+    assert "| figure | unit | measured over | NOVICE (ours) | paper |" in head
+    rows = [line for line in head.splitlines() if line.startswith("| first reach")]
+    # Millimetres first, the paper's converted figure labelled so; this rig's px after, beside the paper's px.
+    assert rows == [("| first reach, 63 samples | mm | 3 seeds (0, 1, 2) × 7 placements | 11.7 ± 1.5 | "
+                     "8.4 (converted: its 12.6 px) |"),
+                    ("| first reach, 63 samples (true image points) | this rig's px | 3 seeds (0, 1, 2) × 7 "
+                     "placements | 3.83 ± 0.76 | 12.6 (the paper's px) |")]
+    assert "| residual | deg | 1 seed (0), n = 2 | 1.5 ± 0.71 |  |" in head
+    assert "| own | deg | 1 seed (0), 22 turns | 1 |  |" in head
+
+
+def test_seeds_text_counts_and_names_them():
+    assert seeds_text([0]) == "1 seed (0)"
+    assert seeds_text([2, 0, 1]) == "3 seeds (0, 1, 2)"
+    assert seeds_text([*range(100, 148), 152, 153]) == "50 seeds (100–147, 152, 153)"
+    assert seeds_text([3, 6, 10], "scene") == "3 scenes (3, 6, 10)"
+    assert seeds_text([]) == "no seed"
+
