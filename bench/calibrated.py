@@ -277,12 +277,16 @@ def main(argv: list[str] | None = None) -> int:
 
 def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """Final reaching error by condition for both methods, the calibration's cost; one plot."""
-    from bench.results import Experiment, collisions_with
+    from bench.results import Experiment, collisions_with, seeds_text
 
     seeds = [int(s) for s in raw.get("seeds", [0])]
     exp = Experiment(KEY, "Calibrated peer (OpenCV stereo calibration + inverse kinematics) vs NOVICE reaching",
                      "5.3.1 (the traditional method), 6 (perturbations)", seeds)
     trials = raw["trials"]
+    placements = len(raw.get("regions") or {t.get("region") for t in trials})
+    exp.basis = (f"{seeds_text(seeds)} × {placements} placements: one open-loop reach per placement, condition and "
+                 "method, one calibration; spread over the placements")
+    exp.over = f"{seeds_text(seeds)} × {placements} placements"
     methods = ["novice"] + sorted({t["method"] for t in trials} - {"novice"})
     for condition in raw["conditions"]:
         for method in methods:

@@ -823,6 +823,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
 
     exp = Experiment("daemon", "The daemon: state publishing, command round trips, e-stop, loop, CPU and memory",
                      "— (the paper's robot had no daemon)", [])
+    exp.basis = "no seed (one run of one daemon): each figure a median, percentile or rate over that run's samples"
+    exp.over = "1 run (no seed)"
     for topic, row in raw["idle"]["rates"]["topics"].items():
         if "measured_hz" in row:
             exp.add(f"state/{topic} rate (configured {row['configured_hz']:g} Hz)", [row["measured_hz"]], "Hz")

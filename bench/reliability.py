@@ -449,16 +449,23 @@ def run(quick: bool, store: Path) -> dict[str, Any]:
 
 def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's reliability table."""
-    from bench.results import Experiment, collisions_with
+    from bench.results import Experiment, collisions_with, seeds_text
 
     exp = Experiment(KEY, "Reliability: line noise on whole jobs, kill -9, bad input", "- (issue 6)", raw["seeds"])
+    kills = [r for r in raw["kills"] if r["action"] != "final start"]
+    scenes = sorted({int(r["seed"]) for r in raw["noise"]})
+    per_rate = sorted({sum(1 for r in raw["noise"] if r["rate"] == rate) for rate in raw["rates"]})
+    exp.basis = (f"{seeds_text(raw['seeds'])}: {' or '.join(map(str, per_rate))} dock jobs per noise level "
+                 f"(scenes {', '.join(map(str, scenes))}), {len(kills)} kill -9 cycles, and the bad inputs each row "
+                 "says; each figure a count over them, so no spread")
+    exp.over = f"{seeds_text(raw['seeds'])}"
     for rate in raw["rates"]:
         rows = [r for r in raw["noise"] if r["rate"] == rate]
         name = f"line noise {rate:.1%} corrupt + {rate:.1%} drop, both lines"
         exp.add(f"{name}: dock jobs run", [len(rows)], "jobs")
         exp.add(f"{name}: jobs completed (target held)", [sum(r["completed"] for r in rows)], "jobs")
         exp.add(f"{name}: wrong motions", [sum(r["wrong_motions"] for r in rows)], "motions",
-                headline=rate == max(raw["rates"]))
+                headline=rate == max(raw["rates"]), over=f"{seeds_text(raw['seeds'])}: {len(rows)} dock jobs")
         exp.add(f"{name}: retransmits", [sum(r["retransmits"] for r in rows)], "frames or lines")
         exp.add(f"{name}: corruptions detected (CRC, echo)", [sum(r["corruptions_detected"] for r in rows)], "count")
         exp.add(f"{name}: a device still moving after its job ended", [sum(not r["still_after_job"] for r in rows)],
@@ -469,14 +476,14 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         for r in rows:
             if not r["completed"]:
                 exp.notes.append(f"noise {rate:.1%}, scene {r['seed']}: not completed: {r['reason'] or 'not held'}")
-    kills = [r for r in raw["kills"] if r["action"] != "final start"]
     starts = [r for r in raw["kills"] if "still_at_ready" in r]
     exp.add("kill -9 of the daemon: restarts", [len(kills)], "kills", note=", ".join(
         f"{a}: {sum(r['action'] == a for r in kills)}" for a in ACTIONS))
+    killed = f"{seeds_text(raw['seeds'])}: {len(kills)} kills"
     exp.add("kill -9: restarts whose store or journal did not load cleanly", [sum(bool(r["problems"]) for r in kills)],
-            "restarts", headline=True)
+            "restarts", headline=True, over=killed)
     exp.add("kill -9: acknowledged training samples lost", [sum(r.get("samples_lost", 0) for r in kills)], "samples",
-            headline=True, note=f"{sum(r.get('reaching_samples_acked', 0) for r in kills)} acknowledged")
+            headline=True, note=f"{sum(r.get('reaching_samples_acked', 0) for r in kills)} acknowledged", over=killed)
     exp.add("kill -9: a device moving once the next daemon was ready", [sum(not r["still_at_ready"] for r in starts)],
             "starts")
     errors = [r["error"] for r in kills if r.get("error")]

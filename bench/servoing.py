@@ -600,11 +600,15 @@ def print_table(raw: dict[str, Any]) -> None:
 
 
 def summarize(raw: dict[str, Any], out_dir: Path) -> Any:
-    from bench.results import Experiment, collisions_with
+    from bench.results import Experiment, collisions_with, seeds_text
     seeds = list(raw.get("seeds", [0]))
     exp = Experiment(key=KEY, title="Uncalibrated visual servoing (Broyden) beside NOVICE's reach + adjust",
                      paper_section="issue 5 peers (paper 5.3 set-up; no paper figure)", seeds=seeds,
                      wall_s=raw.get("wall_time_s"), source=f"{KEY}.json")
+    placements = len(raw["regions"])
+    exp.basis = (f"{seeds_text(seeds)} × {placements} placements: one run per placement, start, condition and "
+                 "method; spread over the runs (moves over the converged ones only)")
+    exp.over = f"{seeds_text(seeds)} × {placements} placements"
     where = {"clean": "", "camera": ", cameras knocked"}
     for condition in CONDITIONS:
         for start in STARTS:

@@ -49,8 +49,11 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     exp = Experiment("speed", "What a decision costs: vision per stereo pair, network forward pass and training step",
                      "5 (the paper: image analysis was the bottleneck)", [])
     vision = raw["vision"]
+    exp.basis = (f"no seed (one run): {vision['pairs_timed']} stereo pairs timed, each network's predict and "
+                 "training step timed repeatedly; medians and percentiles of those timings")
+    exp.over = "1 run (no seed)"
     exp.add("vision, one stereo pair (G, T, E_Y, S in both images), median", [vision["median_ms"]], "ms",
-            headline=True)
+            headline=True, over=f"1 run (no seed): {vision['pairs_timed']} pairs")
     exp.add("vision, one stereo pair, p99", [vision["p99_ms"]], "ms")
     for name, net in raw["networks"].items():
         shape = "-".join(map(str, net["sizes"]))

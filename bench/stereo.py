@@ -305,6 +305,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
 
     exp = Experiment("stereo", "Stereo sensitivity: position error from one pixel of image error",
                      "Appendix (eqs. 1-7 and its table)", [])
+    exp.basis = "no seed (computed from the rig's camera model): no trials, so no spread"
+    exp.over = "computed (no trials)"
     paper_point = raw["points"]["axes meet (paper's point)"]
     docked = raw["points"]["docked target (standard scene)"]
     by_case = {c["name"]: c for c in raw["cases"]}

@@ -243,25 +243,31 @@ if __name__ == "__main__":
 def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): success rate, robot time, distance driven, wall
     time and operations, with and without navigation, beside the paper's section 6."""
-    from bench.results import Experiment
+    from bench.results import Experiment, seeds_text
 
     docks = raw["docks"]
     seeds = [int(d["seed"]) for d in docks]
     exp = Experiment("task", "The whole task: docking and grasping from the start pose, with and without "
                      "navigation round the table", "6, Figure 11", seeds)
+    navigated = sum(1 for d in docks if d["navigated"])
+    exp.basis = (f"{seeds_text(seeds, 'scene')}, one dock each: {len(docks) - navigated} docked without "
+                 f"navigation, {navigated} with it; spread over the scenes")
+    exp.over = f"{len(docks)} scenes, 1 dock each"
     succeeded = [1.0 if d["ok"] and d["held"] else 0.0 for d in docks]
     exp.add("grasped and held (rig truth), all scenes", succeeded, "fraction", headline=True)
     for navigating, label in ((False, "without navigation"), (True, "with navigation")):
         group = [d for d in docks if d["navigated"] == navigating]
         group_seeds = [int(d["seed"]) for d in group]
         note = "" if group else "no dock in this group"
+        over = f"{len(group)} scenes, 1 dock each"
         exp.add(f"grasped and held, {label}", [1.0 if d["ok"] and d["held"] else 0.0 for d in group], "fraction",
                 seeds=group_seeds, note=note)
         if navigating:
             exp.add(f"robot time, {label}", [d["robot_s"] / 60.0 for d in group], "min", seeds=group_seeds,
-                    paper=PAPER_NAVIGATION_MIN, headline=True, note=note or "paper: \"approximately seven minutes\"")
+                    paper=PAPER_NAVIGATION_MIN, headline=True, note=note or "paper: \"approximately seven minutes\"",
+                    over=over)
             exp.add(f"distance driven, {label}", [d["distance_mm"] / 1000.0 for d in group], "m", seeds=group_seeds,
-                    paper=PAPER_NAVIGATION_M, headline=True, note=note or "paper: \"a total of 4.5 m\"")
+                    paper=PAPER_NAVIGATION_M, headline=True, note=note or "paper: \"a total of 4.5 m\"", over=over)
         else:
             exp.add(f"robot time, {label}", [d["robot_s"] for d in group], "s", seeds=group_seeds,
                     paper=sum(PAPER_NEAR_S) / 2, note=note or "paper: \"in the order of 30 to 90 seconds\" "

@@ -100,6 +100,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     seed = int(cost.get("scene_seed", 1))
     exp = Experiment("training", "Training cost: collecting and fitting all five networks from nothing",
                      "5", [seed])
+    exp.basis = f"1 seed ({seed}): one training run, on scene seed {seed}, so no spread"
+    exp.over = f"1 training run (scene seed {seed})"
     exp.add("collect and train all five networks, robot time", [cost["robot_s"] / 60.0], "min",
             paper=PAPER_TRAINING_MIN, headline=True)
     exp.add("collect and train all five networks, wall time", [cost["wall_s"] / 60.0], "min")

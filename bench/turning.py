@@ -436,13 +436,15 @@ def main(argv: list[str] | None = None) -> int:
 def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view: per operation, distance and method the residual after one turn
     (vision and truth); the pre-processed network is ``novice``, the others are peers."""
-    from bench.results import Experiment
+    from bench.results import Experiment, seeds_text
 
     seeds = [int(s) for s in raw["seeds"]]
     exp = Experiment("turning", "Turning: one centering / paralleling turn, pre-processed vs Gaussian-output "
                      "network vs linear interpolation", "5.2 (5.2.1, 5.2.2)", seeds)
     trials = raw["trials"]
     distances = list(raw["distances_mm"])
+    exp.basis = (f"{seeds_text(seeds)}: {len(raw['offsets_deg'])} start offsets × {len(distances)} distances, one "
+                 "turn each, per operation and method; spread over the turns")
     for operation, vision, unit in (("centering", "vision_px", "px"), ("paralleling", "vision_slope", "slope")):
         true_name = "bearing error" if operation == "centering" else "heading off square"
         for distance in ["all distances", *distances]:
@@ -454,7 +456,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                 note = f"{failed} turn(s) not made or not measurable" if failed else ""
                 exp.add(f"{operation}, {distance}: residual {true_name} after one turn (truth)",
                         [abs(t["after"]["true_deg"]) for t in done], "deg", method=method,
-                        headline=distance == "all distances", note=note)
+                        headline=distance == "all distances", note=note,
+                        over=f"{seeds_text(seeds)}, {len(done)} turns")
                 exp.add(f"{operation}, {distance}: turn made / turn needed (truth; 1 exact, over 1 overshoots)",
                         [_turn_ratio(t) for t in done], "ratio", method=method, note=note)
                 exp.add(f"{operation}, {distance}: residual {'centre error' if unit == 'px' else 'mean slope'} "
