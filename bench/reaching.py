@@ -582,7 +582,7 @@ if __name__ == "__main__":
 def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): error by training-set size, per seed (spread over
     seeds) and per region, beside the paper's Table 1, and the calibrated peer; one plot."""
-    from bench.results import Experiment, collisions_with
+    from bench.results import Experiment, collisions_with, paper_mm_basis, paper_px_to_mm, seeds_text
 
     seeds = [int(s) for s in raw["seeds"]]
     sizes = [int(s) for s in raw["sizes"]]
@@ -591,6 +591,10 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     trials = raw["trials"]
     exp = Experiment("reaching", "Reaching error by training-set size and target region", "5.3.3, Table 1, Figure 6",
                      seeds)
+    exp.basis = (f"{seeds_text(seeds)} × {len(regions)} placements (one first reach per placement, training-set "
+                 "size and seed; each seed trains its own networks): a \"mean of regions\" figure is the mean of "
+                 "the seeds' means, its spread over the seeds; a region's figure is over its reaches of all seeds")
+    exp.over = f"{seeds_text(seeds)} × {len(regions)} placements"
 
     def seed_means(method: str, key: str, size: int | None) -> list[float | None]:
         means = []
@@ -601,16 +605,18 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         return means
 
     for size in sizes:
-        exp.add(f"first reach, {size} samples, mean of regions (true image points)",
-                seed_means("network", "px_true", size), "px", paper=paper[str(size)]["mean"], headline=size in (22, 63))
-        exp.add(f"first reach, {size} samples, mean of regions (vision)", seed_means("network", "px_vision", size),
-                "px", paper=paper[str(size)]["mean"], note="" if any(seed_means("network", "px_vision", size)) else
-                "the gripper's pads were hidden in every reach")
-        # The paper's note under Table 1: 15 px are about 10 mm.
+        # Millimetres by rig truth first, beside the paper's px converted by its own scale (the
+        # note under Table 1: 15 px are about 10 mm); then this rig's px beside the paper's px.
+        paper_px = paper[str(size)]["mean"]
         exp.add(f"first reach, {size} samples, mean of regions", seed_means("network", "mm", size), "mm",
-                paper=round(paper[str(size)]["mean"] * 10.0 / 15.0, 1), headline=size == 63)
+                paper=paper_px_to_mm(paper_px), paper_basis=paper_mm_basis(paper_px), headline=True)
+        exp.add(f"first reach, {size} samples, mean of regions (true image points)",
+                seed_means("network", "px_true", size), "px", paper=paper_px, headline=size in (22, 63))
+        exp.add(f"first reach, {size} samples, mean of regions (vision)", seed_means("network", "px_vision", size),
+                "px", paper=paper_px, note="" if any(seed_means("network", "px_vision", size)) else
+                "the gripper's pads were hidden in every reach")
     if any(t["method"] == "calibrated" for t in trials):
-        for key, unit in (("px_true", "px"), ("mm", "mm")):
+        for key, unit in (("mm", "mm"), ("px_true", "px")):
             name = ("first reach, 63 samples, mean of regions (true image points)" if unit == "px"
                     else "first reach, 63 samples, mean of regions")
             exp.add(name, seed_means("calibrated", key, None), unit, method="calibrated (exact calibration)",
@@ -627,9 +633,14 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
             exp.add("arm collisions with the table or the platform per reach (rig truth)", counts, "collisions",
                     method=label, note=f"{sum(counts)} in {len(mine)} reaches")
     unmeasured = raw.get("unmeasurable", {})
-    exp.notes.append("px are the rig's pixels: about 3 mm per px at the target here, the paper's about 0.7 mm "
-                     "(15 px for 10 mm), so the mm rows are the physical comparison; the paper's mm are its px "
-                     "converted that way.")
+    both = [t for t in trials if t["method"] == "network" and t.get("mm") is not None and t.get("px_true")]
+    ratio = sum(t["mm"] for t in both) / sum(t["px_true"] for t in both) if both else None
+    scale = (f"NOVICE's first reaches here measured {ratio:.1f} mm of rig-truth error per true px, over {len(both)} "
+             "reaches" if ratio is not None else "about 3 mm each at the target")
+    exp.notes.append(f"px are this rig's pixels: {scale}; the paper's are about 0.67 mm (its 15 px for 10 mm), so "
+                     "its px and ours are not the same measure: the mm rows are the physical comparison, the "
+                     "paper's mm being its Table 1 px converted by its own 15 px ≈ 10 mm (21.7 / 16.3 / 12.6 / 11.7 "
+                     "px are 14.5 / 10.9 / 8.4 / 7.8 mm).")
     if unmeasured.get("total_px_vision"):
         exp.notes.append(f"{unmeasured['total_px_vision']} reaches had no vision error (a finger pad hidden behind "
                          "the target); their true-image-point and mm errors are counted.")
@@ -650,13 +661,18 @@ def _plot_by_size(exp: Experiment, sizes: list[int], out_dir: Path) -> str:
         values, spreads = series(suffix, "px")
         ax_px.errorbar(sizes, [v if v is not None else float("nan") for v in values],
                        yerr=[s or 0.0 for s in spreads], marker="o", capsize=3, label=label)
-    paper = [next((f.paper for f in exp.figures if f.name == f"first reach, {n} samples, mean of regions (vision)"),
-                  None) for n in sizes]
-    ax_px.plot(sizes, paper, "k--", marker="s", label="paper (Table 1)")
+    def paper(name: str, unit: str) -> list[float | None]:
+        return [next((f.paper for f in exp.figures if f.name == name.format(n) and f.unit == unit), None)
+                for n in sizes]
+
+    ax_px.plot(sizes, paper("first reach, {} samples, mean of regions (vision)", "px"), "k--", marker="s",
+               label="paper (Table 1, its px: about 0.67 mm)")
     values, spreads = series("", "mm")
     ax_mm.errorbar(sizes, [v if v is not None else float("nan") for v in values], yerr=[s or 0.0 for s in spreads],
                    marker="o", capsize=3, label="NOVICE (rig truth)")
-    for ax, unit in ((ax_px, "px"), (ax_mm, "mm")):
+    ax_mm.plot(sizes, paper("first reach, {} samples, mean of regions", "mm"), "k--", marker="s",
+               label="paper (Table 1 converted, 15 px ≈ 10 mm)")
+    for ax, unit in ((ax_px, "this rig's px"), (ax_mm, "mm")):
         ax.set_xscale("log")
         ax.set_xticks(sizes, [str(n) for n in sizes])
         ax.set_xlabel("training samples")
