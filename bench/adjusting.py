@@ -675,12 +675,17 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view: per experiment and method, the held error after each step (mean and
     spread over placements and seeds), steps to the threshold, final px and mm; one plot per
     experiment (error vs step, a line per method)."""
-    from bench.results import Experiment, collisions_with
+    from bench.results import Experiment, collisions_with, seeds_text
 
     seeds = [int(s) for s in raw["seeds"]]
     trials, max_steps, threshold = raw["trials"], int(raw["max_steps"]), float(raw["threshold_px"])
     exp = Experiment(KEY, "Adjusting: heuristic vs adjusting network, error after each correction step",
                      "5.4.3, Figure 9; 7, Figure 12", seeds)
+    regions = list(raw.get("regions") or [])
+    exp.basis = (f"{seeds_text(seeds)} × {len(regions)} placements, one reach and one adjusting run per placement, "
+                 "seed and method; spread over the measurable runs (placements and seeds); how many runs were "
+                 "measurable is in the notes")
+    exp.over = f"{seeds_text(seeds)} × {len(regions)} placements"
     headline = {("corrupted", "heuristic"), ("corrupted", f"network {max(raw['adjust_sizes'])}"),
                 ("camera", "heuristic"), ("camera", f"network {raw['camera_adjust_samples']}")}
     for experiment, title in EXPERIMENTS.items():
@@ -689,17 +694,24 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
             measured = [t for t in mine if t["held_px"]]
             used = sorted({int(t["seed"]) for t in mine})
             name = f"{title}: {label}"
-            for k in range(max_steps + 1):
-                exp.add(f"{name}, error after step {k}", [_held(t, "px", k) for t in measured], "px", seeds=used,
-                        note="" if measured else "no run measurable")
+            over = (f"{seeds_text(used)} × {len({t['region'] for t in mine})} placements: {len(measured)} of "
+                    f"{len(mine)} runs measurable")
+            # Millimetres by rig truth first, then the loop's own vision px.
+            for unit in ("mm", "px"):
+                for k in range(max_steps + 1):
+                    exp.add(f"{name}, error after step {k}", [_held(t, unit, k) for t in measured], unit,
+                            seeds=used, note="" if measured else "no run measurable")
             reached = [t["steps_to_threshold"] for t in measured if t["steps_to_threshold"] is not None]
             exp.add(f"{name}, steps to get under {threshold:g} px", reached, "steps", seeds=used,
                     note=f"{len(reached)} of {len(measured)} runs got under it" + (
                         "" if reached else "; none did"))
             exp.add(f"{name}, runs under {threshold:g} px at the end",
                     [1.0 if t["steps_to_threshold"] is not None else 0.0 for t in measured], "fraction", seeds=used)
+            # Millimetres by rig truth first; the loop's own vision px, and the true px, after.
+            exp.add(f"{name}, final error", [t["final_mm"] for t in measured], "mm", seeds=used,
+                    headline=(experiment, label) in headline, over=over)
             exp.add(f"{name}, final error", [t["final_px"] for t in measured], "px", seeds=used,
-                    headline=(experiment, label) in headline)
+                    headline=(experiment, label) in headline, over=over)
             exp.add(f"{name}, final error (true image points)", [t["final_px_true"] for t in measured], "px",
                     seeds=used)
             exp.add(f"{name}, first reach", [t["reach_mm"] for t in mine], "mm", seeds=used)
@@ -707,7 +719,6 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                                                                     for t in mine if t["reach_mm"] is not None],
                     "fraction", seeds=used)
             exp.add(f"{name}, error at the start of adjusting", [_held(t, "mm", 0) for t in measured], "mm", seeds=used)
-            exp.add(f"{name}, final error", [t["final_mm"] for t in measured], "mm", seeds=used)
             exp.add(f"{name}, runs that fell back to the measured Jacobian",
                     [1.0 if t.get("probes") else 0.0 for t in measured], "fraction", seeds=used)
             corrections = [t for t in measured if t["per_step_source"] == "sightings" and len(t["step_px"]) > 1]
@@ -737,8 +748,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     if reference:
         name = f"first reach, uncorrupted {raw['reach_samples']}-sample reaching net"
         used = sorted({int(t["seed"]) for t in reference})
-        exp.add(name, [t["held_px"][0] for t in reference], "px", seeds=used)
         exp.add(name, [t["held_mm"][0] for t in reference], "mm", seeds=used)
+        exp.add(name, [t["held_px"][0] for t in reference], "px", seeds=used)
     sizes = ", ".join(str(s) for s in raw["adjust_sizes"])
     exp.notes += [
         ("The paper gives Figures 9 and 12 only as plots: its text has no number for either, so no figure here has a "
@@ -797,12 +808,18 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
             "NOVICE cannot adjust from there, so the bench raised that posture (shoulder up and elbow down by "
             f"raise_deg, up to {MAX_LIFTS} times) until both cameras saw the gripper and started both methods there; "
             "the paper saw only a \"slight\" reaching degradation.")
+    fell_back = []
+    for experiment, title in EXPERIMENTS.items():
+        runs = [t for t in trials if t["experiment"] == experiment and t["label"] == "heuristic" and t["held_px"]]
+        if runs:
+            fell_back.append(f"{title}: {sum(1 for t in runs if t.get('probes'))} of {len(runs)}")
     exp.notes.append(
-        "Skills.adjust's heuristic steps by Θ_C − Θ_G (eq. 8 as printed). That is Θ_D − Θ_C only when Θ_C is the "
-        "reaching net's posture for the target, i.e. for the first correction after a reach; repeated, or from a "
-        "raised start, the step is the net's own error at the current posture and does not aim at the target "
-        "(net(target) − net(gripper) would): so heuristic runs that needed more than one correction, and the "
-        "raised starts, mostly end on the undo/Jacobian fallback.")
+        "Skills.adjust's heuristic (noviced.skills, HEURISTIC) steps by f(D) − f(C), f the reaching net, D the "
+        "target's image points, C the gripper's as seen: the net's posture for the target less its posture for where "
+        "the gripper is, added to the current posture. On the first correction after a reach, where the arm stands "
+        "at f(D), that is eq. 8's Θ_C − Θ_G (Θ_D = Θ_C + (Θ_C − Θ_G)); on later corrections and from a raised "
+        "start it still aims at the target, where eq. 8 as printed would repeat the net's local error. Heuristic "
+        "runs that fell back to the measured Jacobian: " + ("; ".join(fell_back) or "none measurable") + ".")
     exp.plots += [_plot(raw, experiment, out_dir) for experiment in EXPERIMENTS
                   if any(t["experiment"] == experiment for t in trials)]
     if not exp.plots:
