@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import statistics
 import sys
 import tempfile
 import time
@@ -57,12 +58,15 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
     store_dir = data_dir or Path(tempfile.mkdtemp(prefix="novice-bench-"))
     trainer = Controller(robot, store_dir, fingerprint=FINGERPRINT, seed=0)
     started = time.monotonic()
-    if not trainer.load():
+    loaded = trainer.load()
+    if not loaded:
         _say("training all five networks from nothing")
         trainer.train_all()
     trained_wall = time.monotonic() - started
     trainer.close()
+    # training_wall_s: loading the store (networks_loaded) or, with none stored, training from nothing.
     out: dict[str, Any] = {"scenes": [], "adapted_after": {}, "training_wall_s": trained_wall,
+                           "networks_loaded": loaded,
                            "perturbation": {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}},
                            "unit": {"first_reach_error_px": "px (paper eq. 1, mean of both images)",
                                     "wall_s": "s", "robot_s": "s of robot time"}}
@@ -151,24 +155,47 @@ if __name__ == "__main__":
 def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     """The report's view (``bench.report``): per sequence, corrective rotations, adjusting
     steps and reach attempts over the scenes; sequences needed before a clean one (paper: 3)."""
-    from bench.results import Experiment, collisions_with
+    from bench.results import Experiment, collisions_with, seeds_text
 
     scenes = raw["scenes"]
     exp = Experiment("adaptation", "Adaptation with online training after a camera knock (left 4° about y, "
                      "right 4° about x)", "7, Figure 12", [int(s["seed"]) for s in scenes])
     longest = max((len(s["sequences"]) for s in scenes), default=0)
+    exp.basis = (f"{seeds_text(exp.seeds, 'scene')} × {longest} sequences (docks of the same scene in a row after "
+                 "the knock), each scene's controller learning on its own copy of the trained store; a "
+                 "sequence's figure is over the scenes, its spread theirs")
+    exp.over = f"{seeds_text(exp.seeds, 'scene')} × {longest} sequences"
     for k in range(1, longest + 1):
         rows = [r for s in scenes for r in s["sequences"] if r["sequence"] == k]
         exp.add(f"sequence {k}: adjusting steps", [r["adjust_steps"] for r in rows], "steps")
         exp.add(f"sequence {k}: reach attempts", [r["reach_attempts"] for r in rows], "reaches")
         exp.add(f"sequence {k}: corrective rotations", [r["corrective_rotations"] for r in rows], "turns")
         exp.add(f"sequence {k}: grasped and held", [1.0 if r["ok"] and r["held"] else 0.0 for r in rows], "fraction")
+        if all("sweeps" in r for r in rows):
+            exp.add(f"sequence {k}: re-learning sweeps", [r["sweeps"] for r in rows], "sweeps")
+        if all("robot_s" in r for r in rows):
+            exp.add(f"sequence {k}: robot time, the whole dock", [r["robot_s"] for r in rows], "s")
     after = [v for v in raw["adapted_after"].values() if v is not None]
     never = sum(1 for v in raw["adapted_after"].values() if v is None)
     exp.add("sequences before one with no adjusting step and one reach", after, "sequences", paper=3.0,
-            headline=True, note=f"{never} scene(s) never adapted" if never else "")
-    exp.add("re-learning sweep and training, wall time", [raw.get("training_wall_s")], "s")
+            headline=True, note=f"{never} scene(s) never adapted" if never else "",
+            over=f"{seeds_text(exp.seeds, 'scene')} × {longest} sequences: {len(after)} adapted")
+    # What the raw file calls training_wall_s is the trial controller's trainer.load() before the knock (with
+    # an empty store it would be train_all()): bench.report gives it the shared store that bench.common has
+    # trained, so it loads. Not the re-learning (that happens inside the first dock after the knock).
+    trained_now = raw.get("networks_loaded") is False
+    exp.add("before the knock: all five networks trained from nothing, wall time" if trained_now else
+            "before the knock: the trained networks loaded from the store, wall time",
+            [raw.get("training_wall_s")], "s", was="re-learning sweep and training, wall time",
+            note="not the re-learning: the controller's start before the camera knock")
     docks = [r for s in scenes for r in s["sequences"]]
+    swept = [r["robot_s"] for r in docks if r.get("sweeps") and "robot_s" in r]
+    unswept = [r["robot_s"] for r in docks if r.get("sweeps") == 0 and "robot_s" in r]
+    exp.add("robot time of a dock that ran a re-learning sweep (the whole dock)", swept, "s",
+            note=f"{len(swept)} docks")
+    exp.add("robot time of a dock with no re-learning sweep", unswept, "s", note=f"{len(unswept)} docks")
+    exp.add("re-learning (sweep and fitting) on its own, robot time", [], "s",
+            note="not measured in this run: adaptation.json has each dock's whole robot time, not the re-learning's")
     if any("collisions" in r for r in docks):
         counts = [collisions_with(r.get("collisions")) for r in docks]
         exp.add("arm collisions with the table or the platform per dock (rig truth)", counts, "collisions",
@@ -179,6 +206,19 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         exp.notes.append("Failed: " + "; ".join(failed) + ".")
     exp.notes.append("Every sequence starts from the scene's start pose (up to 8° off the target), so corrective "
                      "rotations do not fall to zero; the paper's sequences continued from where the last ended.")
+    exp.notes.append("The paper's clean sequence had no adjusting step and no corrective rotation; the row "
+                     "\"sequences before one with no adjusting step and one reach\" does not ask the second, and "
+                     f"every sequence here made {min((r['corrective_rotations'] for r in docks), default=0)} to "
+                     f"{max((r['corrective_rotations'] for r in docks), default=0)} corrective rotations.")
+    if swept:
+        which = sorted({r["sequence"] for r in docks if r.get("sweeps")})
+        text = (f"Re-learning: {len(swept)} of {len(docks)} docks ran a re-learning sweep (in sequence "
+                f"{', '.join(map(str, which))}); the raw file records each dock's whole robot time only, so the "
+                f"re-learning's own robot time is not measured in this run. A dock with a sweep took "
+                f"{statistics.fmean(swept):.0f} s of robot time on average")
+        if unswept:
+            text += f", one without {statistics.fmean(unswept):.0f} s"
+        exp.notes.append(text + ".")
     exp.plots.append(_plot(scenes, out_dir))
     return exp
 
