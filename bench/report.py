@@ -398,11 +398,13 @@ def main(argv: list[str] | None = None) -> int:
     store = args.store or args.out / "store"
     walls: dict[str, float | None] = {}
     failed: list[str] = []
+    reused: list[str] = []
     started = time.monotonic()
 
     def launch(spec: Spec) -> float | None:
         raw = args.out / f"{spec.key}.json"
         if args.reuse and raw.exists():
+            reused.append(spec.key)
             return _own_wall_time(raw, earlier.get(spec.key))
         progress.write(f"{time.monotonic() - started:6.0f} s  start  {spec.key} ({spec.module}; log: "
                        f"{args.out / 'logs' / (spec.key + '.log')})")
@@ -434,12 +436,17 @@ def main(argv: list[str] | None = None) -> int:
     validate(doc)
     (args.out / "results.json").write_text(json.dumps(doc, indent=2))
     changes, missing = compare(baseline, doc) if baseline is not None else ([], [])
-    (args.out / "report.md").write_text(markdown(experiments, args.quick, generated, changes, missing, baseline))
+    # The report's date is when it was written; one rebuilt from raw files (--reuse) says so.
+    when = generated
+    if reused:
+        when += (f"; rendered from raw files measured earlier, {len(reused)} of {len(specs)} experiments "
+                 "not re-run")
+    (args.out / "report.md").write_text(markdown(experiments, args.quick, when, changes, missing, baseline))
     worse = worse_than(changes)
     if worse:
         log.warning("%d figures worse than the published run (report.md: \"Worse than the published run\")",
                     len(worse))
-    if args.readme is not None and not publish(args.readme, args.out, experiments, generated, args.quick, worse):
+    if args.readme is not None and not publish(args.readme, args.out, experiments, when, args.quick, worse):
         log.warning("%s has no %s ... %s markers: not updated", args.readme, HEADLINE_BEGIN, HEADLINE_END)
     log.info("written: %s, %s (%d experiments, %.0f s wall)", args.out / "results.json", args.out / "report.md",
              len(experiments), time.monotonic() - started)

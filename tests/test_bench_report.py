@@ -35,6 +35,18 @@ def test_a_tiny_run_writes_results_that_follow_the_schema(tmp_path):
     text = (out / "report.md").read_text()
     assert "| figure | unit | NOVICE (ours) | paper |" in text and stereo["title"] in text
     assert (out / "logs" / "stereo.log").read_text().strip()  # the experiment's own output, kept
+    # Rebuilt from its raw file against that run: the report says it re-ran nothing, and keeps the
+    # results it was compared with beside it under the name it gives them.
+    published = tmp_path / "published.json"
+    published.write_text((out / "results.json").read_text())
+    again = subprocess.run([sys.executable, "-m", "bench.report", "--quick", "--only", "stereo", "--out", str(out),
+                            "--reuse", "--baseline", str(published)],
+                           cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
+    assert again.returncode == 0, again.stderr[-2000:]
+    text = (out / "report.md").read_text()
+    assert "rendered from raw files measured earlier, 1 of 1 experiments not re-run" in text.splitlines()[0]
+    assert f"`{report.BASELINE_COPY}`" in text and "0 worse" in text
+    assert (out / report.BASELINE_COPY).read_text() == published.read_text()
 
 
 def _scheduled(specs, jobs, fail=()):
