@@ -656,23 +656,22 @@ def _plot_by_size(exp: Experiment, sizes: list[int], out_dir: Path) -> str:
         rows = [found.get(f"first reach, {n} samples, mean of regions{suffix}") for n in sizes]
         return [r.value if r else None for r in rows], [r.spread if r else None for r in rows]
 
-    fig, (ax_px, ax_mm) = plt.subplots(1, 2, figsize=(9, 3.6))
+    # Millimetres first, where the paper's Table 1 (converted by its 15 px ≈ 10 mm) compares like with
+    # like; this rig's px beside, without the paper's px, which are about a quarter of the size.
+    fig, (ax_mm, ax_px) = plt.subplots(1, 2, figsize=(9, 3.6))
+    values, spreads = series("", "mm")
+    ax_mm.errorbar(sizes, [v if v is not None else float("nan") for v in values], yerr=[s or 0.0 for s in spreads],
+                   marker="o", capsize=3, label="NOVICE (rig truth)")
+    paper = [next((f.paper for f in exp.figures if f.name == f"first reach, {n} samples, mean of regions"
+                   and f.unit == "mm"), None) for n in sizes]
+    ax_mm.plot(sizes, paper, "k--", marker="s", label="paper (Table 1 converted, 15 px ≈ 10 mm)")
+    ax_mm.set_title("mm", fontsize=9)
     for suffix, label in ((" (true image points)", "NOVICE, true image points"), (" (vision)", "NOVICE, vision")):
         values, spreads = series(suffix, "px")
         ax_px.errorbar(sizes, [v if v is not None else float("nan") for v in values],
                        yerr=[s or 0.0 for s in spreads], marker="o", capsize=3, label=label)
-    def paper(name: str, unit: str) -> list[float | None]:
-        return [next((f.paper for f in exp.figures if f.name == name.format(n) and f.unit == unit), None)
-                for n in sizes]
-
-    ax_px.plot(sizes, paper("first reach, {} samples, mean of regions (vision)", "px"), "k--", marker="s",
-               label="paper (Table 1, its px: about 0.67 mm)")
-    values, spreads = series("", "mm")
-    ax_mm.errorbar(sizes, [v if v is not None else float("nan") for v in values], yerr=[s or 0.0 for s in spreads],
-                   marker="o", capsize=3, label="NOVICE (rig truth)")
-    ax_mm.plot(sizes, paper("first reach, {} samples, mean of regions", "mm"), "k--", marker="s",
-               label="paper (Table 1 converted, 15 px ≈ 10 mm)")
-    for ax, unit in ((ax_px, "this rig's px"), (ax_mm, "mm")):
+    ax_px.set_title("this rig's px (the paper's, about 4x smaller, not drawn)", fontsize=9)
+    for ax, unit in ((ax_mm, "mm"), (ax_px, "this rig's px")):
         ax.set_xscale("log")
         ax.set_xticks(sizes, [str(n) for n in sizes])
         ax.set_xlabel("training samples")
