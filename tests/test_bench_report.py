@@ -6,6 +6,7 @@ the scheduler's order on fake experiments."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import threading
@@ -176,3 +177,27 @@ def test_seeds_text_counts_and_names_them():
     assert seeds_text([3, 6, 10], "scene") == "3 scenes (3, 6, 10)"
     assert seeds_text([]) == "no seed"
 
+
+DOCS = ROOT / "docs" / "bench"
+
+
+def test_every_file_the_published_report_names_is_beside_it():
+    text = (DOCS / "report.md").read_text()
+    named = set(re.findall(r"`([\w./-]+\.json)`", text)) | set(re.findall(r"\]\(([^)\s]+)\)", text))
+    assert report.BASELINE_COPY in named  # the published run it is compared with
+    raw = re.findall(r"Raw: `([^`]+)`", text)
+    assert len(raw) == len(re.findall(r"^Paper: ", text, re.MULTILINE)) > 0  # every section names its raw file
+    for name in named | set(raw):
+        assert not Path(name).is_absolute() and ".." not in Path(name).parts, name
+        assert (DOCS / name).is_file(), f"report.md names {name}, which is not in docs/bench/"
+    results = json.loads((DOCS / "results.json").read_text())
+    for experiment in results["experiments"]:
+        assert (DOCS / experiment["source"]).is_file(), experiment["source"]
+        assert f"Raw: `{experiment['source']}`" in text
+
+
+def test_the_published_report_gives_each_section_its_seed_count():
+    text = (DOCS / "report.md").read_text()
+    heads = re.findall(r"^Paper: .*$", text, re.MULTILINE)
+    assert heads and all(re.search(r"Measured over: (no seed|\d+ (seeds?|scenes?))\b", h) for h in heads), heads
+    assert "several seeds" not in text and "several seeds" not in (ROOT / "README.md").read_text()
