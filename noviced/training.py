@@ -57,28 +57,66 @@ class TrainingReport:
 
 class VisibilityMemory:
     """Which sweep postures showed the gripper in both images, to predict a posture's before
-    moving there: one whose ``neighbours`` nearest visited postures, all within ``radius``
-    (joints scaled by their bounds' spans), showed it in neither sweep look is predicted
-    unseen. Far from every visited posture nothing is predicted, so unexplored parts of the
-    ranges are still tried. Only this sweep's own looks count: after a camera is knocked the
-    old ones would be wrong."""
+    moving there. A posture is predicted unseen when
 
-    def __init__(self, bounds: list[tuple[float, float]], neighbours: int = 3, radius: float = 0.2) -> None:
+    * its ``neighbours`` nearest visited postures, all within ``radius`` (joints scaled to
+      their bounds), showed the gripper in neither sweep look (something hides it there: the
+      table top, one finger behind the other), or
+    * once ``min_fit`` postures have shown it, a quadratic fit of the image points on the
+      joints, made from those sightings alone, puts it ``margin_px`` or more outside either
+      image.
+
+    Far from every visited posture the first rule predicts nothing, so unexplored parts of
+    the ranges are still tried. Only this sweep's own looks count: after a camera is knocked
+    the old ones would be wrong. No camera or arm geometry is assumed: the fit is a
+    smoothness prior on the robot's own sightings."""
+
+    def __init__(self, bounds: list[tuple[float, float]], neighbours: int = 3, radius: float = 0.4,
+                 min_fit: int = 15, margin_px: float = 4.0) -> None:
+        self.low = np.array([lo for lo, _ in bounds], dtype=float)
         self.span = np.array([hi - lo for lo, hi in bounds], dtype=float)
-        self.neighbours, self.radius = neighbours, radius
+        self.neighbours, self.radius, self.min_fit, self.margin_px = neighbours, radius, min_fit, margin_px
         self.postures: list[np.ndarray] = []
         self.seen: list[bool] = []
+        self.sightings: list[tuple[np.ndarray, list[float]]] = []
+        self.image_size: tuple[int, int] | None = None
+        self._fit: np.ndarray | None = None
 
-    def add(self, joints: list[float], seen: bool) -> None:
-        self.postures.append(np.asarray(joints, dtype=float) / self.span)
-        self.seen.append(seen)
+    def _scaled(self, joints: list[float]) -> np.ndarray:
+        return (np.asarray(joints, dtype=float) - self.low) / self.span
+
+    @staticmethod
+    def _quadratic(x: np.ndarray) -> np.ndarray:
+        r, s, e = x
+        return np.array([1.0, r, s, e, r * r, s * s, e * e, r * s, r * e, s * e])
+
+    def add(self, joints: list[float], gripper: list[float] | None, image_size: tuple[int, int]) -> None:
+        """A visited posture and the gripper vector its look gave (None: not seen in both)."""
+        x = self._scaled(joints)
+        self.postures.append(x)
+        self.seen.append(gripper is not None)
+        self.image_size = image_size
+        if gripper is not None:
+            self.sightings.append((x, list(gripper)))
+            self._fit = None
 
     def predicted_unseen(self, joints: list[float]) -> bool:
-        if len(self.postures) < self.neighbours:
+        x = self._scaled(joints)
+        if len(self.postures) >= self.neighbours:
+            distance = np.linalg.norm(np.stack(self.postures) - x, axis=1)
+            nearest = np.argsort(distance)[:self.neighbours]
+            if distance[nearest].max() <= self.radius and not any(self.seen[k] for k in nearest):
+                return True
+        if len(self.sightings) < self.min_fit or self.image_size is None:
             return False
-        distance = np.linalg.norm(np.stack(self.postures) - np.asarray(joints, dtype=float) / self.span, axis=1)
-        nearest = np.argsort(distance)[:self.neighbours]
-        return bool(distance[nearest].max() <= self.radius and not any(self.seen[k] for k in nearest))
+        if self._fit is None:
+            design = np.stack([self._quadratic(v) for v, _ in self.sightings])
+            self._fit = np.linalg.lstsq(design, np.array([g for _, g in self.sightings]), rcond=None)[0]
+        u_l, v_l, u_r, v_r = self._quadratic(x) @ self._fit
+        width, height = self.image_size
+        margin = self.margin_px
+        return not all(margin <= u <= width - 1 - margin for u in (u_l, u_r)) or \
+            not all(margin <= v <= height - 1 - margin for v in (v_l, v_r))
 
 
 def _quiet(_: str, __: int, ___: int) -> None:
@@ -148,7 +186,7 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
                 report.skip("posture outside the arm's joint limits")
                 continue
             if predict_visibility and memory.predicted_unseen(joints):
-                report.skip("predicted unseen: the nearest postures visited showed no gripper")
+                report.skip("predicted unseen from this sweep's looks so far")
                 continue
             came_from = robot.arm_joints3()
             stopped = robot.set_arm_until_contact(joints)
@@ -164,7 +202,7 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
             features = robot.look()
             report.looks += 1
             seen = gripper_vector(features)
-            memory.add(joints, seen is not None)
+            memory.add(joints, seen, (features.left.width, features.left.height))
             if seen is None:
                 report.reject("gripper not seen in both images")
                 continue

@@ -1,0 +1,95 @@
+"""The reaching sweep's choice of postures (issue 13's cheaper training): a candidate its
+own looks so far predict shows no gripper is skipped without moving (``VisibilityMemory``),
+which on the rig takes fewer motions, and fewer that give no sample, than a blind sweep of
+the same seed. The memory's two rules are checked without a rig first."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+import drivers
+from noviced.nets import DEFAULT_IMAGE_SIZE, reaching_net
+from noviced.robot import ControllerConfig, Robot, rig_sections
+from noviced.training import VisibilityMemory, train_reaching
+from noviced.vision import Vision
+from simrig.rig import Rig
+from simrig.scene import Scene
+
+BOUNDS = [(-25.0, 25.0), (20.0, 110.0), (-125.0, -5.0)]
+SIZE = (256, 240)
+
+
+def test_a_posture_among_unseen_neighbours_is_predicted_unseen_and_an_unexplored_one_is_not():
+    memory = VisibilityMemory(BOUNDS)
+    for joints in ([20.0, 100.0, -20.0], [22.0, 104.0, -15.0], [18.0, 98.0, -25.0]):
+        memory.add(joints, None, SIZE)
+    assert memory.predicted_unseen([21.0, 101.0, -18.0])
+    assert not memory.predicted_unseen([-20.0, 30.0, -110.0])  # far from all three: still tried
+    memory.add([21.0, 100.0, -20.0], [100.0, 100.0, 140.0, 100.0], SIZE)
+    assert not memory.predicted_unseen([21.0, 101.0, -18.0])  # one neighbour saw it
+
+
+def test_once_enough_sightings_a_posture_whose_fit_leaves_the_image_is_predicted_unseen():
+    memory = VisibilityMemory(BOUNDS, radius=0.0)  # the fit alone
+    rng = np.random.default_rng(3)
+
+    def image_of(joints: list[float]) -> list[float]:
+        r, s, e = joints
+        u, v = 128.0 + 4.0 * r, 60.0 + 1.2 * (s - 20.0) + 0.5 * (e + 125.0)
+        return [u - 30.0, v, u + 30.0, v]
+
+    for _ in range(memory.min_fit - 1):
+        joints = [float(rng.uniform(-10, 10)), float(rng.uniform(30, 80)), float(rng.uniform(-110, -60))]
+        memory.add(joints, image_of(joints), SIZE)
+    off_image = [24.0, 105.0, -8.0]  # the right image's u at 254: past its last column
+    near_bottom = [0.0, 110.0, -5.0]  # v at 228: low, but inside
+    assert image_of(off_image)[2] > SIZE[0] - 1 - memory.margin_px
+    assert image_of(near_bottom)[1] < SIZE[1] - 1 - memory.margin_px
+    assert not memory.predicted_unseen(off_image)  # one sighting short of a fit
+    joints = [5.0, 50.0, -90.0]
+    memory.add(joints, image_of(joints), SIZE)
+    assert memory.predicted_unseen(off_image)
+    assert not memory.predicted_unseen(near_bottom) and not memory.predicted_unseen([0.0, 60.0, -80.0])
+
+
+@pytest.fixture
+def robot(tmp_path) -> Iterator[tuple[Rig, Robot]]:
+    scene = Scene()
+    scene.robot.x_mm = 450.0  # 500 mm back from the docked pose, where the controller sweeps
+    rig = Rig(scene, time_scale=10.0, workdir=tmp_path)
+    opened: list = []
+    try:
+        sections = rig_sections(rig.info())
+        for opener, name in ((drivers.open_base, "base"), (drivers.open_arm, "arm"), (drivers.open_cameras, "cameras")):
+            opened.append(opener(sections[name]))
+        base, arm, cameras = opened
+        arm.set_speed(100)
+        yield rig, Robot(base, arm, cameras, Vision(), ControllerConfig())
+    finally:
+        for device in reversed(opened):
+            device.close()
+        rig.close()
+
+
+@pytest.mark.hil
+def test_the_predicted_sweep_moves_less_and_wastes_fewer_motions_than_a_blind_one(robot):
+    rig, bot = robot
+    reports = {}
+    for predict in (False, True):
+        bot.park()
+        net = reaching_net(image_size=DEFAULT_IMAGE_SIZE, joint_ranges_deg=bot.config.bounds(), seed=16)
+        started = rig.clock.now()
+        report = train_reaching(bot, net, 22, np.random.default_rng(0), predict_visibility=predict)
+        reports[predict] = (report, rig.clock.now() - started)
+        assert report.samples == 22 and len(net.training_set) == 22
+    blind, predicted = reports[False][0], reports[True][0]
+    print("\nblind:", blind.motions, blind.rejected, blind.skipped, f"{reports[False][1]:.0f} s",
+          "\npredicted:", predicted.motions, predicted.rejected, predicted.skipped, f"{reports[True][1]:.0f} s")
+    assert predicted.skipped.get("predicted unseen from this sweep's looks so far", 0) > 0
+    assert predicted.motions < blind.motions
+    assert sum(predicted.rejected.values()) < sum(blind.rejected.values())
+    assert reports[True][1] < reports[False][1]  # robot time
+    bot.park()
