@@ -41,13 +41,16 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.reaching import REGIONS, SIDES, Session, find_placements
 from noviced.skills import reaching_error
 from simrig.kinematics import grasp_posture, world_to_arm
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 HOVER_MM = 30.0  # the grasp point above the target's centre: both pads and the target in view
 QUICK_REGIONS = ("centre", "left", "bottom-right")
@@ -149,7 +152,7 @@ def measure_placement(session: Session, place: tuple[float, float], looks: int) 
     return out
 
 
-def summarize(raw: dict[str, Any]) -> dict[str, Any]:
+def summary_of(raw: dict[str, Any]) -> dict[str, Any]:
     """Means over the placements that measured each figure, with how many did."""
     rows = list(raw["placements"].values())
 
@@ -167,6 +170,35 @@ def summarize(raw: dict[str, Any]) -> dict[str, Any]:
         "placements": len(rows),
         "looks_per_placement": raw["looks"],
     }
+
+
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
+    """The report's view: each figure over the placements that measured it."""
+    from bench.results import Experiment
+
+    exp = Experiment("noise_floor", "Vision noise floor: G and T on a still scene", "issue 13 (no paper figure)", [])
+    rows = list(raw["placements"].values())
+    exp.basis = (f"1 scene (the standard one, robot docked), {len(rows)} placements x {raw['looks']} looks; "
+                 "no seed: the rig's image noise is its own")
+    exp.over = f"{len(rows)} placements x {raw['looks']} looks"
+    seeds: list[int] = []
+    for name, label in (("gripper", "G, the grasp point"), ("target", "T, the target's centre")):
+        measured = [r[name] for r in rows if name in r]
+        exp.add(f"{label}: spread between looks, by stereo", [m["spread_mm"] for m in measured], "mm", seeds=seeds,
+                headline=name == "gripper", over=f"{len(measured)} of {len(rows)} placements x {raw['looks']} looks")
+        exp.add(f"{label}: vision's mean against the true point, by stereo", [m["bias_mm"] for m in measured], "mm",
+                seeds=seeds, headline=name == "gripper",
+                over=f"{len(measured)} of {len(rows)} placements x {raw['looks']} looks")
+    errors = [r["error_px"]["std"] for r in rows if "error_px" in r]
+    exp.add("reaching error (paper eq. 1) between looks, standard deviation", errors, "this rig's px", seeds=seeds)
+    hidden = sum(1 for r in rows if "gripper" not in r)
+    exp.notes.append(
+        f"The arm holds the grasp point {raw['hover_mm']:.0f} mm above the target's centre, gripper open, as an "
+        f"adjusting loop ends; nothing moves between looks. Millimetres through the rig's camera models (the "
+        f"controller knows none of them): a look's deviation in both images mapped to the 3-D displacement that "
+        f"explains it best. G was hidden from one camera (one pad behind the other) at {hidden} of {len(rows)} "
+        f"placements, all with the rotor turned; those have no G figures.")
+    return exp
 
 
 def run(out_dir: Path, regions: tuple[str, ...], looks: int) -> dict[str, Any]:
@@ -190,7 +222,7 @@ def run(out_dir: Path, regions: tuple[str, ...], looks: int) -> dict[str, Any]:
             session.close()
     raw: dict[str, Any] = {"looks": looks, "regions": list(regions), "hover_mm": HOVER_MM, "placements": measured,
                            "wall_time_s": round(time.monotonic() - started, 1)}
-    raw["summary"] = summarize(raw)
+    raw["summary"] = summary_of(raw)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "noise_floor.json"
     path.write_text(json.dumps(raw, indent=1))

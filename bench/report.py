@@ -76,6 +76,7 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("adaptation", "bench.adaptation", needs_store=True, expected_s=105, full_s=430),
     Spec("turning", "bench.turning", needs_store=True, expected_s=50, full_s=100),
     Spec("stereo", "bench.stereo", expected_s=1),
+    Spec("noise_floor", "bench.noise_floor", expected_s=25),
     Spec("reaching", "bench.reaching", expected_s=225, full_s=690),
     Spec("adjusting", "bench.adjusting", needs_store=True, expected_s=140, full_s=880),
     Spec("calibrated", "bench.calibrated", needs_store=True, expected_s=80, full_s=120),

@@ -49,7 +49,20 @@ def test_the_summary_counts_only_the_placements_that_measured_each_figure():
         "centre": {"gripper": {"spread_mm": 0.2, "bias_mm": 3.0}, "target": {"spread_mm": 0.1, "bias_mm": 1.0},
                    "error_px": {"mean": 15.0, "std": 0.05}},
         "left": {"target": {"spread_mm": 0.3, "bias_mm": 0.5}}}}
-    summary = noise_floor.summarize(raw)
+    summary = noise_floor.summary_of(raw)
     assert summary["gripper_bias_mm"] == {"mean": 3.0, "n": 1}
     assert summary["target_spread_mm"] == {"mean": 0.2, "n": 2}
     assert summary["error_std_px"] == {"mean": 0.05, "n": 1} and summary["placements"] == 2
+
+
+def test_the_report_view_gives_each_figure_over_the_placements_that_measured_it(tmp_path):
+    raw = {"looks": 30, "hover_mm": 30.0, "placements": {
+        "centre": {"gripper": {"spread_mm": 0.2, "bias_mm": 3.0}, "target": {"spread_mm": 0.1, "bias_mm": 1.0},
+                   "error_px": {"mean": 15.0, "std": 0.05}},
+        "left": {"target": {"spread_mm": 0.3, "bias_mm": 0.5}}}}
+    exp = noise_floor.summarize(raw, tmp_path)
+    by_name = {f.name: f for f in exp.figures}
+    bias = by_name["G, the grasp point: vision's mean against the true point, by stereo"]
+    assert (bias.value, bias.n, bias.unit, bias.headline) == (3.0, 1, "mm", True)
+    assert by_name["T, the target's centre: spread between looks, by stereo"].value == pytest.approx(0.2)
+    assert "1 of 2 placements" in bias.over and "at 1 of 2" in exp.notes[0]
