@@ -125,6 +125,22 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                 note="" if entry else "not in the store")
     exp.add("training samples, all five networks", [sum(int(networks[n]["samples"] or 0) for n in NETWORKS
                                                         if n in networks)], "samples")
+    reports = cost.get("reports") or []
+    if reports:
+        motions = sum(int(r.get("motions", 0)) for r in reports)
+        wasted = sum(sum(r.get("rejected", {}).values()) for r in reports)
+        exp.add("motions, all procedures (platform and arm)", [motions], "motions")
+        exp.add("motions that gave no sample, share of all motions", [100.0 * wasted / motions if motions else None],
+                "%", headline=True, better="lower")
+        for r in reports:
+            for why, count in sorted(r.get("rejected", {}).items()):
+                exp.add(f"{r['procedure']}: motions without a sample: {why}", [count], "motions")
+            for why, count in sorted(r.get("skipped", {}).items()):
+                exp.add(f"{r['procedure']}: candidates not moved to: {why}", [count], "candidates")
+        exp.notes.append("A motion counts once it is sent; it gives no sample when its look (or its path) does not "
+                         "yield one, for the reason named. A candidate not moved to costs no motion: outside the "
+                         "arm's joint limits, or predicted unseen from the sweep's own looks so far "
+                         "(noviced.training.VisibilityMemory).")
     exp.notes.append(PAPER_QUOTE + " The paper's twenty minutes are the real robot's time, so the comparison "
                      f"is with the rig's robot time (its clock runs at {scale}x wall time here).")
     exp.notes.append("Trained now by bench.common.ensure_trained on scene seed "

@@ -45,3 +45,19 @@ def test_reused_record_says_so(tmp_path):
     exp = summarize(_raw(trained_now=False), tmp_path)
     validate(document([exp], False, "t", 2))
     assert any("already held networks" in n for n in exp.notes)
+
+
+def test_motions_without_a_sample_are_counted_by_reason_and_as_a_share(tmp_path):
+    raw = _raw()
+    raw["cost"]["reports"] = [
+        {"procedure": "reaching", "samples": 63, "wanted": 63, "motions": 113,
+         "rejected": {"gripper not seen in both images": 50},
+         "skipped": {"predicted unseen from this sweep's looks so far": 79}},
+        {"procedure": "adjusting", "samples": 40, "wanted": 40, "motions": 87, "rejected": {}, "skipped": {}}]
+    exp = summarize(raw, tmp_path)
+    validate(json.loads(json.dumps(document([exp], True, "t", 2))))
+    by_name = {f.name: f for f in exp.figures}
+    share = by_name["motions that gave no sample, share of all motions"]
+    assert share.headline and share.better == "lower" and abs(share.value - 25.0) < 1e-9  # 50 of 200
+    assert by_name["reaching: motions without a sample: gripper not seen in both images"].value == 50
+    assert by_name["reaching: candidates not moved to: predicted unseen from this sweep's looks so far"].value == 79
