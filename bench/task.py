@@ -22,7 +22,9 @@ How it is measured
   (``unseen_seeds``; ``needs_navigation`` tells them apart by the target's depth behind the
   near edge). Quick: 3, 4 and 8 of ``tests/test_controller_hil.py``'s ten.
 * Per dock: success = ``DockResult.ok`` and the rig's truth ``target.held_and_lifted``;
-  robot time = the rig's clock across ``dock()``; wall time; operations =
+  robot time = the rig's clock across ``dock()``, and per operation (``robot_s_by_operation``:
+  the clock from one operation's record, made as it ends, to the next's, summed by operation;
+  what follows the last record is "after the last operation"); wall time; operations =
   ``len(DockResult.steps)`` (each recorded operation: center, approach, parallel, creep,
   search, navigate, reach, adjust, grasp, raise, ...); distance driven = the platform's
   true path, sampled from ``rig.truth()`` every 0.25 s of wall time during the dock by
@@ -166,14 +168,25 @@ def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any
     follower.start()
     result = None
     error = ""
+    # Where the robot time goes: each operation's record is made as it ends, so the rig's clock
+    # between one record and the next is that operation's (its looks, decisions and motions).
+    spent: dict[str, float] = {}
+    mark = [robot_time]
+
+    def timed(step: dict[str, Any]) -> None:
+        now = rig.clock.now()
+        spent[step["operation"]] = spent.get(step["operation"], 0.0) + now - mark[0]
+        mark[0] = now
+
     try:
-        result = controller.dock()
+        result = controller.dock(on_step=timed)
     except Exception as exc:  # noqa: BLE001 - one scene's failure is a measurement, not the end
         error = f"{type(exc).__name__}: {exc}"
     finally:
         stop.set()
         follower.join()
     wall_s, robot_s = time.monotonic() - wall, rig.clock.now() - robot_time
+    spent["after the last operation"] = rig.clock.now() - mark[0]
     truth = rig.truth()
     held = bool(truth["target"]["held_and_lifted"])
     steps = result.steps if result is not None else []
@@ -183,6 +196,7 @@ def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any
            "reason": result.reason if result is not None else error,
            "robot_s": robot_s, "wall_s": wall_s, "distance_mm": _distance(path),
            "operations": len(steps), "by_operation": dict(Counter(s["operation"] for s in steps)),
+           "robot_s_by_operation": {name: round(value, 2) for name, value in spent.items()},
            "reach_attempts": result.reach_attempts if result is not None else 0,
            "adjust_steps": result.adjust_steps if result is not None else 0,
            "corrective_rotations": result.corrective_rotations if result is not None else 0,
@@ -279,6 +293,11 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                 note=note)
         exp.add(f"reach attempts, {label}", [d["reach_attempts"] for d in group], "reaches", seeds=group_seeds,
                 note=note)
+        timed = [d for d in group if "robot_s_by_operation" in d]
+        for name in sorted({n for d in timed for n in d["robot_s_by_operation"]}):
+            exp.add(f"robot time in {name}, {label}, per dock", [d["robot_s_by_operation"].get(name, 0.0)
+                                                                 for d in timed], "s",
+                    seeds=[int(d["seed"]) for d in timed], over=f"{len(timed)} scenes, 1 dock each")
     for label, struck in (("the table or the platform", lambda other: other in ("table", "platform")),
                           ("anything else (a distractor, the arm itself)",
                            lambda other: other not in ("table", "platform"))):

@@ -84,3 +84,17 @@ def test_the_full_run_docks_fifty_unseen_scenes_twenty_of_them_navigating():
     assert not set(seeds) & ({1} | set(NEAR_SIDE_SEEDS) | set(NAVIGATION_SEEDS))
     # The depth rule agrees with the scenes the tests know as navigating or not.
     assert [needs_navigation(s) for s in NEAR_SIDE_SEEDS + NAVIGATION_SEEDS] == [False] * 6 + [True] * 4
+
+
+def test_the_robot_time_of_each_operation_is_reported_per_dock(tmp_path):
+    raw = _raw()
+    raw["docks"][0]["robot_s_by_operation"] = {"center": 10.0, "approach": 30.0, "reach": 15.0,
+                                               "after the last operation": 5.0}
+    raw["docks"][1]["robot_s_by_operation"] = {"center": 6.0, "approach": 24.0, "adjust": 12.0}
+    exp = summarize(raw, tmp_path)
+    validate(json.loads(json.dumps(document([exp], True, "t", 2))))
+    by_name = {f.name: f for f in exp.figures}
+    approach = by_name["robot time in approach, without navigation, per dock"]
+    assert (approach.value, approach.n, approach.seeds) == (27.0, 2, [3, 4])
+    assert by_name["robot time in adjust, without navigation, per dock"].value == 6.0  # none in seed 3's dock
+    assert "robot time in approach, with navigation, per dock" not in by_name  # seed 8 was not timed
