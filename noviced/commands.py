@@ -51,6 +51,7 @@ ERROR_TEXT = {
     "fault": "a device's latched fault (a bumper stop, an arm collision stop) blocks motion until reset",
     "cancelled": "the job was cancelled",
     "untrained": "the networks are not trained or loaded",
+    "training_failed": "a training procedure could not collect its samples from where the robot stands",
     "no_job": "no job is queued or running",
     "unknown_job": "no job with that id in the history",
 }
@@ -62,6 +63,8 @@ HINTS = {
     "device_down": "`novice status` shows which device is down and when it is retried",
     "fault": "`novice reset` clears the latched fault (move away from what was hit first)",
     "untrained": "`novice train` trains the networks, `novice load` loads stored ones",
+    "training_failed": "train from facing the table's near edge 1-2 m away, the target on it in view (`novice move`, "
+                       "`novice turn` to get there), or train only the networks that failed (`--networks`)",
     "unknown_verb": "`novice --help` lists the commands",
     "overloaded": "retry in a moment",
 }
@@ -161,7 +164,7 @@ VERBS: tuple[Verb, ...] = (
                _integer("reaching", "reaching samples (paper: 8, 22, 63, 143)", 8, 500, 63),
                _integer("adjusting", "adjusting perturbations", 5, 200, 20),
                _integer("turning", "turning rotations (centering and paralleling)", 4, 60, 12)),
-         timeout_s=3600.0),
+         errors=("training_failed",), timeout_s=3600.0),
     Verb("dock", "the whole task: dock at the table and grasp the target", "job",
          errors=("untrained", "dock_failed"), timeout_s=1800.0),
     Verb("approach", "one step towards the table, if the approaching network allows it", "job",

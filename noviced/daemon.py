@@ -61,7 +61,7 @@ from noviced.master import NETWORKS, Controller, TrainingPlan, plain
 from noviced.nets import PAPER_SIZES
 from noviced.robot import Robot
 from noviced.skills import Result
-from noviced.training import target_vector
+from noviced.training import TrainingError, target_vector
 from noviced.vision import Vision
 
 log = logging.getLogger(__name__)
@@ -349,6 +349,10 @@ class Daemon:
             return exc
         if isinstance(exc, LimitViolation):
             return CommandError("out_of_range", str(exc))
+        if isinstance(exc, TrainingError):
+            # Where the robot stands decides what it can learn there (a table to touch, a
+            # gripper the cameras see): the user's to change, not a failure of the daemon.
+            return CommandError("training_failed", str(exc))
         if isinstance(exc, DeviceError) and (exc.faults or isinstance(exc, ArmCollision)):
             what = ", ".join(exc.faults) or "a collision stop"
             return CommandError("fault", f"the {exc.device} has a latched fault ({what}) that blocks motion "

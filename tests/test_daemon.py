@@ -348,6 +348,26 @@ def test_move_then_e_stop_during_a_move_holds_until_reset(daemon):
     assert client.call("move", {"mm": 10}, timeout=30)["ok"]
 
 
+def test_training_that_cannot_collect_from_where_the_robot_stands_says_so_and_what_to_do(daemon):
+    """Issue 13: `novice train` after docks failed with code `internal`. Facing away from the
+    table, the approaching procedure drives its longest creep and touches nothing: the job
+    ends `training_failed`, the message says why, and the client says what to do."""
+    client = daemon.connect()
+    client.call("status")
+    assert client.call("turn", {"deg": 180}, timeout=60)["ok"]
+    failed = client.call("train", {"networks": ["approaching"]}, timeout=300)
+    assert failed["ok"] is False and failed["error"]["code"] == "training_failed", failed
+    assert "no table touched" in failed["error"]["message"], failed
+    assert client.call("status")["job"]["state"] == "failed"
+    shown = daemon.novice("status")  # the daemon is still up and idle: a failed job, nothing latched
+    assert shown.returncode == 0, shown.stderr
+    words = daemon.novice("--json", "train", "--networks", "approaching", timeout_s=300)
+    assert words.returncode != 0 and '"training_failed"' in words.stdout, (words.stdout, words.stderr)
+    human = daemon.novice("train", "--networks", "approaching", timeout_s=300)
+    assert human.returncode != 0 and "facing the table's near edge" in human.stdout + human.stderr, (
+        human.stdout, human.stderr)
+
+
 @pytest.mark.slow
 def test_e_stop_during_training_ends_the_job_and_nothing_moves_after_it(daemon):
     """A job of many motions (training) must not carry on with its next motion after a stop:
