@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 import time
 import urllib.error
@@ -37,11 +38,14 @@ def _routes(rig: Rig) -> dict[str, Callable[..., Any]]:
 
     def wire() -> dict[str, Any]:
         # Cheap enough to poll (no rendering, unlike /truth): when the emulators received
-        # the recent stop commands, and whether the devices are moving right now.
+        # the recent stop commands, whether the devices are moving right now, and where the
+        # platform truly is (a pose read just before a command, to judge what follows it).
+        x, y, heading = rig.base.true_pose()
         return {"now_s": time.monotonic(), "clock": "CLOCK_MONOTONIC",
                 "labmate": rig.emulators["labmate"].wire_receipts(),
                 "crsplus": rig.emulators["crsplus"].wire_receipts(),
-                "platform_moving": BaseModel.moving(rig.base), "arm_moving": rig.arm.moving()}
+                "platform_moving": BaseModel.moving(rig.base), "arm_moving": rig.arm.moving(),
+                "platform_pose": {"x_mm": x, "y_mm": y, "heading_deg": math.degrees(heading)}}
 
     def hold_board(columns: int = 7, rows: int = 6, square_mm: float = 30.0) -> dict[str, Any]:
         board = CalibrationBoard(columns=int(columns), rows=int(rows), square_mm=float(square_mm))

@@ -581,16 +581,18 @@ def test_cancel_stops_the_running_job_and_its_states_show_in_status_and_state_jo
             assert time.monotonic() < deadline and mover.is_alive(), outcome
             time.sleep(0.1)
         time.sleep(1.0)  # backwards, away from the table: under way for ~24 s of robot time
-        assert daemon.rig().get("/wire")["platform_moving"] is True
+        # The pose just before the cancel from GET /wire, which renders nothing: /truth renders
+        # the image points after reading the pose, and on a loaded host that alone let the
+        # platform run on for most of a metre before the cancel was even sent (CI: 1181 mm).
+        wire = daemon.rig().get("/wire")
+        assert wire["platform_moving"] is True
+        at_cancel = wire["platform_pose"]
         sent = time.monotonic()
         cancelled = client.call("cancel")
         replied = time.monotonic()
-        at_reply = daemon.truth()["platform"]["pose"]
         assert cancelled["ok"] and cancelled["job"]["state"] in ("stopping", "cancelled"), cancelled
         # The cancel stops the platform before it answers: the Labmate received a STOP between the
-        # request and the reply (both clocks are this machine's CLOCK_MONOTONIC). Judged by that
-        # order, not by how far the platform ran during the round trip, which a loaded host
-        # stretches (at 10x robot time, 0.4 s of wall time on CI is over a metre).
+        # request and the reply (both clocks are this machine's CLOCK_MONOTONIC).
         stops = daemon.rig().get("/wire")["labmate"]["stop"]
         assert any(sent <= at <= replied for at in stops), (sent, replied, stops)
         mover.join(30)
@@ -600,10 +602,10 @@ def test_cancel_stops_the_running_job_and_its_states_show_in_status_and_state_jo
         assert truth["platform"]["moving"] is False
         pose = truth["platform"]["pose"]
         travelled = math.hypot(pose["x_mm"] - start["x_mm"], pose["y_mm"] - start["y_mm"])
-        braking = math.hypot(pose["x_mm"] - at_reply["x_mm"], pose["y_mm"] - at_reply["y_mm"])
-        # Only braking after the reply, well short of the 4.8 m asked for, and it stays stopped:
-        # the job sends nothing after it.
-        assert braking < 600 and 20 < travelled < 4000, (start, at_reply, pose)
+        braking = math.hypot(pose["x_mm"] - at_cancel["x_mm"], pose["y_mm"] - at_cancel["y_mm"])
+        # Stopped where it was cancelled (the cancel's round trip is ~1 s of robot time at 10x), well
+        # short of the 4.8 m asked for, and it stays stopped: the job sends nothing after it.
+        assert braking < 600 and 20 < travelled < 4000, (start, at_cancel, pose)
         time.sleep(0.5)
         assert daemon.truth()["platform"]["pose"] == pose
         after = client.call("status")

@@ -278,6 +278,10 @@ def test_the_control_interface_says_when_the_stop_and_the_halt_reached_the_emula
             while control.request("GET", "/wire")["platform_moving"] and time.monotonic() < deadline:
                 time.sleep(0.005)
             assert control.request("GET", "/wire")["platform_moving"] is False
+            # Its true pose, read without rendering: where /truth says it stopped.
+            still = control.request("GET", "/wire")["platform_pose"]
+            truth = rig.truth()["platform"]["pose"]
+            assert still == truth and still["x_mm"] < -50.0, (still, truth)
 
             arm.set_speed(10)
             model_halts: list[float] = []
