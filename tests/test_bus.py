@@ -453,7 +453,7 @@ def test_close_finishes_an_inline_command_and_refuses_the_queued_one(default_zen
         # on the dispatcher's thread. get() returns once a query is handed to the link.
         session = default_zenoh.open(endpoint)
         slow_replies = session.get(f"novice/{ROBOT}/cmd/slow")
-        assert started.wait(5.0)
+        assert started.wait(3.0)
         queued_replies = session.get(f"novice/{ROBOT}/cmd/job")
         # The inline handler runs until released, so the queued query has all the time a loaded
         # machine needs to reach the daemon's socket; close() is then under way before it ends.
