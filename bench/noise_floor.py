@@ -22,13 +22,11 @@ How it is measured
     compares with its threshold;
   - bias: the mean of G (and of T) against the rig's true image point of the grasp point (the
     middle of the finger pads) and of the target's centre.
-* Millimetres: the rig's camera models (``simrig.world`` cameras' ``project``) give each
-  image's 2 x 3 Jacobian of the image point (px per mm) at the true grasp point and at the
-  target's centre; a look's deviation in both images (4 numbers) is mapped to the 3-D
-  displacement that explains it best (least squares over both images' Jacobians: what a
-  stereo measurement of that point would read). The spread in mm is the RMS length of those
-  displacements about their mean; the bias in mm is the length of the displacement of the
-  mean look. The controller knows none of this geometry; the bench uses it to judge.
+* Millimetres: each look's G (and T) triangulated through the rig's two camera models
+  (``bench.stereo.triangulate``: the midpoint of the two rays' closest approach, in the
+  platform's frame). The spread in mm is the RMS distance of those points from their mean;
+  the bias in mm is the distance between the mean look's point and the true image points'.
+  The controller knows none of this geometry; the bench uses it to judge.
 * Looks where a feature is absent are counted (``absent``), never filled in.
 """
 
@@ -46,6 +44,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.reaching import REGIONS, SIDES, Session, find_placements
+from bench.stereo import triangulate
 from noviced.skills import reaching_error
 from simrig.kinematics import grasp_posture, world_to_arm
 
@@ -54,7 +53,6 @@ if TYPE_CHECKING:
 
 HOVER_MM = 30.0  # the grasp point above the target's centre: both pads and the target in view
 QUICK_REGIONS = ("centre", "left", "bottom-right")
-STEP_MM = 1.0  # finite difference for the camera Jacobians
 _T0 = time.monotonic()
 
 
@@ -63,44 +61,26 @@ def say(message: str) -> None:
     sys.stderr.flush()
 
 
-def jacobians(session: Session, point_mm: np.ndarray) -> dict[str, np.ndarray]:
-    """Each camera's 2 x 3 Jacobian (px per mm) of the image point at ``point_mm`` (world)."""
-    pose = session.rig.base.true_pose()
-    out = {}
-    for side in SIDES:
-        cam = session.rig.world.cameras[side]
-        columns = []
-        for axis in range(3):
-            step = np.zeros(3)
-            step[axis] = STEP_MM
-            ahead, behind = cam.project(point_mm + step, pose), cam.project(point_mm - step, pose)
-            columns.append((np.asarray(ahead) - np.asarray(behind)) / (2 * STEP_MM))
-        out[side] = np.stack(columns, axis=1)
-    return out
+def _triangulated(cams: dict[str, Any], looks: np.ndarray) -> np.ndarray:
+    """Each look (rows: left u, v, right u, v) triangulated in the platform's frame."""
+    return np.stack([triangulate(cams, {"left": (row[0], row[1]), "right": (row[2], row[3])}) for row in looks])
 
 
-def stereo_mm(deviations: np.ndarray, jac: dict[str, np.ndarray]) -> np.ndarray:
-    """3-D displacements (mm) that best explain per-look image deviations (rows: left u, v,
-    right u, v) through both images' Jacobians."""
-    stacked = np.vstack([jac[side] for side in SIDES])  # 4 x 3
-    solution, *_ = np.linalg.lstsq(stacked, deviations.T, rcond=None)
-    return np.asarray(solution.T)
-
-
-def _spread_and_bias(looks: list[list[float]], truth: list[float], jac: dict[str, np.ndarray]) -> dict[str, Any]:
-    """``looks``: [left u, v, right u, v] per look; ``truth``: the same for the true point."""
+def _spread_and_bias(looks: list[list[float]], truth: list[float], cams: dict[str, Any]) -> dict[str, Any]:
+    """``looks``: [left u, v, right u, v] per look; ``truth``: the same for the true point;
+    ``cams``: the two camera models (``bench.stereo.triangulate``'s)."""
     seen = np.asarray(looks, dtype=float)
     mean = seen.mean(axis=0)
-    about_mean = stereo_mm(seen - mean, jac)
-    bias = stereo_mm((mean - np.asarray(truth))[None, :], jac)[0]
+    points = _triangulated(cams, seen)
+    where, true_point = _triangulated(cams, np.stack([mean, np.asarray(truth, dtype=float)]))
     return {
         "looks": len(looks),
         "std_px": {side: [round(float(v), 3) for v in seen[:, 2 * k:2 * k + 2].std(axis=0, ddof=1)]
                    for k, side in enumerate(SIDES)},
         "bias_px": {side: [round(float(v), 3) for v in (mean - np.asarray(truth))[2 * k:2 * k + 2]]
                     for k, side in enumerate(SIDES)},
-        "spread_mm": round(float(np.sqrt((about_mean ** 2).sum(axis=1).mean())), 3),
-        "bias_mm": round(float(np.linalg.norm(bias)), 3),
+        "spread_mm": round(float(np.sqrt(((points - points.mean(axis=0)) ** 2).sum(axis=1).mean())), 3),
+        "bias_mm": round(float(np.linalg.norm(where - true_point)), 3),
     }
 
 
@@ -143,10 +123,11 @@ def measure_placement(session: Session, place: tuple[float, float], looks: int) 
         "true_error_px": round(reaching_error(true_g, true_t), 3),
         "distance_true_mm": round(float(np.linalg.norm(grip_point - centre)), 2),
     }
+    cams = session.rig.world.cameras
     if len(g_looks) >= 2:
-        out["gripper"] = _spread_and_bias(g_looks, true_g, jacobians(session, grip_point))
+        out["gripper"] = _spread_and_bias(g_looks, true_g, cams)
     if len(t_looks) >= 2:
-        out["target"] = _spread_and_bias(t_looks, true_t, jacobians(session, centre))
+        out["target"] = _spread_and_bias(t_looks, true_t, cams)
     if len(errors) >= 2:
         out["error_px"] = {"mean": round(float(np.mean(errors)), 3), "std": round(float(np.std(errors, ddof=1)), 3)}
     return out
@@ -195,8 +176,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     exp.notes.append(
         f"The arm holds the grasp point {raw['hover_mm']:.0f} mm above the target's centre, gripper open, as an "
         f"adjusting loop ends; nothing moves between looks. Millimetres through the rig's camera models (the "
-        f"controller knows none of them): a look's deviation in both images mapped to the 3-D displacement that "
-        f"explains it best. G was hidden from one camera (one pad behind the other) at {hidden} of {len(rows)} "
+        f"controller knows none of them): each look's point triangulated (bench.stereo.triangulate). G was "
+        f"hidden from one camera (one pad behind the other) at {hidden} of {len(rows)} "
         f"placements, all with the rotor turned; those have no G figures.")
     return exp
 

@@ -1,5 +1,5 @@
-"""bench.noise_floor: the millimetres it reports come from the image deviations through both
-cameras' Jacobians, and its spread and bias are the looks' (no rig needed to check that)."""
+"""bench.noise_floor: the millimetres it reports are the looks triangulated through the two
+camera models, its spread and bias the looks' (the rig's camera models, no rig needed)."""
 
 from __future__ import annotations
 
@@ -8,40 +8,33 @@ import math
 import numpy as np
 import pytest
 
-from bench import noise_floor
+from bench import noise_floor, stereo
+from simrig.scene import Scene
 
-# Two toed-in cameras at about 1 m: ~0.33 px per mm across, depth seen as opposite u shifts.
-JACOBIANS = {"left": np.array([[0.33, 0.05, 0.0], [0.0, 0.02, -0.33]]),
-             "right": np.array([[0.33, -0.05, 0.0], [0.0, -0.02, -0.33]])}
-
-
-def _images_of(displacement_mm: np.ndarray) -> np.ndarray:
-    return np.concatenate([JACOBIANS[side] @ displacement_mm for side in ("left", "right")])
+CAMS = stereo.cameras(Scene())
+POINT = np.array([500.0, 0.0, 650.0])  # the docked target's neighbourhood, in the platform's frame
 
 
-def test_a_stereo_deviation_maps_back_to_the_displacement_that_made_it():
-    moves = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, -3.0], [0.5, -1.0, 0.25]])
-    deviations = np.stack([_images_of(m) for m in moves])
-    assert noise_floor.stereo_mm(deviations, JACOBIANS) == pytest.approx(moves, abs=1e-9)
+def _images_of(point_mm: np.ndarray) -> list[float]:
+    return [float(v) for side in ("left", "right") for v in CAMS[side].project(point_mm, stereo.POSE)]
 
 
 def test_spread_is_the_looks_scatter_and_bias_their_mean_against_the_truth():
-    truth = [100.0, 120.0, 140.0, 120.0]
+    truth = _images_of(POINT)
     rng = np.random.default_rng(0)
-    offset = np.array([0.0, 0.0, 3.0])  # vision reads the point 3 mm low
-    scatter = rng.normal(0.0, 0.2, size=(400, 3))
-    looks = [list(np.asarray(truth) + _images_of(offset + s)) for s in scatter]
-    measured = noise_floor._spread_and_bias(looks, truth, JACOBIANS)
+    offset = np.array([0.0, 0.0, -3.0])  # vision reads the point 3 mm low
+    looks = [_images_of(POINT + offset + rng.normal(0.0, 0.2, size=3)) for _ in range(400)]
+    measured = noise_floor._spread_and_bias(looks, truth, CAMS)
     assert measured["looks"] == 400
     assert measured["bias_mm"] == pytest.approx(3.0, abs=0.05)
     assert measured["spread_mm"] == pytest.approx(0.2 * math.sqrt(3), rel=0.1)
-    assert measured["bias_px"]["left"][1] == pytest.approx(-0.99, abs=0.02)  # -0.33 px per mm, 3 mm
+    assert measured["bias_px"]["left"][1] > 0.5  # lower in the image: v grows downwards
 
 
 def test_still_looks_have_no_spread():
-    truth = [10.0, 20.0, 30.0, 20.0]
-    measured = noise_floor._spread_and_bias([truth, truth, truth], truth, JACOBIANS)
-    assert measured["spread_mm"] == 0.0 and measured["bias_mm"] == 0.0
+    truth = _images_of(POINT)
+    measured = noise_floor._spread_and_bias([truth, truth, truth], truth, CAMS)
+    assert measured["spread_mm"] == pytest.approx(0.0, abs=1e-9) and measured["bias_mm"] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_the_summary_counts_only_the_placements_that_measured_each_figure():
