@@ -40,8 +40,9 @@ How it is measured
   The same placements serve both experiments; they are found before the cameras are turned.
 * One run: target placed (arm parked, gripper open, fresh frame), one ``Skills.reach()`` with
   the reaching net under test (``learn=False``: nothing joins any set), then one
-  ``Skills.adjust(target_px, method)`` with the controller's defaults: threshold
-  ``ControllerConfig().reach_threshold_px`` (4 px), at most ``max_adjust_steps`` (8). The
+  ``Skills.adjust(target_px, method, threshold_px=THRESHOLD_PX)``: the paper's figures are image
+  errors, so this bench stops at 4 px of paper eq. 1 (the controller's threshold before its
+  thresholds became millimetres at the gripper), at most ``max_adjust_steps`` (8). The
   target is put back before every run; each method gets its own reach (the same net and
   target give the same first reach). When the reach leaves the gripper unseen (after the
   camera turn it lands beyond the target, low, the fingers at the table top) adjusting cannot
@@ -133,6 +134,9 @@ REACH_SAMPLES = 10  # the paper's reaching set for Figures 9 and 12
 ADJUST_SIZES = (10, 20, 40)  # adjusting samples (2 per perturbation); Figure 9's sizes are only in its plot
 CAMERA_ADJUST_SAMPLES = 20  # Figure 12's adjusting network
 CORRUPTION = 0.05  # +-5 % of each joint angle (paper 5.4.3)
+# The paper's Figures 9 and 12 are image errors: stop at paper eq. 1's 4 px, as the controller
+# did before its thresholds became millimetres at the gripper.
+THRESHOLD_PX = 4.0
 PERTURBATION: dict[str, dict[str, Any]] = {"left": {"axis": "y", "deg": 4.0}, "right": {"axis": "x", "deg": 4.0}}
 QUICK_REGIONS = ("centre", "left", "right")
 QUICK_SIZES = (20, 40)  # --quick: the largest and Figure 12's (collecting and running 10 too overruns 3 min)
@@ -290,7 +294,6 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
              method: str | None, place: tuple[float, float]) -> dict[str, Any]:
     """Place the target, reach, adjust (unless ``method`` is None); everything measured."""
     robot = session.robot
-    cfg = robot.config
     started = time.monotonic()
     before = session.place_target(place)
     skills.nets.reaching = reacher
@@ -331,7 +334,7 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
                 run[f"held_{key}"].append(first[key])
                 run[f"final_{key}"] = first[key]
             run["start"] = "reach"
-            run["steps_to_threshold"] = 0 if run["final_px"] <= cfg.reach_threshold_px else None
+            run["steps_to_threshold"] = 0 if run["final_px"] <= THRESHOLD_PX else None
         return _done(run, started, session, before)
     run["reach_contact"] = bool(reach.data.get("contact"))
     if reach.ok:
@@ -346,7 +349,7 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
         return _done(run, started, session, before)
     watch.clear()
     try:
-        adjust = skills.adjust(target, method)
+        adjust = skills.adjust(target, method, threshold_px=THRESHOLD_PX)
     except DriverError as exc:
         run["adjust_ok"] = False
         run["adjust_reason"] = (f"collision stop: {exc}" if acknowledge_stop(robot, exc) else f"device error: {exc}")
@@ -356,7 +359,7 @@ def run_once(session: Session, skills: Skills, watch: Watch, reacher: Network, a
                probes=int(data.get("probes", 0)), errors_px=[float(e) for e in data.get("errors_px", [])])
     if not run["errors_px"]:  # the gripper was not seen at the start after all
         return _done(run, started, session, before)
-    _per_step(run, watch, target, before, cfg.reach_threshold_px)
+    _per_step(run, watch, target, before, THRESHOLD_PX)
     truth = session.rig.truth()
     run["final_px"] = float(data.get("best_error_px", min(run["errors_px"])))
     run["final_mm"] = float(math.dist(truth["arm"]["grasp_point_mm"], before["target"]["position_mm"]))
@@ -468,7 +471,7 @@ def run(quick: bool, seeds: int, out_dir: Path, data_dir: Path, regions: tuple[s
                   "steps / steps_to_threshold / jacobian_from_step": "correction steps", "*_s": "s (wall clock)",
                   "*_deg": "deg"},
         "quick": quick, "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "seeds": list(range(seeds)), "regions": list(regions), "threshold_px": cfg.reach_threshold_px,
+        "seeds": list(range(seeds)), "regions": list(regions), "threshold_px": THRESHOLD_PX,
         "max_steps": cfg.max_adjust_steps, "reach_samples": REACH_SAMPLES, "adjust_sizes": list(sizes),
         "camera_adjust_samples": CAMERA_ADJUST_SAMPLES,
         "corruption": {"fraction": CORRUPTION, "how": "each joint angle of each reaching sample times 1 + u, "

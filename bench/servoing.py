@@ -32,7 +32,7 @@ How it is measured
   A move that loses the gripper from view is undone (one more move) and the radius halved
   (more than ``MAX_LOST`` such moves in a row: "gripper lost from view"); a step leaving the
   arm's limits is shortened three times, then the run fails "joint limits". Stop: error under
-  ``ControllerConfig().reach_threshold_px`` or after ``MAX_MOVES`` moves; the arm is left at
+  ``SERVO_THRESHOLD_PX`` or after ``MAX_MOVES`` moves; the arm is left at
   the best posture seen (a move back if needed).
 * Starts: "parked" (the arm's park posture, where the reach starts; the gripper is out of both
   views there, so the servo's first move is to a fixed ready posture, the middle of the
@@ -99,6 +99,9 @@ QUICK_REGIONS = ("centre", "left", "right")
 EXPLORE_DEG = 2.0  # each exploratory joint move
 DAMPING = 1.0  # lambda of the damped least-squares step (px per deg scale)
 MAX_STEP_DEG = 8.0  # trust radius at the start (largest joint change of a step)
+# The servo's stopping error, paper eq. 1 in px: the controller's reach threshold before its
+# thresholds became millimetres at the gripper (NOVICE's adjust stops at adjust_threshold_mm).
+SERVO_THRESHOLD_PX = 4.0
 MIN_STEP_DEG = 0.25
 MAX_MOVES = 25
 HOVER_PX = 12.0  # the first goal: this far above the target in both images (rows), then down onto it
@@ -492,7 +495,7 @@ def run(quick: bool, out_dir: Path, data_dir: Path, regions: tuple[str, ...]) ->
     from noviced.skills import Skills
 
     started = time.monotonic()
-    threshold = ControllerConfig().reach_threshold_px
+    threshold = SERVO_THRESHOLD_PX
     say(f"shared store {data_dir} (trained now if empty)")
     cost = ensure_trained(data_dir)
     store = copy_of(data_dir)
@@ -505,6 +508,7 @@ def run(quick: bool, out_dir: Path, data_dir: Path, regions: tuple[str, ...]) ->
         "quick": quick, "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "seeds": [0], "threshold_px": threshold, "max_moves": MAX_MOVES, "explore_deg": EXPLORE_DEG,
         "damping": DAMPING, "max_step_deg": MAX_STEP_DEG, "max_adjust_steps": ControllerConfig().max_adjust_steps,
+        "adjust_threshold_mm": ControllerConfig().adjust_threshold_mm,
         "regions": list(regions), "perturbation": PERTURBATION,
         "store": {"dir": str(data_dir), "training_cost": {k: cost.get(k) for k in ("wall_s", "robot_s")}},
     }
@@ -637,8 +641,10 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Any:
                     exp.add(f"arm collisions with the table or the platform per run, {label} (rig truth)", counts,
                             "collisions", method=method, note=f"{sum(counts)} in {len(mine)} runs")
     exp.notes.append(f"Same placements as bench.reaching (find_placements; regions {', '.join(raw['regions'])}); "
-                     f"robot docked; threshold {raw['threshold_px']} px (ControllerConfig.reach_threshold_px). "
-                     "Moves are arm motions: the servo's 3 exploratory moves and undo/return-to-best motions "
+                     f"robot docked; the servo stops at {raw['threshold_px']} px of paper eq. 1"
+                     + (f", NOVICE's adjust at {raw['adjust_threshold_mm']:g} mm at the gripper (the pads size the "
+                        "pixels). " if "adjust_threshold_mm" in raw else ". ")
+                     + "Moves are arm motions: the servo's 3 exploratory moves and undo/return-to-best motions "
                      "included; NOVICE from parked counts its reach (2 motions: above, then down) and adjust's "
                      "probes and returns; 'from rough' is the same NOVICE run counted after the reach, the servo "
                      "started at NOVICE's first-reach posture.")

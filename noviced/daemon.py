@@ -520,6 +520,7 @@ class Daemon:
         return {"docked": True, "reason": result.reason, "navigated": result.navigated,
                 "elapsed_s": time.monotonic() - started, "driven_mm": path.length_mm,
                 "first_reach_error_px": result.first_reach_error_px, "final_error_px": result.final_error_px,
+                "first_reach_error_mm": result.first_reach_error_mm, "final_error_mm": result.final_error_mm,
                 "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
                 "corrective_rotations": result.corrective_rotations, "steps": result.steps}
 
@@ -547,7 +548,7 @@ class Daemon:
         if target is None:
             raise CommandError("adjust_failed", "adjust: target not seen in both images")
         return self._operation("adjust", controller.skills.adjust(
-            target, method=args["method"], threshold_px=args["threshold_px"], max_steps=args["max_steps"]))
+            target, method=args["method"], threshold_mm=args["threshold_mm"], max_steps=args["max_steps"]))
 
     # -- the control loop -----------------------------------------------------------------------
     def run(self) -> None:

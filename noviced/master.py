@@ -88,6 +88,10 @@ class DockResult:
     reach_attempts: int = 0
     first_reach_error_px: float | None = None
     final_error_px: float | None = None
+    # The same errors at the gripper, as the pads size the pixels (Skills.error_mm; vision's
+    # estimate, not the rig's truth).
+    first_reach_error_mm: float | None = None
+    final_error_mm: float | None = None
 
 
 def build_networks(robot: Robot, seed: int = 0, image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE,
@@ -633,14 +637,18 @@ class Controller:
             return result
         if result.first_reach_error_px is None:
             result.first_reach_error_px = reach.data["error_px"]
+            result.first_reach_error_mm = reach.data.get("error_mm")
         result.final_error_px = reach.data["error_px"]
+        result.final_error_mm = reach.data.get("error_mm")
         cfg = self.robot.config
-        if reach.data["error_px"] > cfg.reach_threshold_px:
-            adjust = record(self.skills.adjust(reach.data["target_px"], self.adjust_method))
+        if result.final_error_mm is None or result.final_error_mm > cfg.reach_threshold_mm:
+            adjust = record(self.skills.adjust(reach.data["target_px"], self.adjust_method,
+                                               seen=reach.data["gripper_px"]))
             result.adjust_steps += adjust.data.get("steps", 0)
             errors = adjust.data.get("errors_px") or [result.final_error_px]
             result.final_error_px = adjust.data.get("best_error_px", min(errors))
-            if not adjust.ok and result.final_error_px > cfg.grasp_tolerance_px:
+            result.final_error_mm = adjust.data.get("best_error_mm", result.final_error_mm)
+            if not adjust.ok and (result.final_error_mm is None or result.final_error_mm > cfg.grasp_tolerance_mm):
                 self.robot.park()
                 result.reason = f"adjusting failed: {adjust.reason}"
                 return result

@@ -93,12 +93,21 @@ class ControllerConfig:
                                      "px")
     parallel_threshold: float = key(0.01, number(0.001, 0.5),
                                     "mean edge slope counted as square to the table (0.01 ~ 2 deg)", "rows/col")
+    # Every reaching threshold is the error at the gripper: each image's pixels are sized by how
+    # far apart the pads show (Skills.GripperScale), so one figure holds at any distance, lens
+    # and camera placement. The pads' centroids lie the opening plus one pad's thickness apart.
+    pad_spacing_beyond_opening_mm: float = key(8.0, number(0.0, 100.0),
+                                               "the pads' centroids lie the commanded opening plus this apart (one "
+                                               "pad's thickness)", "mm")
     # Figure 10's REACH_THRESHOLD: adjust only when the reaching error would endanger the grasp.
-    # The fingers open 75 mm round a 40 mm target (+-17 mm); at the docked distance a pixel is
-    # about 3 mm, so 4 px keeps a margin. Adjusting can go finer (the accuracy test asks 1.5 px).
-    reach_threshold_px: float = key(4.0, number(0.5, 50.0), "adjust when the reaching error exceeds this", "px")
-    grasp_tolerance_px: float = key(6.0, number(0.5, 50.0),
-                                    "grasp anyway within this when adjusting stops short; >= reach_threshold_px", "px")
+    # The fingers open 75 mm round a 40 mm target (+-17 mm); 8 mm keeps a margin.
+    reach_threshold_mm: float = key(8.0, number(0.1, 100.0), "adjust when a reach's error at the gripper exceeds this",
+                                    "mm")
+    # Once adjusting, go to what vision can tell apart (G and T wander 0.2 mm between looks).
+    adjust_threshold_mm: float = key(2.0, number(0.1, 100.0), "adjusting stops once the error at the gripper is "
+                                     "under this", "mm")
+    grasp_tolerance_mm: float = key(12.0, number(0.1, 100.0), "grasp anyway within this when adjusting stops short; "
+                                    ">= reach_threshold_mm", "mm")
     reach_margin_deg: float = key(4.0, number(0.0, 30.0), "approach further while a reach is this close to a bound",
                                   "deg")
     max_adjust_steps: int = key(8, integer(0, 100), "adjusting steps per reach")
@@ -171,10 +180,10 @@ class ControllerConfig:
         if problems.usable(open_key, closed_key) and not self.gripper_closed_mm < self.gripper_open_mm:
             problems.add(closed_key, f"{num(self.gripper_closed_mm)} must be below {open_key} "
                                      f"({num(self.gripper_open_mm)})")
-        tolerance_key, threshold_key = join(prefix, "grasp_tolerance_px"), join(prefix, "reach_threshold_px")
-        if problems.usable(tolerance_key, threshold_key) and self.grasp_tolerance_px < self.reach_threshold_px:
-            problems.add(tolerance_key, f"{num(self.grasp_tolerance_px)} is below {threshold_key} "
-                                        f"({num(self.reach_threshold_px)})")
+        tolerance_key, threshold_key = join(prefix, "grasp_tolerance_mm"), join(prefix, "reach_threshold_mm")
+        if problems.usable(tolerance_key, threshold_key) and self.grasp_tolerance_mm < self.reach_threshold_mm:
+            problems.add(tolerance_key, f"{num(self.grasp_tolerance_mm)} is below {threshold_key} "
+                                        f"({num(self.reach_threshold_mm)})")
 
 
 def bumped(exc: DeviceError) -> bool:

@@ -47,6 +47,35 @@ def reaching_error(gripper: list[float], desired: list[float]) -> float:
     return (left + right) / 2.0
 
 
+def reaching_error_mm(gripper: list[float], desired: list[float], px_per_mm: tuple[float, float]) -> float:
+    """Paper eq. (1) as the distance it means at the gripper: each image's G-D distance over
+    that image's pixels per millimetre at the gripper (``GripperScale``), averaged (mm)."""
+    left = math.hypot(gripper[0] - desired[0], gripper[1] - desired[1]) / px_per_mm[0]
+    right = math.hypot(gripper[2] - desired[2], gripper[3] - desired[3]) / px_per_mm[1]
+    return (left + right) / 2.0
+
+
+class GripperScale:
+    """How many pixels a millimetre at the gripper is, in each image, from the gripper itself.
+
+    The two pads' centroids lie the commanded opening plus one pad's thickness apart
+    (``ControllerConfig.pad_spacing_beyond_opening_mm``); each sighting of both pads shows that
+    distance in pixels at the gripper's own depth. No camera model is needed, and a changed
+    lens or a moved camera is measured afresh at the next sighting. Seen obliquely, the
+    opening looks shorter, so the scale errs small and an error in millimetres errs large: a
+    threshold in millimetres is then met later, never early.
+    """
+
+    def __init__(self) -> None:
+        self.px_per_mm: tuple[float, float] | None = None
+
+    def update(self, features: StereoFeatures, spacing_mm: float | None) -> None:
+        spans = (features.left.pad_span_px, features.right.pad_span_px)
+        if spacing_mm is None or spacing_mm <= 0 or spans[0] is None or spans[1] is None:
+            return
+        self.px_per_mm = (spans[0] / spacing_mm, spans[1] / spacing_mm)
+
+
 @dataclass
 class Networks:
     """The controller's networks, by role."""
@@ -115,6 +144,7 @@ class Skills:
         self.nets = nets
         self.learn = learn
         self.disparity = TargetDisparity()
+        self.scale = GripperScale()
 
     # -- turning ---------------------------------------------------------------------
     def search_direction(self, features: StereoFeatures) -> bool | None:
@@ -272,6 +302,7 @@ class Skills:
         if seen is None:
             return Result("reach", False, "gripper not seen after reaching", data)
         data["error_px"] = reaching_error(seen, target)
+        data["error_mm"] = self.error_mm(seen, target)
         return Result("reach", True, data=data)
 
     def _guarded_descent(self, above: list[float], joints: list[float],
@@ -300,10 +331,15 @@ class Skills:
         log.info("reach: the descent would take the grasp point below the target; stopped at %.2f of it", fraction)
         return [a + fraction * (j - a) for a, j in zip(above, joints)], fraction
 
-    def adjust(self, target: list[float], method: str = HEURISTIC, threshold_px: float | None = None,
-               max_steps: int | None = None, seen: list[float] | None = None) -> Result:
+    def adjust(self, target: list[float], method: str = HEURISTIC, threshold_mm: float | None = None,
+               max_steps: int | None = None, seen: list[float] | None = None,
+               threshold_px: float | None = None) -> Result:
         """Correct the gripper towards ``target`` (both images) until the reaching error is
         under the threshold: the heuristic (paper eq. 8) or the adjusting network.
+
+        The threshold is the error at the gripper, ``threshold_mm`` (default
+        ``ControllerConfig.adjust_threshold_mm``), each image's pixels sized by the pads
+        (``GripperScale``); ``threshold_px`` instead asks for the paper's own image error.
 
         A correction that makes the error worse is undone (back to the best posture seen)
         and the next one is taken at half the gain: near the target the mapping's local
@@ -317,7 +353,7 @@ class Skills:
         if method not in (HEURISTIC, NETWORK):
             raise ValueError(f"adjusting method must be {HEURISTIC!r} or {NETWORK!r}, got {method!r}")
         cfg = self.robot.config
-        threshold = cfg.reach_threshold_px if threshold_px is None else threshold_px
+        limit_mm = cfg.adjust_threshold_mm if threshold_mm is None else threshold_mm
         steps = cfg.max_adjust_steps if max_steps is None else max_steps
         joints = self.robot.arm_joints3()
         # ``seen``: the gripper as last sighted in this very posture (a reach's), so no second
@@ -325,18 +361,33 @@ class Skills:
         seen = self._observe_gripper(joints) if seen is None else list(seen)
         if seen is None:
             return Result("adjust", False, "gripper not seen", {"errors_px": [], "steps": 0})
+        if threshold_px is None and self.scale.px_per_mm is None:
+            return Result("adjust", False, "both pads never seen: the error at the gripper is unknown",
+                          {"errors_px": [], "steps": 0})
+
+        def within(sighting: list[float]) -> bool:
+            if threshold_px is not None:
+                return reaching_error(sighting, target) <= threshold_px
+            error = self.error_mm(sighting, target)
+            return error is not None and error <= limit_mm
+
         errors = [reaching_error(seen, target)]
+        errors_mm = [self.error_mm(seen, target)]
         best = (errors[-1], joints, seen)
+        last = seen
         gain, stalls, probes, lost, contacts, limited = 1.0, 0, 0, 0, 0, 0
         jacobian: np.ndarray | None = None
         step = 0
 
+        def outcome() -> dict[str, Any]:
+            return {"errors_px": errors, "errors_mm": errors_mm, "steps": step, "joints_deg": best[1],
+                    "best_error_px": best[0], "best_error_mm": self.error_mm(best[2], target), "probes": probes}
+
         def stop(reason: str, **extra: Any) -> Result:
             self._return_to(best, self.robot.arm_joints3())
-            return Result("adjust", False, reason, {"errors_px": errors, "steps": step, "joints_deg": best[1],
-                                                    "best_error_px": best[0], "probes": probes, **extra})
+            return Result("adjust", False, reason, {**outcome(), **extra})
 
-        while errors[-1] > threshold and step < steps:
+        while not within(last) and step < steps:
             _error, joints, seen = best
             if jacobian is None and stalls >= 2 and probes < 2 * 3:
                 jacobian = self._probe_jacobian(joints, seen)
@@ -412,6 +463,8 @@ class Skills:
             moved = np.subtract(after, seen)
             self._learn_adjustment(seen, after, delta, moved)
             errors.append(reaching_error(after, target))
+            errors_mm.append(self.error_mm(after, target))
+            last = after
             if jacobian is not None and float(delta @ delta) > 1e-9:
                 jacobian = jacobian + np.outer(moved - jacobian @ delta, delta) / float(delta @ delta)
             if errors[-1] < best[0]:
@@ -422,10 +475,12 @@ class Skills:
                 gain /= 2.0
                 jacobian = None  # probe afresh from the best posture
         self._return_to(best, self.robot.arm_joints3())
-        data = {"errors_px": errors, "steps": step, "joints_deg": best[1], "best_error_px": best[0], "probes": probes}
-        if best[0] <= threshold:
+        data = outcome()
+        if within(best[2]):
             return Result("adjust", True, data=data)
-        return Result("adjust", False, f"error {best[0]:.1f} px after {step} corrections", data)
+        at = data["best_error_mm"]
+        return Result("adjust", False, f"error {best[0]:.1f} px" + ("" if at is None else f" ({at:.1f} mm)")
+                      + f" after {step} corrections", data)
 
     def _guarded_correction(self, joints: list[float], seen: list[float], proposed: list[float],
                             target: list[float]) -> tuple[list[float], list[float] | None]:
@@ -539,11 +594,25 @@ class Skills:
 
     # -- learning ---------------------------------------------------------------------------
     def _observe_gripper(self, joints: list[float]) -> list[float] | None:
-        """Look at the gripper; each sighting is a reaching sample of the posture it is in."""
-        seen = gripper_vector(self.robot.look())
+        """Look at the gripper; each sighting is a reaching sample of the posture it is in,
+        and gives the pixels' size at the gripper (``GripperScale``)."""
+        features = self.robot.look()
+        self.scale.update(features, self.pad_spacing_mm())
+        seen = gripper_vector(features)
         if seen is not None and self.learn:
             self.learn_sample(self.nets.reaching, seen, joints, stale_error=self.robot.config.reaching_stale_deg)
         return seen
+
+    def pad_spacing_mm(self) -> float | None:
+        """How far apart the pads' centroids are: the opening last commanded plus a pad's thickness."""
+        opening = self.robot.arm.gripper_command_mm
+        return None if opening is None else opening + self.robot.config.pad_spacing_beyond_opening_mm
+
+    def error_mm(self, seen: list[float], target: list[float]) -> float | None:
+        """The reaching error at the gripper (mm), or None before both pads were ever seen."""
+        if self.scale.px_per_mm is None:
+            return None
+        return reaching_error_mm(seen, target, self.scale.px_per_mm)
 
     def learn_sample(self, net: Network, x: list[float], y: list[float], stale_error: float | None = None) -> None:
         """Add an observed sample to a network's set, unless it lies outside what the net

@@ -388,6 +388,9 @@ class ImageFeatures:
     # Columns (first, last) over which the edge band giving E_Y is seen: a band ending
     # inside the image, not at its border, ends at a table corner (or behind an occluder).
     edge_span: tuple[float, float] | None = None
+    # How far apart the two pads' centroids are (px) when G comes from two pads: the gripper's
+    # opening as this image shows it at the gripper's depth, which gives pixels a size there.
+    pad_span_px: float | None = None
 
     @property
     def centre_x(self) -> float:
@@ -574,11 +577,11 @@ class Vision:
         absent: dict[str, str] = {}
         regions = self._coarse_regions(image)
         target = self._target(image, regions[TARGET], absent)
-        gripper = self._gripper(image, regions[GRIPPER], absent)
+        gripper, pad_span = self._gripper(image, regions[GRIPPER], absent)
         edge_y, edge_slope, edge_span = self._edge(image, regions[EDGE_Y], absent)
         if absent and log.isEnabledFor(logging.DEBUG):
             log.debug("%dx%d image: absent %s", width, height, absent)
-        return ImageFeatures(gripper, target, edge_y, edge_slope, width, height, absent, edge_span)
+        return ImageFeatures(gripper, target, edge_y, edge_slope, width, height, absent, edge_span, pad_span)
 
     def stereo(self, pair: StereoFrame) -> StereoFeatures:
         """Features of both images of a stereo pair."""
@@ -776,7 +779,9 @@ class Vision:
         return blob.area >= self.config.min_target_fill * (blob.x1 - blob.x0 + 1) * (blob.y1 - blob.y0 + 1)
 
     # -- gripper ------------------------------------------------------------------------------
-    def _gripper(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]) -> tuple[float, float] | None:
+    def _gripper(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]
+                 ) -> tuple[tuple[float, float] | None, float | None]:
+        """G and, when it comes from two pads, the distance between their centroids (px)."""
         cfg = self.config
         height, width = image.shape[:2]
         closing = self._pad_kernel if cfg.pad_closing_px > 1 else None
@@ -785,33 +790,34 @@ class Vision:
                     if cfg.min_pad_px <= c.area <= cfg.max_pad_area_frac * width * height]
         if not clusters:
             absent[GRIPPER] = NOT_SEEN
-            return None
+            return None, None
         # Far smaller than the biggest, a cluster is no pad of the same gripper: a leftover
         # fragment of speckle (or a lone pad's), not counted.
         pads = [c for c in clusters if c.area * cfg.max_pad_area_ratio >= clusters[0].area]
         if len(pads) > 2:
             absent[GRIPPER] = ambiguous(len(pads))
-            return None
+            return None, None
         if any(p.touches_border(width, height, cfg.border_margin_px) for p in pads):
             absent[GRIPPER] = CUT_BY_BORDER
-            return None
+            return None, None
         if len(pads) == 1:
             if not cfg.single_pad_blob:
                 absent[GRIPPER] = ONE_PAD
-                return None
-            return pads[0].u, pads[0].v
+                return None, None
+            return (pads[0].u, pads[0].v), None
         big, small = pads
-        separation = math.hypot(big.u - small.u, big.v - small.v) / math.sqrt(big.area)
+        span = math.hypot(big.u - small.u, big.v - small.v)
+        separation = span / math.sqrt(big.area)
         if separation > cfg.max_pad_separation:
             absent[GRIPPER] = ambiguous(2, "too far apart for one gripper")
-            return None
+            return None, None
         if separation < cfg.min_pad_separation:
             absent[GRIPPER] = ambiguous(2, "too close for two pads")
-            return None
+            return None, None
         if cfg.gripper_point == "union":
             big.absorb(small)
-            return big.u, big.v
-        return (big.u + small.u) / 2.0, (big.v + small.v) / 2.0
+            return (big.u, big.v), span
+        return ((big.u + small.u) / 2.0, (big.v + small.v) / 2.0), span
 
     # -- table edge ---------------------------------------------------------------------------
     def _edge(self, image: np.ndarray, rects: list[Rect],

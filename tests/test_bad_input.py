@@ -380,7 +380,7 @@ VERBS = (*QUICK_NO_ARGS, "stop", *JOB_NO_ARGS, "move", "turn", "joints", "grip",
 KNOWN: dict[str, set[str]] = {
     **{verb: set() for verb in (*QUICK_NO_ARGS, *JOB_NO_ARGS)},
     "move": {"mm"}, "turn": {"deg"}, "joints": {"deg"}, "grip": {"mm"}, "parallel": {"max_turns"},
-    "adjust": {"method", "threshold_px", "max_steps"}, "train": {"networks", "reaching", "adjusting", "turning"},
+    "adjust": {"method", "threshold_mm", "max_steps"}, "train": {"networks", "reaching", "adjusting", "turning"},
 }
 # What a valid command answers with the fakes: the network operations need trained networks.
 ACCEPTED = {verb: "untrained" for verb in ("dock", "approach", "center", "reach", "parallel", "adjust")}
@@ -422,8 +422,8 @@ def problems(verb: str, args: dict[str, Any]) -> set[str]:
     elif verb == "adjust":
         if args.get("method", HEURISTIC) not in (HEURISTIC, NETWORK):
             wrong.add("method")
-        if "threshold_px" in args and not _number_ok(args["threshold_px"], 0.5, 50.0):
-            wrong.add("threshold_px")
+        if "threshold_mm" in args and not _number_ok(args["threshold_mm"], 0.1, 100.0):
+            wrong.add("threshold_mm")
         if not _integer_ok(args.get("max_steps", 12), 1, 50):
             wrong.add("max_steps")
     elif verb == "train":
@@ -477,7 +477,7 @@ def _joints(each: Callable[[float, float], st.SearchStrategy[Any]]) -> st.Search
 VALID: dict[str, st.SearchStrategy[Any]] = {
     "move.mm": _in(-MAX_MOVE, MAX_MOVE), "turn.deg": _in(-MAX_TURN, MAX_TURN), "grip.mm": _in(*GRIP),
     "joints.deg": _joints(st.floats), "parallel.max_turns": st.integers(1, 10),
-    "adjust.threshold_px": _in(0.5, 50.0), "adjust.max_steps": st.integers(1, 50),
+    "adjust.threshold_mm": _in(0.1, 100.0), "adjust.max_steps": st.integers(1, 50),
     "adjust.method": st.sampled_from([HEURISTIC, NETWORK]),
     "train.networks": st.lists(st.sampled_from(NETWORKS), min_size=1, max_size=5),
     "train.reaching": st.integers(8, 500), "train.adjusting": st.integers(5, 200), "train.turning": st.integers(4, 60),
@@ -491,7 +491,7 @@ NEAR: dict[str, st.SearchStrategy[Any]] = {
             lambda c: [math.nextafter(JOINT_BOUNDS[i][c[2]], math.inf if c[2] else -math.inf) if i == c[1] else v
                        for i, v in enumerate(c[0])]),
         st.lists(around(-180.0, 180.0), max_size=7)),
-    "parallel.max_turns": around(1, 10), "adjust.threshold_px": around(0.5, 50.0), "adjust.max_steps": around(1, 50),
+    "parallel.max_turns": around(1, 10), "adjust.threshold_mm": around(0.1, 100.0), "adjust.max_steps": around(1, 50),
     "adjust.method": st.sampled_from(["guess", "", "HEURISTIC", "network "]),
     "train.networks": st.lists(st.sampled_from([*NETWORKS, "bogus", ""]), max_size=6),
     "train.reaching": around(8, 500), "train.adjusting": around(5, 200), "train.turning": around(4, 60),
@@ -676,7 +676,7 @@ def test_fuzzed_arguments_of_every_verb_are_refused_naming_the_key_or_do_exactly
 
 @pytest.mark.parametrize(("verb", "args"), [
     ("move", {"mm": 10**400}), ("turn", {"deg": -(10**400)}), ("grip", {"mm": 10**309}),
-    ("joints", {"deg": [0, 90, 0, 0, 10**400]}), ("adjust", {"threshold_px": 10**400}),
+    ("joints", {"deg": [0, 90, 0, 0, 10**400]}), ("adjust", {"threshold_mm": 10**400}),
 ])
 def test_an_integer_beyond_float_range_is_refused_as_a_bad_argument(verb: str, args: dict[str, Any]) -> None:
     with offline_daemon() as offline:

@@ -43,7 +43,7 @@ def test_validation_fills_defaults_and_resolves_ranges_from_the_configuration():
     assert commands.validate("train", {}, cfg) == {"networks": list(commands.NETWORKS), "reaching": 63,
                                                    "adjusting": 20, "turning": 12}
     assert commands.validate("adjust", {"method": "network"}, cfg) == {
-        "method": "network", "threshold_px": cfg.controller.reach_threshold_px, "max_steps": 12}
+        "method": "network", "threshold_mm": cfg.controller.adjust_threshold_mm, "max_steps": 12}
     limit = cfg.devices.base.max_move_mm
     assert commands.validate("move", {"mm": -limit}, cfg) == {"mm": -limit}
     _lo, hi = cfg.devices.arm.gripper_mm
@@ -89,8 +89,8 @@ def test_every_error_code_a_verb_declares_is_explained():
     (["joints", "1", "2", "3", "4", "5"], "joints", {"deg": [1.0, 2.0, 3.0, 4.0, 5.0]}),
     (["train"], "train", {}),
     (["train", "--networks", "adjusting", "--adjusting", "5"], "train", {"networks": ["adjusting"], "adjusting": 5}),
-    (["adjust", "--method", "network", "--threshold-px", "3", "--max-steps", "4"], "adjust",
-     {"method": "network", "threshold_px": 3.0, "max_steps": 4}),
+    (["adjust", "--method", "network", "--threshold-mm", "3", "--max-steps", "4"], "adjust",
+     {"method": "network", "threshold_mm": 3.0, "max_steps": 4}),
     (["parallel", "--max-turns", "2"], "parallel", {"max_turns": 2}),
     (["cancel", "--job", "7"], "cancel", {"job": 7}),
     (["dock"], "dock", {}),

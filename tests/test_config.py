@@ -232,7 +232,7 @@ def test_unreadable_or_invalid_toml(tmp_path: Path) -> None:
     ({"devices": {"arm": {"joint_limits_deg": {"wrist_roll": [10, 20]}}}}, "controller.park_deg", "joint 5"),
     ({"controller": {"gripper_closed_mm": 80}}, "controller.gripper_closed_mm", "0..75"),
     ({"controller": {"gripper_open_mm": 10, "gripper_closed_mm": 20}}, "controller.gripper_closed_mm", "below"),
-    ({"controller": {"grasp_tolerance_px": 3}}, "controller.grasp_tolerance_px", "reach_threshold_px"),
+    ({"controller": {"grasp_tolerance_mm": 3}}, "controller.grasp_tolerance_mm", "reach_threshold_mm"),
     ({"controller": {"navigation": {"past_table_mm": 3000}}, "devices": {"base": {"max_move_mm": 2000}}},
      "controller.navigation.past_table_mm", "max_move_mm"),
     ({"publish": {"pose": 50}}, "publish.pose", "loop.rate_hz (20)"),

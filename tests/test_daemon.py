@@ -156,7 +156,7 @@ def test_single_operations_and_training_choices_are_checked_before_anything_move
     cases = [("approach", {}, "untrained"), ("center", {}, "untrained"), ("parallel", {}, "untrained"),
              ("reach", {}, "untrained"), ("adjust", {}, "untrained"), ("dock", {}, "untrained"),
              ("parallel", {"max_turns": 0}, "out_of_range"), ("adjust", {"method": "guess"}, "bad_args"),
-             ("adjust", {"threshold_px": -1}, "out_of_range"), ("reach", {"fast": True}, "bad_args"),
+             ("adjust", {"threshold_mm": -1}, "out_of_range"), ("reach", {"fast": True}, "bad_args"),
              ("train", {"networks": ["bogus"]}, "bad_args"), ("train", {"networks": "reaching"}, "bad_args"),
              ("train", {"networks": ["adjusting"]}, "bad_args"),  # nothing to perturb yet
              ("train", {"reaching": 3}, "out_of_range"), ("train", {"turning": 1.5}, "bad_args")]

@@ -11,7 +11,7 @@ from drivers import DeviceError
 from drivers.virtual import VirtualBase
 from noviced.master import _nearer_corner, _target_offset
 from noviced.robot import back_away, bumped, turn_back
-from noviced.skills import Skills, TargetDisparity
+from noviced.skills import GripperScale, Skills, TargetDisparity, reaching_error_mm
 from noviced.vision import ImageFeatures, StereoFeatures
 
 WIDTH, HEIGHT = 256, 240
@@ -164,3 +164,23 @@ def test_a_turn_the_bumper_ended_is_turned_back_a_little(turned, heading_after):
         assert math.degrees(base.odometry().heading_rad) == pytest.approx(heading_after, abs=1e-6)
     finally:
         base.close()
+
+
+def _gripper_view(span_px: float | None) -> ImageFeatures:
+    return ImageFeatures((100.0, 100.0), None, None, None, WIDTH, HEIGHT, {}, None, span_px)
+
+
+def test_the_error_at_the_gripper_sizes_each_image_by_how_far_apart_its_pads_show():
+    scale = GripperScale()
+    scale.update(pair(_gripper_view(41.5), _gripper_view(83.0)), 83.0)  # 75 mm open + 8 mm
+    assert scale.px_per_mm == pytest.approx((0.5, 1.0))
+    # 5 px in the left image is 10 mm there, 6 px in the right is 6 mm: 8 mm on average.
+    assert reaching_error_mm([100.0, 100.0, 100.0, 100.0], [103.0, 104.0, 100.0, 106.0],
+                             scale.px_per_mm) == pytest.approx(8.0)
+    # A sighting without both pads, or with no opening known, leaves the last scale.
+    scale.update(pair(_gripper_view(None), _gripper_view(60.0)), 83.0)
+    scale.update(pair(_gripper_view(30.0), _gripper_view(60.0)), None)
+    assert scale.px_per_mm == pytest.approx((0.5, 1.0))
+    # A lens of another focal length is measured afresh at the next sighting.
+    scale.update(pair(_gripper_view(49.8), _gripper_view(99.6)), 83.0)
+    assert scale.px_per_mm == pytest.approx((0.6, 1.2))

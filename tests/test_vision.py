@@ -431,6 +431,17 @@ def test_gripper_is_the_midpoint_of_two_pads(vision):
     assert vision.features(image).gripper == pytest.approx((120.0, 92.5), abs=1e-6)
 
 
+def test_two_pads_give_how_far_apart_they_show_and_one_blob_gives_no_span(vision):
+    image = canvas()
+    image[85:97, 97:104] = GREEN  # centre (100, 90.5)
+    image[89:101, 137:144] = GREEN  # centre (140, 94.5)
+    assert vision.features(image).pad_span_px == pytest.approx(math.hypot(40.0, 4.0), abs=1e-6)
+    lone = canvas()
+    lone[80:96, 100:118] = GREEN
+    assert Vision(VisionConfig(single_pad_blob=True)).features(lone).pad_span_px is None
+    assert vision.features(canvas()).pad_span_px is None
+
+
 def test_pads_of_unequal_size_still_give_their_midpoint(vision):
     image = canvas()
     image[84:96, 97:104] = GREEN  # 7 x 12, centre (100, 89.5)
