@@ -111,7 +111,7 @@ def unseen_seeds(near_side: int = FULL_NEAR_SIDE, navigation: int = FULL_NAVIGAT
     return sorted(near + deep)
 
 
-def run(seeds: list[int], store: Path, quick: bool) -> dict[str, Any]:
+def run(seeds: list[int], store: Path, quick: bool, time_scale: float = TIME_SCALE) -> dict[str, Any]:
     from noviced.master import Controller
     from noviced.robot import open_robot
     from simrig.rig import Rig
@@ -123,12 +123,12 @@ def run(seeds: list[int], store: Path, quick: bool) -> dict[str, Any]:
     out: dict[str, Any] = {"bench": "task", "quick": quick, "seeds": list(seeds),
                            "near_seeds": [s for s in seeds if not needs_navigation(s)],
                            "navigation_seeds": [s for s in seeds if needs_navigation(s)],
-                           "time_scale": TIME_SCALE, "store": str(store), "docks": [],
+                           "time_scale": time_scale, "store": str(store), "docks": [],
                            "unit": {"robot_s": "s of robot time (the rig's clock)", "wall_s": "s (wall)",
                                     "distance_mm": "mm driven (rig truth, platform centre)",
                                     "operations": "operations recorded by the dock",
                                     "first_reach_error_px": "px (paper eq. 1, mean of both images)"}}
-    with Rig(Scene.from_seed(seeds[0]), time_scale=TIME_SCALE) as rig:
+    with Rig(Scene.from_seed(seeds[0]), time_scale=time_scale) as rig:
         with open_robot(rig.info(), speed_pct=100) as robot:
             with Controller(robot, data_dir, fingerprint=FINGERPRINT, seed=0) as controller:
                 if not controller.load():
@@ -232,10 +232,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", help="these scene seeds instead")
     parser.add_argument("--out", type=Path, default=Path("bench/out"))
     parser.add_argument("--data-dir", type=Path, help="the shared store (default: OUT/store)")
+    parser.add_argument("--time-scale", type=float, default=TIME_SCALE,
+                        help=f"robot seconds per wall second (default {TIME_SCALE:g})")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     seeds = args.seeds or (list(QUICK_SEEDS) if args.quick else unseen_seeds())
-    raw = run(seeds, args.data_dir or args.out / "store", args.quick)
+    raw = run(seeds, args.data_dir or args.out / "store", args.quick, args.time_scale)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "task.json").write_text(json.dumps(raw, indent=2, default=str))
     print("the whole task, online training on (paper: 30-90 s without navigation; ~7 min and 4.5 m with it)")

@@ -41,15 +41,16 @@ PAPER_TRAINING_MIN = 20.0
 PAPER_QUOTE = ("\"A sequence of platform motions and arm manipulations is required to train the controller. "
                "Presently, this process takes approximately twenty minutes, due largely to the bottleneck in "
                "image analysis.\" (paper 5)")
+TIME_SCALE = 10.0  # bench.common.ensure_trained's default
 NETWORKS = ("approaching", "centering", "paralleling", "reaching", "adjusting")
 
 
-def run(store: Path) -> dict[str, Any]:
+def run(store: Path, time_scale: float = TIME_SCALE) -> dict[str, Any]:
     from noviced.store import Store
 
     reused = has_networks(store) and (store / COST_FILE).is_file()
     started = time.monotonic()
-    cost = ensure_trained(store)
+    cost = ensure_trained(store, time_scale=time_scale)
     wall = time.monotonic() - started
     manifest = Store(store, FINGERPRINT).manifest()
     networks = {name: {"samples": entry.get("samples"), "steps_trained": entry.get("steps_trained")}
@@ -65,10 +66,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="the same as full (one training either way)")
     parser.add_argument("--out", type=Path, default=Path("bench/out"))
     parser.add_argument("--data-dir", type=Path, help="the shared store (default: OUT/store)")
+    parser.add_argument("--time-scale", type=float, default=TIME_SCALE,
+                        help=f"robot seconds per wall second while training (default {TIME_SCALE:g})")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     store = args.data_dir or args.out / "store"
-    raw = run(store)
+    raw = run(store, args.time_scale)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "training.json").write_text(json.dumps(raw, indent=2, default=str))
     cost = raw["cost"]
