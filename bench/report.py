@@ -19,8 +19,8 @@ section "Worse than the published run".
 Experiments run ``--jobs`` at a time (default 2: each keeps about 0.6 of a core busy, the rest
 of its time the rig's clock waits on robot time), each one's output going to
 ``OUT/logs/<key>.log``; one that needs the trained networks starts once ``training`` has made
-them, and the ones that measure speed (``daemon``, ``speed``) run last and alone, so no other
-experiment's load is in their figures.
+them, and the ones that measure speed (``daemon``, ``speed``) or robot time at time scale 1
+(``realtime``) run last and alone, so no other experiment's load is in their figures.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ class Spec:
     quick_args: tuple[str, ...] = ("--quick",)
     full_args: tuple[str, ...] = ()
     needs_store: bool = False  # given --data-dir: the trained networks the run shares (bench.common)
-    alone: bool = False  # measures speed: runs last, with nothing else running
+    alone: bool = False  # measures speed or real-time robot time: runs last, with nothing else running
     expected_s: float = 60.0  # rough --quick wall time: the longest start first, so the run ends sooner
     full_s: float | None = None  # rough full-run wall time where its order differs (task: 50 docks); else expected_s
 
@@ -73,6 +73,7 @@ class Spec:
 EXPERIMENTS: tuple[Spec, ...] = (
     Spec("training", "bench.training", needs_store=True, expected_s=135),  # trains the shared store (once)
     Spec("task", "bench.task", needs_store=True, expected_s=35, full_s=900),  # 50 docks in the full run
+    Spec("realtime", "bench.realtime", alone=True, expected_s=300, full_s=360),  # trains its own, at time scale 1
     Spec("adaptation", "bench.adaptation", needs_store=True, expected_s=105, full_s=430),
     Spec("turning", "bench.turning", needs_store=True, expected_s=50, full_s=100),
     Spec("stereo", "bench.stereo", expected_s=1),
