@@ -339,7 +339,8 @@ class Skills:
 
         The threshold is the error at the gripper, ``threshold_mm`` (default
         ``ControllerConfig.adjust_threshold_mm``), each image's pixels sized by the pads
-        (``GripperScale``); ``threshold_px`` instead asks for the paper's own image error.
+        (``GripperScale``); ``threshold_px`` instead asks for the paper's own image error. With
+        no opening commanded yet, the gripper is opened first (the pads' spacing is that opening).
 
         A correction that makes the error worse is undone (back to the best posture seen)
         and the next one is taken at half the gain: near the target the mapping's local
@@ -356,13 +357,21 @@ class Skills:
         limit_mm = cfg.adjust_threshold_mm if threshold_mm is None else threshold_mm
         steps = cfg.max_adjust_steps if max_steps is None else max_steps
         joints = self.robot.arm_joints3()
+        if threshold_px is None and self.robot.arm.gripper_command_mm is None:
+            # The pads lie the commanded opening apart, and none was commanded yet (a daemon
+            # just started): open, as a reach does before it moves.
+            self.robot.arm.open_gripper()
+            seen = None
         # ``seen``: the gripper as last sighted in this very posture (a reach's), so no second
         # look of the unmoved arm is taken, whose fresh sensor noise would read as a change.
-        seen = self._observe_gripper(joints) if seen is None else list(seen)
+        if seen is None or (threshold_px is None and self.scale.px_per_mm is None):
+            seen = self._observe_gripper(joints)
+        else:
+            seen = list(seen)
         if seen is None:
             return Result("adjust", False, "gripper not seen", {"errors_px": [], "steps": 0})
         if threshold_px is None and self.scale.px_per_mm is None:
-            return Result("adjust", False, "both pads never seen: the error at the gripper is unknown",
+            return Result("adjust", False, "one pad only in view: the error at the gripper is unknown",
                           {"errors_px": [], "steps": 0})
 
         def within(sighting: list[float]) -> bool:

@@ -21,7 +21,9 @@ import drivers
 from noviced.master import Controller
 from noviced.robot import ControllerConfig, Robot, rig_sections
 from noviced.skills import HEURISTIC, Skills
+from noviced.training import target_vector
 from noviced.vision import Vision
+from simrig.kinematics import grasp_posture, world_to_arm
 from simrig.rig import Rig
 from simrig.scene import Scene
 
@@ -131,6 +133,43 @@ def test_reaching_accuracy_with_63_samples(trained):
     kept = [a for a, why in zip(adjusted, reasons) if why != "gripper not seen"]
     assert len(kept) >= 3 and np.mean(kept) < 2.0, (first, adjusted, reasons)
     robot.park()
+
+
+def test_adjusting_from_10_mm_beside_the_target_ends_under_its_threshold_at_the_gripper(trained):
+    """Issue 13: the arm set (by rig truth) with the grasp point 10 mm beside, behind or
+    above the target's centre. The heuristic adjust, which stops at adjust_threshold_mm as
+    the pads size the pixels, gets under it in at most 3 corrections, and by rig truth ends
+    nearer: within that threshold plus vision's own offset of G from the grasp point (the
+    pads' visible centroid sits 3.3 mm from their centre, bench.noise_floor)."""
+    rig, robot = trained.rig, trained.robot
+    rig.reset_scene(_standard_docked_scene())
+    trained.base.clear_faults()
+    skills = Skills(robot, trained.controller.nets, learn=False)
+    threshold = robot.config.adjust_threshold_mm
+    runs = []
+    for (x, y), offset in zip([(1440.0, 0.0), (1500.0, 60.0), (1470.0, -70.0)],
+                              [(0.0, 10.0, 0.0), (10.0, 0.0, 0.0), (0.0, -7.07, 7.07)]):
+        robot.park()
+        rig.move_target(x, y)
+        target = target_vector(robot.look())
+        assert target is not None, (x, y)
+        centre = np.asarray(rig.truth()["target"]["position_mm"], dtype=float)
+        start = centre + np.asarray(offset)
+        posture = grasp_posture(world_to_arm(start, rig.base.true_pose(), rig.scene.arm), rig.scene.arm)
+        robot.set_arm(posture[:3])
+        before = math.dist(rig.truth()["arm"]["grasp_point_mm"], centre)
+        adjust = skills.adjust(target, HEURISTIC)
+        after = math.dist(rig.truth()["arm"]["grasp_point_mm"], centre)
+        runs.append((before, after, adjust.ok, adjust.data.get("steps"), adjust.data.get("best_error_mm"),
+                     adjust.reason))
+    print("\nadjusting from 10 mm (true mm before, after; ok; corrections; mm at the gripper by vision):", runs)
+    robot.park()
+    for before, after, ok, steps, best_mm, _reason in runs:
+        assert 9.0 < before < 12.0, runs  # the set-up put the grasp point 10 mm off
+        assert ok and best_mm <= threshold, runs  # under the threshold, by vision at the gripper
+        assert steps <= 3, runs
+        assert after < threshold + 4.0, runs
+    assert np.mean([after for _, after, *_ in runs]) < threshold + 3.3, runs
 
 
 def _standard_docked_scene() -> Scene:
