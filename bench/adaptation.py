@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench.common import FINGERPRINT, copy_of, ensure_trained, take_collisions
+from bench.common import FINGERPRINT, OperationClock, copy_of, ensure_trained, take_collisions
 from bench.plots import pyplot, save
 from noviced.master import Controller, DockResult
 from noviced.robot import Robot, open_robot
@@ -39,16 +39,19 @@ from simrig.scene import Scene
 if TYPE_CHECKING:
     from bench.results import Experiment
 
+TIME_SCALE = 10.0
 NEAR_SIDE_SEEDS = (3, 6, 10)  # targets reachable from the near edge (simrig.scene.from_seed)
 
 
-def run(scenes: list[int], sequences: int, data_dir: Path | None) -> dict[str, Any]:
+def run(scenes: list[int], sequences: int, data_dir: Path | None, time_scale: float = TIME_SCALE) -> dict[str, Any]:
     if data_dir is not None:
         ensure_trained(data_dir)  # the run's shared store (trained once, its cost recorded)
-    rig = Rig(Scene.from_seed(1), time_scale=10.0)
+    rig = Rig(Scene.from_seed(1), time_scale=time_scale)
     try:
         with open_robot(rig.info(), speed_pct=100) as robot:
-            return _run(rig, robot, scenes, sequences, data_dir)
+            out = _run(rig, robot, scenes, sequences, data_dir)
+            out["time_scale"] = time_scale
+            return out
     finally:
         rig.close()
 
@@ -86,8 +89,9 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
                 arm.clear_faults()
                 parked = take_collisions(rig)  # the bench's parking after the last dock, not a dock's
                 wall, robot_time = time.monotonic(), rig.clock.now()
+                timed = OperationClock(rig.clock)
                 try:
-                    result = controller.dock()
+                    result = controller.dock(on_step=timed)
                 except Exception as exc:  # noqa: BLE001 - a dock that raised is a failed sequence, not the end
                     result = DockResult(ok=False, reason=f"{type(exc).__name__}: {exc}", steps=[])
                 held = bool(rig.truth()["target"]["held_and_lifted"])
@@ -98,6 +102,7 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
                              "corrective_rotations": result.corrective_rotations,
                              "sweeps": sum(1 for s in result.steps if s["operation"] == "explore"),
                              "wall_s": time.monotonic() - wall, "robot_s": rig.clock.now() - robot_time,
+                             "robot_s_by_operation": timed.finish(),
                              "collisions": collisions, "park_collisions_before": parked})
                 _say(f"scene {seed} sequence {k + 1}: {rows[-1]}")
                 try:
@@ -110,6 +115,9 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
         clean = [r["sequence"] for r in rows
                  if r["ok"] and r["held"] and r["adjust_steps"] == 0 and r["reach_attempts"] == 1]
         out["adapted_after"][str(seed)] = (clean[0] - 1) if clean else None
+        # The paper's clean sequence: no adjusting step and no corrective rotation either.
+        spotless = [k for k in clean if rows[k - 1]["corrective_rotations"] == 0]
+        out.setdefault("clean_after", {})[str(seed)] = (spotless[0] - 1) if spotless else None
         out["scenes"].append({"seed": seed, "sequences": rows})
     rig.reset_cameras()
     return out
@@ -128,10 +136,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data-dir", type=Path, help="the shared trained store (bench.common; trained into it "
                                                       "when empty)")
     parser.add_argument("--out", type=Path, default=Path("bench/out"))
+    parser.add_argument("--time-scale", type=float, default=TIME_SCALE,
+                        help=f"robot seconds per wall second (default {TIME_SCALE:g})")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     scenes, sequences = (args.scenes[:1], 3) if args.quick else (args.scenes, args.sequences)
-    results = run(scenes, sequences, args.data_dir)
+    results = run(scenes, sequences, args.data_dir, args.time_scale)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "adaptation.json").write_text(json.dumps(results, indent=2, default=str))
     print("camera knock (left 4 deg about y, right 4 deg about x), online training on")
@@ -144,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{first if first is None else round(first, 2)!s:>8} {r['adjust_steps']:>6} "
                   f"{r['reach_attempts']:>7} {r['corrective_rotations']:>9} {r['sweeps']:>6} {r['wall_s']:>6.0f}")
     print("sequences needed before one with no adjusting (paper: 3; target: 1):", results["adapted_after"])
+    print("... and with no corrective rotation either (the paper's clean sequence):", results["clean_after"])
     print(f"written: {args.out / 'adaptation.json'}")
     return 0
 
@@ -180,6 +191,13 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     exp.add("sequences before one with no adjusting step and one reach", after, "sequences", paper=3.0,
             headline=True, note=f"{never} scene(s) never adapted" if never else "",
             over=f"{seeds_text(exp.seeds, 'scene')} × {longest} sequences: {len(after)} adapted")
+    if "clean_after" in raw:
+        spotless = [v for v in raw["clean_after"].values() if v is not None]
+        missing = sum(1 for v in raw["clean_after"].values() if v is None)
+        exp.add("sequences before the paper's clean one (no adjusting step, one reach, no corrective rotation)",
+                spotless, "sequences", paper=3.0, headline=True,
+                note=f"{missing} of {len(raw['clean_after'])} scene(s) had no such sequence" if missing else "",
+                over=f"{seeds_text(exp.seeds, 'scene')} × {longest} sequences: {len(spotless)} had one")
     # What the raw file calls training_wall_s is the trial controller's trainer.load() before the knock (with
     # an empty store it would be train_all()): bench.report gives it the shared store that bench.common has
     # trained, so it loads. Not the re-learning (that happens inside the first dock after the knock).
@@ -194,8 +212,16 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     exp.add("robot time of a dock that ran a re-learning sweep (the whole dock)", swept, "s",
             note=f"{len(swept)} docks")
     exp.add("robot time of a dock with no re-learning sweep", unswept, "s", note=f"{len(unswept)} docks")
-    exp.add("re-learning (sweep and fitting) on its own, robot time", [], "s",
-            note="not measured in this run: adaptation.json has each dock's whole robot time, not the re-learning's")
+    timed = [r for r in docks if "robot_s_by_operation" in r]
+    if timed:
+        relearning = [r["robot_s_by_operation"].get("explore", 0.0) for r in timed if r.get("sweeps")]
+        exp.add("re-learning (the sweep, its fitting and the drive back and forth), robot time per dock that ran it",
+                relearning, "s", headline=True, note=f"{len(relearning)} docks; the robot time of the dock's "
+                "explore operations", over=f"{len(relearning)} docks with a re-learning sweep")
+    else:
+        exp.add("re-learning (sweep and fitting) on its own, robot time", [], "s",
+                note="not measured in this run: adaptation.json has each dock's whole robot time, not the "
+                     "re-learning's")
     if any("collisions" in r for r in docks):
         counts = [collisions_with(r.get("collisions")) for r in docks]
         exp.add("arm collisions with the table or the platform per dock (rig truth)", counts, "collisions",
@@ -207,9 +233,12 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     exp.notes.append("Every sequence starts from the scene's start pose (up to 8° off the target), so corrective "
                      "rotations do not fall to zero; the paper's sequences continued from where the last ended.")
     exp.notes.append("The paper's clean sequence had no adjusting step and no corrective rotation; the row "
-                     "\"sequences before one with no adjusting step and one reach\" does not ask the second, and "
-                     f"every sequence here made {min((r['corrective_rotations'] for r in docks), default=0)} to "
+                     "\"sequences before one with no adjusting step and one reach\" does not ask the second (the "
+                     "\"paper's clean one\" row does), and the sequences here made "
+                     f"{min((r['corrective_rotations'] for r in docks), default=0)} to "
                      f"{max((r['corrective_rotations'] for r in docks), default=0)} corrective rotations.")
+    exp.notes.append(f"Rig time scale {raw.get('time_scale', TIME_SCALE):g}: at 10 the serial lines' bytes, the "
+                     "drivers' polls and the host's computing count ten times over in robot time (bench.realtime).")
     if swept:
         which = sorted({r["sequence"] for r in docks if r.get("sweeps")})
         text = (f"Re-learning: {len(swept)} of {len(docks)} docks ran a re-learning sweep (in sequence "

@@ -4,9 +4,10 @@ about two minutes of wall time (20 of robot time at the rig's time scale 10), so
 experiment that needs trained networks loads a copy from there; ``ensure_trained`` trains
 only when the directory holds none, and records what the training cost next to the store.
 
-They also share how a collision stop of the arm is handled, as in a lab: the rig records
-every collision (``take_collisions`` counts them per trial, from rig truth, for the report)
-and the arm holds until the stop is acknowledged (``acknowledge_stop``). Nothing here makes
+They also share how a dock's robot time is split by operation (``OperationClock``), and how a
+collision stop of the arm is handled, as in a lab: the rig records every collision
+(``take_collisions`` counts them per trial, from rig truth, for the report) and the arm holds
+until the stop is acknowledged (``acknowledge_stop``). Nothing here makes
 the rig forgive a collision.
 """
 
@@ -111,3 +112,25 @@ def acknowledge_stop(robot: Any, exc: BaseException) -> bool:
     log.warning("arm collision stop: %s (acknowledged)", exc)
     robot.arm.clear_faults()
     return True
+
+
+class OperationClock:
+    """Where a dock's robot time goes, as ``Controller.dock(on_step=...)``: each operation's
+    record is made as it ends, so the rig's clock between one record and the next is that
+    operation's (its looks, decisions and motions); what follows the last record is "after the
+    last operation". ``spent`` sums the robot seconds by operation."""
+
+    def __init__(self, clock: Any) -> None:
+        self.clock = clock
+        self.spent: dict[str, float] = {}
+        self._mark = clock.now()
+
+    def __call__(self, step: dict[str, Any]) -> None:
+        now = self.clock.now()
+        self.spent[step["operation"]] = self.spent.get(step["operation"], 0.0) + now - self._mark
+        self._mark = now
+
+    def finish(self) -> dict[str, float]:
+        """The sums, rounded to 0.01 s, with the time since the last record."""
+        self.spent["after the last operation"] = self.clock.now() - self._mark
+        return {name: round(value, 2) for name, value in self.spent.items()}

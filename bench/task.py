@@ -55,7 +55,7 @@ from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench.common import FINGERPRINT, copy_of, ensure_trained
+from bench.common import FINGERPRINT, OperationClock, copy_of, ensure_trained
 from bench.plots import pyplot, save
 
 if TYPE_CHECKING:
@@ -168,16 +168,7 @@ def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any
     follower.start()
     result = None
     error = ""
-    # Where the robot time goes: each operation's record is made as it ends, so the rig's clock
-    # between one record and the next is that operation's (its looks, decisions and motions).
-    spent: dict[str, float] = {}
-    mark = [robot_time]
-
-    def timed(step: dict[str, Any]) -> None:
-        now = rig.clock.now()
-        spent[step["operation"]] = spent.get(step["operation"], 0.0) + now - mark[0]
-        mark[0] = now
-
+    timed = OperationClock(rig.clock)
     try:
         result = controller.dock(on_step=timed)
     except Exception as exc:  # noqa: BLE001 - one scene's failure is a measurement, not the end
@@ -186,7 +177,7 @@ def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any
         stop.set()
         follower.join()
     wall_s, robot_s = time.monotonic() - wall, rig.clock.now() - robot_time
-    spent["after the last operation"] = rig.clock.now() - mark[0]
+    spent = timed.finish()
     truth = rig.truth()
     held = bool(truth["target"]["held_and_lifted"])
     steps = result.steps if result is not None else []
@@ -196,7 +187,7 @@ def dock_once(rig: Any, robot: Any, controller: Any, seed: int) -> dict[str, Any
            "reason": result.reason if result is not None else error,
            "robot_s": robot_s, "wall_s": wall_s, "distance_mm": _distance(path),
            "operations": len(steps), "by_operation": dict(Counter(s["operation"] for s in steps)),
-           "robot_s_by_operation": {name: round(value, 2) for name, value in spent.items()},
+           "robot_s_by_operation": spent,
            "reach_attempts": result.reach_attempts if result is not None else 0,
            "adjust_steps": result.adjust_steps if result is not None else 0,
            "corrective_rotations": result.corrective_rotations if result is not None else 0,
