@@ -1,5 +1,6 @@
 """What the experiments share: the trained networks. Training all five from nothing takes
-about two minutes of wall time (20 of robot time at the rig's time scale 10), so one run of
+about one minute of wall time (10 of robot time at the rig's time scale 10; 3.5 at time
+scale 1, where robot time is not inflated by the host: ``bench.realtime``), so one run of
 ``bench.report`` trains once into ``--data-dir`` (by default ``bench/out/store``) and every
 experiment that needs trained networks loads a copy from there; ``ensure_trained`` trains
 only when the directory holds none, and records what the training cost next to the store.

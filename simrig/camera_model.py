@@ -41,6 +41,7 @@ class CameraPerturbation:
     rot_x_deg: float = 0.0  # about the camera's own x axis (tilt)
     rot_y_deg: float = 0.0  # about the camera's own y axis (pan)
     hfov_deg: float | None = None  # a changed lens
+    moved_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the mount moved, in the platform's frame
 
 
 class CameraModel:
@@ -76,7 +77,7 @@ class CameraModel:
 
     def position_platform_mm(self) -> np.ndarray:
         y = self.build.baseline_mm / 2.0 * (1.0 if self.side == "left" else -1.0)
-        return np.array([self.build.baseline_x_mm, y, self.build.height_mm])
+        return np.array([self.build.baseline_x_mm, y, self.build.height_mm]) + np.asarray(self.perturbation.moved_mm)
 
     def rotation_platform(self) -> np.ndarray:
         """Columns: the camera's x (right), y (down), z (forward) axes in the platform frame."""

@@ -66,6 +66,7 @@ def _routes(rig: Rig) -> dict[str, Callable[..., Any]]:
         "POST /fault/camera/reconnect": rig.reconnect_camera,
         "POST /perturb/camera/rotate": rig.rotate_camera,
         "POST /perturb/camera/fov": rig.set_camera_fov,
+        "POST /perturb/camera/move": rig.move_camera,
         "POST /perturb/camera/reset": rig.reset_cameras,
         "POST /perturb/arm-segment": rig.set_arm_segment,
         "POST /perturb/target": rig.move_target,

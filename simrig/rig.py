@@ -227,7 +227,7 @@ class Rig:
             "distractors": self.world.distractor_truth(),
             "cameras": {
                 side: {"rot_x_deg": cam.perturbation.rot_x_deg, "rot_y_deg": cam.perturbation.rot_y_deg,
-                       "hfov_deg": cam.hfov_deg}
+                       "hfov_deg": cam.hfov_deg, "moved_mm": list(cam.perturbation.moved_mm)}
                 for side, cam in self.world.cameras.items()
             },
             "links": {name: vars(link.faults).copy() for name, link in self.links.items()},
@@ -289,10 +289,22 @@ class Rig:
         self.world.invalidate()
         self._show()
 
+    def move_camera(self, camera: str, x_mm: float = 0.0, y_mm: float = 0.0, z_mm: float = 0.0) -> None:
+        """Move a camera on the platform (forward, left, up, in mm), cumulatively; it keeps its
+        orientation. The rig's camera body is drawn where it was built (no camera sees it)."""
+        cam = self.world.cameras[self._camera(camera)]
+        moved = [a + b for a, b in zip(cam.perturbation.moved_mm, (x_mm, y_mm, z_mm))]
+        if not all(math.isfinite(v) and abs(v) <= 200.0 for v in moved):
+            raise RigError("a camera moves at most 200 mm along each axis of the platform")
+        cam.perturbation.moved_mm = (moved[0], moved[1], moved[2])
+        self.world.invalidate()
+        self._show()
+
     def reset_cameras(self) -> None:
         for cam in self.world.cameras.values():
             cam.perturbation.rot_x_deg = cam.perturbation.rot_y_deg = 0.0
             cam.perturbation.hfov_deg = None
+            cam.perturbation.moved_mm = (0.0, 0.0, 0.0)
         self.world.invalidate()
         self._show()
 
