@@ -242,9 +242,10 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     if swept:
         which = sorted({r["sequence"] for r in docks if r.get("sweeps")})
         text = (f"Re-learning: {len(swept)} of {len(docks)} docks ran a re-learning sweep (in sequence "
-                f"{', '.join(map(str, which))}); the raw file records each dock's whole robot time only, so the "
-                f"re-learning's own robot time is not measured in this run. A dock with a sweep took "
-                f"{statistics.fmean(swept):.0f} s of robot time on average")
+                f"{', '.join(map(str, which))})"
+                + ("" if timed else "; the raw file records each dock's whole robot time only, so the "
+                   "re-learning's own robot time is not measured in this run")
+                + f". A dock with a sweep took {statistics.fmean(swept):.0f} s of robot time on average")
         if unswept:
             text += f", one without {statistics.fmean(unswept):.0f} s"
         exp.notes.append(text + ".")

@@ -75,6 +75,7 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("task", "bench.task", needs_store=True, expected_s=35, full_s=900),  # 50 docks in the full run
     Spec("realtime", "bench.realtime", alone=True, expected_s=300, full_s=360),  # trains its own, at time scale 1
     Spec("adaptation", "bench.adaptation", needs_store=True, expected_s=105, full_s=430),
+    Spec("reconfiguration", "bench.reconfiguration", needs_store=True, expected_s=460, full_s=900),
     Spec("turning", "bench.turning", needs_store=True, expected_s=50, full_s=100),
     Spec("stereo", "bench.stereo", expected_s=1),
     Spec("noise_floor", "bench.noise_floor", expected_s=25),
