@@ -117,6 +117,8 @@ def _dock(rig: Any, robot: Any, controller: Controller, scene: Any) -> dict[str,
            "first_reach_error_mm": result.first_reach_error_mm, "final_error_mm": result.final_error_mm,
            "robot_s": rig.clock.now() - robot_time, "robot_s_by_operation": timed.finish(),
            "collisions": take_collisions(rig)}
+    if not (row["ok"] and row["held"]):
+        row["steps"] = result.steps  # every operation of a failed dock, to tell why
     try:
         robot.arm.open_gripper()
         robot.park()
