@@ -162,6 +162,11 @@ def target_vector(features: StereoFeatures) -> list[float] | None:
     return [left[0], left[1], right[0], right[1]]
 
 
+# A reaching sweep looks at up to this many candidate postures per motion it may make (the rest
+# skipped without moving: outside the joint limits, or predicted unseen).
+SKIPS_PER_MOTION = 4
+
+
 def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random.Generator,
                    progress: Progress = _quiet, max_attempts_factor: int = 6, source: str = "training",
                    stale_error_deg: float | None = None, predict_visibility: bool = True) -> TrainingReport:
@@ -170,6 +175,9 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
     A candidate outside the arm's joint limits is skipped without moving, and so, with
     ``predict_visibility``, is one this sweep's own looks so far predict shows no gripper
     (:class:`VisibilityMemory`): in a blind sweep most motions saw no gripper in both images.
+    The sweep gives up after ``max_attempts_factor`` motions per sample wanted: skipped
+    candidates cost no motion, so they count only against a far larger cap on candidates
+    (``SKIPS_PER_MOTION`` times that), which ends a sweep whose bounds the cameras barely see.
     With ``stale_error_deg`` (a sweep made to re-learn a changed mapping), each sample the
     network misses by more than that replaces the stored samples around it (``Network.add``).
     """
@@ -178,9 +186,12 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
     memory = VisibilityMemory(bounds)
     offset = 1 + len(reaching.training_set)  # continue the sequence when topping up a set
     attempts = 0
-    while report.samples < samples and attempts < samples * max_attempts_factor:
+    max_motions = samples * max_attempts_factor
+    while report.samples < samples and report.motions < max_motions and attempts < max_motions * SKIPS_PER_MOTION:
         batch = sweep_postures(max(8, samples - report.samples), bounds, rng, start_index=offset + attempts)
         for joints in batch:
+            if report.motions >= max_motions:
+                break
             attempts += 1
             if not robot.posture_allowed(joints):
                 report.skip("posture outside the arm's joint limits")
@@ -218,8 +229,8 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
                 break
     if report.samples < samples:
         raise TrainingError(f"reaching: only {report.samples} of {samples} postures showed the gripper in both "
-                            f"images after {attempts} tries (motions without a sample: {report.rejected}; "
-                            f"not tried: {report.skipped})")
+                            f"images after {report.motions} motions to {attempts} candidates (motions without a "
+                            f"sample: {report.rejected}; not tried: {report.skipped})")
     return report
 
 

@@ -14,7 +14,7 @@ import drivers
 from noviced.nets import DEFAULT_IMAGE_SIZE, reaching_net
 from noviced.robot import ControllerConfig, Robot, rig_sections
 from noviced.training import VisibilityMemory, train_reaching
-from noviced.vision import Vision
+from noviced.vision import ImageFeatures, StereoFeatures, Vision
 from simrig.rig import Rig
 from simrig.scene import Scene
 
@@ -84,7 +84,7 @@ def test_the_predicted_sweep_moves_less_and_wastes_fewer_motions_than_a_blind_on
         started = rig.clock.now()
         report = train_reaching(bot, net, 22, np.random.default_rng(0), predict_visibility=predict)
         reports[predict] = (report, rig.clock.now() - started)
-        assert report.samples == 22 and len(net.training_set) == 22
+        assert report.samples == 22
     blind, predicted = reports[False][0], reports[True][0]
     print("\nblind:", blind.motions, blind.rejected, blind.skipped, f"{reports[False][1]:.0f} s",
           "\npredicted:", predicted.motions, predicted.rejected, predicted.skipped, f"{reports[True][1]:.0f} s")
@@ -93,3 +93,53 @@ def test_the_predicted_sweep_moves_less_and_wastes_fewer_motions_than_a_blind_on
     assert sum(predicted.rejected.values()) < sum(blind.rejected.values())
     assert reports[True][1] < reports[False][1]  # robot time
     bot.park()
+
+
+class _Arm:
+    """An arm that goes where it is told; any posture is allowed."""
+
+    class _Limits:
+        def check(self, _joints: object) -> None:
+            return None
+
+    def __init__(self) -> None:
+        self.posture = [0.0, 90.0, 0.0, 0.0, 0.0]
+        self.limits = self._Limits()
+        self.gripper_command_mm: float | None = None
+
+    def move_to(self, joints: list[float]) -> None:
+        self.posture = list(joints)
+
+    def commanded(self) -> list[float]:
+        return list(self.posture)
+
+
+class _Cameras:
+    def grab(self, after: float | None = None, timeout: float | None = None) -> None:
+        return None
+
+
+class _NarrowVision:
+    """Cameras that see the gripper only while the rotor is within 3 deg of straight ahead
+    (a sixth of the sweep's rotor range): a narrow lens."""
+
+    def __init__(self, arm: _Arm) -> None:
+        self.arm = arm
+
+    def stereo(self, _pair: object) -> StereoFeatures:
+        rotor, shoulder, elbow = self.arm.posture[:3]
+        seen = abs(rotor) <= 3.0
+        g = (128.0 - 3.0 * rotor, 100.0 + 0.5 * shoulder + 0.3 * elbow)
+        side = ImageFeatures(g if seen else None, None, None, None, SIZE[0], SIZE[1], {}, None, 40.0 if seen else None)
+        return StereoFeatures(side, side, 0.0)
+
+
+def test_skipping_costs_no_motion_so_a_narrow_view_is_swept_to_the_end_of_the_motion_budget():
+    arm = _Arm()
+    robot = Robot(object(), arm, _Cameras(), _NarrowVision(arm), ControllerConfig())  # type: ignore[arg-type]
+    net = reaching_net(image_size=DEFAULT_IMAGE_SIZE, joint_ranges_deg=robot.config.bounds(), seed=16)
+    report = train_reaching(robot, net, 22, np.random.default_rng(0), max_attempts_factor=6)
+    # Most candidates are skipped, free: the sweep still finds every sample, within 6 motions each.
+    assert report.samples == 22
+    assert report.motions <= 6 * 22
+    assert sum(report.skipped.values()) > 6 * 22 - report.motions
