@@ -25,6 +25,8 @@ log = logging.getLogger(__name__)
 
 HEURISTIC = "heuristic"
 NETWORK = "network"
+# The measured Jacobian's trust radius grows to at most this many times probe_max_step_deg.
+MAX_TRUST_STEPS = 4
 # Of the raise move (``ControllerConfig.raise_deg``, about 50 mm at the gripper): how far a
 # posture is lifted off the contact a collision stop ended it in.
 CONTACT_LIFT_FRACTION = 0.3
@@ -385,6 +387,10 @@ class Skills:
         best = (errors[-1], joints, seen)
         last = seen
         gain, stalls, probes, lost, contacts, limited = 1.0, 0, 0, 0, 0, 0
+        # The measured Jacobian's trust radius: doubled after each step along it that helped
+        # (a moved camera left the gripper 38 mm off, which 3 deg steps did not cover in the
+        # steps there were), back to probe_max_step_deg when one did not.
+        reach_deg = cfg.probe_max_step_deg
         jacobian: np.ndarray | None = None
         step = 0
 
@@ -407,7 +413,12 @@ class Skills:
             if jacobian is not None:
                 wanted = np.subtract(target, seen)
                 solved = np.linalg.lstsq(jacobian, wanted, rcond=None)[0]
-                increment = list(np.clip(solved, -cfg.probe_max_step_deg, cfg.probe_max_step_deg))
+                # Shortened as a whole, not joint by joint: clipping each joint turns the step
+                # (a camera moved 40 mm: the solved step reached forward, the clipped one went
+                # down, and adjusting ended 38 mm from the target by rig truth).
+                largest = float(np.max(np.abs(solved)))
+                shorten = min(1.0, reach_deg / largest) if largest > 0 else 1.0
+                increment = [float(v) * shorten for v in solved]
                 scale = 1.0
             elif method == HEURISTIC:
                 # Paper eq. 8, Θ_D = Θ_C + (Θ_C − Θ_G), assumes Θ_C is the network's posture for
@@ -479,10 +490,13 @@ class Skills:
             if errors[-1] < best[0]:
                 best = (errors[-1], proposed, after)
                 stalls = 0
+                if jacobian is not None:
+                    reach_deg = min(2.0 * reach_deg, MAX_TRUST_STEPS * cfg.probe_max_step_deg)
             else:
                 stalls += 1
                 gain /= 2.0
                 jacobian = None  # probe afresh from the best posture
+                reach_deg = cfg.probe_max_step_deg
         self._return_to(best, self.robot.arm_joints3())
         data = outcome()
         if within(best[2]):
