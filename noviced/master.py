@@ -293,6 +293,8 @@ class Controller:
         committed: tuple[bool, bool] | None = None  # a search direction kept after the same camera reversed it
         committed_turns = 0
         explored = False  # a mini reaching sweep was made in this dock
+        # A reach that failed to grasp from short of the table: come up to it before the next.
+        close_in = False
         # Squarings up to this side's edge after touching it out of reach, and whether one
         # brought the target to the middle of the view.
         line_ups, lined_up = 0, False
@@ -407,6 +409,14 @@ class Controller:
                 touched = self._creep(features, record)
                 continue
             if reachable and (allowed is False or comfortable):
+                if close_in and not touched:
+                    # The last attempt could not close the gap from here (with both lenses 4 deg
+                    # narrower, the approaching network stopped the robot short and adjusting
+                    # ran out of reach, three times): creep to the table first. Its touch also
+                    # teaches the approaching network the view it stopped at.
+                    close_in = False
+                    touched = self._creep(features, record)
+                    continue
                 self._reach_and_grasp(features, result, record)
                 result.reach_attempts += 1
                 if result.ok or result.reach_attempts >= cfg.max_reach_attempts:
@@ -420,6 +430,7 @@ class Controller:
                     continue
                 # Figure 10 loops until the target is obtained: open, park, look again. The
                 # failed attempt's observations have joined the sets and refine the next.
+                close_in = result.reason.startswith(("adjusting failed", "the target stayed on the table"))
                 record(Result("retry", True, data={"after": result.reason}))
                 robot.arm.open_gripper()
                 robot.park()

@@ -376,3 +376,38 @@ def test_adapts_to_knocked_cameras_within_three_sequences(trained, tmp_path):
         adapting.close()
         rig.reset_cameras()
         trained.robot.park()
+
+
+def test_with_both_lenses_4_deg_narrower_after_training_a_near_side_dock_grasps_by_its_third_sequence(
+        trained, tmp_path):
+    """Issue 13's reconfiguration, tried as a new user would: after training, both lenses
+    changed to a 4° narrower field of view (30° -> 26°), online training on. The approaching
+    network then stops the robot short of where it learned to, and a reach's adjusting runs
+    out of the arm's reach there; the next attempt creeps to the table first and learns the
+    view it stopped at. Docking the same near-side scene again, a grasp comes by the third."""
+    rig = trained.rig
+    trained.controller.save()
+    scratch = tmp_path / "narrower"
+    shutil.copytree(trained.controller.store.data_dir, scratch)
+    adapting = Controller(trained.robot, scratch, fingerprint=trained.fingerprint, seed=7)
+    sequences = []
+    try:
+        assert adapting.load()
+        for side in ("left", "right"):
+            rig.set_camera_fov(side, rig.scene.cameras.hfov_deg - 4.0)
+        for _ in range(3):
+            rig.reset_scene(Scene.from_seed(NEAR_SIDE_SEEDS[0]))
+            trained.base.clear_faults()
+            result = adapting.dock()
+            held = bool(rig.truth()["target"]["held_and_lifted"])
+            sequences.append((result.ok, held, result.reach_attempts, result.adjust_steps, result.reason))
+            trained.robot.arm.open_gripper()
+            trained.robot.park()
+            if result.ok and held:
+                break
+        print("\nlenses 4 deg narrower (ok, held, reach attempts, adjusting steps, reason):", sequences)
+        assert sequences[-1][0] and sequences[-1][1], sequences
+    finally:
+        adapting.close()
+        rig.reset_cameras()
+        trained.robot.park()
