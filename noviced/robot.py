@@ -125,7 +125,8 @@ class ControllerConfig:
                            "joint motion of each probe when adjusting measures the local image Jacobian (after two "
                            "stalled corrections)", "deg")
     probe_max_step_deg: float = key(3.0, number(0.0, 20.0, lo_open=True),
-                                    "largest joint change of one step along the probed Jacobian", "deg")
+                                    "largest joint change of a first step along the probed Jacobian (doubling "
+                                    "after each step that helps, to 4 times this)", "deg")
     raise_deg: float = key(12.0, number(0.0, 45.0, lo_open=True),
                            "shoulder up and elbow down by this: the posture a reach arrives from (and the lift where "
                            "the forearm cannot turn up)", "deg")
