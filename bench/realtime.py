@@ -81,8 +81,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     seeds = [int(d["seed"]) for d in docks]
     exp = Experiment(KEY, "Robot time like for like: training and docking with the rig's clock at time scale 1",
                      "5; 6", seeds)
-    exp.basis = (f"1 training from nothing (scene seed {cost.get('scene_seed', 1)}), then "
-                 f"{seeds_text(seeds, 'scene')} docked once each without navigation; spread over the scenes")
+    exp.basis = (f"{seeds_text(seeds, 'scene')} docked once each without navigation, after 1 training from "
+                 f"nothing (scene seed {cost.get('scene_seed', 1)}); spread over the scenes")
     exp.over = f"1 training, {len(docks)} scenes x 1 dock"
     exp.add("train all five networks from nothing, robot time at time scale 1", [cost["robot_s"] / 60.0], "min",
             paper=training.PAPER_TRAINING_MIN, headline=True, seeds=[int(cost.get("scene_seed", 1))],

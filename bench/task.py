@@ -261,6 +261,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                  f"navigation, {navigated} with it; spread over the scenes")
     exp.over = f"{len(docks)} scenes, 1 dock each"
     succeeded = [1.0 if d["ok"] and d["held"] else 0.0 for d in docks]
+    scale = float(raw.get("time_scale", TIME_SCALE))
     exp.add("grasped and held (rig truth), all scenes", succeeded, "fraction", headline=True)
     for navigating, label in ((False, "without navigation"), (True, "with navigation")):
         group = [d for d in docks if d["navigated"] == navigating]
@@ -270,13 +271,15 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         exp.add(f"grasped and held, {label}", [1.0 if d["ok"] and d["held"] else 0.0 for d in group], "fraction",
                 seeds=group_seeds, note=note)
         if navigating:
-            exp.add(f"robot time, {label}", [d["robot_s"] / 60.0 for d in group], "min", seeds=group_seeds,
+            exp.add(f"robot time, {label}, at time scale {scale:g}", [d["robot_s"] / 60.0 for d in group], "min",
+                    seeds=group_seeds, was=f"robot time, {label}",
                     paper=PAPER_NAVIGATION_MIN, headline=True, note=note or "paper: \"approximately seven minutes\"",
                     over=over)
             exp.add(f"distance driven, {label}", [d["distance_mm"] / 1000.0 for d in group], "m", seeds=group_seeds,
                     paper=PAPER_NAVIGATION_M, headline=True, note=note or "paper: \"a total of 4.5 m\"", over=over)
         else:
-            exp.add(f"robot time, {label}", [d["robot_s"] for d in group], "s", seeds=group_seeds,
+            exp.add(f"robot time, {label}, at time scale {scale:g}", [d["robot_s"] for d in group], "s",
+                    seeds=group_seeds, was=f"robot time, {label}",
                     paper=sum(PAPER_NEAR_S) / 2, note=note or "paper: \"in the order of 30 to 90 seconds\" "
                     "(60 s is that range's middle)")
             exp.add(f"distance driven, {label}", [d["distance_mm"] / 1000.0 for d in group], "m", seeds=group_seeds,

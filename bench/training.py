@@ -105,8 +105,10 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                      "5", [seed])
     exp.basis = f"1 seed ({seed}): one training run, on scene seed {seed}, so no spread"
     exp.over = f"1 training run (scene seed {seed})"
-    exp.add("collect and train all five networks, robot time", [cost["robot_s"] / 60.0], "min",
-            paper=PAPER_TRAINING_MIN, headline=True)
+    scale = cost.get("time_scale")
+    exp.add(f"collect and train all five networks, robot time at time scale {float(scale or 0):g}",
+            [cost["robot_s"] / 60.0], "min", paper=PAPER_TRAINING_MIN, headline=True,
+            was="collect and train all five networks, robot time")
     exp.add("collect and train all five networks, wall time", [cost["wall_s"] / 60.0], "min")
     collecting = cost.get("collecting", {})
     for name, spent in collecting.items():
@@ -114,7 +116,6 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         exp.add(f"collecting for {name}, wall time", [spent["wall_s"]], "s")
     fitting = cost.get("fitting_wall_s")
     exp.add("fitting every network and saving (after the last sample), wall time", [fitting], "s")
-    scale = cost.get("time_scale")
     if fitting is not None and scale:
         exp.add("fitting every network and saving, robot time", [fitting * float(scale)], "s",
                 note="the rig's clock runs on during the fitting: its wall time times the time scale")

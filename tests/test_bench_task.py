@@ -38,11 +38,11 @@ def test_summary_validates_and_plots(tmp_path):
     assert all((tmp_path / p).is_file() for p in exp.plots)
     by_name = {f.name: f for f in exp.figures}
     assert abs(by_name["grasped and held (rig truth), all scenes"].value - 2 / 3) < 1e-9
-    nav = by_name["robot time, with navigation"]
+    nav = by_name["robot time, with navigation, at time scale 10"]
     assert nav.headline and nav.paper == 7.0 and nav.value == 5.0 and nav.seeds == [8]
     assert by_name["distance driven, with navigation"].value == 5.2
     assert by_name["distance driven, with navigation"].paper == 4.5
-    assert by_name["robot time, without navigation"].value == 52.5
+    assert by_name["robot time, without navigation, at time scale 10"].value == 52.5
     assert any("seed 4" in n for n in exp.notes)
     table_hits = by_name["arm collisions with the table or the platform per dock (rig truth)"]
     assert table_hits.headline and table_hits.value == 1 / 3 and table_hits.note == "1 in all 3 docks"
@@ -54,7 +54,7 @@ def test_no_navigating_dock_still_validates(tmp_path):
     exp = summarize(raw, tmp_path)
     validate(document([exp], True, "t", 2))
     assert exp.plots == ["task-times.png"]
-    assert by_value_none(exp, "robot time, with navigation")
+    assert by_value_none(exp, "robot time, with navigation, at time scale 10")
 
 
 def by_value_none(exp, name: str) -> bool:

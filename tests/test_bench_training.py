@@ -33,7 +33,7 @@ def test_summary_validates_and_plots(tmp_path):
     validate(json.loads(json.dumps(document([exp], True, "t", 2))))
     assert exp.plots and all((tmp_path / p).is_file() for p in exp.plots)
     by_name = {f.name: f for f in exp.figures}
-    total = by_name["collect and train all five networks, robot time"]
+    total = by_name["collect and train all five networks, robot time at time scale 10"]
     assert total.headline and total.paper == 20.0 and abs(total.value - 21.5) < 1e-9
     assert by_name["reaching training samples"].value == 63
     assert by_name["training samples, all five networks"].value == 40 + 24 + 24 + 63 + 40
