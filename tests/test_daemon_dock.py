@@ -182,7 +182,7 @@ def test_the_single_operations_and_a_partial_training_through_the_client(daemon)
     _reply(daemon.novice("--json", "center"))
     reached = _reply(daemon.novice("--json", "reach", timeout_s=60))
     assert reached["ok"] and reached["error_px"] < 15.0, reached
-    adjusted = daemon.novice("--json", "adjust", "--threshold-px", "3", timeout_s=120)
+    adjusted = daemon.novice("--json", "adjust", "--threshold-mm", "6", timeout_s=120)  # about 3 px when docked
     result = _reply(adjusted)
     assert result["ok"] or result["error"]["code"] == "adjust_failed", result
     retrained = _reply(daemon.novice("--json", "train", "--networks", "adjusting", "--adjusting", "5",
