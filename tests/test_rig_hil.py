@@ -266,6 +266,11 @@ def test_the_control_interface_says_when_the_stop_and_the_halt_reached_the_emula
         with drivers.open_base(sections["base"]) as base, drivers.open_arm(sections["arm"]) as arm:
             base.move(-2000.0, wait=False)
             assert control.request("GET", "/wire")["platform_moving"] is True
+            # Under way first (a stop sent at once left it 13-45 mm out, so the check below of
+            # where it stopped failed by timing alone): the still pose is one it drove to.
+            deadline = time.monotonic() + 5.0
+            while control.request("GET", "/wire")["platform_pose"]["x_mm"] > -60.0 and time.monotonic() < deadline:
+                time.sleep(0.005)
             sent = time.monotonic()
             base.stop()
             answered = time.monotonic()
