@@ -201,12 +201,24 @@ class Controller:
             robot.base.move(-closer)
         if approaching is not None:  # "approaching" in wanted
             reports.append(approaching)
+        # The arm's procedures from where a dock or an approach left the robot, at the table:
+        # its postures would put the fingers into the table top (train --networks adjusting
+        # after a reach there: 12 of 20 perturbations met the table). Back off as a re-learning
+        # sweep does, and come back after.
+        backed_off = 0.0
+        if wanted & {"reaching", "adjusting"} and approaching is None and \
+                self.skills.may_approach(robot.look()) is False:
+            robot.park()
+            backed_off = robot.config.training_backoff_mm
+            robot.base.move(-backed_off, speed_mm_s=self.navigation.speed_mm_s)
         if "reaching" in wanted:
             reports.append(train_reaching(robot, nets.reaching, plan.reaching, rng, say))
         if "adjusting" in wanted:
             reports.append(train_adjusting(robot, nets.adjusting, plan.adjusting_perturbations, rng,
                                            nets.reaching.training_set.y, say))
         robot.park()
+        if backed_off:
+            robot.base.move(backed_off - robot.config.approach_step_mm, speed_mm_s=self.navigation.speed_mm_s)
         # The Gaussian-output comparison nets learn from the same turning samples.
         fit = wanted | {f"{name}_gaussian" for name in wanted}
         for net in nets.all():
