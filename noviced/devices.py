@@ -290,10 +290,15 @@ class Devices:
 
     def _mark_up(self, name: str) -> None:
         with self._lock:
+            if self.states[name].up:
+                return
+        # Back: its hold goes before it reads as up, so no one sees it up with the other device
+        # still held for it (test_a_lost_base_halts_the_arm saw that, 1 make test in 4).
+        self.release(_lost(name))
+        with self._lock:
             changed = self.states[name].went_up()
         if changed:
             log.warning("%s is back", name)
-            self.release(_lost(name))
 
     def _mark_down(self, name: str, error: str, stop_others: bool = True) -> None:
         with self._lock:
