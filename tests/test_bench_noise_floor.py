@@ -28,13 +28,16 @@ def test_spread_is_the_looks_scatter_and_bias_their_mean_against_the_truth():
     assert measured["looks"] == 400
     assert measured["bias_mm"] == pytest.approx(3.0, abs=0.05)
     assert measured["spread_mm"] == pytest.approx(0.2 * math.sqrt(3), rel=0.1)
-    assert measured["bias_px"]["left"][1] > 0.5  # lower in the image: v grows downwards
+    # In px, the 3 mm drop as the left camera images it at that point (1.64 px lower: v grows downwards).
+    shift = np.subtract(_images_of(POINT + offset), truth)
+    assert measured["bias_px"]["left"][1] == pytest.approx(shift[1], abs=0.02)
+    assert measured["bias_px"]["right"][1] == pytest.approx(shift[3], abs=0.02)
 
 
 def test_still_looks_have_no_spread():
     truth = _images_of(POINT)
     measured = noise_floor._spread_and_bias([truth, truth, truth], truth, CAMS)
-    assert measured["spread_mm"] == pytest.approx(0.0, abs=1e-9) and measured["bias_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert measured["spread_mm"] == 0.0 and measured["bias_mm"] == 0.0
 
 
 def test_the_summary_counts_only_the_placements_that_measured_each_figure():

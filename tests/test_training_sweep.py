@@ -84,7 +84,7 @@ def test_the_predicted_sweep_moves_less_and_wastes_fewer_motions_than_a_blind_on
         started = rig.clock.now()
         report = train_reaching(bot, net, 22, np.random.default_rng(0), predict_visibility=predict)
         reports[predict] = (report, rig.clock.now() - started)
-        assert report.samples == 22
+        assert report.samples == 22 and len(net.training_set) == 22
     blind, predicted = reports[False][0], reports[True][0]
     print("\nblind:", blind.motions, blind.rejected, blind.skipped, f"{reports[False][1]:.0f} s",
           "\npredicted:", predicted.motions, predicted.rejected, predicted.skipped, f"{reports[True][1]:.0f} s")
