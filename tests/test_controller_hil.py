@@ -333,6 +333,14 @@ def test_restart_loads_the_store_and_reaches_as_well(trained, tmp_path):
         trained.robot.park()
 
 
+def _adapting_controller(trained, scratch, seed: int) -> Controller:
+    """A controller on a throwaway copy of the module's stored state: it learns, saves and
+    journals there, and the unperturbed state stays for the other tests."""
+    trained.controller.save()
+    shutil.copytree(trained.controller.store.data_dir, scratch)
+    return Controller(trained.robot, scratch, fingerprint=trained.fingerprint, seed=seed)
+
+
 def test_adapts_to_knocked_cameras_within_three_sequences(trained, tmp_path):
     """Paper 7: the left camera turned 4° about y and the right 4° about x after training;
     with online training on, within three docking sequences the robot docks and grasps
@@ -340,12 +348,7 @@ def test_adapts_to_knocked_cameras_within_three_sequences(trained, tmp_path):
     adapts (so the module's own controller and its store are left as trained); the cameras
     are put back after."""
     rig = trained.rig
-    trained.controller.save()
-    # The stored, unperturbed state stays for the other tests: the adapting controller saves
-    # and journals into a throwaway copy of it.
-    scratch = tmp_path / "adapting"
-    shutil.copytree(trained.controller.store.data_dir, scratch)
-    adapting = Controller(trained.robot, scratch, fingerprint=trained.fingerprint, seed=5)
+    adapting = _adapting_controller(trained, tmp_path / "adapting", seed=5)
     sequences = []
     reasons: list[str] = []
     try:
@@ -381,15 +384,13 @@ def test_adapts_to_knocked_cameras_within_three_sequences(trained, tmp_path):
 def test_with_both_lenses_4_deg_narrower_after_training_a_near_side_dock_grasps_by_its_third_sequence(
         trained, tmp_path):
     """Issue 13's reconfiguration, tried as a new user would: after training, both lenses
-    changed to a 4° narrower field of view (30° -> 26°), online training on. The approaching
-    network then stops the robot short of where it learned to, and a reach's adjusting runs
-    out of the arm's reach there; the next attempt creeps to the table first and learns the
-    view it stopped at. Docking the same near-side scene again, a grasp comes by the third."""
+    changed to a 4° narrower field of view (30° -> 26°), online training on. Where the
+    approaching network then stops the robot short and a reach's adjusting runs out of reach,
+    the next attempt creeps to the table first and learns the view it stopped at (on the
+    bench's store it did; this suite's store has grasped at the first). Docking the same
+    near-side scene again, a grasp comes by the third."""
     rig = trained.rig
-    trained.controller.save()
-    scratch = tmp_path / "narrower"
-    shutil.copytree(trained.controller.store.data_dir, scratch)
-    adapting = Controller(trained.robot, scratch, fingerprint=trained.fingerprint, seed=7)
+    adapting = _adapting_controller(trained, tmp_path / "narrower", seed=7)
     sequences = []
     try:
         assert adapting.load()
