@@ -13,9 +13,10 @@ handled event (back off, re-plan the motion, go on); only other device faults en
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Self
@@ -201,24 +202,20 @@ class Controller:
             robot.base.move(-closer)
         if approaching is not None:  # "approaching" in wanted
             reports.append(approaching)
-        # The arm's procedures from where a dock or an approach left the robot, at the table:
-        # its postures would put the fingers into the table top (train --networks adjusting
-        # after a reach there: 12 of 20 perturbations met the table). Back off as a re-learning
-        # sweep does, and come back after.
-        backed_off = 0.0
-        if wanted & {"reaching", "adjusting"} and approaching is None and \
-                self.skills.may_approach(robot.look()) is False:
+        # The arm's procedures from where a dock or an approach left the robot, at the table
+        # (train --networks adjusting after a reach there: 12 of 20 perturbations met the table
+        # top): backed off as a re-learning sweep is.
+        at_table = bool(wanted & {"reaching", "adjusting"}) and approaching is None and \
+            self.skills.may_approach(robot.look()) is False
+        if at_table:
             robot.park()
-            backed_off = robot.config.training_backoff_mm
-            robot.base.move(-backed_off, speed_mm_s=self.navigation.speed_mm_s)
-        if "reaching" in wanted:
-            reports.append(train_reaching(robot, nets.reaching, plan.reaching, rng, say))
-        if "adjusting" in wanted:
-            reports.append(train_adjusting(robot, nets.adjusting, plan.adjusting_perturbations, rng,
-                                           nets.reaching.training_set.y, say))
-        robot.park()
-        if backed_off:
-            robot.base.move(backed_off - robot.config.approach_step_mm, speed_mm_s=self.navigation.speed_mm_s)
+        with self._backed_off() if at_table else contextlib.nullcontext():
+            if "reaching" in wanted:
+                reports.append(train_reaching(robot, nets.reaching, plan.reaching, rng, say))
+            if "adjusting" in wanted:
+                reports.append(train_adjusting(robot, nets.adjusting, plan.adjusting_perturbations, rng,
+                                               nets.reaching.training_set.y, say))
+            robot.park()
         # The Gaussian-output comparison nets learn from the same turning samples.
         fit = wanted | {f"{name}_gaussian" for name in wanted}
         for net in nets.all():
@@ -627,31 +624,39 @@ class Controller:
         where it has changed; its samples replace the ones they contradict, and if most of
         them contradict it the map is re-learned whole."""
         robot, cfg = self.robot, self.robot.config
-        robot.base.move(-cfg.training_backoff_mm, speed_mm_s=self.navigation.speed_mm_s)
         reaching = self.nets.reaching
         first_stamp = reaching.training_set.next_stamp
         retired = 0
-        try:
-            report = train_reaching(robot, reaching, cfg.explore_samples, self.rng, source="explore",
-                                    stale_error_deg=cfg.reaching_stale_deg)
-            samples, reason = report.samples, ""
-            if report.contradicted * 2 > report.samples:
-                # Most of the arm's image map has moved (a camera was knocked): what was
-                # learned before the sweep is wrong almost everywhere; keep only the new, and
-                # sweep on until the set is as large as a trained one again (a 22-sample map
-                # reaches several pixels worse than a 63-sample one).
-                retired = reaching.training_set.discard_older_than(first_stamp)
-                refill = cfg.relearn_samples - len(reaching.training_set)
-                if refill > 0:
-                    samples += train_reaching(robot, reaching, refill, self.rng, source="relearn").samples
-        except TrainingError as exc:
-            samples, reason = 0, str(exc)
-        robot.park()
-        reaching.train(cfg.relearn_train_steps if retired else cfg.explore_train_steps, self.rng)
-        # Back most of the way; the approach (or a creep) covers the rest as it did before.
-        robot.base.move(cfg.training_backoff_mm - cfg.approach_step_mm, speed_mm_s=self.navigation.speed_mm_s)
+        with self._backed_off():
+            try:
+                report = train_reaching(robot, reaching, cfg.explore_samples, self.rng, source="explore",
+                                        stale_error_deg=cfg.reaching_stale_deg)
+                samples, reason = report.samples, ""
+                if report.contradicted * 2 > report.samples:
+                    # Most of the arm's image map has moved (a camera was knocked): what was
+                    # learned before the sweep is wrong almost everywhere; keep only the new, and
+                    # sweep on until the set is as large as a trained one again (a 22-sample map
+                    # reaches several pixels worse than a 63-sample one).
+                    retired = reaching.training_set.discard_older_than(first_stamp)
+                    refill = cfg.relearn_samples - len(reaching.training_set)
+                    if refill > 0:
+                        samples += train_reaching(robot, reaching, refill, self.rng, source="relearn").samples
+            except TrainingError as exc:
+                samples, reason = 0, str(exc)
+            robot.park()
+            reaching.train(cfg.relearn_train_steps if retired else cfg.explore_train_steps, self.rng)
         record(Result("explore", samples > 0, reason, {"samples": samples, "retired": retired,
                                                        "set_size": len(reaching.training_set)}))
+
+    @contextlib.contextmanager
+    def _backed_off(self) -> Iterator[None]:
+        """Back ``training_backoff_mm`` away from the table for the arm's work (its postures would
+        put the fingers into the table top), then most of the way back: the approach (or a
+        creep) covers the rest as it did before. Not back if the work raised."""
+        robot, cfg = self.robot, self.robot.config
+        robot.base.move(-cfg.training_backoff_mm, speed_mm_s=self.navigation.speed_mm_s)
+        yield
+        robot.base.move(cfg.training_backoff_mm - cfg.approach_step_mm, speed_mm_s=self.navigation.speed_mm_s)
 
     def _reach_and_grasp(self, features: StereoFeatures, result: DockResult, record: Callable) -> DockResult:
         reach = record(self.skills.reach(features))
