@@ -24,7 +24,7 @@ How it is measured
   would visit on its own. (The sweep visits its points in a serpentine order to keep
   moves short, so the first n samples in *visiting* order would all lie in one band of
   shoulder angles; ordering by Halton index keeps every prefix spread over the ranges.)
-  Each size gets a fresh ``reaching_net`` (as ``noviced.master.build_networks`` makes it,
+  Each size gets a fresh reaching net as ``noviced.master.build_networks`` makes it (its fit,
   the robot's config bounds as output ranges, init seed 16 + seed) fed its prefix, then
   ``Network.train`` for ``TrainingPlan().train_steps["reaching"]`` steps (what the
   controller does after collecting).
@@ -110,7 +110,7 @@ from bench.common import acknowledge_stop, take_collisions
 from bench.plots import pyplot, save
 from drivers import DriverError, registry
 from noviced.master import TrainingPlan, build_networks
-from noviced.nets import DEFAULT_IMAGE_SIZE, Network, TrainingSet, reaching_net
+from noviced.nets import Network, TrainingSet
 from noviced.robot import ControllerConfig, Robot, rig_sections
 from noviced.skills import Skills, reaching_error
 from noviced.training import TrainingError, halton, train_reaching
@@ -337,7 +337,7 @@ def train_seed(session: Session, seed: int, sizes: tuple[int, ...], steps: int) 
                             "nets": {}}
     nets = {}
     for size in sizes:
-        net = reaching_net(image_size=DEFAULT_IMAGE_SIZE, joint_ranges_deg=robot.config.bounds(), seed=seed + 16)
+        net = build_networks(robot, seed).reaching  # as the controller makes it: its fit, seed + 16
         for k in order[:size]:
             x, y = recorder.samples[k]
             net.add(x, y, source="training")

@@ -346,7 +346,7 @@ class Config:
     devices: Devices = _section(Devices, "the devices")
     controller: ControllerConfig = _section(ControllerConfig, "the learned controller")
     vision: VisionConfig = _section(VisionConfig, "the vision's thresholds")
-    networks: NetworksConfig = _section(NetworksConfig, "the networks' hidden-layer sizes")
+    networks: NetworksConfig = _section(NetworksConfig, "the networks' hidden-layer sizes, and how reaching fits")
     loop: LoopSettings = _section(LoopSettings, "the control loop")
     publish: PublishSettings = _section(PublishSettings, "state publishing")
     zenoh: ZenohSettings = _section(ZenohSettings, "Zenoh")

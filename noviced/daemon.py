@@ -113,7 +113,7 @@ def store_fingerprint(cfg: configuration.Config) -> str:
     still loads."""
     arm, cams = cfg.devices.arm, cfg.devices.cameras
     fingerprint = f"{FINGERPRINT_PREFIX}:{asdict(arm.joint_limits_deg)}:{cams.width}x{cams.height}"
-    if cfg.networks != PAPER_SIZES:
+    if cfg.networks.hidden() != PAPER_SIZES.hidden():
         fingerprint += ":hidden " + " ".join(f"{name}={units}" for name, units in cfg.networks.hidden().items())
     return fingerprint
 

@@ -45,7 +45,10 @@ from noviced.trainer import BackgroundTrainer
 from noviced.training import (
     TrainingError,
     TrainingReport,
+    ViewChange,
     find_closest_legal_position,
+    revisit_reaching,
+    spread_postures,
     train_adjusting,
     train_approaching,
     train_reaching,
@@ -73,8 +76,10 @@ class TrainingPlan:
     approaching_headings: int = 5
     approaching_per_heading: int = 8
     turning_behind_legal_mm: float = 400.0
+    # Presentations per network after collecting. Reaching's default fit (Adam, batches of
+    # 16) makes 600000 of them in the wall time the paper's rule takes for 60000.
     train_steps: dict[str, int] = field(default_factory=lambda: {
-        "approaching": 20000, "centering": 20000, "paralleling": 20000, "reaching": 60000, "adjusting": 40000,
+        "approaching": 20000, "centering": 20000, "paralleling": 20000, "reaching": 600000, "adjusting": 40000,
         "centering_gaussian": 20000, "paralleling_gaussian": 20000})
 
 
@@ -106,7 +111,7 @@ def build_networks(robot: Robot, seed: int = 0, image_size: tuple[int, int] = DE
         centering=centering_net(image_width=width, hidden=sizes.centering_hidden, seed=seed + 12),
         paralleling=paralleling_net(hidden=sizes.paralleling_hidden, seed=seed + 13),
         reaching=reaching_net(image_size=image_size, joint_ranges_deg=bounds, hidden=sizes.reaching_hidden,
-                              seed=seed + 16),
+                              seed=seed + 16, options=sizes.reaching_options()),
         adjusting=adjusting_net(image_size=image_size, max_increment_deg=(robot.config.adjust_perturbation_deg,) * 3,
                                 hidden=sizes.adjusting_hidden, seed=seed + 17),
         extra={"centering_gaussian": centering_gaussian_net(image_width=width, hidden=sizes.centering_gaussian_hidden,
@@ -114,6 +119,11 @@ def build_networks(robot: Robot, seed: int = 0, image_size: tuple[int, int] = DE
                "paralleling_gaussian": paralleling_gaussian_net(hidden=sizes.paralleling_gaussian_hidden,
                                                                 seed=seed + 15)},
     )
+
+
+# A re-learning sweep revisits stored postures whose gripper showed at least this far inside
+# both images (a camera turned 4 deg shifts its image about 33 px at the rig's lens).
+REVISIT_MARGIN_PX = 40.0
 
 
 class Controller:
@@ -622,31 +632,68 @@ class Controller:
     def _explore(self, record: Callable) -> None:
         """A short reaching sweep, away from the table, to re-learn the arm's image map
         where it has changed; its samples replace the ones they contradict, and if most of
-        them contradict it the map is re-learned whole."""
+        them contradict it the map is re-learned whole.
+
+        The sweep goes back to postures the set already holds, spread over them. If the map
+        moved everywhere as one homography per image (a camera turned, a lens changed), the
+        rest of the set is carried over through it; otherwise it is swept anew."""
         robot, cfg = self.robot, self.robot.config
         reaching = self.nets.reaching
         first_stamp = reaching.training_set.next_stamp
-        retired = 0
+        _, known_x, known_y = reaching.training_set.view()
+        data: dict[str, Any] = {"retired": 0, "carried_over": 0, "view_change_fit_px": None}
         with self._backed_off():
             try:
-                report = train_reaching(robot, reaching, cfg.explore_samples, self.rng, source="explore",
-                                        stale_error_deg=cfg.reaching_stale_deg)
+                # Postures whose gripper showed well inside both images, so that most still show
+                # after a camera turned a few degrees (4 deg moves the image about 33 px).
+                inside = np.all((known_x >= REVISIT_MARGIN_PX)
+                                & (known_x <= reaching.in_scaler.hi - REVISIT_MARGIN_PX), axis=1)
+                pool = np.flatnonzero(inside) if inside.sum() >= cfg.explore_samples else np.arange(len(known_y))
+                revisit = [int(pool[k]) for k in spread_postures(known_y[pool], cfg.explore_samples, cfg.bounds())]
+                if len(revisit) >= ViewChange.MIN_PAIRS:
+                    report, seen_at = revisit_reaching(robot, reaching, [known_y[k].tolist() for k in revisit],
+                                                       stale_error_deg=cfg.reaching_stale_deg)
+                else:
+                    report, seen_at = train_reaching(robot, reaching, cfg.explore_samples, self.rng, source="explore",
+                                                     stale_error_deg=cfg.reaching_stale_deg), {}
                 samples, reason = report.samples, ""
                 if report.contradicted * 2 > report.samples:
-                    # Most of the arm's image map has moved (a camera was knocked): what was
-                    # learned before the sweep is wrong almost everywhere; keep only the new, and
-                    # sweep on until the set is as large as a trained one again (a 22-sample map
-                    # reaches several pixels worse than a 63-sample one).
-                    retired = reaching.training_set.discard_older_than(first_stamp)
-                    refill = cfg.relearn_samples - len(reaching.training_set)
-                    if refill > 0:
-                        samples += train_reaching(robot, reaching, refill, self.rng, source="relearn").samples
+                    # Most of the arm's image map has moved: what was learned before the sweep
+                    # is wrong almost everywhere. Keep only the new, and bring the set back to a
+                    # trained one's size (a 22-sample map reaches several pixels worse than a
+                    # 63-sample one): through the view's change if one fits, else by sweeping.
+                    data["retired"] = reaching.training_set.discard_older_than(first_stamp)
+                    picked = [revisit[k] for k in sorted(seen_at)]
+                    change = ViewChange.fit(known_x[picked], np.array([seen_at[k] for k in sorted(seen_at)]))
+                    if change is not None:
+                        data["view_change_fit_px"] = round(change.residual_px, 2)
+                        log.info("reaching: the revisits fit one homography per camera to %.2f px (90 %% of %d)",
+                                 change.residual_px, change.pairs)
+                    if change is not None and change.residual_px <= cfg.view_change_fit_px:
+                        data["carried_over"] = self._carry_over(known_x, known_y, set(revisit), change)
+                    else:
+                        refill = cfg.relearn_samples - len(reaching.training_set)
+                        if refill > 0:
+                            samples += train_reaching(robot, reaching, refill, self.rng, source="relearn").samples
             except TrainingError as exc:
                 samples, reason = 0, str(exc)
             robot.park()
-            reaching.train(cfg.relearn_train_steps if retired else cfg.explore_train_steps, self.rng)
-        record(Result("explore", samples > 0, reason, {"samples": samples, "retired": retired,
+            reaching.train(cfg.relearn_train_steps if data["retired"] else cfg.explore_train_steps, self.rng)
+        record(Result("explore", samples > 0, reason, {"samples": samples, **data,
                                                        "set_size": len(reaching.training_set)}))
+
+    def _carry_over(self, known_x: np.ndarray, known_y: np.ndarray, revisited: set[int], change: ViewChange) -> int:
+        """Add the set's samples the sweep did not revisit, their image points moved as the view
+        has (``change``); one the cameras would no longer see is left out. Returns how many."""
+        reaching = self.nets.reaching
+        last_pixel = reaching.in_scaler.hi  # (columns - 1, rows - 1) of each image
+        carried = 0
+        for k, (x, y) in enumerate(zip(change.apply(known_x), known_y)):
+            if k in revisited or not (np.all(x >= 0) and np.all(x <= last_pixel)):
+                continue
+            reaching.add(x, y, source="carried over")
+            carried += 1
+        return carried
 
     @contextlib.contextmanager
     def _backed_off(self) -> Iterator[None]:

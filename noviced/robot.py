@@ -23,7 +23,7 @@ from typing import Any
 from drivers import ArmCollision, DeviceError, DriverTimeout, LimitViolation, registry
 from drivers.interfaces import Arm, MobileBase, StereoPair
 from drivers.sections import PHYSICAL
-from drivers.spec import Pair, Problems, Vector, integer, join, key, num, number, section
+from drivers.spec import Bool, Pair, Problems, Vector, integer, join, key, num, number, section
 from noviced.vision import StereoFeatures, Vision
 
 log = logging.getLogger(__name__)
@@ -81,6 +81,15 @@ class ControllerConfig:
                                             "reaching bounds of the shoulder", "deg")
     elbow_deg: tuple[float, float] = key((-125.0, -5.0), Pair(*PHYSICAL.bounds_deg[2]),
                                          "reaching bounds of the elbow", "deg")
+    # With the wrist roll fixed, the fingers' closing line turns with the rotor; 16 deg out, one
+    # pad hides behind the other in the camera on that side, and the gripper went unseen after
+    # 52 of the reaching bench's 168 reaches (every reach to its left, right and corner regions).
+    # Off by default: with it on, the seed-8 navigation test (10 mm back-off) ended in a bumper
+    # fault in 2 of 3 module runs, against 0 of 1 with it off; not yet understood.
+    roll_with_rotor: bool = key(False, Bool(),
+                                "turn the wrist roll with the rotor, so the fingers close along the platform's "
+                                "left-right axis at any rotor angle and both pads stay in both cameras' view "
+                                "(false: the roll stays 0)")
     park_deg: tuple[float, ...] = key((0.0, 90.0, 0.0, 0.0, 0.0), Vector(5, "inside the arm's joint limits"),
                                       "all five joints while driving: out of both cameras' view", "deg")
     gripper_open_mm: float = key(75.0, number(*PHYSICAL.gripper_mm), "opening before a grasp", "mm")
@@ -148,11 +157,17 @@ class ControllerConfig:
     stale_radius: float = key(0.12, number(0.0, 1.0),
                               "stale samples within this of the new one are replaced", "of input span")
     explore_samples: int = key(22, integer(1, 500), "postures of the mini sweep when the reaching map looks stale")
-    explore_train_steps: int = key(30000, integer(0, 10_000_000),
-                                   "presentations right after that sweep, before the next reach")
+    explore_train_steps: int = key(300000, integer(0, 100_000_000),
+                                   "presentations right after that sweep, before the next reach (Adam's: "
+                                   "a tenth of the paper rule's cost each)")
     relearn_samples: int = key(63, integer(1, 500),
                                "when the sweep shows the whole map moved, re-learn it with this many samples")
-    relearn_train_steps: int = key(60000, integer(0, 10_000_000), "presentations after a re-learn")
+    relearn_train_steps: int = key(600000, integer(0, 100_000_000), "presentations after a re-learn")
+    view_change_fit_px: float = key(1.5, number(0.0, 50.0),
+                                    "the mini sweep revisits stored postures; when the whole map moved and each "
+                                    "camera's homography from the old sightings to the new fits 90 % of them this "
+                                    "well, the rest of the set is carried over through it instead of re-swept "
+                                    "(0: always re-sweep)", "px")
     # A target view this far (px, or 5 spreads) off the stereo relation of the robot's own
     # gripper sightings means a camera has moved: re-learn before believing "out of reach".
     stereo_residual_px: float = key(6.0, number(0.0, 100.0, lo_open=True),
@@ -259,10 +274,12 @@ def collided(exc: DeviceError) -> bool:
     return isinstance(exc, ArmCollision)
 
 
-def full_posture(joints3: Sequence[float], wrist_roll_deg: float = 0.0) -> list[float]:
-    """Rotor, shoulder, elbow -> all five RAPL-II joints, the gripper pointing straight down."""
+def full_posture(joints3: Sequence[float], roll_with_rotor: bool = False) -> list[float]:
+    """Rotor, shoulder, elbow -> all five RAPL-II joints: the gripper pointing straight down and,
+    with ``roll_with_rotor``, rolled by the rotor's angle, which (the roll axis pointing down)
+    turns the fingers back to close along the platform's left-right axis."""
     rotor, shoulder, elbow = (float(v) for v in joints3)
-    return [rotor, shoulder, elbow, -90.0 - shoulder - elbow, wrist_roll_deg]
+    return [rotor, shoulder, elbow, -90.0 - shoulder - elbow, rotor if roll_with_rotor else 0.0]
 
 
 def rig_sections(devices: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
@@ -344,7 +361,7 @@ class Robot:
 
     def set_arm(self, joints3: Sequence[float]) -> None:
         self._joints3 = None
-        self.arm.move_to(full_posture(joints3))
+        self.arm.move_to(full_posture(joints3, self.config.roll_with_rotor))
         self._joints3 = [float(v) for v in joints3]
 
     def set_arm_until_contact(self, joints3: Sequence[float]) -> list[float] | None:
@@ -372,7 +389,7 @@ class Robot:
     def posture_allowed(self, joints3: Sequence[float]) -> bool:
         """Whether the whole posture (wrist included) is inside the arm's configured limits."""
         try:
-            self.arm.limits.check(full_posture(joints3))
+            self.arm.limits.check(full_posture(joints3, self.config.roll_with_rotor))
         except LimitViolation:
             return False
         return True

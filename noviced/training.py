@@ -15,6 +15,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from drivers import DeviceError
@@ -47,6 +48,8 @@ class TrainingReport:
     closest_legal_mm: float | None = None
     # Samples the network, as it was, missed by more than the stale threshold (re-learning sweeps).
     contradicted: int = 0
+    # Samples that replaced a stored one at all but the same image point (the set did not grow).
+    superseded: int = 0
 
     def reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1
@@ -133,6 +136,19 @@ def halton(index: int, base: int) -> float:
     return result
 
 
+def _serpentine(points: list[tuple[float, float]], shoulder_range: tuple[float, float]) -> list[int]:
+    """Indices of (shoulder, elbow) points in a visiting order that keeps consecutive moves short:
+    bands of shoulder angle, the elbow up one band and down the next."""
+    s_lo, s_hi = shoulder_range
+    bands = max(1, int(round(math.sqrt(len(points) / 2))))
+    band_of = lambda s: min(bands - 1, max(0, int((s - s_lo) / (s_hi - s_lo) * bands)))  # noqa: E731
+
+    def order(k: int) -> tuple[int, float]:
+        band = band_of(points[k][0])
+        return band, points[k][1] if band % 2 == 0 else -points[k][1]
+    return sorted(range(len(points)), key=order)
+
+
 def sweep_postures(count: int, bounds: list[tuple[float, float]], rng: np.random.Generator,
                    start_index: int = 1) -> list[list[float]]:
     """Shoulder and elbow spread evenly over their whole ranges (a Halton sequence, so any
@@ -141,10 +157,26 @@ def sweep_postures(count: int, bounds: list[tuple[float, float]], rng: np.random
     (r_lo, r_hi), (s_lo, s_hi), (e_lo, e_hi) = bounds
     points = [(s_lo + (s_hi - s_lo) * halton(i, 2), e_lo + (e_hi - e_lo) * halton(i, 3))
               for i in range(start_index, start_index + count)]
-    bands = max(1, int(round(math.sqrt(count / 2))))
-    band_of = lambda s: min(bands - 1, int((s - s_lo) / (s_hi - s_lo) * bands))  # noqa: E731
-    points.sort(key=lambda p: (band_of(p[0]), p[1] if band_of(p[0]) % 2 == 0 else -p[1]))
-    return [[float(rng.uniform(r_lo, r_hi)), s, e] for s, e in points]
+    return [[float(rng.uniform(r_lo, r_hi)), *points[k]] for k in _serpentine(points, (s_lo, s_hi))]
+
+
+def spread_postures(postures: np.ndarray, count: int, bounds: list[tuple[float, float]]) -> list[int]:
+    """Indices of ``count`` of ``postures`` (rows of rotor, shoulder, elbow) spread over them:
+    each the farthest, joints scaled to their bounds, from those already picked (the first the
+    nearest the middle of the bounds); in a short visiting order."""
+    low = np.array([lo for lo, _ in bounds], dtype=float)
+    span = np.array([hi - lo for lo, hi in bounds], dtype=float)
+    scaled = (np.asarray(postures, dtype=float) - low) / span
+    if len(scaled) == 0 or count <= 0:
+        return []
+    picked = [int(np.argmin(np.linalg.norm(scaled - 0.5, axis=1)))]
+    distance = np.linalg.norm(scaled - scaled[picked[0]], axis=1)
+    while len(picked) < min(count, len(scaled)):
+        k = int(np.argmax(distance))
+        picked.append(k)
+        distance = np.minimum(distance, np.linalg.norm(scaled - scaled[k], axis=1))
+    points = [(float(postures[k][1]), float(postures[k][2])) for k in picked]
+    return [picked[k] for k in _serpentine(points, bounds[1])]
 
 
 def gripper_vector(features: StereoFeatures) -> list[float] | None:
@@ -199,31 +231,9 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
             if predict_visibility and memory.predicted_unseen(joints):
                 report.skip("predicted unseen from this sweep's looks so far")
                 continue
-            came_from = robot.arm_joints3()
-            stopped = robot.set_arm_until_contact(joints)
-            report.motions += 1
-            if stopped is not None:
-                # A sweep posture whose path meets the table, the platform or the arm itself
-                # (the bounds' corners fold the fingers onto the platform): back out the way
-                # the arm came, which was clear, and try the next posture.
-                robot.set_arm(came_from)
-                report.motions += 1
-                report.reject("the arm's path met the table, the platform or the arm (collision stop)")
-                continue
-            features = robot.look()
-            report.looks += 1
-            seen = gripper_vector(features)
-            memory.add(joints, seen, (features.left.width, features.left.height))
+            seen = _sample_posture(robot, reaching, joints, report, source, stale_error_deg, memory)
             if seen is None:
-                report.reject("gripper not seen in both images")
                 continue
-            joints = robot.arm_joints3()
-            if stale_error_deg is not None and len(reaching.training_set) and \
-                    reaching.miss(seen, joints) > stale_error_deg:
-                report.contradicted += 1
-            reaching.add(seen, joints, source=source, stale_error=stale_error_deg,
-                         stale_radius=robot.config.stale_radius)
-            report.samples += 1
             progress("reaching", report.samples, samples)
             if report.samples >= samples:
                 break
@@ -232,6 +242,128 @@ def train_reaching(robot: Robot, reaching: Network, samples: int, rng: np.random
                             f"images after {report.motions} motions to {attempts} candidates (motions without a "
                             f"sample: {report.rejected}; not tried: {report.skipped})")
     return report
+
+
+def _sample_posture(robot: Robot, reaching: Network, joints: list[float], report: TrainingReport, source: str,
+                    stale_error_deg: float | None, memory: VisibilityMemory | None = None) -> list[float] | None:
+    """Move to ``joints``, look, and add the gripper's image point as a reaching sample; the
+    gripper vector, or None (the motion gave no sample: the reason is in ``report``)."""
+    came_from = robot.arm_joints3()
+    stopped = robot.set_arm_until_contact(joints)
+    report.motions += 1
+    if stopped is not None:
+        # A posture whose path meets the table, the platform or the arm itself (the bounds'
+        # corners fold the fingers onto the platform): back out the way the arm came, which
+        # was clear, and try the next posture.
+        robot.set_arm(came_from)
+        report.motions += 1
+        report.reject("the arm's path met the table, the platform or the arm (collision stop)")
+        return None
+    features = robot.look()
+    report.looks += 1
+    seen = gripper_vector(features)
+    if memory is not None:
+        memory.add(joints, seen, (features.left.width, features.left.height))
+    if seen is None:
+        report.reject("gripper not seen in both images")
+        return None
+    joints = robot.arm_joints3()
+    if stale_error_deg is not None and len(reaching.training_set) and reaching.miss(seen, joints) > stale_error_deg:
+        report.contradicted += 1
+    action = reaching.add(seen, joints, source=source, stale_error=stale_error_deg,
+                          stale_radius=robot.config.stale_radius)
+    if action == "superseded":
+        # Its image point all but repeats a stored one's, which it replaced: the set did not
+        # grow, so the sweep goes on until it holds the samples wanted (the paper's counts).
+        report.superseded += 1
+    else:
+        report.samples += 1
+    return seen
+
+
+def revisit_reaching(robot: Robot, reaching: Network, postures: list[list[float]], source: str = "explore",
+                     stale_error_deg: float | None = None) -> tuple[TrainingReport, dict[int, list[float]]]:
+    """Go back to postures the reaching set already holds and sample each again (a re-learning
+    sweep: where the old samples' joints are seen now says how the view has changed). Returns
+    the report and, by index into ``postures``, the gripper vector each showed; a posture that
+    shows no gripper now is counted, not fatal."""
+    report = TrainingReport("reaching", 0, len(postures))
+    seen_at: dict[int, list[float]] = {}
+    for k, joints in enumerate(postures):
+        if not robot.posture_allowed(joints):
+            report.skip("posture outside the arm's joint limits")
+            continue
+        seen = _sample_posture(robot, reaching, [float(v) for v in joints], report, source, stale_error_deg)
+        if seen is not None:
+            seen_at[k] = seen
+    return report, seen_at
+
+
+@dataclass(frozen=True)
+class ViewChange:
+    """How each camera's view of the arm has changed, from the same postures sighted before and
+    after: one homography per image. A camera turned on its mount or a changed lens moves every
+    image point by one (exactly, for a pinhole); a camera moved along its mount, or a longer arm
+    part, does not: depth and posture enter, and the fit's residual shows it."""
+
+    left: np.ndarray  # 3x3, old image point -> new, homogeneous pixels
+    right: np.ndarray
+    residual_px: float  # 90th percentile over the pairs kept of the larger of the two images' misfits
+    pairs: int  # pairs the maps were fitted to
+    left_out: int  # pairs that fitted far worse than the rest
+
+    MIN_PAIRS = 10
+    # A pair is left out when it misfits by more than this many times the median, and 1 px: a
+    # sample a reach added at the table, the target beside the pads, shows them otherwise than
+    # the same posture does in the clear. At most a fifth may go; more is no common change.
+    OUTLIER_FACTOR = 4.0
+
+    @classmethod
+    def fit(cls, before: np.ndarray, after: np.ndarray) -> ViewChange | None:
+        """From pairs of gripper vectors (G_LX, G_LY, G_RX, G_RY) at the same postures; None with
+        fewer than ``MIN_PAIRS`` pairs, where no homography fits, or where more than a fifth
+        of the pairs misfit far worse than the rest."""
+        before, after = np.asarray(before, dtype=np.float64), np.asarray(after, dtype=np.float64)
+        if len(before) < cls.MIN_PAIRS or before.shape != after.shape:
+            return None
+        keep = np.ones(len(before), dtype=bool)
+        while True:  # the worst pair out, one at a time: a bad pair pulls the fit towards itself
+            fitted = cls._fit_maps(before[keep], after[keep])
+            if fitted is None:
+                return None
+            misfit = fitted[2]
+            worst = int(np.argmax(misfit))
+            if misfit[worst] <= max(1.0, cls.OUTLIER_FACTOR * float(np.median(misfit))):
+                break
+            if keep.sum() - 1 < max(cls.MIN_PAIRS, 0.8 * len(before)):
+                return None
+            keep[np.flatnonzero(keep)[worst]] = False
+        left, right, misfit = fitted
+        return cls(left, right, float(np.percentile(misfit, 90)), int(keep.sum()), int((~keep).sum()))
+
+    @staticmethod
+    def _fit_maps(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Least-squares homographies for both images and each pair's larger misfit (RANSAC's
+        4-point fits carried 0.3 px of noise 3 px out at the set's edges)."""
+        maps, misfit = [], np.zeros((len(before), 2))
+        for side, cols in enumerate((slice(0, 2), slice(2, 4))):
+            homography, _ = cv2.findHomography(np.ascontiguousarray(before[:, cols]),
+                                               np.ascontiguousarray(after[:, cols]), 0)
+            if homography is None or not np.all(np.isfinite(homography)):
+                return None
+            maps.append(homography)
+            misfit[:, side] = np.linalg.norm(_project(homography, before[:, cols]) - after[:, cols], axis=1)
+        return maps[0], maps[1], misfit.max(axis=1)
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """Gripper vectors (n, 4) as the cameras would see them now."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1, 4)
+        return np.hstack([_project(self.left, x[:, 0:2]), _project(self.right, x[:, 2:4])])
+
+
+def _project(homography: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return cv2.perspectiveTransform(np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 1, 2),
+                                    homography).reshape(-1, 2)
 
 
 def train_adjusting(robot: Robot, adjusting: Network, perturbations: int, rng: np.random.Generator,

@@ -362,6 +362,25 @@ def test_the_networks_section_and_the_image_size_reach_the_daemons_networks(tmp_
     assert only_problem({"networks": {"hidden": 16}}).startswith("config key networks.hidden: unknown key")
 
 
+def test_the_reaching_fit_reaches_the_daemons_network_and_not_the_store_fingerprint(tmp_path: Path) -> None:
+    """How reaching fits does not size a network, and a stored network keeps its own fit, so a
+    store trained under either still loads; the daemon's fresh reaching network fits as configured."""
+    from noviced.daemon import controller_for, store_fingerprint
+    from noviced.robot import Robot
+    from noviced.vision import Vision
+
+    assert config.default().networks.reaching_fit == "adam"
+    for fit in ("adam", "paper"):
+        cfg = config.from_dict({"data_dir": str(tmp_path / fit), "networks": {"reaching_fit": fit}})
+        assert store_fingerprint(cfg) == store_fingerprint(config.default())
+        robot = Robot(base=None, arm=None, cameras=None, vision=Vision(), config=cfg.controller)  # type: ignore[arg-type]
+        with controller_for(cfg, robot) as controller:
+            assert controller.nets.reaching.options.method == fit
+            assert controller.nets.adjusting.options.method == "paper"
+    assert only_problem({"networks": {"reaching_fit": "sgd"}}) == \
+        'config key networks.reaching_fit: "sgd" is not one of adam, paper'
+
+
 def test_the_store_fingerprint_changes_with_the_network_and_image_sizes() -> None:
     """A store trained at other sizes is refused on load, not taken as if it fitted; the
     default configuration's fingerprint is what it was before the sizes were configurable

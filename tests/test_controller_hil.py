@@ -350,6 +350,7 @@ def test_adapts_to_knocked_cameras_within_three_sequences(trained, tmp_path):
     rig = trained.rig
     adapting = _adapting_controller(trained, tmp_path / "adapting", seed=5)
     sequences = []
+    relearned: list[dict] = []
     reasons: list[str] = []
     try:
         assert adapting.load()
@@ -361,13 +362,14 @@ def test_adapts_to_knocked_cameras_within_three_sequences(trained, tmp_path):
             result = adapting.dock()
             held = bool(rig.truth()["target"]["held_and_lifted"])
             explored = [s for s in result.steps if s["operation"] == "explore"]
+            relearned += explored
             sequences.append((result.ok, held, result.adjust_steps, result.reach_attempts,
                               result.first_reach_error_px, len(explored)))
             reasons.append(result.reason)
             trained.robot.arm.open_gripper()
             trained.robot.park()
         print("\nafter the camera knock (ok, held, adjusting steps, reach attempts, first reach px, sweeps):",
-              sequences, reasons)
+              sequences, reasons, "\nre-learning:", relearned)
         # One grasp in four suite runs slipped in a middle sequence (first reach 1.4 px, no
         # adjusting): a fourth sequence, of which three grasp, the last among them.
         grasped = [ok and held for ok, held, *_ in sequences]
@@ -375,6 +377,11 @@ def test_adapts_to_knocked_cameras_within_three_sequences(trained, tmp_path):
         assert any(adjust == 0 and attempts == 1 for _, _, adjust, attempts, _, _ in sequences), sequences
         # The knock was noticed and re-learned once, not in every sequence.
         assert sum(sweeps for *_, sweeps in sequences) == 1, sequences
+        # A turned camera moves every sighting by one homography: the mini sweep's revisits fit
+        # it, and the rest of the set was carried over through it, not swept again.
+        assert len(relearned) == 1 and relearned[0]["retired"] > 0 and relearned[0]["carried_over"] > 0 \
+            and relearned[0]["view_change_fit_px"] <= adapting.robot.config.view_change_fit_px, \
+            [{key: value for key, value in step.items() if key != "operation"} for step in relearned]
     finally:
         adapting.close()
         rig.reset_cameras()

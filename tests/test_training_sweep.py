@@ -143,3 +143,91 @@ def test_skipping_costs_no_motion_so_a_narrow_view_is_swept_to_the_end_of_the_mo
     assert report.samples == 22
     assert report.motions <= 6 * 22
     assert sum(report.skipped.values()) > 6 * 22 - report.motions
+
+
+# -- re-learning: revisited postures and the view's change -----------------------------------
+
+def _arm_sightings(cameras: dict, postures: list[list[float]]) -> np.ndarray:
+    """The grasp point's true image points (G_LX, G_LY, G_RX, G_RY) at each posture, the
+    platform at the origin: what the gripper vector is, bar vision's noise."""
+    from simrig.kinematics import grasp_point_arm_mm
+
+    arm = Scene().arm
+    rows = []
+    for r, s, e in postures:
+        p = grasp_point_arm_mm([r, s, e, -90.0 - s - e], arm)
+        point = np.array([p[0] + arm.waist_x_mm, p[1], p[2] + arm.shoulder_height_mm])
+        rows.append([v for side in ("left", "right") for v in cameras[side].project(point, (0.0, 0.0, 0.0))])
+    return np.array(rows)
+
+
+def _postures(rng: np.random.Generator, n: int) -> list[list[float]]:
+    # Where the reaching sets' samples lie: in front of the platform, in both cameras' view.
+    return [[float(rng.uniform(-15, 15)), float(rng.uniform(40, 95)), float(rng.uniform(-110, -50))]
+            for _ in range(n)]
+
+
+@pytest.mark.parametrize(("change", "carried"), [
+    ({"left": {"rot_y_deg": 4.0}, "right": {"rot_x_deg": 4.0}}, True),  # the adaptation experiment's knock
+    ({"left": {"hfov_deg": 26.0}, "right": {"hfov_deg": 26.0}}, True),  # both lenses 4 deg narrower
+    ({"left": {"moved_mm": (0.0, 40.0, 0.0)}}, False),  # a camera moved 40 mm on its mount
+    ({"right": {"moved_mm": (0.0, 0.0, 40.0)}}, False),  # ... upwards
+])
+def test_a_turned_camera_or_a_new_lens_is_one_homography_per_image_and_a_moved_camera_is_not(change, carried):
+    """``ViewChange`` fitted from 22 revisited postures (sightings with 0.15 px of noise) carries
+    other postures' old sightings to where the changed cameras show them, within a pixel, when
+    cameras turned or lenses changed; when a camera moved, depth enters and the fit's own
+    residual is above the controller's threshold, so the set would be swept anew."""
+    from noviced.training import ViewChange, spread_postures
+    from simrig.camera_model import CameraModel, CameraPerturbation
+
+    build = Scene().cameras
+    before = {side: CameraModel(build, side) for side in ("left", "right")}
+    after = {side: CameraModel(build, side) for side in ("left", "right")}
+    for side, perturbation in change.items():
+        after[side].perturbation = CameraPerturbation(**perturbation)
+    rng = np.random.default_rng(3)
+    known = _postures(rng, 63)
+    picked = spread_postures(np.array(known), 22, BOUNDS)  # as the controller's mini sweep picks them
+    revisited, others = [known[k] for k in picked], [p for k, p in enumerate(known) if k not in picked]
+    # Three times the gripper's spread on a still scene (bench.noise_floor: 0.05 px).
+    noise = lambda a: a + rng.normal(0.0, 0.15, a.shape)  # noqa: E731
+    fitted = ViewChange.fit(noise(_arm_sightings(before, revisited)), noise(_arm_sightings(after, revisited)))
+    assert fitted is not None and fitted.pairs == 22
+    threshold = ControllerConfig().view_change_fit_px
+    moved = np.abs(_arm_sightings(after, others) - _arm_sightings(before, others)).max()
+    assert moved > 10.0  # the change is large: the old sightings are far off without the map
+    if carried:
+        assert fitted.residual_px <= threshold, fitted.residual_px
+        error = np.abs(fitted.apply(_arm_sightings(before, others)) - _arm_sightings(after, others))
+        assert error.max() < 1.0, error.max()
+    else:
+        assert fitted.residual_px > threshold, fitted.residual_px
+    if carried:
+        # Three of the old samples were taken at the table by reaches, the target beside the
+        # pads: those revisits misfit by several pixels, are left out, and the rest still fit.
+        old, new = noise(_arm_sightings(before, revisited)), noise(_arm_sightings(after, revisited))
+        old[[2, 9, 15], 1] += 6.0
+        robust = ViewChange.fit(old, new)
+        assert robust is not None and robust.left_out == 3 and robust.pairs == 19, robust
+        assert robust.residual_px <= threshold
+        assert np.abs(robust.apply(_arm_sightings(before, others)) - _arm_sightings(after, others)).max() < 1.0
+        old[[3, 4, 5, 6, 7], 3] -= 6.0  # eight of 22 off: no change common to the set, none carried
+        scattered = ViewChange.fit(old, new)
+        assert scattered is None or scattered.residual_px > threshold, scattered
+    assert ViewChange.fit(np.zeros((ViewChange.MIN_PAIRS - 1, 4)), np.zeros((ViewChange.MIN_PAIRS - 1, 4))) is None
+
+
+def test_the_revisited_postures_are_spread_over_the_set_and_each_picked_once():
+    from noviced.training import spread_postures
+
+    rng = np.random.default_rng(4)
+    # Most of the set crowded in one corner of the ranges, a few elsewhere: the spread reaches those.
+    crowd = [[rng.uniform(-25, -20), rng.uniform(20, 30), rng.uniform(-125, -115)] for _ in range(50)]
+    elsewhere = [[20.0, 100.0, -10.0], [0.0, 65.0, -65.0], [-20.0, 100.0, -120.0], [20.0, 25.0, -10.0]]
+    postures = np.array(crowd + elsewhere)
+    picked = spread_postures(postures, 8, BOUNDS)
+    assert len(picked) == len(set(picked)) == 8
+    assert set(range(50, 54)) <= set(picked)  # every outlying posture, with 4 from the crowd
+    assert sorted(spread_postures(postures, 100, BOUNDS)) == list(range(54))
+    assert spread_postures(postures[:0], 8, BOUNDS) == []

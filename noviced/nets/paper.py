@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.spec import integer, key
+from drivers.spec import Choice, integer, key
 from noviced.nets.coding import (
     GaussianCode,
     Scaler,
@@ -44,9 +44,10 @@ def _hidden(default: int, net: str, shape: str) -> Any:
 
 @dataclass(frozen=True)
 class NetworksConfig:
-    """Hidden-layer sizes of the networks (``[networks]``); the paper gives approaching's 3
-    and reaching's 16, the others are choices (``noviced.nets``). A store trained with other
-    sizes is refused on load (they are part of the daemon's store fingerprint)."""
+    """Hidden-layer sizes of the networks (``[networks]``), and how the reaching network fits;
+    the paper gives approaching's 3 and reaching's 16, the others are choices
+    (``noviced.nets``). A store trained with other sizes is refused on load (they are part
+    of the daemon's store fingerprint); a stored network keeps the fit it was trained with."""
 
     approaching_hidden: int = _hidden(3, "approaching", "2-H-1: edge heights -> may approach; the paper's 3")
     centering_hidden: int = _hidden(4, "centering", "2-H-1: centre errors -> rotation")
@@ -56,10 +57,20 @@ class NetworksConfig:
                                                      "as wide as reaching")
     centering_gaussian_hidden: int = _hidden(8, "Gaussian-output centering comparison", "2-H-15")
     paralleling_gaussian_hidden: int = _hidden(8, "Gaussian-output paralleling comparison", "2-H-15")
+    # The paper's online delta rule leaves the reaching net 1.3-2.2 deg RMS off its own 63
+    # samples after 60000 presentations (shoulder, elbow; 0.36-0.55 deg with Adam at the same
+    # wall time), and that underfit, not the sample count, was most of the first reach's error.
+    reaching_fit: str = key("adam", Choice(("adam", "paper")),
+                            "how the reaching network fits its samples: adam (mini-batch Adam on the paper's "
+                            "loss and units) or paper (the paper's online delta rule with momentum)")
 
     def hidden(self) -> dict[str, int]:
         """Hidden units by network name (``approaching``, ..., ``paralleling_gaussian``)."""
-        return {f.name.removesuffix("_hidden"): getattr(self, f.name) for f in fields(self)}
+        return {f.name.removesuffix("_hidden"): getattr(self, f.name) for f in fields(self)
+                if f.name.endswith("_hidden")}
+
+    def reaching_options(self) -> NetOptions:
+        return NetOptions(method=self.reaching_fit)
 
 
 PAPER_SIZES = NetworksConfig()
