@@ -270,14 +270,10 @@ def _sample_posture(robot: Robot, reaching: Network, joints: list[float], report
     joints = robot.arm_joints3()
     if stale_error_deg is not None and len(reaching.training_set) and reaching.miss(seen, joints) > stale_error_deg:
         report.contradicted += 1
-    action = reaching.add(seen, joints, source=source, stale_error=stale_error_deg,
-                          stale_radius=robot.config.stale_radius)
-    if action == "superseded":
-        # Its image point all but repeats a stored one's, which it replaced: the set did not
-        # grow, so the sweep goes on until it holds the samples wanted (the paper's counts).
-        report.superseded += 1
-    else:
-        report.samples += 1
+    if reaching.add(seen, joints, source=source, stale_error=stale_error_deg,
+                    stale_radius=robot.config.stale_radius) == "superseded":
+        report.superseded += 1  # its image point all but repeats a stored one's, which it replaced
+    report.samples += 1
     return seen
 
 
