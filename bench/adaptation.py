@@ -14,7 +14,8 @@ adjusting after three sequences; the issue's target: one.
 
 Writes ``bench/out/adaptation.json``: ``{"scenes": [{"seed", "sequences": [{...}]}],
 "adapted_after": {seed: sequences before the first with no adjusting step and one reach
-attempt, or null}, "unit": {...}}``. Nothing is asserted.
+attempt, or null}, "unit": {...}}``; each sequence's ``relearning`` lists its re-learnings
+(samples, retired, carried_over, view_change_fit_px, set_size). Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -101,6 +102,11 @@ def _run(rig: Rig, robot: Robot, scenes: list[int], sequences: int, data_dir: Pa
                              "adjust_steps": result.adjust_steps, "reach_attempts": result.reach_attempts,
                              "corrective_rotations": result.corrective_rotations,
                              "sweeps": sum(1 for s in result.steps if s["operation"] == "explore"),
+                             # What each re-learning did: samples taken, old ones retired, and how
+                             # many were carried over through the view's change (or swept anew).
+                             "relearning": [{key: s.get(key) for key in ("samples", "retired", "carried_over",
+                                                                         "view_change_fit_px", "set_size")}
+                                            for s in result.steps if s["operation"] == "explore"],
                              "wall_s": time.monotonic() - wall, "robot_s": rig.clock.now() - robot_time,
                              "robot_s_by_operation": timed.finish(),
                              "collisions": collisions, "park_collisions_before": parked})
@@ -248,6 +254,13 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                 + f". A dock with a sweep took {statistics.fmean(swept):.0f} s of robot time on average")
         if unswept:
             text += f", one without {statistics.fmean(unswept):.0f} s"
+        relearned = [step for r in docks for step in r.get("relearning", [])]
+        if relearned:
+            carried = [step for step in relearned if step.get("carried_over")]
+            fits = [step["view_change_fit_px"] for step in relearned if step.get("view_change_fit_px") is not None]
+            text += (f". Of {len(relearned)} re-learnings, {len(carried)} carried the set over through the cameras' "
+                     f"change of view (homographies fitted to "
+                     f"{', '.join(f'{v:.2f}' for v in fits) or 'none'} px) instead of sweeping it anew")
         exp.notes.append(text + ".")
     exp.plots.append(_plot(scenes, out_dir))
     return exp

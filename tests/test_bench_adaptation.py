@@ -40,3 +40,14 @@ def test_summary_gives_the_papers_clean_sequence_and_the_relearning_robot_time(t
                          "that ran it"]
     assert relearning.value == 70.0 and relearning.n == 2
     assert any("time scale 1" in n for n in exp.notes)
+
+
+def test_the_notes_say_which_relearnings_carried_the_set_over_through_the_view_change(tmp_path):
+    raw = _raw()
+    first, second = (scene["sequences"][0] for scene in raw["scenes"])
+    first["relearning"] = [{"samples": 22, "retired": 63, "carried_over": 41, "view_change_fit_px": 0.62,
+                            "set_size": 63}]
+    second["relearning"] = [{"samples": 60, "retired": 63, "carried_over": 0, "view_change_fit_px": 2.31,
+                             "set_size": 63}]
+    exp = summarize(raw, tmp_path)
+    assert any("Of 2 re-learnings, 1 carried the set over" in n and "0.62, 2.31 px" in n for n in exp.notes), exp.notes
