@@ -835,7 +835,15 @@ class Controller:
             except DeviceError as exc:
                 if not bumped(exc) or attempt == nav.bumper_retries:
                     raise
-                turn_back(base, math.degrees(_wrap(base.odometry().heading_rad - heading)))
+                try:
+                    turn_back(base, math.degrees(_wrap(base.odometry().heading_rad - heading)))
+                except DeviceError as stuck:
+                    # Pressed flat on the edge, the turn back meets it too (seed 8 with a 10 mm
+                    # back-off: three turn-backs, each stopped at once, ended the dock as a
+                    # fault). Backing straight away is what is left; the turn is re-planned after.
+                    if not bumped(stuck):
+                        raise
+                    log.warning("navigation turn: turning back met the table as well (%s); backing away", stuck)
                 self._back_off_bumper(record, "navigation turn", nav.bumper_backoff_mm * (attempt + 1))
 
     def _nav_drive(self, distance_mm: float, away: float, record: Callable) -> None:

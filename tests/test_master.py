@@ -184,3 +184,53 @@ def test_the_error_at_the_gripper_sizes_each_image_by_how_far_apart_its_pads_sho
     # A lens of another focal length is measured afresh at the next sighting.
     scale.update(pair(_gripper_view(49.8), _gripper_view(99.6)), 83.0)
     assert scale.px_per_mm == pytest.approx((0.6, 1.2))
+
+
+class PressedBase(VirtualBase):
+    """A platform pressed flat on the table edge: a turn is ended by the bumper after
+    ``first_turn_deg``, and every turn back from there is ended at once, until the platform
+    has backed away from the edge (a straight move backwards); then it turns freely."""
+
+    def __init__(self, first_turn_deg: float) -> None:
+        super().__init__()
+        self.first_turn_deg, self.pressed, self.backed_mm = first_turn_deg, False, 0.0
+        self.turns: list[float] = []
+
+    def _turn(self, angle_deg: float, speed_deg_s: float | None, wait: bool) -> None:
+        self.turns.append(angle_deg)
+        if not self.pressed and self.backed_mm == 0.0:
+            self.pressed = True
+            super()._turn(math.copysign(self.first_turn_deg, angle_deg), speed_deg_s, wait)
+        elif not self.pressed:
+            super()._turn(angle_deg, speed_deg_s, wait)
+            return
+        self.fault_stop("bumper")
+        raise DeviceError("virtual base", 4, "TURN ended by fault: bumper", faults=("bumper",))
+
+    def _move(self, distance_mm: float, speed_mm_s: float | None, wait: bool) -> None:
+        super()._move(distance_mm, speed_mm_s, wait)
+        if distance_mm < 0:
+            self.pressed, self.backed_mm = False, self.backed_mm - distance_mm
+
+
+def test_a_navigation_turn_whose_turn_back_meets_the_table_too_backs_away_and_finishes_the_turn():
+    """Seed 8 with a 10 mm navigation back-off: the turn stopped by the bumper, then three turn-backs
+    each stopped at once, and the dock ended as a device fault. Backing straight away frees it."""
+    from types import SimpleNamespace
+
+    from noviced.master import Controller
+    from noviced.robot import NavigationConfig
+
+    base = PressedBase(first_turn_deg=30.0)
+    steps: list[str] = []
+    try:
+        controller = Controller.__new__(Controller)  # only the navigation's turn is exercised
+        controller.navigation = NavigationConfig()
+        controller.robot = SimpleNamespace(base=base)  # type: ignore[assignment]
+        controller._nav_turn(90.0, lambda r: steps.append(r.reason))
+        assert math.degrees(base.odometry().heading_rad) == pytest.approx(90.0, abs=0.2)
+        assert base.backed_mm == pytest.approx(NavigationConfig().bumper_backoff_mm)
+        assert len(base.turns) == 1 + 3 + 1, base.turns  # the turn, three turn-backs, the rest of the turn
+        assert steps == ["bumper touched the table during the navigation turn; backed off"]
+    finally:
+        base.close()
