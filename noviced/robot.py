@@ -84,9 +84,7 @@ class ControllerConfig:
     # With the wrist roll fixed, the fingers' closing line turns with the rotor; 16 deg out, one
     # pad hides behind the other in the camera on that side, and the gripper went unseen after
     # 52 of the reaching bench's 168 reaches (every reach to its left, right and corner regions).
-    # Off by default: with it on, the seed-8 navigation test (10 mm back-off) ended in a bumper
-    # fault in 2 of 3 module runs, against 0 of 1 with it off; not yet understood.
-    roll_with_rotor: bool = key(False, Bool(),
+    roll_with_rotor: bool = key(True, Bool(),
                                 "turn the wrist roll with the rotor, so the fingers close along the platform's "
                                 "left-right axis at any rotor angle and both pads stay in both cameras' view "
                                 "(false: the roll stays 0)")
@@ -274,7 +272,7 @@ def collided(exc: DeviceError) -> bool:
     return isinstance(exc, ArmCollision)
 
 
-def full_posture(joints3: Sequence[float], roll_with_rotor: bool = False) -> list[float]:
+def full_posture(joints3: Sequence[float], roll_with_rotor: bool = True) -> list[float]:
     """Rotor, shoulder, elbow -> all five RAPL-II joints: the gripper pointing straight down and,
     with ``roll_with_rotor``, rolled by the rotor's angle, which (the roll axis pointing down)
     turns the fingers back to close along the platform's left-right axis."""

@@ -13,7 +13,7 @@ import pytest
 import drivers
 from noviced.nets import DEFAULT_IMAGE_SIZE, reaching_net
 from noviced.robot import ControllerConfig, Robot, rig_sections
-from noviced.training import VisibilityMemory, train_reaching
+from noviced.training import VisibilityMemory, gripper_vector, train_reaching
 from noviced.vision import ImageFeatures, StereoFeatures, Vision
 from simrig.rig import Rig
 from simrig.scene import Scene
@@ -231,3 +231,24 @@ def test_the_revisited_postures_are_spread_over_the_set_and_each_picked_once():
     assert set(range(50, 54)) <= set(picked)  # every outlying posture, with 4 from the crowd
     assert sorted(spread_postures(postures, 100, BOUNDS)) == list(range(54))
     assert spread_postures(postures[:0], 8, BOUNDS) == []
+
+
+@pytest.mark.hil
+def test_with_the_wrist_rolled_with_the_rotor_both_pads_show_in_both_images_16_deg_to_either_side(robot):
+    """With the roll fixed, 16 deg of rotor turns the fingers' closing line into one camera's view
+    line and one pad hides behind the other there (the reaching bench's left and right regions);
+    rolled with the rotor (the default), the gripper is seen in both images on both sides."""
+    import dataclasses
+
+    rig, bot = robot
+    seen = {}
+    for roll in (True, False):
+        bot.config = dataclasses.replace(bot.config, roll_with_rotor=roll)
+        for rotor in (16.4, -16.4):
+            bot.set_arm([rotor, 66.0, -75.0])
+            assert bot.arm.commanded()[4] == pytest.approx(rotor if roll else 0.0)
+            rig.world.request_frame(rig.clock.now())
+            seen[roll, rotor] = gripper_vector(bot.look()) is not None
+    bot.park()
+    assert seen[True, 16.4] and seen[True, -16.4], seen
+    assert not (seen[False, 16.4] and seen[False, -16.4]), seen
