@@ -1,5 +1,7 @@
 """The data-collection procedures that teach each network by watching the robot's own
-motions (paper section 5): reaching, adjusting, centering/paralleling, approaching.
+motions (paper section 5): reaching, adjusting, centering/paralleling, approaching; and, for
+re-learning the reaching map, revisiting stored postures and fitting the change of the
+cameras' view between the old sightings and the new (``ViewChange``).
 
 No geometry is given: every sample pairs a motor command the procedure chose with
 what the cameras saw before and after it. Each procedure takes the number of samples
