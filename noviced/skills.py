@@ -536,7 +536,14 @@ class Skills:
                 probe[k] += sign * size
                 if not self.robot.posture_allowed(probe):
                     continue
-                self.robot.set_arm(probe)
+                stopped = self.robot.set_arm_until_contact(probe)
+                if stopped is not None:
+                    # A probe that lowers the fingers met the table (a camera moved 40 mm, bench
+                    # scene 10: the stop ended the dock as a device fault). Back where it began,
+                    # lifted clear first, and probe this joint the other way.
+                    self.robot.set_arm(self._clear_of_contact(stopped))
+                    self.robot.set_arm(joints)
+                    continue
                 after = self._observe_gripper(probe)
                 if after is None:
                     continue

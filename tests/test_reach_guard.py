@@ -150,3 +150,42 @@ def test_a_correction_that_rises_from_below_the_line_is_made_whole():
     # Already 5 rows below T (past T + 3) and rising: nothing to shorten.
     arm, finish, stopped = _guarded([128.0, 136.0, 100.0, 137.0], drop=-6.0)
     assert stopped is None and finish == arm.END
+
+
+def test_a_jacobian_probe_that_meets_the_table_is_lifted_clear_and_made_the_other_way():
+    """Adjusting's measured Jacobian probes each joint in turn; a probe that lowers the fingers
+    onto the table (a camera moved 40 mm, bench scene 10) ended the dock as a device fault.
+    It is acknowledged, the arm lifted clear and put back, and that joint probed the other way."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from noviced.skills import Skills
+
+    start = [0.0, 60.0, -80.0]
+    moves: list[list[float]] = []
+
+    def set_arm_until_contact(joints: list[float]) -> list[float] | None:
+        moves.append(list(joints))
+        if joints[1] > start[1]:  # the shoulder probe up-and-out lowers the fingers onto the table
+            return [joints[0], start[1] + 0.5, joints[2]]
+        return None
+
+    config = SimpleNamespace(probe_deg=2.0, raise_deg=20.0)
+    robot = SimpleNamespace(config=config, posture_allowed=lambda joints: True,
+                            set_arm_until_contact=set_arm_until_contact,
+                            set_arm=lambda joints: moves.append(list(joints)))
+    skills = Skills(robot, nets=None, learn=False)  # type: ignore[arg-type]
+    seen_at = {0: [1.0, 0.0, 0.0, 0.0], 1: [0.0, 1.0, 0.0, 0.0], 2: [0.0, 0.0, 1.0, 0.0]}
+
+    def observe(joints: list[float]) -> list[float]:
+        moved = np.subtract(joints, start)
+        return (sum(moved[k] * np.array(seen_at[k]) for k in range(3))).tolist()
+
+    skills._observe_gripper = observe  # type: ignore[method-assign]
+    jacobian = skills._probe_jacobian(start, [0.0, 0.0, 0.0, 0.0])
+    assert jacobian is not None and np.allclose(jacobian, np.column_stack([seen_at[k] for k in range(3)]))
+    shoulder_up = [0.0, 62.0, -80.0]
+    k = moves.index(shoulder_up)
+    assert moves[k + 1][1] > start[1] + 0.5 and moves[k + 2] == start and moves[k + 3] == [0.0, 58.0, -80.0], moves
+    assert moves[-1] == start
