@@ -517,6 +517,17 @@ def test_a_new_observation_of_the_same_place_supersedes_the_old_one():
     assert sorted(ts.y[:, 0].tolist()) == [1.0, 2.0, 3.0]
 
 
+def test_two_samples_of_a_training_procedure_both_stay_however_near_their_inputs():
+    """Superseding is for a place seen again; a training sweep's postures are each a command of
+    its own, so the paper's sample counts are what the set holds (a 63-sample reaching sweep
+    once left 62)."""
+    ts = TrainingSet(2, 1, max_size=100, input_scale=[100.0, 100.0], supersede_radius=0.02)
+    assert ts.add([50.0, 50.0], [1.0], "training") == "added"
+    assert ts.add([50.5, 51.0], [2.0], "training") == "added"
+    assert ts.add([50.2, 50.2], [3.0], "online") == "superseded"  # a reach there later: the same place
+    assert len(ts) == 2 and ts.superseded == 1
+
+
 def test_training_set_round_trips_through_arrays():
     ts = TrainingSet(3, 2, max_size=10, supersede_radius=0.1)
     for i in range(15):

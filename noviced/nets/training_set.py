@@ -23,6 +23,10 @@ log = logging.getLogger(__name__)
 # ---------------------------------------------------------------------------------------
 
 
+# The source the training procedures (``noviced.training``) give their samples.
+TRAINING_SOURCE = "training"
+
+
 class TrainingSet:
     """A network's bounded set of samples in physical units; eviction policy in the module doc.
 
@@ -82,7 +86,7 @@ class TrainingSet:
             raise ValueError(f"sample is not finite: x={x.tolist()} y={y.tolist()}")
         source = str(source)[:32]
         with self._lock:
-            slot, action = self._slot_for(x)
+            slot, action = self._slot_for(x, source)
             self._x[slot] = x
             self._y[slot] = y
             self._source[slot] = source
@@ -95,12 +99,16 @@ class TrainingSet:
                                 "t": float(self._time[slot])})
         return action
 
-    def _slot_for(self, x: np.ndarray) -> tuple[int, str]:
+    def _slot_for(self, x: np.ndarray, source: str) -> tuple[int, str]:
         n = self._count
         if n:
             d2 = np.sum(((self._x[:n] - x) / self.input_scale) ** 2, axis=1)
             nearest = int(np.argmin(d2))
-            if d2[nearest] <= self.supersede_radius**2 and self.supersede_radius > 0:
+            # Two samples of one training procedure are two motor commands the procedure chose,
+            # not one place seen again: both stay (a reaching sweep's 63 had become 62 when
+            # two of its postures showed the gripper 0.01 of the image apart).
+            repeat = not (source == TRAINING_SOURCE and self._source[nearest] == TRAINING_SOURCE)
+            if d2[nearest] <= self.supersede_radius**2 and self.supersede_radius > 0 and repeat:
                 self.superseded += 1
                 return nearest, "superseded"
             if n >= self.max_size:
