@@ -47,6 +47,7 @@ from noviced.training import (
     TrainingReport,
     ViewChange,
     find_closest_legal_position,
+    inside_images,
     revisit_reaching,
     spread_postures,
     train_adjusting,
@@ -646,8 +647,7 @@ class Controller:
             try:
                 # Postures whose gripper showed well inside both images, so that most still show
                 # after a camera turned a few degrees (4 deg moves the image about 33 px).
-                inside = np.all((known_x >= REVISIT_MARGIN_PX)
-                                & (known_x <= reaching.in_scaler.hi - REVISIT_MARGIN_PX), axis=1)
+                inside = inside_images(known_x, reaching.in_scaler.hi, REVISIT_MARGIN_PX)
                 pool = np.flatnonzero(inside) if inside.sum() >= cfg.explore_samples else np.arange(len(known_y))
                 revisit = [int(pool[k]) for k in spread_postures(known_y[pool], cfg.explore_samples, cfg.bounds())]
                 if len(revisit) >= ViewChange.MIN_PAIRS:
@@ -663,8 +663,8 @@ class Controller:
                     # trained one's size (a 22-sample map reaches several pixels worse than a
                     # 63-sample one): through the view's change if one fits, else by sweeping.
                     data["retired"] = reaching.training_set.discard_older_than(first_stamp)
-                    picked = [revisit[k] for k in sorted(seen_at)]
-                    change = ViewChange.fit(known_x[picked], np.array([seen_at[k] for k in sorted(seen_at)]))
+                    shown = sorted(seen_at)
+                    change = ViewChange.fit(known_x[[revisit[k] for k in shown]], np.array([seen_at[k] for k in shown]))
                     if change is not None:
                         data["view_change_fit_px"] = round(change.residual_px, 2)
                         log.info("reaching: the revisits fit one homography per camera to %.2f px (90 %% of %d)",
@@ -686,10 +686,11 @@ class Controller:
         """Add the set's samples the sweep did not revisit, their image points moved as the view
         has (``change``); one the cameras would no longer see is left out. Returns how many."""
         reaching = self.nets.reaching
-        last_pixel = reaching.in_scaler.hi  # (columns - 1, rows - 1) of each image
+        moved = change.apply(known_x)
+        shown = inside_images(moved, reaching.in_scaler.hi)
         carried = 0
-        for k, (x, y) in enumerate(zip(change.apply(known_x), known_y)):
-            if k in revisited or not (np.all(x >= 0) and np.all(x <= last_pixel)):
+        for k, (x, y) in enumerate(zip(moved, known_y)):
+            if k in revisited or not shown[k]:
                 continue
             reaching.add(x, y, source="carried over")
             carried += 1

@@ -458,8 +458,7 @@ class Skills:
             if stopped is not None:
                 # The correction drove a finger into the table: as bad as a worse error.
                 # Back to the best posture (lifted clear first) and a shorter or measured step.
-                self.robot.set_arm(self._clear_of_contact(stopped))
-                self.robot.set_arm(best[1])
+                self._back_from_contact(stopped, best[1])
                 contacts += 1
                 if contacts > 2:
                     return stop("corrections keep meeting the table")
@@ -541,8 +540,7 @@ class Skills:
                     # A probe that lowers the fingers met the table (a camera moved 40 mm, bench
                     # scene 10: the stop ended the dock as a device fault). Back where it began,
                     # lifted clear first, and probe this joint the other way.
-                    self.robot.set_arm(self._clear_of_contact(stopped))
-                    self.robot.set_arm(joints)
+                    self._back_from_contact(stopped, joints)
                     continue
                 after = self._observe_gripper(probe)
                 if after is None:
@@ -571,6 +569,11 @@ class Skills:
         rotor, shoulder, elbow = stopped
         lift = CONTACT_LIFT_FRACTION * self.robot.config.raise_deg
         return [rotor, shoulder + lift, elbow - lift]
+
+    def _back_from_contact(self, stopped: list[float], to: list[float]) -> None:
+        """From where a collision stop left the arm: lifted clear first, then to ``to``."""
+        self.robot.set_arm(self._clear_of_contact(stopped))
+        self.robot.set_arm(to)
 
     def _return_to(self, best: tuple[float, list[float], list[float]], current: list[float]) -> None:
         if list(best[1]) != list(current):

@@ -279,6 +279,13 @@ def _sample_posture(robot: Robot, reaching: Network, joints: list[float], report
     return seen
 
 
+def inside_images(gripper: np.ndarray, last_pixel: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
+    """Which gripper vectors (rows of G_LX, G_LY, G_RX, G_RY) lie at least ``margin_px`` inside
+    both images, ``last_pixel`` being each image's (columns - 1, rows - 1) twice."""
+    gripper = np.asarray(gripper, dtype=np.float64).reshape(-1, 4)
+    return np.all((gripper >= margin_px) & (gripper <= np.asarray(last_pixel) - margin_px), axis=1)
+
+
 def revisit_reaching(robot: Robot, reaching: Network, postures: list[list[float]], source: str = "explore",
                      stale_error_deg: float | None = None) -> tuple[TrainingReport, dict[int, list[float]]]:
     """Go back to postures the reaching set already holds and sample each again (a re-learning
