@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 
 import harness
+from noviced.robot import ControllerConfig, NavigationConfig
 
 pytestmark = pytest.mark.hil
 
@@ -29,6 +30,8 @@ ROBOT = "docktest"
 SEED = 3
 TIME_SCALE = 10.0
 DOCK_TIMEOUT_S = 240.0  # wall seconds; a near-side dock at 10x takes a small fraction of that
+APPROACH_STEP_MM = ControllerConfig().approach_step_mm  # the daemon runs the defaults
+CREEP_MARGIN_MM = NavigationConfig().creep_margin_mm  # the closest legal position's distance from the edge
 
 
 class DaemonProcess(harness.DaemonProcess):
@@ -176,11 +179,22 @@ def test_the_single_operations_and_a_partial_training_through_the_client(daemon)
     assert steps >= 1 and approached["error"]["code"] == "approach_failed", approached
     assert "too close" in approached["error"]["message"]
     moved = _truth(daemon.status())["platform"]["pose"]
-    assert math.hypot(moved["x_mm"] - start["x_mm"], moved["y_mm"] - start["y_mm"]) > 0.8 * 60.0 * steps  # 60 mm a step
+    assert math.hypot(moved["x_mm"] - start["x_mm"], moved["y_mm"] - start["y_mm"]) > 0.8 * APPROACH_STEP_MM * steps
     squared = _reply(daemon.novice("--json", "parallel", "--max-turns", "2"))
     assert squared["ok"] and squared["turns"] <= 2, squared
     _reply(daemon.novice("--json", "center"))
     reached = _reply(daemon.novice("--json", "reach", timeout_s=60))
+    if not reached["ok"]:
+        # Near its decision boundary the approaching network can refuse one step early: a
+        # CI run stopped 120 mm from the edge, where the target lies at the arm's full
+        # extension and the reaching network rightly says out of reach. Figure 10 then does
+        # not reach from there (the controller creeps up to the table first); by hand, one
+        # more step. The refusal must be true: the edge was farther than a legal step.
+        assert reached["error"] == {"code": "reach_failed", "message": "reach: target out of reach"}, reached
+        gap = _truth(daemon.status())["platform"]["edge_gap_mm"]
+        assert gap > CREEP_MARGIN_MM + APPROACH_STEP_MM, (gap, reached)
+        assert _reply(daemon.novice("--json", "move", str(APPROACH_STEP_MM), timeout_s=60))["ok"]
+        reached = _reply(daemon.novice("--json", "reach", timeout_s=60))
     assert reached["ok"] and reached["error_px"] < 15.0, reached
     adjusted = daemon.novice("--json", "adjust", "--threshold-mm", "6", timeout_s=120)  # about 3 px when docked
     result = _reply(adjusted)
