@@ -55,6 +55,7 @@ from drivers.spec import OrNone as _Optional
 from drivers.spec import Problems as _BaseProblems
 from drivers.spec import Spec as _Spec
 from drivers.spec import Str as _Str
+from drivers.spec import Vector as _Vector
 from drivers.spec import dump as _dump
 from drivers.spec import integer as _int
 from drivers.spec import key as _key
@@ -297,6 +298,47 @@ class PublishSettings:
     camera_jpeg_quality: int = _key(70, _int(1, 100), "JPEG quality of the camera frames")
 
 
+def _recording_name_problem(name: str) -> str | None:
+    if not name or "/" in name or name.startswith(".") or "\\" in name:
+        return "is not a plain file name (no '/', not starting with '.')"
+    try:
+        name.format(robot="r", start="s")
+    except (KeyError, IndexError, ValueError) as exc:
+        return f"has a placeholder other than {{robot}} and {{start}} ({exc})"
+    return None
+
+
+@dataclass(frozen=True)
+class RecordSettings:
+    """Recording the session to MCAP files (``noviced.view.recorder``): the same channels as
+    the live view, every command with its caller and reply, and the rig's truth when simulated."""
+
+    enabled: bool = _key(False, _Bool(), "record the session")
+    directory: str = _key("recordings", _Str(_non_empty, "path"),
+                          "where the files go; a relative path is taken as data_dir's is")
+    name: str = _key("{robot}-{start}", _Str(_recording_name_problem, "file name; {robot}, {start} filled in"),
+                     "file name without .mcap ({start}: UTC start time); rotation appends .1, .2 ...")
+    max_file_mb: float = _key(256.0, _float(0.01, 1e6), "start a new file once one holds this much", "MB")
+    max_file_age_s: float = _key(3600.0, _float(1.0, 1e7), "start a new file once one is this old", "s")
+    budget_mb: float = _key(4096.0, _float(0.01, 1e9),
+                            "delete the directory's oldest recordings while all of them hold more", "MB")
+    flush_s: float = _key(1.0, _float(0.05, 60.0), "finish a chunk this often: the most a kill -9 loses", "s")
+    truth_hz: float = _key(2.0, _float(0.0, 50.0), "the rig's truth recorded this often when simulated; 0: not",
+                           "Hz")
+
+
+@dataclass(frozen=True)
+class ViewSettings:
+    """How the live view and the recordings draw the arm in 3D: display only, nothing else
+    uses these (the controller has no kinematic model)."""
+
+    arm_mount_mm: tuple[float, ...] = _key((200.0, 0.0, 600.0), _Vector(3),
+                                           "the shoulder joint on the platform: forward, left, up from its centre "
+                                           "at the floor", "mm")
+    arm_links_mm: tuple[float, ...] = _key((254.0, 254.0, 160.0), _Vector(3),
+                                           "upper arm, forearm, wrist to grasp point", "mm")
+
+
 @dataclass(frozen=True)
 class ZenohSettings:
     """The daemon's Zenoh session. Multicast scouting is always off (no key enables it)."""
@@ -351,6 +393,8 @@ class Config:
     publish: PublishSettings = _section(PublishSettings, "state publishing")
     zenoh: ZenohSettings = _section(ZenohSettings, "Zenoh")
     auth: AuthSettings = _section(AuthSettings, "authentication")
+    record: RecordSettings = _section(RecordSettings, "recording to MCAP")
+    view: ViewSettings = _section(ViewSettings, "the 3D view's arm geometry")
     sim: SimSettings = _section(SimSettings, "the emulated rig")
 
 
@@ -605,8 +649,17 @@ def image_size(cfg: Config) -> tuple[int, int]:
 
 def data_path(cfg: Config, environ: Mapping[str, str] | None = None) -> Path:
     """``data_dir`` resolved: ``~`` expanded; relative to $STATE_DIRECTORY (systemd) if set, else to the cwd."""
+    return _state_path(cfg.data_dir, environ)
+
+
+def recording_path(cfg: Config, environ: Mapping[str, str] | None = None) -> Path:
+    """``record.directory`` resolved as ``data_dir`` is."""
+    return _state_path(cfg.record.directory, environ)
+
+
+def _state_path(value: str, environ: Mapping[str, str] | None) -> Path:
     env = os.environ if environ is None else environ
-    path = Path(cfg.data_dir).expanduser()
+    path = Path(value).expanduser()
     if path.is_absolute():
         return path
     state = env.get("STATE_DIRECTORY", "").split(":")[0]  # systemd lists several directories colon-separated

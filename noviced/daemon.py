@@ -62,6 +62,7 @@ from noviced.nets import PAPER_SIZES
 from noviced.robot import Robot
 from noviced.skills import Result
 from noviced.training import TrainingError, target_vector
+from noviced.view.session import ViewSession
 from noviced.vision import Vision
 
 log = logging.getLogger(__name__)
@@ -197,6 +198,9 @@ class Daemon:
             raise
         self.jobs = JobRunner(on_change=self._job_changed, history=JOB_HISTORY)
         self._serve()
+        # Attached from the start, so a recording holds the start-up as well as the work.
+        self.view = ViewSession(cfg, self.bus, self.rig_info)
+        self.view.start()
 
     # -- start-up ---------------------------------------------------------------------------
     def _bus_auth(self) -> BusAuth | None:
@@ -422,7 +426,7 @@ class Daemon:
                 "jobs": [{k: r[k] for k in ("id", "name", "state", "created", "ended")}
                          for r in (j.record(outcome=False) for j in self.jobs.history())],
                 "devices": self.devices.as_dict(), "networks_loaded": self.loaded,
-                "loop": self.timing.as_dict(), "rig": self.rig_info}
+                "loop": self.timing.as_dict(), "recording": self.view.status(), "rig": self.rig_info}
 
     def _phase(self) -> str:
         return "degraded" if self.phase == "ready" and self.devices.down() else self.phase
@@ -630,6 +634,7 @@ class Daemon:
                 "arm": None if devices.arm is None else {"faults": list(devices.arm.known_faults())},
                 "cameras": devices.cameras.stats() if devices.cameras else None,
                 "feed": dict(self.feed.published) if self.feed else None,
+                "recording": self.view.status(),
                 "errors": self.errors[-10:]}
 
     def _error(self, text: str) -> None:
@@ -658,6 +663,7 @@ class Daemon:
             except Exception as exc:  # noqa: BLE001 - still close the devices
                 log.error("saving at shutdown: %s", exc)
         self.bus.close()
+        self.view.close()  # after the bus: the recording ends with the last reply
         self._forget_credentials()
         if self.controller is not None:
             self.controller.close()

@@ -4,8 +4,11 @@ explicit endpoints, commands with their progress and final reply, the liveliness
 
 from __future__ import annotations
 
+import getpass
 import json
 import logging
+import os
+import socket
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Self
@@ -123,6 +126,10 @@ class Client:
         self._lock = threading.Lock()
         self._subscriptions: list[Subscription] = []
         self._closed = False
+        # Who calls, attached to every command for the daemon's command record (a claim: the
+        # router authenticated the session's user, if auth is on, not this attachment).
+        self._caller = _dumps({"user": user if user is not None else _login_name(), "host": socket.gethostname(),
+                               "pid": os.getpid()})
 
     def __enter__(self) -> Self:
         return self
@@ -162,7 +169,7 @@ class Client:
         # query asking for progress must: the default keeps one reply per key (measured).
         replies = self.session.get(
             zenoh.Selector(key, "wait;progress"), payload=payload, encoding=JSON, timeout=timeout,
-            consolidation=zenoh.ConsolidationMode.NONE)
+            consolidation=zenoh.ConsolidationMode.NONE, attachment=self._caller)
         for reply in replies:
             message = self._decode(reply, key, timeout, progress)
             if message.get("progress") is True:
@@ -246,3 +253,10 @@ class Client:
         for subscription in subscriptions:
             subscription.close()
         self.session.close()
+
+
+def _login_name() -> str:
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError):  # no name for this uid (a container's dynamic user)
+        return str(os.getuid())

@@ -1,6 +1,7 @@
 """The daemon's side of the bus: ``Bus`` (publishers, the command queryable with its reply
-envelope and worker threads, job records, the liveliness token) and ``Replies``, the reply
-channel a command handler gets."""
+envelope and worker threads, job records, the liveliness token, and the taps through which
+the recorder and the live view see every publication and every command) and ``Replies``,
+the reply channel a command handler gets."""
 
 from __future__ import annotations
 
@@ -41,6 +42,36 @@ _CLOSE_QUIET_S = 0.2
 
 Handler = Callable[[dict, "Replies"], "Mapping[str, Any] | None"]
 Lookup = Callable[[str], "Mapping[str, Any] | None"]
+
+
+@dataclass(frozen=True)
+class Publication:
+    """One publication as a tap sees it: the key below ``novice/<robot>/``, the payload as
+    sent, its encoding, and for JSON the object it was encoded from (None otherwise)."""
+
+    suffix: str
+    payload: bytes
+    encoding: str
+    obj: Any = None
+
+
+@dataclass(frozen=True)
+class CommandRecord:
+    """One command as a tap sees it once answered: the verb, the payload as received, the
+    caller as the query's attachment states it (``novice`` attaches its user and process;
+    Zenoh authenticates the session at the router, not each query), the final reply, and
+    the wall times it arrived and was answered."""
+
+    verb: str
+    payload: bytes
+    caller: Mapping[str, Any]
+    reply: Mapping[str, Any]
+    received: float
+    answered: float
+
+
+PublicationTap = Callable[[Publication], None]
+CommandTap = Callable[[CommandRecord], None]
 
 
 class Replies:
@@ -111,6 +142,8 @@ class Bus:
         self._publishers: dict[tuple[str, str], zenoh.Publisher] = {}
         self._closed = False
         self._local = threading.local()  # marks threads running a handler
+        self._publication_taps: tuple[PublicationTap, ...] = ()  # replaced whole: read without a lock
+        self._command_taps: tuple[CommandTap, ...] = ()
         self._session = _open(config, f"{mode}, listen={list(listen)}, connect={list(connect)}")
         try:
             self._cmd_prefix = f"{self.prefix}/cmd/"
@@ -142,21 +175,62 @@ class Bus:
 
         ``declared=False``: a one-off put with no publisher kept, for keys that change
         (``job/<id>``), so the publishers do not grow without bound."""
-        if declared:
-            self._put(key_suffix, _dumps(obj), JSON)
-            return
-        _check_suffix(key_suffix, wildcards=False)
         payload = _dumps(obj)
-        with self._pub_lock:
-            if self._closed:
-                raise BusClosed("bus is closed")
-            self._session.put(f"{self.prefix}/{key_suffix}", payload, encoding=zenoh.Encoding(JSON))
+        if declared:
+            self._put(key_suffix, payload, JSON)
+        else:
+            _check_suffix(key_suffix, wildcards=False)
+            with self._pub_lock:
+                if self._closed:
+                    raise BusClosed("bus is closed")
+                self._session.put(f"{self.prefix}/{key_suffix}", payload, encoding=zenoh.Encoding(JSON))
+        self._tap_publication(Publication(key_suffix, payload, JSON, obj))
 
     def publish_bytes(
         self, key_suffix: str, data: bytes, encoding: str = "application/octet-stream"
     ) -> None:
         """Publish raw bytes (e.g. ``camera/left`` with ``encoding="image/jpeg"``)."""
-        self._put(key_suffix, bytes(data), encoding)
+        payload = bytes(data)
+        self._put(key_suffix, payload, encoding)
+        self._tap_publication(Publication(key_suffix, payload, encoding))
+
+    # --- taps -------------------------------------------------------------------------------
+
+    def add_publication_tap(self, tap: PublicationTap) -> None:
+        """Call ``tap`` with every publication, on the publishing thread, after it went out.
+        Keep it quick; an exception in it is logged and never reaches the publisher."""
+        with self._lock:
+            self._publication_taps = (*self._publication_taps, tap)
+
+    def add_command_tap(self, tap: CommandTap) -> None:
+        """Call ``tap`` with every command once its final reply went out (refusals included),
+        on the thread that answered it. Keep it quick; an exception in it is logged."""
+        with self._lock:
+            self._command_taps = (*self._command_taps, tap)
+
+    def remove_taps(self, *taps: PublicationTap | CommandTap) -> None:
+        with self._lock:
+            self._publication_taps = tuple(t for t in self._publication_taps if t not in taps)
+            self._command_taps = tuple(t for t in self._command_taps if t not in taps)
+
+    def _tap_publication(self, publication: Publication) -> None:
+        for tap in self._publication_taps:
+            try:
+                tap(publication)
+            except Exception:
+                log.exception("publication tap %r failed on %s", tap, publication.suffix)
+
+    def _tap_command(self, query: zenoh.Query, verb: str, reply: Mapping[str, Any], received: float) -> None:
+        taps = self._command_taps
+        if not taps:
+            return
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        record = CommandRecord(verb, payload, _caller(query), reply, received, time.time())
+        for tap in taps:
+            try:
+                tap(record)
+            except Exception:
+                log.exception("command tap %r failed on %s", tap, verb)
 
     def _put(self, suffix: str, payload: bytes, encoding: str) -> None:
         with self._pub_lock:
@@ -229,6 +303,7 @@ class Bus:
         # Runs on zenoh-python's callback thread: never raise out of it, always finish the
         # query (drop) unless a worker thread took it over.
         handed_over = False
+        received = time.time()
         with self._idle:
             self._dispatching += 1
         try:
@@ -236,19 +311,19 @@ class Bus:
             verb = key[len(self._cmd_prefix):] if key.startswith(self._cmd_prefix) else ""
             if not _CHUNK.fullmatch(verb):
                 # A wildcard query (cmd/*, cmd/**) names no verb; reply_err needs no key.
-                self._send(query, _error("unknown_verb", f"{key}: query one concrete verb"))
+                self._answer(query, verb, _error("unknown_verb", f"{key}: query one concrete verb"), received)
                 return
             with self._lock:
                 entry = self._verbs.get(verb)
             if entry is None:
-                self._send(query, _error("unknown_verb", f"unknown verb {verb!r}"))
+                self._answer(query, verb, _error("unknown_verb", f"unknown verb {verb!r}"), received)
                 return
             args = self._parse_args(query)
             if isinstance(args, str) and entry.any_payload:
                 log.warning("cmd/%s: %s; acted on with no arguments", verb, args)
                 args = {}
             if isinstance(args, str):
-                self._send(query, _error("bad_payload", args))
+                self._answer(query, verb, _error("bad_payload", args), received)
                 return
             with self._lock:
                 # Counted here, under the lock that close() takes to set _closed, so close()
@@ -262,16 +337,16 @@ class Bus:
                     self._running += 1
                     if entry.worker:
                         thread = threading.Thread(
-                            target=self._run_worker, args=(query, verb, entry.handler, args),
+                            target=self._run_worker, args=(query, verb, entry.handler, args, received),
                             name=f"bus-cmd-{verb}")
                         self._workers.add(thread)
                         thread.start()
                         handed_over = True
             if refusal is not None:
-                self._send(query, refusal)
+                self._answer(query, verb, refusal, received)
             elif not entry.worker:
                 try:
-                    self._run(query, verb, entry.handler, args)
+                    self._run(query, verb, entry.handler, args, received)
                 finally:
                     self._finished()
         except Exception:
@@ -303,9 +378,9 @@ class Bus:
             return f"arguments must be a JSON object, got {type(args).__name__}"
         return args
 
-    def _run_worker(self, query: zenoh.Query, verb: str, handler: Handler, args: dict) -> None:
+    def _run_worker(self, query: zenoh.Query, verb: str, handler: Handler, args: dict, received: float) -> None:
         try:
-            self._run(query, verb, handler, args)
+            self._run(query, verb, handler, args, received)
         finally:
             query.drop()
             with self._lock:
@@ -317,7 +392,7 @@ class Bus:
             self._running -= 1
             self._idle.notify_all()
 
-    def _run(self, query: zenoh.Query, verb: str, handler: Handler, args: dict) -> None:
+    def _run(self, query: zenoh.Query, verb: str, handler: Handler, args: dict, received: float) -> None:
         finished = threading.Event()
 
         def send(progress: dict) -> None:
@@ -346,7 +421,12 @@ class Bus:
         finally:
             self._local.in_handler = False
             finished.set()
-        self._send(query, final)
+        self._answer(query, verb, final, received)
+
+    def _answer(self, query: zenoh.Query, verb: str, message: dict, received: float) -> None:
+        """A command's final reply, then the command taps."""
+        self._send(query, message)
+        self._tap_command(query, verb, message, received)
 
     def _send(self, query: zenoh.Query, message: dict, strict: bool = False) -> None:
         payload = _dumps(message)
@@ -405,3 +485,17 @@ class Bus:
         self._publishers.clear()
         self._session.close()
         log.info("bus closed (robot %r)", self.robot)
+
+
+def _caller(query: zenoh.Query) -> dict[str, Any]:
+    """Who the query says sent it: its attachment, a JSON object (``novice`` attaches
+    ``user``, ``host`` and ``pid``); ``{}`` without one, ``{"attachment": "unreadable"}``
+    for one that is not such an object."""
+    attachment = query.attachment
+    if attachment is None:
+        return {}
+    try:
+        caller = json.loads(attachment.to_bytes())
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return {"attachment": "unreadable"}
+    return caller if isinstance(caller, dict) else {"attachment": "unreadable"}
