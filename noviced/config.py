@@ -327,6 +327,30 @@ class RecordSettings:
                            "Hz")
 
 
+def _host_problem(host: str) -> str | None:
+    if host in ("0.0.0.0", "::") or _is_loopback(host):
+        return None
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if len(host) > 253 or not all(_HOST_LABEL.fullmatch(label) for label in host.split(".")):
+            return "is not an address or a host name"
+    return None
+
+
+@dataclass(frozen=True)
+class LiveSettings:
+    """The live view (``noviced.view.live``): the Foxglove WebSocket protocol, the same
+    channels as the recordings, the command verbs as services (through Zenoh, so with the
+    same validation, authentication and roles)."""
+
+    enabled: bool = _key(False, _Bool(), "serve the live view")
+    host: str = _key("127.0.0.1", _Str(_host_problem, "address or host name"),
+                     "address to bind; the protocol has no authentication, so a non-loopback one is refused "
+                     "with auth.enabled and warned about without")
+    port: int = _key(8765, _int(0, 65535), "TCP port; 0: any free one (status says which)")
+
+
 @dataclass(frozen=True)
 class ViewSettings:
     """How the live view and the recordings draw the arm in 3D: display only, nothing else
@@ -394,6 +418,7 @@ class Config:
     zenoh: ZenohSettings = _section(ZenohSettings, "Zenoh")
     auth: AuthSettings = _section(AuthSettings, "authentication")
     record: RecordSettings = _section(RecordSettings, "recording to MCAP")
+    live: LiveSettings = _section(LiveSettings, "the live view (Foxglove WebSocket)")
     view: ViewSettings = _section(ViewSettings, "the 3D view's arm geometry")
     sim: SimSettings = _section(SimSettings, "the emulated rig")
 
@@ -500,6 +525,13 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
         if ok("auth.enabled") and auth.enabled and not auth.users:
             problems.add("auth.users", "none given while auth.enabled is true: nobody could connect")
 
+    live = cfg.live
+    if ok("live.enabled", "live.host", "auth.enabled") and live.enabled and auth.enabled \
+            and not _is_loopback(live.host):
+        problems.add("live.host", f"{_shown(live.host)} is not a loopback address while auth.enabled is true: the "
+                                  "Foxglove WebSocket protocol has no authentication, so anyone reaching the port "
+                                  "would see the robot; bind loopback and tunnel (ssh -L)")
+
     if ok("sim.scene", "sim.seed") and cfg.sim.scene is not None and cfg.sim.seed is not None:
         problems.add("sim.seed", f"{cfg.sim.seed} is given together with sim.scene: give one "
                                  "(a scene file may hold its own seed)")
@@ -512,6 +544,9 @@ def _warn(cfg: Config) -> None:
     for endpoint in exposed:
         log.warning("config key zenoh.listen: %s is not a loopback address: other machines can reach this "
                     "daemon%s", endpoint, "" if cfg.auth.enabled else ", and auth.enabled is false")
+    if cfg.live.enabled and not _is_loopback(cfg.live.host):
+        log.warning("config key live.host: %s is not a loopback address: whoever reaches port %d sees the robot "
+                    "and may call its services", cfg.live.host, cfg.live.port)
     if cfg.auth.enabled and not any(user.role == "commander" for user in cfg.auth.users):
         log.warning("config key auth.users: no user has the role commander: nobody can command the robot")
 

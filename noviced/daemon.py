@@ -199,7 +199,7 @@ class Daemon:
         self.jobs = JobRunner(on_change=self._job_changed, history=JOB_HISTORY)
         self._serve()
         # Attached from the start, so a recording holds the start-up as well as the work.
-        self.view = ViewSession(cfg, self.bus, self.rig_info)
+        self.view = ViewSession(cfg, self.bus, self.rig_info, verbs=[v.name for v in commands.VERBS])
         self.view.start()
 
     # -- start-up ---------------------------------------------------------------------------
@@ -426,7 +426,8 @@ class Daemon:
                 "jobs": [{k: r[k] for k in ("id", "name", "state", "created", "ended")}
                          for r in (j.record(outcome=False) for j in self.jobs.history())],
                 "devices": self.devices.as_dict(), "networks_loaded": self.loaded,
-                "loop": self.timing.as_dict(), "recording": self.view.status(), "rig": self.rig_info}
+                "loop": self.timing.as_dict(), "recording": self.view.status(), "live": self.view.live_status(),
+                "rig": self.rig_info}
 
     def _phase(self) -> str:
         return "degraded" if self.phase == "ready" and self.devices.down() else self.phase
@@ -634,7 +635,7 @@ class Daemon:
                 "arm": None if devices.arm is None else {"faults": list(devices.arm.known_faults())},
                 "cameras": devices.cameras.stats() if devices.cameras else None,
                 "feed": dict(self.feed.published) if self.feed else None,
-                "recording": self.view.status(),
+                "recording": self.view.status(), "live": self.view.live_status(),
                 "errors": self.errors[-10:]}
 
     def _error(self, text: str) -> None:

@@ -146,6 +146,8 @@ class Client:
         *,
         check: bool = False,
         raw: bytes | None = None,
+        wait: bool = True,
+        caller: Mapping[str, Any] | None = None,
     ) -> dict:
         """Run a command and return its final reply (``{"ok": true, ...}`` or the error dict).
 
@@ -153,7 +155,9 @@ class Client:
         ``on_progress`` gets each progress reply on this thread, in order. ``check=True``
         raises the daemon's error as :class:`CommandError` instead of returning it.
         ``raw``: send these bytes as the payload instead of ``args`` (tools probing the
-        daemon with malformed commands).
+        daemon with malformed commands). ``wait=False``: a job is answered at once with its
+        record (``{"job": ..., "key": "novice/<robot>/job/<id>"}``), not its outcome.
+        ``caller``: more about who calls, added to the attachment the command record keeps.
         Raises :class:`BusUnavailable` when no daemon answers (not running, or this user may
         not use the verb), :class:`BusTimeout`, :class:`BusProtocolError`.
         """
@@ -167,9 +171,10 @@ class Client:
         finals = progress = 0
         # Wait for a job's outcome, with its progress on the way; consolidation NONE, as a
         # query asking for progress must: the default keeps one reply per key (measured).
+        attachment = self._caller if caller is None else _dumps({**json.loads(self._caller), **caller})
         replies = self.session.get(
-            zenoh.Selector(key, "wait;progress"), payload=payload, encoding=JSON, timeout=timeout,
-            consolidation=zenoh.ConsolidationMode.NONE, attachment=self._caller)
+            zenoh.Selector(key, "wait;progress" if wait else ""), payload=payload, encoding=JSON, timeout=timeout,
+            consolidation=zenoh.ConsolidationMode.NONE, attachment=attachment)
         for reply in replies:
             message = self._decode(reply, key, timeout, progress)
             if message.get("progress") is True:
