@@ -1,6 +1,9 @@
 """``novice``, the command client: talks only Zenoh (``noviced.bus.Client``) to a running
 ``noviced``. Its subcommands, their arguments and help come from the command table
-(``noviced.commands``); ``watch`` prints the live state on one line.
+(``noviced.commands``); ``watch`` prints the live state on one line; ``replay`` puts a
+recording back on the bus (as a router of its own on ``--connect``'s endpoint, or joining
+one with ``--join``), ``record`` records the bus's state and frames to MCAP from any machine
+that reaches it.
 
 It speaks to people by default: ``status`` as a summary, a job's progress (a bar for
 training, one line per dock operation) and a one-line outcome, an error with what this
@@ -43,6 +46,15 @@ def _parser() -> argparse.ArgumentParser:
     commands.add_subcommands(sub)
     watch = sub.add_parser("watch", help="live one-line state until Ctrl-C")
     watch.add_argument("--seconds", type=float, help="stop after this long")
+    replay = sub.add_parser("replay", help="republish a recording (MCAP) onto the bus, as the daemon published it")
+    replay.add_argument("file", type=Path, help="the recording (.mcap)")
+    replay.add_argument("--speed", type=float, default=1.0, help="times the recorded pace; 0: as fast as it goes")
+    replay.add_argument("--as-robot", help="the robot name to publish under (default: the recording's)")
+    replay.add_argument("--join", action="store_true",
+                        help="join the router at --connect (default: be one, listening there, as a daemon is)")
+    record = sub.add_parser("record", help="record the bus's state topics, frames and jobs to an MCAP file")
+    record.add_argument("file", type=Path, help="the file to write (.mcap; .1.mcap ... after an hour)")
+    record.add_argument("--seconds", type=float, help="stop after this long (default: at Ctrl-C)")
     return parser
 
 
@@ -245,6 +257,86 @@ def _watch(client: Client, seconds: float | None, as_json: bool, out: TextIO) ->
     return 0
 
 
+# -- replay and record ----------------------------------------------------------------------------
+
+def _replay(args: argparse.Namespace, password: str | None, out: TextIO, err: TextIO) -> int:
+    from noviced.bus import Bus, BusAuth
+    from noviced.view import ViewError, replay
+
+    try:
+        robot = args.as_robot or replay.robot_of(args.file) or args.robot
+        auth = BusAuth(user=args.user, password=password) if args.user else None
+        bus = (Bus(robot, mode="client", listen=[], connect=[args.connect], auth=auth) if args.join
+               else Bus(robot, listen=[args.connect]))
+    except ViewError as exc:
+        err.write(f"novice: {exc}\n")
+        return 2
+    except BusError as exc:
+        err.write(f"novice: {exc}\n")
+        return 3
+    stop = threading.Event()
+    try:
+        bus.serve("status", lambda _args, _reply: {"robot": robot, "phase": "replay", "replaying": str(args.file),
+                                                  "estopped": False})
+        err.write(f"novice: replaying {args.file} as robot {robot!r} on {args.connect} "
+                  f"at {args.speed:g}x (Ctrl-C stops)\n")
+        counts = replay.republish(args.file, bus.publish_bytes, speed=args.speed, stop=stop)
+    except KeyboardInterrupt:
+        stop.set()
+        counts = {}
+    except ViewError as exc:
+        err.write(f"novice: {exc}\n")
+        return 2
+    finally:
+        bus.close()
+    out.write((json.dumps({"ok": True, "published": counts}) if args.json
+               else "published " + ", ".join(f"{n} {key}" for key, n in sorted(counts.items()))) + "\n")
+    return 0
+
+
+def _record(client: Client, path: Path, seconds: float | None, err: TextIO) -> int:
+    """What the bus carries of one robot, recorded as the daemon records it (without the
+    commands, which are queries, not publications, and without the derived channels' source
+    being any different: annotations and transforms are made from the state topics here)."""
+    from noviced.bus.server import Publication
+    from noviced.bus.session import JSON
+    from noviced.view import ViewError
+    from noviced.view.channels import ViewChannels
+    from noviced.view.recorder import Recorder
+
+    channels = ViewChannels()
+    name = path.name.removesuffix(".mcap")
+    recorder = Recorder(channels, path.parent, name=name, robot=client.robot)
+    try:
+        recorder.start()
+    except ViewError as exc:
+        err.write(f"novice: {exc}\n")
+        return 2
+
+    def keep(topic: str, value: Any) -> None:
+        if isinstance(value, bytes):
+            channels.publication(Publication(topic, value, "image/jpeg"))
+        else:
+            channels.publication(Publication(topic, json.dumps(value).encode(), JSON, value))
+
+    subscriptions = [client.subscribe(topic, keep, capacity=64) for topic in ("state/*", "camera/*", "job/*")]
+    err.write(f"novice: recording robot {client.robot!r} to {recorder.files[0]} (Ctrl-C stops)\n")
+    started = time.monotonic()
+    try:
+        while seconds is None or time.monotonic() - started < seconds:
+            time.sleep(0.2)
+            if recorder.error:
+                err.write(f"novice: {recorder.error}\n")
+                return 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for subscription in subscriptions:
+            subscription.close()
+        recorder.close()
+    return 0
+
+
 def _one_line(state: dict[str, Any]) -> str:
     """The live state in one line: pose, arm, what the cameras see, job, phase, loop."""
     pose, arm, job = state.get("state/pose", {}), state.get("state/arm", {}), state.get("state/job", {})
@@ -274,11 +366,15 @@ def main(argv: list[str] | None = None, out: TextIO = sys.stdout, err: TextIO = 
         except OSError as exc:
             err.write(f"novice: cannot read the password file: {exc}\n")
             return 2
+    if args.verb == "replay":
+        return _replay(args, password, out, err)
     progress: _Progress | None = None
     try:
         with Client(args.robot, connect=args.connect, user=args.user, password=password) as client:
             if args.verb == "watch":
                 return _watch(client, args.seconds, args.json, out)
+            if args.verb == "record":
+                return _record(client, args.file, args.seconds, err)
             timeout = args.timeout or commands.verb(args.verb).timeout_s
             progress = None if args.json else _Progress(err)
             on_progress: Callable[[dict], None] | None = progress

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 import harness
+from harness.daemon import NOVICE
 from harness.rig import device_config
 from noviced.view import channels as view_channels
 from noviced.view import replay
@@ -204,3 +205,75 @@ def test_a_full_disk_stops_the_recording_with_a_clear_error_and_the_dock_goes_on
     # What was written before the disk filled still reads, up to its last complete chunk.
     messages = _messages(small_filesystem / "session.mcap")
     assert {"/state/pose", "/commands"} <= {m.topic for m in messages}
+
+
+def test_a_replayed_recording_shows_novice_watch_the_recorded_states_in_order(tmp_path: Path):
+    from simrig.rig import Rig
+    from simrig.scene import Scene
+
+    recordings = tmp_path / "recordings"
+    with Rig(Scene.from_seed(SEED), time_scale=TIME_SCALE) as rig:
+        daemon = harness.DaemonProcess(tmp_path, robot="replayed", args=(), config_text=(
+            device_config(rig.info()) + _recording_config(recordings)))
+        try:
+            daemon.wait_ready()
+            for mm in ("200", "-150", "120"):
+                assert json.loads(daemon.novice("--json", "move", mm).stdout)["ok"]
+            time.sleep(1.0)
+            assert daemon.stop() == 0, daemon.log_text()
+        finally:
+            daemon.close()
+    path = recordings / "session.mcap"
+    assert replay.robot_of(path) == "replayed"
+    recorded = [_json(m) for m in _messages(path) if m.topic == "/state/pose"]
+    assert len(recorded) > 20
+
+    # Replayed on a router of its own at the recorded pace, watched as a daemon would be.
+    endpoint = f"tcp/127.0.0.1:{harness.free_port()}"
+    replaying = subprocess.Popen([*NOVICE, "--connect", endpoint, "--json", "replay", str(path)],
+                                 stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(1.0)  # its router up
+        watched = subprocess.run([*NOVICE, "--connect", endpoint, "--robot", "replayed", "--json",
+                                  "watch", "--seconds", "3"], capture_output=True, text=True, timeout=30,
+                                 stdin=subprocess.DEVNULL, check=False)
+        out, err = replaying.communicate(timeout=120)
+    finally:
+        if replaying.poll() is None:
+            replaying.kill()
+            replaying.communicate()
+    assert replaying.returncode == 0, err
+    assert json.loads(out)["published"]["state"] >= len(recorded), out
+    assert watched.returncode == 0, watched.stderr
+    seen = [line["state/pose"] for line in map(json.loads, watched.stdout.splitlines()) if "state/pose" in line]
+    assert len(seen) >= 3, watched.stdout[:500]
+    # Every pose the watcher saw is one the daemon published, in the recorded order.
+    where = [recorded.index(pose) for pose in seen]
+    assert where == sorted(where) and len(set(where)) > 1, where
+
+
+def test_novice_record_records_the_bus_of_a_daemon_that_records_nothing_itself(tmp_path: Path):
+    from simrig.rig import Rig
+    from simrig.scene import Scene
+
+    path = tmp_path / "from-the-bus.mcap"
+    with Rig(Scene.from_seed(SEED), time_scale=TIME_SCALE) as rig:
+        daemon = harness.DaemonProcess(tmp_path, robot="watched", args=(), config_text=device_config(rig.info()))
+        try:
+            daemon.wait_ready()
+            assert daemon.client().call("status")["recording"] is None  # not configured
+            recording = daemon.start_novice("record", str(path), "--seconds", "4")
+            time.sleep(1.0)
+            assert json.loads(daemon.novice("--json", "move", "200").stdout)["ok"]
+            _, err = recording.communicate(timeout=60)
+            assert recording.returncode == 0, err
+            assert daemon.stop() == 0, daemon.log_text()
+        finally:
+            daemon.close()
+    result = replay.ReadResult()
+    topics = collections.Counter(m.topic for m in replay.read(path, result))
+    assert result.complete, result
+    assert replay.robot_of(path) == "watched"
+    assert {"/state/pose", "/state/health", "/camera/left", "/camera/left/annotations", "/tf", "/jobs"} <= set(topics)
+    poses = [json.loads(m.data) for m in replay.read(path) if m.topic == "/state/pose"]
+    assert max(p["x_mm"] for p in poses) - min(p["x_mm"] for p in poses) == pytest.approx(200.0, abs=1.0)

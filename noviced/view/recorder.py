@@ -35,6 +35,7 @@ from noviced.view.channels import ViewChannels
 log = logging.getLogger(__name__)
 
 SUFFIX = ".mcap"
+METADATA_NAME = "noviced"  # the metadata record each file opens with: robot, file_index, opened_utc
 _TICK_S = 0.1  # how often the recorder's thread looks at the clock and the file
 _FULL_BYTES = 1 << 20  # a filesystem with less free than this (a chunk's worth) is full
 
@@ -62,11 +63,13 @@ class Recorder:
     ``start()`` to ``close()``; ``status()`` says how it goes."""
 
     def __init__(self, channels: ViewChannels, directory: str | os.PathLike[str], *, name: str = "session",
+                 robot: str = "novice",
                  max_file_bytes: int = 256 << 20, max_file_age_s: float = 3600.0, budget_bytes: int = 4 << 30,
                  flush_s: float = 1.0, chunk_bytes: int = 1 << 20) -> None:
         if not name or "/" in name or name.startswith("."):
             raise ViewError(f"recording name {name!r}: a plain file name, not a path")
         self.channels = channels
+        self.robot = robot
         self.directory = Path(directory)
         self.name = name
         self.max_file_bytes = int(max_file_bytes)
@@ -142,6 +145,9 @@ class Recorder:
         except Exception as exc:
             raise ViewError(f"recording file {path}: {_reason(path, exc)}") from exc
         file = _File(path)
+        # Which robot: what ``novice replay`` republishes under.
+        writer.write_metadata(METADATA_NAME, {"robot": self.robot, "file_index": str(self._next_index - 1),
+                                              "opened_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
         previous, previous_file = self._writer, self._file
         self._writer, self._file, self._opened_at = writer, file, time.monotonic()
         self.files.append(path)

@@ -1,19 +1,32 @@
 """Reading recordings back: ``read`` streams a recording's messages in file order with the
 ``mcap`` reader, up to its last complete chunk (a file a killed daemon left has no summary
 and a last chunk whose length was never written: the messages before it are all there);
-``image_data`` takes the JPEG out of a recorded ``foxglove.CompressedImage``."""
+``robot_of`` says which robot it recorded; ``image_data`` takes the JPEG out of a recorded
+``foxglove.CompressedImage``; ``republish`` puts a recording back on the bus as the daemon
+published it (``novice replay``), at the recorded pace or faster."""
 
 from __future__ import annotations
 
+import json
+import logging
 import os
-from collections.abc import Iterator
+import threading
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
+from mcap.records import Message, Metadata
+from mcap.stream_reader import StreamReader
 
+from noviced.bus.session import JSON
 from noviced.view import ViewError
+
+log = logging.getLogger(__name__)
+
+METADATA_NAME = "noviced"  # as noviced.view.recorder writes it
 
 
 @dataclass(frozen=True)
@@ -110,3 +123,67 @@ def _varint(data: bytes, at: int) -> tuple[int, int]:
         if byte < 0x80:
             return value, at
         shift += 7
+
+
+def robot_of(path: str | os.PathLike[str]) -> str | None:
+    """The robot a recording is of (its ``noviced`` metadata record), None if it says none."""
+    try:
+        with open(path, "rb") as stream:
+            for record in StreamReader(stream).records:
+                if isinstance(record, Metadata) and record.name == METADATA_NAME:
+                    return record.metadata.get("robot")
+                if isinstance(record, Message):
+                    return None  # the recorder writes it before any message
+    except OSError as exc:
+        raise ViewError(f"recording {path}: {exc.strerror or exc}") from exc
+    except (McapError, EOFError, ValueError):
+        return None
+    return None
+
+
+Publish = Callable[[str, bytes, str], None]  # (key suffix, payload, encoding), as Bus.publish_bytes
+
+
+def republish(path: str | os.PathLike[str], publish: Publish, *, speed: float = 1.0,
+              stop: threading.Event | None = None) -> dict[str, int]:
+    """Publish the recording's state topics, camera frames and job records as the daemon
+    published them (``state/<topic>`` and ``job/<id>`` as JSON, ``camera/<side>`` as JPEG),
+    paced by their log times divided by ``speed`` (``speed`` <= 0: as fast as possible).
+    Commands, the log, annotations, transforms and the rig's truth are not republished: they
+    were never on the bus. Returns the count per key prefix."""
+    stop = stop if stop is not None else threading.Event()
+    counts: dict[str, int] = {}
+    first_ns: int | None = None
+    started = time.monotonic()
+    for message in read(path):
+        if stop.is_set():
+            break
+        key, payload, encoding = _bus_form(message)
+        if key is None:
+            continue
+        if first_ns is None:
+            first_ns = message.log_time_ns
+        if speed > 0:
+            due = started + (message.log_time_ns - first_ns) / 1e9 / speed
+            pause = due - time.monotonic()
+            if pause > 0 and stop.wait(pause):
+                break
+        publish(key, payload, encoding)
+        prefix = key.split("/", 1)[0]
+        counts[prefix] = counts.get(prefix, 0) + 1
+    return counts
+
+
+def _bus_form(message: RecordedMessage) -> tuple[str | None, bytes, str]:
+    topic = message.topic
+    if topic.startswith("/state/"):
+        return topic[1:], message.data, JSON
+    if topic in ("/camera/left", "/camera/right"):
+        return topic[1:], image_data(message.data), "image/jpeg"
+    if topic == "/jobs":
+        try:
+            job = json.loads(message.data)
+            return f"job/{int(job['id'])}", message.data, JSON
+        except (ValueError, KeyError, TypeError):
+            log.warning("a job record without an id in %s: skipped", topic)
+    return None, b"", ""

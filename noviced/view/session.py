@@ -44,7 +44,7 @@ class ViewSession:
             record = cfg.record
             start = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
             self.recorder = Recorder(self.channels, configuration.recording_path(cfg),
-                                     name=record.name.format(robot=cfg.robot, start=start),
+                                     name=record.name.format(robot=cfg.robot, start=start), robot=cfg.robot,
                                      max_file_bytes=int(record.max_file_mb * 1e6),
                                      max_file_age_s=record.max_file_age_s, budget_bytes=int(record.budget_mb * 1e6),
                                      flush_s=record.flush_s)
