@@ -9,6 +9,8 @@ grasping and raising the target. Meanwhile it follows the rig's ground truth (th
 control interface, never seen by the controller) for the plot. Then it stops the daemon
 with SIGTERM (it parks the arm and saves) and writes the camera images before and after,
 the path (``path.png``: truth beside odometry) and ``summary.json`` to the output folder.
+The daemon records the whole session to ``session.mcap`` there and serves the live view on
+ws://127.0.0.1:8765 (another free port if that one is taken) while it runs.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import itertools
 import json
 import logging
 import math
+import socket
 import sys
 import threading
 import time
@@ -29,25 +32,45 @@ import cv2
 
 from drivers import DriverError, registry
 from drivers.interfaces import StereoPair
-from harness.daemon import DaemonProcess
+from harness.daemon import DaemonProcess, free_port
 from harness.errors import HarnessError
 from harness.rig import RigClient
 from noviced import NovicedError
 
 log = logging.getLogger(__name__)
 
+RECORDING_NAME = "session"
+LIVE_PORT = 8765  # Foxglove's default WebSocket port
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
 def run_job(out: Path, data_dir: Path, seed: int, time_scale: float) -> dict[str, Any]:
     """Start ``noviced --sim``, train (unless its data directory holds networks), dock and
     grasp through the ``novice`` client's bus, shut the daemon down; returns the summary
     written to ``out/summary.json``."""
     out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob(f"{RECORDING_NAME}*.mcap"):
+        old.unlink()  # this run's recording is run-output/session.mcap, not a next free name
+    live_port = LIVE_PORT if _port_free(LIVE_PORT) else free_port()
     daemon = DaemonProcess(out, robot="novice", args=("--sim",), data_dir=data_dir.resolve(), log_to_terminal=True,
-                           config_text=f"[sim]\nseed = {int(seed)}\ntime_scale = {float(time_scale)}\n")
-    summary: dict[str, Any] = {"config": str(daemon.config)}
+                           config_text=(f"[sim]\nseed = {int(seed)}\ntime_scale = {float(time_scale)}\n"
+                                        f'[record]\nenabled = true\ndirectory = "{out.resolve()}"\n'
+                                        f'name = "{RECORDING_NAME}"\n[live]\nenabled = true\nport = {live_port}\n'))
+    summary: dict[str, Any] = {"config": str(daemon.config), "recording": str(out.resolve() / f"{RECORDING_NAME}.mcap"),
+                               "live_view": f"ws://127.0.0.1:{live_port}"}
     try:
         daemon.wait_ready(120.0)
         client = daemon.client()
         status = client.call("status")
+        log.info("live view: open Foxglove, connect to %s (Foxglove WebSocket), import the layout "
+                 "docs/foxglove-layout.json", (status.get("live") or {}).get("url"))
         info = status["rig"]
         summary["rig"] = info
         control = RigClient(info["control"])
@@ -185,6 +208,9 @@ def main(argv: list[str] | None = None) -> int:
         f"  path:    {out}/path.png\n"
         f"  images:  {out}/start-left.png {out}/end-left.png (and -right)\n"
         f"  summary: {out}/summary.json\n"
+        f"  recording: {summary['recording']}: open it in Foxglove (Open local file, layout "
+        f"docs/foxglove-layout.json), or put it back on the bus with `novice replay {summary['recording']}` "
+        f"and watch it with `novice watch`\n"
     )
     return 0 if dock["ok"] else 1
 

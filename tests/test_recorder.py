@@ -108,3 +108,31 @@ def test_a_directory_that_cannot_be_made_is_a_clear_error(tmp_path: Path):
     with pytest.raises(ViewError, match="recording directory .*recordings"):
         recorder.start()
     assert not recorder.recording and recorder.status()["recording"] is False
+
+
+def test_the_shipped_foxglove_layout_names_only_topics_the_daemon_has(tmp_path: Path):
+    from noviced import config as configuration
+
+    layout = json.loads((Path(__file__).parent.parent / "docs" / "foxglove-layout.json").read_text())
+    named: set[str] = set()
+    for panel in layout["configById"].values():
+        image = panel.get("imageMode", {})
+        named |= {image["imageTopic"], *image.get("annotations", {})} if image else set()
+        named |= set(panel.get("topics", {}))
+        if "topicPath" in panel:
+            named.add(panel["topicPath"])
+        named |= {path["value"].split(".")[0] for path in panel.get("paths", [])}
+    state_topics = {f"/state/{name}" for name in configuration.default().publish.__dataclass_fields__
+                    if not name.startswith("camera")}
+    assert named and named <= set(ViewChannels().topics()) | state_topics, named - set(ViewChannels().topics())
+    # Each panel the layout places is configured, and each configured panel placed.
+    placed: set[str] = set()
+
+    def walk(node):
+        if isinstance(node, str):
+            placed.add(node)
+        else:
+            walk(node["first"])
+            walk(node["second"])
+    walk(layout["layout"])
+    assert placed == set(layout["configById"])
