@@ -8,7 +8,9 @@ or leaks cannot skew the next); they measure, they assert nothing. ``bench.rende
 and publish rate) about a minute; ``bench.daemon`` (a real ``noviced --sim``: state topic rates
 and jitter, command round trips, e-stop latency to the emulators' wire, control-loop lateness,
 CPU and RSS idle, training and moving; JSON in ``bench/out/daemon.json``) about 4 minutes,
-``--quick`` about 2.5. The rig experiments (``bench.reaching``, ``bench.adaptation``, ...) run
+``--quick`` about 2.5; ``bench.view_cost`` (the live view and the recording: the daemon's CPU,
+loop lateness p99 and e-stop latency with both off and on, alternating; JSON in
+``bench/out/view_cost.json``) about 5 minutes. The rig experiments (``bench.reaching``, ``bench.adaptation``, ...) run
 under ``bench.report``.
 """
 
@@ -19,7 +21,7 @@ import sys
 import time
 
 BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt", "bench.vision", "bench.nets",
-           "bench.zenoh_rtt", "bench.daemon")
+           "bench.zenoh_rtt", "bench.daemon", "bench.view_cost")
 
 
 def main(argv: list[str] | None = None) -> int:
