@@ -295,9 +295,10 @@ def _replay(args: argparse.Namespace, password: str | None, out: TextIO, err: Te
 
 
 def _record(client: Client, path: Path, seconds: float | None, err: TextIO) -> int:
-    """What the bus carries of one robot, recorded as the daemon records it (without the
-    commands, which are queries, not publications, and without the derived channels' source
-    being any different: annotations and transforms are made from the state topics here)."""
+    """What the bus carries of one robot (state topics, camera frames, job records), recorded
+    on the same channels as the daemon's own recording, the annotations and transforms made
+    here from the state topics. The commands are queries, not publications: only the
+    daemon's recording has them."""
     from noviced.bus.server import Publication
     from noviced.bus.session import JSON
     from noviced.view import ViewError
