@@ -632,6 +632,10 @@ class Skills:
         features = self.robot.look()
         self.scale.update(features, self.pad_spacing_mm())
         seen = gripper_vector(features)
+        if seen is None:
+            # What to go on when a reach ends unseen (an intermittent HIL failure left nothing else).
+            log.warning("gripper not seen in posture %s: left %s, right %s", [round(v, 2) for v in joints],
+                     features.left.absent.get("gripper", "seen"), features.right.absent.get("gripper", "seen"))
         if seen is not None and self.learn:
             self.learn_sample(self.nets.reaching, seen, joints, stale_error=self.robot.config.reaching_stale_deg)
         return seen
