@@ -211,9 +211,16 @@ def _endpoint_problem(endpoint: str) -> str | None:
     host, port = match["host"], int(match["port"])
     if not 1 <= port <= 65535:
         return f"has port {port}, out of range 1..65535"
-    if host.startswith("["):
+    return _bad_host(host)
+
+
+def _bad_host(host: str) -> str | None:
+    """What is wrong with a host: an IPv6 address (bracketed in a locator, bare in
+    ``live.host``), an IPv4 address or a host name; None when nothing is."""
+    bare = host[1:-1] if host.startswith("[") else host
+    if host.startswith("[") or ":" in bare:
         try:
-            ipaddress.IPv6Address(host[1:-1])
+            ipaddress.IPv6Address(bare)
         except ValueError:
             return f"has {host}, not an IPv6 address"
         return None
@@ -328,14 +335,8 @@ class RecordSettings:
 
 
 def _host_problem(host: str) -> str | None:
-    if host in ("0.0.0.0", "::") or _is_loopback(host):
-        return None
-    try:
-        ipaddress.ip_address(host)
-    except ValueError:
-        if len(host) > 253 or not all(_HOST_LABEL.fullmatch(label) for label in host.split(".")):
-            return "is not an address or a host name"
-    return None
+    """``live.host``: an address (IPv6 bare, not bracketed) or a host name."""
+    return None if not host.startswith("[") and _bad_host(host) is None else "is not an address or a host name"
 
 
 @dataclass(frozen=True)
