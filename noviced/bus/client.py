@@ -128,8 +128,8 @@ class Client:
         self._closed = False
         # Who calls, attached to every command for the daemon's command record (a claim: the
         # router authenticated the session's user, if auth is on, not this attachment).
-        self._caller = _dumps({"user": user if user is not None else _login_name(), "host": socket.gethostname(),
-                               "pid": os.getpid()})
+        self._caller = {"user": user if user is not None else _login_name(), "host": socket.gethostname(),
+                        "pid": os.getpid()}
 
     def __enter__(self) -> Self:
         return self
@@ -171,7 +171,7 @@ class Client:
         finals = progress = 0
         # Wait for a job's outcome, with its progress on the way; consolidation NONE, as a
         # query asking for progress must: the default keeps one reply per key (measured).
-        attachment = self._caller if caller is None else _dumps({**json.loads(self._caller), **caller})
+        attachment = _dumps({**self._caller, **(caller or {})})
         replies = self.session.get(
             zenoh.Selector(key, "wait;progress" if wait else ""), payload=payload, encoding=JSON, timeout=timeout,
             consolidation=zenoh.ConsolidationMode.NONE, attachment=attachment)

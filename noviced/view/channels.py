@@ -152,7 +152,7 @@ class ViewChannels:
         self.context = foxglove.Context()
         self.arm_mount_mm = tuple(float(v) for v in arm_mount_mm)
         self.arm_links_mm = tuple(float(v) for v in arm_links_mm)
-        self._lock = threading.RLock()  # the channels, the counts, and each log call with its time
+        self._lock = threading.RLock()  # the channels, and each log call with its time
         self._last_ns = 0
         self._json: dict[str, foxglove.Channel] = {}
         ctx = self.context
@@ -163,7 +163,6 @@ class ViewChannels:
         for topic in (COMMANDS_TOPIC, JOBS_TOPIC, *((TRUTH_TOPIC,) if truth else ())):
             self._json_channel(topic)
         self.log_handler = _LogHandler(self)
-        self.counts: dict[str, int] = {}
 
     # -- the taps -------------------------------------------------------------------------
     def publication(self, pub: Publication) -> None:
@@ -176,16 +175,13 @@ class ViewChannels:
             side = suffix[len("camera/"):]
             self._images[side].log(CompressedImage(timestamp=_stamp(now), frame_id=f"camera_{side}", data=pub.payload,
                                                    format="jpeg"), log_time=now)
-            self._count(camera_topic(side))
         elif suffix.startswith(STATE_PREFIX):
             topic = "/" + suffix
             self._json_channel(topic).log(pub.payload, log_time=now)
-            self._count(topic)
             if isinstance(pub.obj, Mapping):
                 self._derived(suffix[len(STATE_PREFIX):], pub.obj, now)
         elif suffix.startswith(JOB_PREFIX):
             self._json_channel(JOBS_TOPIC).log(pub.payload, log_time=now)
-            self._count(JOBS_TOPIC)
 
     def command(self, record: CommandRecord) -> None:
         try:
@@ -198,13 +194,11 @@ class ViewChannels:
         data = json.dumps(entry, default=str).encode()
         with self._lock:
             self._json_channel(COMMANDS_TOPIC).log(data, log_time=self._now())
-            self._count(COMMANDS_TOPIC)
 
     def truth(self, truth: Mapping[str, Any]) -> None:
         data = json.dumps(truth, default=_plain).encode()
         with self._lock:
             self._json_channel(TRUTH_TOPIC).log(data, log_time=self._now())
-            self._count(TRUTH_TOPIC)
 
     def log_record(self, record: logging.LogRecord, message: str) -> None:
         level = next((lv for threshold, lv in _LOG_LEVELS if record.levelno >= threshold), LogLevel.Debug)
@@ -233,19 +227,16 @@ class ViewChannels:
                 features = state.get(side)
                 if isinstance(features, Mapping):
                     self._annotations[side].log(image_annotations(features, stamp), log_time=now)
-                    self._count(annotations_topic(side))
         elif topic == "pose" and state.get("x_mm") is not None:
             base = FrameTransform(timestamp=stamp, parent_frame_id=ODOM_FRAME, child_frame_id=BASE_FRAME,
                                   translation=_metres(state["x_mm"], state["y_mm"]),
                                   rotation=_about_z(math.radians(state["heading_deg"])))
             self._tf.log(FrameTransforms(transforms=[base]), log_time=now)
-            self._count(TF_TOPIC)
         elif topic == "arm":
             joints = state.get("actual_deg") or state.get("commanded_deg")
             if joints is not None and len(joints) >= 4:
                 frames = arm_transforms(joints, self.arm_mount_mm, self.arm_links_mm, stamp)
                 self._tf.log(FrameTransforms(transforms=frames), log_time=now)
-                self._count(TF_TOPIC)
 
     def _json_channel(self, topic: str) -> foxglove.Channel:
         with self._lock:
@@ -254,9 +245,6 @@ class ViewChannels:
                 channel = foxglove.Channel(topic, message_encoding="json", context=self.context)
                 self._json[topic] = channel
             return channel
-
-    def _count(self, topic: str) -> None:
-        self.counts[topic] = self.counts.get(topic, 0) + 1
 
 
 def _plain(value: Any) -> Any:
