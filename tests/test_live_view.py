@@ -23,6 +23,7 @@ from websockets.sync.client import ClientConnection, connect
 
 import harness
 from harness import RigClient
+from harness.daemon import auth_config
 from noviced.bus import Client
 from noviced.view import replay
 
@@ -100,44 +101,9 @@ class FoxgloveClient:
         return (json.loads(response) if response is not None else None), self.failures.get(call_id)
 
 
-def _fields(message: bytes) -> list[tuple[int, bytes]]:
-    """The length-delimited fields of a protobuf message, repeated ones each, in order."""
-    out, at = [], 0
-    while at < len(message):
-        key, at = _varint(message, at)
-        wire = key & 7
-        if wire == 2:
-            length, at = _varint(message, at)
-            out.append((key >> 3, message[at:at + length]))
-            at += length
-        elif wire == 0:
-            _, at = _varint(message, at)
-        elif wire == 1:
-            at += 8
-        elif wire == 5:
-            at += 4
-    return out
-
-
-def _varint(data: bytes, at: int) -> tuple[int, int]:
-    value = shift = 0
-    while True:
-        byte = data[at]
-        at += 1
-        value |= (byte & 0x7F) << shift
-        if byte < 0x80:
-            return value, at
-        shift += 7
-
-
 @pytest.fixture
 def live_daemon(tmp_path: Path) -> Iterator[tuple[harness.DaemonProcess, Client, Client]]:
-    extra = "[live]\nenabled = true\nport = 0\n[auth]\nenabled = true\n"
-    for name, (role, password) in USERS.items():
-        secret = tmp_path / f"{name}.pw"
-        secret.write_text(password + "\n")
-        secret.chmod(0o600)
-        extra += f'[[auth.users]]\nname = "{name}"\npassword_file = "{secret}"\nrole = "{role}"\n'
+    extra = "[live]\nenabled = true\nport = 0\n" + auth_config(tmp_path, USERS)
     daemon = harness.DaemonProcess(tmp_path, robot=ROBOT, config_text=extra, args=("--sim", "--time-scale", "2"))
     clients: list[Client] = []
     try:
@@ -173,10 +139,11 @@ def test_the_live_view_shows_the_robot_and_its_services_obey_the_roles(live_daem
         frame = cv2.imdecode(np.frombuffer(replay.image_data(viewer.data[1][0]), np.uint8), cv2.IMREAD_COLOR)
         assert frame is not None and frame.shape[:2] == (240, 256)
         # The parked arm's gripper is out of view; the target is in it: a circle (field 1).
-        viewer.pump(lambda: any(number == 1 for payload in viewer.data[2] for number, _ in _fields(payload)))
+        viewer.pump(lambda: any(number == 1 for payload in viewer.data[2]
+                                for number, _ in replay.protobuf_fields(payload)))
         def child_frames() -> set[str]:
-            return {child.decode() for payload in viewer.data[3] for _, transform in _fields(payload)
-                    for number, child in _fields(transform) if number == 3}
+            return {child.decode() for payload in viewer.data[3] for _, transform in replay.protobuf_fields(payload)
+                    for number, child in replay.protobuf_fields(transform) if number == 3}
         viewer.pump(lambda: {"base_link", "arm_upper", "gripper"} <= child_frames())
         assert json.loads(viewer.data[4][-1])["estopped"] is False
 

@@ -81,16 +81,17 @@ def read(path: str | os.PathLike[str], result: ReadResult | None = None) -> Iter
 
 def image_data(compressed_image: bytes) -> bytes:
     """Field 2 (``data``) of a protobuf-encoded ``foxglove.CompressedImage``."""
-    data = _length_delimited(compressed_image).get(2)
-    if data is None:
+    data = [value for number, value in protobuf_fields(compressed_image) if number == 2]
+    if not data:
         raise ViewError("a CompressedImage without data")
-    return data
+    return data[-1]  # protobuf: the last occurrence of a field wins
 
 
-def _length_delimited(message: bytes) -> dict[int, bytes]:
-    """The length-delimited fields of a protobuf message by field number (the last of each);
-    varint and fixed fields are stepped over. Enough for the image, without protobuf."""
-    fields: dict[int, bytes] = {}
+def protobuf_fields(message: bytes) -> list[tuple[int, bytes]]:
+    """The length-delimited fields of a protobuf message as (field number, bytes), in order,
+    a repeated field once per occurrence; varint and fixed fields are stepped over. Enough to
+    read the foxglove messages' bytes, strings and nested messages without protobuf."""
+    fields: list[tuple[int, bytes]] = []
     at = 0
     while at < len(message):
         key, at = _varint(message, at)
@@ -103,7 +104,7 @@ def _length_delimited(message: bytes) -> dict[int, bytes]:
             length, at = _varint(message, at)
             if at + length > len(message):
                 raise ViewError("a truncated protobuf message")
-            fields[number] = message[at:at + length]
+            fields.append((number, message[at:at + length]))
             at += length
         elif wire == 5:
             at += 4
