@@ -12,7 +12,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Self
 
@@ -29,6 +29,18 @@ def free_port() -> int:
         sock.bind(("127.0.0.1", 0))
         port: int = sock.getsockname()[1]
         return port
+
+
+def auth_config(directory: Path, users: Mapping[str, tuple[str, str]]) -> str:
+    """The ``[auth]`` tables (TOML) for ``users`` (name -> (role, password)), authentication
+    on, each password in a file of its own in ``directory`` (mode 0600, as the daemon wants)."""
+    text = "[auth]\nenabled = true\n"
+    for name, (role, password) in users.items():
+        secret = directory / f"{name}.pw"
+        secret.write_text(password + "\n")
+        secret.chmod(0o600)
+        text += f'[[auth.users]]\nname = "{name}"\npassword_file = "{secret}"\nrole = "{role}"\n'
+    return text
 
 
 def console_script(name: str, module_main: str) -> list[str]:

@@ -23,6 +23,7 @@ from typing import Any
 import pytest
 
 from harness import DaemonProcess, RigClient, free_port
+from harness.daemon import auth_config
 from noviced.bus import Client
 
 pytestmark = pytest.mark.hil
@@ -441,13 +442,7 @@ def test_with_authentication_an_observer_reads_but_cannot_command(tmp_path):
     from noviced.bus import BusUnavailable
 
     users = {"op": ("commander", "op-secret"), "viewer": ("observer", "viewer-secret")}
-    extra = "[auth]\nenabled = true\n"
-    for name, (role, password) in users.items():
-        secret = tmp_path / f"{name}.pw"
-        secret.write_text(password + "\n")
-        secret.chmod(0o600)
-        extra += f'[[auth.users]]\nname = "{name}"\npassword_file = "{secret}"\nrole = "{role}"\n'
-    d = Daemon(tmp_path, extra)
+    d = Daemon(tmp_path, auth_config(tmp_path, users))
     clients: list[Client] = []
     try:
         assert d.wait_for("READY=1", 90), (d.messages, d.proc.poll())
