@@ -23,10 +23,9 @@ from mcap.stream_reader import StreamReader
 
 from noviced.bus.session import JSON
 from noviced.view import ViewError
+from noviced.view.recorder import METADATA_NAME
 
 log = logging.getLogger(__name__)
-
-METADATA_NAME = "noviced"  # as noviced.view.recorder writes it
 
 
 @dataclass(frozen=True)
