@@ -24,12 +24,17 @@ log = logging.getLogger(__name__)
 class RigProcess:
     """``novice-rig ARGS`` as a child process in its own session, stopped with SIGTERM.
 
+    The rig's standard input is a pipe only this process writes (``--until-stdin-closes``):
+    when this process dies, however it dies, the pipe closes and the rig stops, PTYs and
+    temporary directory removed.
+
     ``info`` is the rig's JSON line: the PTY paths of the Labmate and the CRS Plus, the
     cameras' stream URLs, the control interface's URL and the rig's pid."""
 
     def __init__(self, args: list[str], start_timeout_s: float = 60.0) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "simrig.cli", *args], stdout=subprocess.PIPE,
-                                     text=True, start_new_session=True)
+        self.proc = subprocess.Popen([sys.executable, "-m", "simrig.cli", "--until-stdin-closes", *args],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                     start_new_session=True)
         self.info = self._read_info(start_timeout_s)
 
     def _read_info(self, timeout_s: float) -> dict[str, Any]:
@@ -60,8 +65,9 @@ class RigProcess:
             except subprocess.TimeoutExpired:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait()
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
+        for pipe in (self.proc.stdin, self.proc.stdout):
+            if pipe is not None:
+                pipe.close()
 
     def __enter__(self) -> Self:
         return self

@@ -3,8 +3,9 @@ process (``novice-rig``), writes a configuration for it (the given one, or the d
 with every device pointed at the rig's PTYs and camera streams), then runs the ordinary
 daemon on that file, in this process; the rig stops when the daemon does.
 
-``--write-config FILE`` keeps the written configuration there (otherwise it goes to a
-temporary directory, removed at exit): it is what ``noviced --config FILE`` on the same
+``--write-config FILE`` keeps the written configuration there (otherwise it goes into the
+rig's own temporary directory, which the rig removes when it stops: after this process,
+however this process ends): it is what ``noviced --config FILE`` on the same
 running rig would read, which is how a lab tries its own set-up of the rig by hand.
 """
 
@@ -12,9 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import shutil
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -50,21 +49,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = configured(args.config, args.data_dir.resolve() if args.data_dir else None)
     if cfg is None:
         return 2
-    scratch = None if args.write_config else Path(tempfile.mkdtemp(prefix="noviced-sim-"))
-    written = args.write_config or (scratch / "noviced.toml" if scratch else Path("noviced.toml"))
-    try:
-        with RigProcess(rig_arguments(cfg, args.scene, args.seed, args.time_scale)) as rig:
-            written.write_text(to_toml(configuration.to_dict(configuration.for_rig(cfg, rig.info))))
-            log.info("the rig is up (pid %s); the daemon's configuration for it: %s", rig.info.get("pid"), written)
-            try:
-                on_rig = configuration.load(written)
-            except configuration.ConfigError as exc:
-                sys.stderr.write(f"noviced: the configuration written for the rig: {exc}\n")
-                return 2
-            return run(on_rig, rig_info=rig.info)
-    finally:
-        if scratch is not None:
-            shutil.rmtree(scratch, ignore_errors=True)
+    with RigProcess(rig_arguments(cfg, args.scene, args.seed, args.time_scale)) as rig:
+        written = args.write_config or Path(rig.info["workdir"]) / "noviced.toml"
+        written.write_text(to_toml(configuration.to_dict(configuration.for_rig(cfg, rig.info))))
+        log.info("the rig is up (pid %s); the daemon's configuration for it: %s", rig.info.get("pid"), written)
+        try:
+            on_rig = configuration.load(written)
+        except configuration.ConfigError as exc:
+            sys.stderr.write(f"noviced: the configuration written for the rig: {exc}\n")
+            return 2
+        return run(on_rig, rig_info=rig.info)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,9 @@ Prints one JSON line on stdout once everything is up — the device paths
 (``labmate``, ``crsplus``), the camera stream URLs (``cameras`` → ``left``,
 ``right``) and the control interface's address (``control``) — then runs until
 SIGINT or SIGTERM, and removes every PTY, file and thread it created.
+``--until-stdin-closes`` also ends it when its standard input reaches end of file: the
+process that started it holds the pipe's other end, so the rig ends with that process
+however it dies (SIGKILL included), instead of rendering on as an orphan.
 """
 
 from __future__ import annotations
@@ -32,6 +35,17 @@ def _import_quietly() -> None:
         os.close(saved)
 
 
+def _stop_at_end_of_stdin(stop: threading.Event) -> None:
+    """Read standard input until end of file (what is written is ignored), then set ``stop``."""
+    try:
+        while os.read(sys.stdin.fileno(), 4096):
+            pass
+    except (OSError, ValueError):
+        pass
+    log.info("standard input closed: the process that started the rig has gone; stopping")
+    stop.set()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="novice-rig", description=__doc__.split("\n\n")[0])
     parser.add_argument("--scene", type=Path, help="scene file (TOML, see docs/simrig.md)")
@@ -46,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="camera captures per robot second (default 15)")
     parser.add_argument("--capture-delay", type=float, default=0.04,
                         help="robot seconds from a frame's exposure to its delivery (default 0.04)")
+    parser.add_argument("--until-stdin-closes", action="store_true",
+                        help="also stop when standard input reaches end of file (the starter's pipe)")
     parser.add_argument("--log-level", default="WARNING")
     return parser
 
@@ -76,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if args.until_stdin_closes:
+        threading.Thread(target=_stop_at_end_of_stdin, args=(stop,), name="novice-rig-stdin", daemon=True).start()
     rig = Rig(scene, time_scale=args.time_scale, workdir=args.workdir, max_render_fps=args.render_fps,
               camera_port=args.camera_port, frame_rate_hz=args.frame_rate, capture_delay_s=args.capture_delay)
     control = None
