@@ -127,15 +127,41 @@ def test_limits_are_refused_before_any_motion(robot: Robot, command: Callable[[A
     assert close_to(arm.commanded(), [0.0, 90.0, 0.0, 0.0, 0.0], COMMANDED_TOL_DEG)
 
 
+# Every public method of an arm driver, by what it does while the arm is held. Each one
+# that can move the arm or its gripper is tried, by every way it has (a raw line of each
+# motion verb), and must be refused. The rest read, stop, configure or diagnose. A method a
+# driver gains fails the test below until it is put on one list or the other: no bypass.
+HELD_MOTIONS: list[tuple[str, Callable[[Any], Any]]] = [
+    ("move_to", lambda a: a.move_to([0.0, 90.0, 0.0, 0.0, 0.0])), ("move_by", lambda a: a.move_by([1.0, 0, 0, 0, 0])),
+    ("move_joint", lambda a: a.move_joint(1, 1.0)), ("grip", lambda a: a.grip(30.0)),
+    ("open_gripper", lambda a: a.open_gripper()), ("close_gripper", lambda a: a.close_gripper()),
+    ("ready", lambda a: a.ready()),
+    *[(method, lambda a, method=method, line=line: getattr(a, method)(line))
+      for method in ("command", "write_unpaced")
+      for line in ("MA 0,90,0,0,0", "MI 1,0,0,0,0", "JOINT 1,1", "READY", "OPEN", "CLOSE", "GRIP 30")],
+]
+NOT_MOTIONS = {"actual", "clear_faults", "close", "commanded", "halt", "inhibit", "known_faults", "known_posture",
+               "link_stats", "release", "set_speed", "settled_since", "status",
+               "open", "reconnect", "home", "limp", "nolimp", "speed", "position",  # the CRS driver's own
+               "fault_stop"}  # the virtual arm's stand-in for a collision
+
+
 def test_a_held_arm_refuses_every_motion_and_still_reads_halts_and_clears(robot: Robot) -> None:
     arm = robot.arm
+    public = {name for name in dir(type(arm)) if not name.startswith("_") and callable(getattr(type(arm), name))}
+    unsorted = public - NOT_MOTIONS - {name for name, _ in HELD_MOTIONS}
+    assert not unsorted, f"{type(arm).__name__}'s public methods on neither list: {sorted(unsorted)}"
     arm.move_to(POSTURE)
+    gripper = arm.gripper_command_mm
     arm.inhibit("a lost platform")
-    for command in (lambda: arm.move_to([0.0, 90.0, 0.0, 0.0, 0.0]), lambda: arm.move_by([1.0, 0.0, 0.0, 0.0, 0.0]),
-                    lambda: arm.move_joint(1, 1.0), lambda: arm.grip(30.0), lambda: arm.open_gripper(),
-                    lambda: arm.close_gripper(), lambda: arm.ready()):
-        with pytest.raises(MotionInhibited, match="a lost platform"):
-            command()
+    tried = set()
+    for name, command in HELD_MOTIONS:
+        if name in public:
+            with pytest.raises(MotionInhibited, match="a lost platform"):
+                command(arm)
+            tried.add(name)
+    assert tried == public - NOT_MOTIONS
+    assert arm.gripper_command_mm == gripper
     arm.halt()
     arm.clear_faults()
     assert arm.status().homed

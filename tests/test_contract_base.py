@@ -150,14 +150,30 @@ def test_limits_are_refused_before_any_motion(platform: Platform, command: Calla
     still(platform.base, before)
 
 
+# Every public method of a platform driver, by what it does while the platform is held:
+# each that can move it is tried, by every way it has, and must be refused; the rest read,
+# stop or configure. A method a driver gains fails the test below until it is put on one
+# list or the other: no bypass.
+HELD_MOTIONS: list[tuple[str, Callable[[MobileBase], Any]]] = [
+    ("move", lambda b: b.move(50.0)), ("move", lambda b: b.move(50.0, wait=False)), ("turn", lambda b: b.turn(10.0)),
+    ("turn", lambda b: b.turn(-10.0, wait=False)), ("set_velocity", lambda b: b.set_velocity(50.0, 0.0)),
+    ("set_velocity", lambda b: b.set_velocity(0.0, 5.0)),
+]
+NOT_MOTIONS = {"clear_faults", "close", "inhibit", "link_stats", "odometry", "release", "settled_since", "status",
+               "stop", "open", "reconnect",  # the Labmate driver's own
+               "fault_stop"}  # the virtual platform's stand-in for a bumper fault
+
+
 def test_a_held_platform_refuses_every_motion_and_still_stops_and_reads(platform: Platform) -> None:
     base = platform.base
+    public = {name for name in dir(type(base)) if not name.startswith("_") and callable(getattr(type(base), name))}
+    unsorted = public - NOT_MOTIONS - {name for name, _ in HELD_MOTIONS}
+    assert not unsorted, f"{type(base).__name__}'s public methods on neither list: {sorted(unsorted)}"
     before = pose(base)
     base.inhibit("the e-stop button")
-    for command in (lambda: base.move(50.0), lambda: base.move(50.0, wait=False), lambda: base.turn(10.0),
-                    lambda: base.set_velocity(50.0, 0.0), lambda: base.set_velocity(0.0, 5.0)):
+    for _, command in HELD_MOTIONS:
         with pytest.raises(MotionInhibited, match="the e-stop button"):
-            command()
+            command(base)
     base.set_velocity(0.0, 0.0)  # a zero velocity stops: allowed while held
     base.stop()
     base.clear_faults()

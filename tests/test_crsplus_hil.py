@@ -276,15 +276,21 @@ def test_halt_from_another_thread_stops_a_long_move(rig: Rig, arm: CrsPlusArm) -
 # ---------------------------------------------------------------------------------------------
 # Errors and limits
 # ---------------------------------------------------------------------------------------------
-def test_unknown_command_raises_its_error_line(rig: Rig, arm: CrsPlusArm) -> None:
-    with pytest.raises(DeviceError) as unknown:
-        arm.command("FOO")
-    assert (unknown.value.code, unknown.value.text) == (12, "COMMAND ERROR")
-    assert "012" in str(unknown.value)
-    assert arm.status().last_error == 12
+def test_an_error_line_raises_its_code_and_an_unknown_verb_never_reaches_the_wire(rig: Rig, arm: CrsPlusArm) -> None:
     with pytest.raises(DeviceError) as bad_argument:
         arm.command("LIMP 1,2")
-    assert bad_argument.value.code == 13
+    assert (bad_argument.value.code, bad_argument.value.text) == (13, "ARGUMENT ERROR")
+    assert "013" in str(bad_argument.value)
+    assert arm.status().last_error == 13
+    # Verbs of the firmware's the driver does not know may move (DEPART, JOG...), past the
+    # limits and the hold: refused before a byte goes out, held or not.
+    received = rig.emu.chars_received
+    for line in ("FOO", "DEPART 100", "JOG 1,10", "", "MOVE A"):
+        with pytest.raises(LimitViolation, match="not a verb this driver knows"):
+            arm.command(line)
+        with pytest.raises(LimitViolation, match="not a verb this driver knows"):
+            arm.write_unpaced(line)
+    assert rig.emu.chars_received == received
 
 
 def test_raw_command_lines(rig: Rig, arm: CrsPlusArm) -> None:

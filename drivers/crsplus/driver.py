@@ -46,6 +46,15 @@ _PROBE_MAX_S = 1.0  # longest pause between Ctrl-U probes while waiting for a pr
 _RAW_REPEATABLE = frozenset({"W0", "W2", "STATUS", "SPEED", "HELP", "NOHELP", "HALT", "LIMP", "NOLIMP"})
 
 
+def _known_verb(line: str) -> tuple[str, list[str]]:
+    """``line``'s verb and arguments; ``LimitViolation`` for a verb the driver does not know."""
+    verb, args = rapl.split_command(line)
+    if verb not in rapl.KNOWN_VERBS:
+        raise LimitViolation(f"crsplus: {verb!r} is not a verb this driver knows (docs/protocols/crsplus.md); "
+                             "another RAPL-II verb may move the arm past its limits and the hold, so it is not sent")
+    return verb, args
+
+
 class _Unconfirmed:
     """An ``accept`` function saw a well-formed reading that still needs a second opinion."""
 
@@ -970,10 +979,12 @@ class CrsPlusArm(Arm):
 
         Moves go through the same limit checks as the typed methods (and are
         run by them); continuous prints (W1/W3/W5) are refused: they never end.
-        A line whose outcome is ambiguous is not repeated: ProtocolError.
+        A verb docs/protocols/crsplus.md does not list is refused before the wire
+        (``LimitViolation``): the firmware's other verbs may move the arm past the
+        limits and the hold. A line whose outcome is ambiguous is not repeated: ProtocolError.
         """
         line = rapl.check_command_text(text)
-        verb, args = rapl.split_command(line)
+        verb, args = _known_verb(line)
         if verb in rapl.CONTINUOUS_VERBS:
             raise LimitViolation(f"crsplus: {verb} prints until interrupted; the driver does not use it")
         if verb in rapl.MOTION_VERBS or verb in rapl.GRIPPER_VERBS:
@@ -1041,7 +1052,7 @@ class CrsPlusArm(Arm):
         next command.
         """
         line = rapl.check_command_text(text)
-        verb, args = rapl.split_command(line)
+        verb, args = _known_verb(line)
         if verb in rapl.CONTINUOUS_VERBS:
             raise LimitViolation(f"crsplus: {verb} prints until interrupted; the driver does not use it")
         if verb in rapl.MOTION_VERBS or verb in rapl.GRIPPER_VERBS:

@@ -83,6 +83,11 @@ SPEED_QUERY = "SPEED"
 MOTION_VERBS = frozenset({"MA", "MI", "JOINT", "READY"})
 GRIPPER_VERBS = frozenset({"OPEN", "CLOSE", "GRIP"})
 CONTINUOUS_VERBS = frozenset({"W1", "W3", "W5"})
+# Every verb of docs/protocols/crsplus.md. RAPL-II firmware knows more, and some of them
+# move (MOVE, APPRO, DEPART, JOG...): a raw line with any other verb would pass the joint
+# limits and the protective stop by, so the driver refuses it.
+KNOWN_VERBS = MOTION_VERBS | GRIPPER_VERBS | CONTINUOUS_VERBS | frozenset(
+    {NOHELP, "HELP", HOME, SPEED_QUERY, HALT, "LIMP", "NOLIMP", W0, W2, STATUS, CLEAR})
 
 _ANGLE = r"-?[0-9]{1,6}\.[0-9]{2}"
 _ERROR_LINE = re.compile(r"([0-9]{3})-([A-Z][A-Z ]*)\.")
