@@ -437,6 +437,15 @@ class Controller:
                     close_in = False
                     touched = self._creep(features, record)
                     continue
+                if not explored and self._reaching_map_suspect(target):
+                    # A map the target's view contradicts may still put the gripper in sight,
+                    # and adjusting then closes the gap step by step, dock after dock (with the
+                    # cameras knocked, one store took 10, 6 and 3 adjusting steps in three
+                    # docks and never re-learned): look at the arm again before reaching.
+                    self._explore(record)
+                    explored = True
+                    touched = False
+                    continue
                 self._reach_and_grasp(features, result, record)
                 result.reach_attempts += 1
                 if result.ok or result.reach_attempts >= cfg.max_reach_attempts:
