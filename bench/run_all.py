@@ -10,7 +10,9 @@ and jitter, command round trips, e-stop latency to the emulators' wire, control-
 CPU and RSS idle, training and moving; JSON in ``bench/out/daemon.json``) about 4 minutes,
 ``--quick`` about 2.5; ``bench.view_cost`` (the live view and the recording: the daemon's CPU,
 loop lateness p99 and e-stop latency with both off and on, alternating; JSON in
-``bench/out/view_cost.json``) about 5 minutes. The rig experiments (``bench.reaching``, ``bench.adaptation``, ...) run
+``bench/out/view_cost.json``) about 5 minutes; ``bench.device_loss`` (how soon a device lost
+during a job that leaves it alone is noticed, 10 trials of each; JSON in
+``bench/out/device_loss.json``) about 2 minutes. The rig experiments (``bench.reaching``, ``bench.adaptation``, ...) run
 under ``bench.report``.
 """
 
@@ -21,7 +23,7 @@ import sys
 import time
 
 BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt", "bench.vision", "bench.nets",
-           "bench.zenoh_rtt", "bench.daemon", "bench.view_cost")
+           "bench.zenoh_rtt", "bench.daemon", "bench.view_cost", "bench.device_loss")
 
 
 def main(argv: list[str] | None = None) -> int:

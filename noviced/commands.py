@@ -46,7 +46,7 @@ ERROR_TEXT = {
     "out_of_range": "an argument is outside its range; nothing moved",
     "busy": "another job is queued or running",
     "estopped": "the robot is e-stopped (or the job was stopped by the e-stop)",
-    "device_down": "a device does not answer; the daemon retries it with backoff",
+    "device_down": "a device does not answer (or stopped answering during the job); the daemon retries it with backoff",
     "device": "a device failed during the job",
     "fault": "a device's latched fault (a bumper stop, an arm collision stop) blocks motion until reset",
     "cancelled": "the job was cancelled",

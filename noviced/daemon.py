@@ -324,12 +324,20 @@ class Daemon:
             if self.estopped:  # stopped while it was queued
                 raise CommandError("estopped", f"{job.name} was stopped by the e-stop before it started")
             self._need_devices()
+            losses = self.devices.losses
             try:
                 result = work(job.args, progress)
             except Exception as exc:
+                if isinstance(exc, (MotionInhibited, DeviceError)) and self.devices.losses != losses and not (
+                        self.estopped or job.cancel_requested):
+                    # The lost device's hold refused the job's next motion, or the other
+                    # device answered the stop of its motion (the CRS's 023 MOTION HALTED).
+                    raise self._lost_device_error(job) from exc
                 raise self._job_error(job, exc) from exc
             if self.estopped:  # a stop ends a platform move normally: the job did not finish
                 raise CommandError("estopped", f"{job.name} was stopped by the e-stop")
+            if self.devices.losses != losses:  # so does the stop of a device lost during it
+                raise self._lost_device_error(job)
             return result
         finally:
             with self._cancel_lock:
@@ -341,6 +349,12 @@ class Daemon:
                 self.devices.stop_all()
             if cancel_hold is not None:
                 self.devices.release(cancel_hold)
+
+    def _lost_device_error(self, job: Job) -> CommandError:
+        states = self.devices.as_dict()
+        lost = "; ".join(f"{name}: {states[name].get('error')}" for name in self.devices.down()) or \
+            "a device that is back now"
+        return CommandError("device_down", f"{job.name} was stopped: a device went down during it ({lost})")
 
     def _job_error(self, job: Job, exc: Exception) -> CommandError:
         # The hold refusing the job's next motion is how a stop ends it: not worth repeating.

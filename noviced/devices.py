@@ -1,13 +1,17 @@
 """The daemon's devices under supervision: opening the platform, the arm and the stereo
 cameras from their configuration sections through the backend registry (``drivers.registry``:
 the section's ``interface`` picks the driver, a virtual one included), retrying with
-exponential backoff until each answers; one
-supervisor thread that keeps the platform's odometry and status and the arm's encoder
-joints fresh (the serial round trips happen here, never on the control loop), notices a
-device that stops answering, stops the other one (the robot never moves half-controlled),
-reports it down with the reason and the next retry, and brings it back by probing with
-backoff — the drivers reopen their port on the next call. The arm's encoders are read
-only between jobs: at 9600 baud a W2 read takes ~0.1 s of the line a job needs.
+exponential backoff until each answers; two
+supervisor threads, one per serial line (the platform's, with the cameras; the arm's), so
+that an exchange stuck on one line never delays the other's: they keep the platform's
+odometry and status and the arm's encoder joints fresh (the serial round trips happen
+here, never on the control loop), notice a device that stops answering, stop the other one
+(the robot never moves half-controlled), report it down with the reason and the next
+retry, and bring it back by probing with backoff — the drivers reopen their port on the
+next call. The arm's encoders are read only between jobs: at 9600 baud a W2 read takes
+~0.1 s of the line a job needs. During a job that leaves the arm alone (a platform move),
+a short STATUS probe whenever its line has been quiet for ``ARM_QUIET_S`` finds an arm
+unplugged within a second, not at the job's end.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ BACKOFF_FIRST_S = 0.5
 BACKOFF_MAX_S = 30.0
 STATUS_EVERY_S = 1.0  # the platform's status (faults, battery) between odometry reads
 ARM_ACTUAL_EVERY_S = 1.0  # the arm's encoders, between jobs
+ARM_QUIET_S = 0.5  # during a job, the arm's line this long without a prompt or a motion: probe it
+ARM_TICK_S = 0.1  # the arm's supervisor looks this often
 
 
 def backoff_s(failures: int, first_s: float = BACKOFF_FIRST_S, max_s: float = BACKOFF_MAX_S) -> float:
@@ -97,8 +103,9 @@ class Devices:
         self.camera_report_lock = threading.Lock()
         self._lock = threading.Lock()
         self._wake = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._threads: list[threading.Thread] = []
         self._closed = threading.Event()
+        self.losses = 0  # devices that went down, ever (a job that saw this change lost one)
 
     # -- opening ----------------------------------------------------------------------------
     def open(self, stop: threading.Event, say: Callable[[str], None] = lambda _: None) -> bool:
@@ -189,8 +196,8 @@ class Devices:
     def close(self) -> None:
         self._closed.set()
         self._wake.set()
-        if self._thread is not None:
-            self._thread.join(10.0)
+        for thread in self._threads:
+            thread.join(10.0)
         for device in (self.cameras, self.arm, self.base):
             if device is None:
                 continue
@@ -201,11 +208,13 @@ class Devices:
 
     # -- supervision --------------------------------------------------------------------------
     def start(self, idle: Callable[[], bool], period_s: float) -> None:
-        """Start the supervisor thread; ``idle()`` says no job is running (the arm's encoders
+        """Start the supervisor threads; ``idle()`` says no job is running (the arm's encoders
         are read only then)."""
-        self._thread = threading.Thread(target=self._supervise, args=(idle, period_s),
-                                        name="noviced-devices", daemon=True)
-        self._thread.start()
+        self._threads = [
+            threading.Thread(target=self._supervise, args=(period_s,), name="noviced-devices", daemon=True),
+            threading.Thread(target=self._supervise_arm, args=(idle,), name="noviced-arm-watch", daemon=True)]
+        for thread in self._threads:
+            thread.start()
 
     def check_soon(self) -> None:
         """Probe now (a job just failed on a device: find out which, and whether it is back)."""
@@ -223,24 +232,39 @@ class Devices:
         with self._lock:
             return {name: state.as_dict() for name, state in self.states.items()}
 
-    def _supervise(self, idle: Callable[[], bool], period_s: float) -> None:
-        status_due = arm_due = 0.0
-        was_idle = False
+    def _supervise(self, period_s: float) -> None:
+        status_due = 0.0
         while not self._closed.is_set():
             now = time.monotonic()
             self._probe("base", self._read_base_odometry)
             if now >= status_due:
                 status_due = now + STATUS_EVERY_S
                 self._probe("base", self._read_base_status)
-            is_idle = idle()
-            # Right after a job, then every second while idle; a down arm on its backoff.
-            if not self.states["arm"].up or (is_idle and (now >= arm_due or not was_idle)):
-                arm_due = now + ARM_ACTUAL_EVERY_S
-                self._probe("arm", self._read_arm_actual)
-            was_idle = is_idle
             self._watch_cameras()
             self._wake.wait(period_s)
             self._wake.clear()
+
+    def _supervise_arm(self, idle: Callable[[], bool]) -> None:
+        actual_due = 0.0
+        was_idle = False
+        prompts, heard = -1, time.monotonic()  # the line's prompt count, and when it last grew
+        while not self._closed.is_set():
+            now = time.monotonic()
+            is_idle = idle()
+            if not self.states["arm"].up or (is_idle and (now >= actual_due or not was_idle)):
+                # Right after a job, then every second while idle; a down arm on its backoff.
+                actual_due = now + ARM_ACTUAL_EVERY_S
+                self._probe("arm", self._read_arm_actual)
+            elif not is_idle and self.arm is not None:
+                count = self.arm.link_stats().frames_received
+                if count != prompts:
+                    prompts, heard = count, now
+                # A motion under way has no prompt until it ends: its own wait watches the line.
+                elif now - max(heard, self.arm.settled_since()) >= ARM_QUIET_S:
+                    self._probe("arm", self._read_arm_status)
+                    heard = time.monotonic()
+            was_idle = is_idle
+            self._closed.wait(ARM_TICK_S)
 
     def _due(self, name: str) -> bool:
         state = self.states[name]
@@ -273,6 +297,10 @@ class Devices:
         actual = self.arm.actual()
         self.arm_actual_deg, self.arm_actual_time = actual, time.time()
 
+    def _read_arm_status(self) -> None:
+        assert self.arm is not None
+        self.arm.status()
+
     def _watch_cameras(self) -> None:
         if self.cameras is None:
             return
@@ -304,6 +332,8 @@ class Devices:
         with self._lock:
             state = self.states[name]
             first = state.up
+            if first:
+                self.losses += 1
             if state.up or time.monotonic() >= state.next_retry:
                 state.went_down(error)
             retry = state.next_retry - time.monotonic()

@@ -22,6 +22,7 @@ from typing import Any
 
 import pytest
 
+from bench import device_loss
 from harness import DaemonProcess, RigClient, free_port
 from harness.daemon import auth_config
 from noviced.bus import Client
@@ -235,6 +236,30 @@ def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes
     back = _wait_for_device(client, "arm", "up", 40)
     assert back["phase"] == "ready" and back["held"] is None, back
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
+
+
+def test_a_device_lost_during_a_job_that_leaves_it_alone_is_noticed_and_the_job_stops_short(tmp_path):
+    """Issue 15: the arm unplugged while a move drives the platform (its line quiet: no encoder
+    reads during a job), the platform unplugged while the arm swings, at time scale 1. The
+    daemon notices while the job runs, stops it (``device_down``, naming the device) and holds
+    motion; the device the job used stops well short of the job's goal. How soon is
+    ``bench.device_loss``'s figure (over 10 trials each)."""
+    daemon = device_loss.sim_daemon(tmp_path)
+    try:
+        daemon.wait_ready()
+        for lost, line, verb, args in device_loss.CASES:
+            row = device_loss.trial(daemon, lost, line, verb, args)
+            print(f"\n{lost} lost during {verb}:", row)
+            assert row["job_ok"] is False and row["code"] == "device_down", row
+            assert f"({lost}: " in row["message"] and f"the {lost} being down" in row["held"], row
+            if verb == "move":
+                assert row["moved_before_mm"] > 50.0, row  # it was under way
+                assert row["moved_before_mm"] + row["moved_after_mm"] < 0.5 * abs(args["mm"]), row
+            else:
+                assert row["swung_before_deg"] > 10.0, row
+                assert row["swung_before_deg"] + row["swung_after_deg"] < 0.75 * abs(args["deg"][0]), row
+    finally:
+        daemon.close()
 
 
 def test_a_stalled_or_missing_camera_is_reported_and_its_stale_frame_never_shown(daemon):

@@ -4,6 +4,7 @@ an exponential backoff, and an error reply from a device that answered is not a 
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Any
@@ -11,9 +12,9 @@ from typing import Any
 import pytest
 
 from drivers import DeviceError, Disconnected
-from drivers.interfaces import BaseStatus, Odometry
+from drivers.interfaces import ArmStatus, BaseStatus, LinkStats, Odometry
 from noviced import config as configuration
-from noviced.devices import BACKOFF_MAX_S, Devices, DeviceState, answered, backoff_s
+from noviced.devices import ARM_QUIET_S, BACKOFF_MAX_S, Devices, DeviceState, answered, backoff_s
 
 
 class Holdable:
@@ -54,6 +55,8 @@ class FakeArm(Holdable):
     def __init__(self) -> None:
         self.halts = 0
         self.reads = 0
+        self.status_probes = 0
+        self.prompts = 0  # what a job's own exchanges with the arm add to its line's count
         self.failure: Exception | None = None
 
     def actual(self) -> list[float]:
@@ -61,6 +64,19 @@ class FakeArm(Holdable):
         if self.failure is not None:
             raise self.failure
         return [1.0, 90.0, 0.0, 0.0, 0.0]
+
+    def status(self) -> ArmStatus:
+        self.status_probes += 1
+        if self.failure is not None:
+            raise self.failure
+        self.prompts += 1
+        return ArmStatus(last_error=0, speed_pct=50, homed=True, done=(True,) * 5, limp=(False,) * 5)
+
+    def link_stats(self) -> LinkStats:
+        return LinkStats(frames_received=self.prompts)
+
+    def settled_since(self) -> float:
+        return -math.inf
 
     def halt(self) -> None:
         self.halts += 1
@@ -154,6 +170,45 @@ def test_an_arm_error_reply_keeps_it_up_and_encoders_are_read_only_between_jobs(
     assert arm.reads == reads
     idle.set()
     assert _until(lambda: arm.reads > reads, 2.0)  # right after the job
+
+
+def test_during_a_job_a_quiet_arm_line_is_probed_and_a_busy_one_left_alone(supervised):
+    devices, idle = supervised
+    arm = devices.arm
+    idle.clear()
+    time.sleep(2 * ARM_QUIET_S)
+    assert arm.status_probes >= 1  # the job leaves the arm alone: a STATUS now and then
+    stop = threading.Event()
+
+    def job_using_the_arm() -> None:
+        while not stop.wait(ARM_QUIET_S / 5):
+            arm.prompts += 1
+
+    user = threading.Thread(target=job_using_the_arm)
+    user.start()
+    try:
+        time.sleep(0.2)
+        probes = arm.status_probes
+        time.sleep(3 * ARM_QUIET_S)
+        assert arm.status_probes == probes  # its prompts say it answers: not one probe more
+    finally:
+        stop.set()
+        user.join()
+    idle.set()
+
+
+def test_an_arm_lost_during_a_job_that_leaves_it_alone_is_noticed_and_stops_the_platform(supervised):
+    devices, idle = supervised
+    arm, base = devices.arm, devices.base
+    idle.clear()  # a platform job runs: no encoder reads
+    time.sleep(2 * ARM_QUIET_S)
+    assert devices.down() == [] and arm.reads <= 1
+    losses = devices.losses
+    arm.failure = Disconnected("crsplus: port gone")
+    assert _until(lambda: devices.down() == ["arm"], 4 * ARM_QUIET_S)
+    assert devices.losses == losses + 1
+    assert _until(lambda: base.stops == 1) and base.inhibited == "the arm being down"
+    idle.set()
 
 
 def test_a_lost_base_halts_the_arm(supervised):
