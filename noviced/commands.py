@@ -130,6 +130,7 @@ class Verb:
     args: tuple[Arg, ...] = ()
     errors: tuple[str, ...] = ()  # beyond BUS_ERRORS (and JOB_ERRORS for jobs)
     any_payload: bool = False  # acted on whatever the payload (the e-stop)
+    urgent: bool = False  # run as the query arrives, ahead of every queued command (the e-stop)
     timeout_s: float = 30.0  # the client's default wait for the final reply, wall seconds
 
     def error_codes(self) -> tuple[str, ...]:
@@ -151,7 +152,7 @@ VERBS: tuple[Verb, ...] = (
     Verb("config", "the running configuration", "inline"),
     Verb("save", "store the networks now", "inline", errors=("device_down",)),
     Verb("stop", "e-stop: the platform and the arm stop now; every motion is refused until reset", "inline",
-         any_payload=True),
+         any_payload=True, urgent=True),
     Verb("reset", "clear the e-stop and the devices' latched faults (a bumper stop, an arm collision stop)",
          "inline", errors=("busy", "device")),
     Verb("cancel", "stop the queued or running job (motion stops; the job ends as cancelled)", "inline",

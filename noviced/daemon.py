@@ -12,8 +12,10 @@ on the loop) and sends ``WATCHDOG=1``; ``state/vision`` and the annotated
 ``camera/{left,right}`` frames come from their own thread (``noviced.feeds``).
 
 Commands are the command table's (``noviced.commands``: arguments, roles, error codes): the
-inline verbs answer on the bus's dispatcher (``stop`` holds both devices and stops them,
-pre-empting any job, until ``reset``, which also clears the devices' latched faults); the
+inline verbs answer in order on the bus's inline thread, except ``stop``, which runs on the
+dispatcher as it arrives, ahead of them all (it holds both devices and stops them, pre-empting
+any job and any exchange on the lines, until ``reset``, which also clears the devices'
+latched faults); the
 jobs run one at a time on the job runner (``noviced.jobs``), every argument checked before
 anything is queued, none while a device is down; ``cancel`` ends the running one. Their
 records are at ``job/<id>``. Zenoh user/password authentication with commander and observer
@@ -270,7 +272,8 @@ class Daemon:
             raise DaemonError(f"the daemon's verbs do not match the command table: {sorted(served)} "
                               f"against {sorted(declared)}")
         for name, handler in inline.items():
-            self.bus.serve(name, self._inline(declared[name], handler), any_payload=declared[name].any_payload)
+            verb = declared[name]
+            self.bus.serve(name, self._inline(verb, handler), any_payload=verb.any_payload, urgent=verb.urgent)
         for name, work in jobs.items():
             self.bus.serve(name, self._job(name, work), worker=True)
         self.bus.serve_records("job", self._job_record)

@@ -449,15 +449,9 @@ def test_close_finishes_an_inline_command_and_refuses_the_queued_one(default_zen
 
         bus.serve("slow", slow)
         bus.serve("job", lambda args, reply: {}, worker=True)
-        # Both from one session, so one link: the second query waits behind the inline handler
-        # on the dispatcher's thread. get() returns once a query is handed to the link.
         session = default_zenoh.open(endpoint)
         slow_replies = session.get(f"novice/{ROBOT}/cmd/slow")
         assert started.wait(3.0)
-        queued_replies = session.get(f"novice/{ROBOT}/cmd/job")
-        # The inline handler runs until released, so the queued query has all the time a loaded
-        # machine needs to reach the daemon's socket; close() is then under way before it ends.
-        time.sleep(0.5)
         closer = threading.Thread(target=bus.close)
         closer.start()
 
@@ -469,6 +463,9 @@ def test_close_finishes_an_inline_command_and_refuses_the_queued_one(default_zen
             return False
 
         assert wait_for(closed, 5.0)
+        # A command that comes while close() waits for the inline handler is refused.
+        queued_replies = session.get(f"novice/{ROBOT}/cmd/job")
+        time.sleep(0.5)  # all the time a loaded machine needs to bring it to the daemon
         assert closer.is_alive()  # waiting for the inline handler
         release.set()
         closer.join(15.0)
@@ -484,6 +481,44 @@ def test_close_finishes_an_inline_command_and_refuses_the_queued_one(default_zen
         assert decoded(slow_replies) == [{"ok": True, "late": True}]
         [refused] = decoded(queued_replies)
         assert refused["ok"] is False and refused["error"]["code"] == "shutting_down", refused
+
+
+def test_an_inline_handler_delays_neither_the_urgent_verb_nor_a_job_on_the_same_link(default_zenoh) -> None:
+    """The dispatcher hands inline commands to their thread: the e-stop (urgent) and a job
+    from the same session are answered while a slow inline command still runs, and a second
+    inline command waits its turn behind the first."""
+    bus, endpoint = open_bus(max_inline_queued=2)
+    with closing(bus):
+        started, release = threading.Event(), threading.Event()
+
+        def slow(args: dict, reply: Callable[[dict], None]) -> dict:
+            started.set()
+            release.wait(20.0)
+            return {"slow": True}
+
+        bus.serve("slow", slow)
+        bus.serve("quick", lambda args, reply: {"quick": True})
+        bus.serve("stop", lambda args, reply: {"stopped": not release.is_set()}, urgent=True)
+        bus.serve("job", lambda args, reply: {"job": not release.is_set()}, worker=True)
+        session = default_zenoh.open(endpoint)  # one session: one link for every query below
+        slow_replies = session.get(f"novice/{ROBOT}/cmd/slow")
+        assert started.wait(3.0)
+        quick_replies = session.get(f"novice/{ROBOT}/cmd/quick")
+        stop_replies = session.get(f"novice/{ROBOT}/cmd/stop")
+        job_replies = session.get(f"novice/{ROBOT}/cmd/job")
+        try:
+            for replies, key in ((stop_replies, "stopped"), (job_replies, "job")):
+                [reply] = list(replies)
+                assert json.loads(reply.ok.payload.to_bytes()) == {"ok": True, key: True}
+            # Two inline commands wait (slow, quick): a third is refused, not queued without end.
+            [refused] = list(session.get(f"novice/{ROBOT}/cmd/quick"))
+            assert json.loads(refused.err.payload.to_bytes())["error"]["code"] == "overloaded"
+        finally:
+            release.set()
+        assert [json.loads(r.ok.payload.to_bytes()) for r in quick_replies] == [{"ok": True, "quick": True}]
+        assert [json.loads(r.ok.payload.to_bytes()) for r in slow_replies] == [{"ok": True, "slow": True}]
+        with pytest.raises(BusConfigError, match="urgent"):
+            bus.serve("both", lambda args, reply: {}, urgent=True, worker=True)
 
 
 def test_close_is_idempotent_and_final(bus_client: tuple[Bus, Client]) -> None:

@@ -238,6 +238,67 @@ def test_halt_when_idle_sends_halt(rig: Rig, arm: CrsPlusArm) -> None:
     assert rig.model.commanded_deg() == READY
 
 
+def test_an_idle_halt_goes_out_ahead_of_the_exchange_on_the_line(rig: Rig, arm: CrsPlusArm) -> None:
+    """Issue 15: a halt does not wait for the read another thread has on the line (W2, about
+    0.1 s at 9600 baud): its Ctrl-C goes out at once (the controller, busy printing, acts on
+    it as soon as the print ends, doc 2.1; a motion it would have halted at once), the read
+    still succeeds, and the HALT line follows once the line is free. Before, the halt waited
+    for the line and sent only the HALT line."""
+    spans: list[tuple[float, float]] = []
+    reading = threading.Event()
+
+    def reads() -> None:
+        while not reading.is_set():
+            started = time.monotonic()
+            arm.position(actual=True)
+            spans.append((started, time.monotonic()))
+
+    reader = threading.Thread(target=reads, name="test-reads")
+    reader.start()
+    try:
+        time.sleep(0.35)  # a few reads in, one in flight
+        called = time.monotonic()
+        arm.halt()
+    finally:
+        reading.set()
+        reader.join(10)
+    receipts = [(t, how) for t, how in rig.emu.halt_receipts if t >= called]
+    assert receipts and receipts[0][1] == "ctrl-c idle", receipts
+    assert any(start < called < end for start, end in spans), "a read was in flight"
+    assert rig.emu.commands_executed["HALT"] == 1  # the controller's word, after the read
+    assert _close_to(arm.actual(), READY, 0.25)
+
+
+def test_a_halt_while_a_motion_is_typed_or_starting_leaves_the_arm_still(rig: Rig, arm: CrsPlusArm) -> None:
+    """The halt's Ctrl-C may land while the driver types a motion line: the line is then
+    discarded and never typed again (no CR goes out after the halt), or the motion has
+    started and is halted at once. Either way the motion ends in 023 and the arm stands."""
+    arm.set_speed(20)
+    for offset_s in (0.0, 0.004, 0.008, 0.015, 0.03, 0.06):
+        outcome: dict[str, BaseException | None] = {}
+
+        def move(outcome: dict[str, BaseException | None] = outcome) -> None:
+            try:
+                arm.move_to([60.0, 80.0, -10.0, 0.0, 0.0])
+                outcome["error"] = None
+            except BaseException as exc:  # noqa: BLE001 - handed to the test thread
+                outcome["error"] = exc
+
+        started = rig.emu.motions_started
+        mover = threading.Thread(target=move, name="test-move")
+        mover.start()
+        time.sleep(offset_s)
+        arm.halt()
+        mover.join(10)
+        error = outcome["error"]
+        assert isinstance(error, DeviceError) and error.code == 23, (offset_s, error)
+        assert rig.emu.motions_started - started <= 1, offset_s
+        time.sleep(0.1)
+        assert not rig.model.moving(), offset_s
+        assert rig.model.link_deg()[0] < 30.0, (offset_s, rig.model.link_deg())  # well short of 60
+        arm.move_to(READY)
+
+
 def test_halt_from_another_thread_stops_a_long_move(rig: Rig, arm: CrsPlusArm) -> None:
     arm.set_speed(10)  # 170 deg of waist at 9 deg/s: 28 s of robot time, 1.4 s of wall time
     outcome: dict[str, BaseException | None] = {}

@@ -434,6 +434,10 @@ class CrsPlusArm(Arm):
         if not is_status:
             self._known_last_error = None
         with self._write_lock:
+            if kind in (_Kind.MOTION, _Kind.GRIPPER) and self._halt_requested.is_set():
+                # A halt came while the line was typed: its Ctrl-C discards the line, no CR.
+                self._needs_resync = True
+                return _Attempt(sent=False, maybe_ran=False, reply=None, data=b"")
             self._live_port().write(rapl.CR)
             self._bytes_sent += 1
             if kind in (_Kind.MOTION, _Kind.GRIPPER):
@@ -880,18 +884,28 @@ class CrsPlusArm(Arm):
         self._call(run)
 
     def _halt(self) -> None:
+        if self._closed:
+            raise Disconnected("crsplus: driver closed")
+        # Ctrl-C stops all motion at once and discards a line being typed, moving or idle
+        # (docs/protocols/crsplus.md 2.2, 2.3), so it goes out now, ahead of any exchange in
+        # flight and without its lock: a motion being typed is then never sent (_attempt
+        # checks the request before the CR), one that runs is halted. Idempotent, so a lost
+        # or overrun copy is harmless. Its echo is cleared by the next exchange's resync.
+        self._halt_requested.set()
+        self._needs_resync = True
+        try:
+            self._write(rapl.CTRL_C * 3)
+        except (DriverError, serial.SerialException, OSError) as exc:
+            log.warning("crsplus: could not send Ctrl-C: %s", exc)
         while True:
             if self._closed:
                 raise Disconnected("crsplus: driver closed")
             if self._motion_active:
-                # The moving thread holds the lock and waits for its prompt: stop the
-                # arm now. Ctrl-C is idempotent, so a lost or overrun copy is harmless.
-                self._halt_requested.set()
-                try:
-                    self._write(rapl.CTRL_C * 3)
-                except (DriverError, serial.SerialException, OSError) as exc:
-                    log.warning("crsplus: could not send Ctrl-C: %s", exc)
+                # The moving thread holds the lock and waits for its prompt: it sees the
+                # 023 and ends the request (its resync sends Ctrl-C again if need be).
                 return
+            # Idle: the HALT line too, once the line is free (the controller's own word
+            # that nothing moves; it also ends the request).
             if self._lock.acquire(timeout=0.01):
                 try:
                     self._ensure_open()

@@ -1,12 +1,19 @@
 """The daemon's side of the bus: ``Bus`` (publishers, the command queryable with its reply
-envelope and worker threads, job records, the liveliness token, and the taps through which
-the recorder and the live view see every publication and every command) and ``Replies``,
-the reply channel a command handler gets."""
+envelope, its inline thread and worker threads, job records, the liveliness token, and the
+taps through which the recorder and the live view see every publication and every command)
+and ``Replies``, the reply channel a command handler gets.
+
+Zenoh calls the command queryable's callback on the thread that reads the querier's link,
+and the next query on that link waits until the callback returns. So the callback only
+parses, refuses what is malformed, and hands the command on: to a worker thread (jobs), to
+the one inline thread (short commands, in order), or, for an *urgent* verb (the e-stop),
+runs it there and then, so that nothing another handler does can delay it."""
 
 from __future__ import annotations
 
 import json
 import logging
+import queue
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -101,6 +108,10 @@ class _Verb:
     handler: Handler
     worker: bool
     any_payload: bool = False
+    urgent: bool = False
+
+
+_INLINE_DONE = None  # the inline thread's last item
 
 
 class Bus:
@@ -121,6 +132,7 @@ class Bus:
         connect: str | Sequence[str] = (),
         auth: BusAuth | None = None,
         max_workers: int = 8,
+        max_inline_queued: int = 64,
         close_grace: float = 5.0,
     ) -> None:
         self.robot = robot
@@ -129,6 +141,7 @@ class Bus:
             listen = [DEFAULT_ENDPOINT] if mode == "router" else []
         config = zenoh_config(mode, listen, connect, auth, robot=robot)
         self._max_workers = max_workers
+        self._max_inline_queued = max_inline_queued
         self._close_grace = close_grace
         self._lock = threading.Lock()  # verbs, workers, running count, closed flag
         self._idle = threading.Condition(self._lock)  # signalled when a command finishes
@@ -139,18 +152,23 @@ class Bus:
         self._verbs: dict[str, _Verb] = {}
         self._records: dict[str, zenoh.Queryable] = {}
         self._workers: set[threading.Thread] = set()
+        self._inline: queue.SimpleQueue[tuple[zenoh.Query, str, Handler, dict, float] | None] = queue.SimpleQueue()
+        self._inline_queued = 0  # commands handed to the inline thread and not finished
+        self._inline_thread = threading.Thread(target=self._run_inline, name="bus-inline", daemon=True)
         self._publishers: dict[tuple[str, str], zenoh.Publisher] = {}
         self._closed = False
         self._local = threading.local()  # marks threads running a handler
         self._publication_taps: tuple[PublicationTap, ...] = ()  # replaced whole: read without a lock
         self._command_taps: tuple[CommandTap, ...] = ()
         self._session = _open(config, f"{mode}, listen={list(listen)}, connect={list(connect)}")
+        self._inline_thread.start()
         try:
             self._cmd_prefix = f"{self.prefix}/cmd/"
             self._queryable = self._session.declare_queryable(
                 f"{self.prefix}/cmd/*", self._on_query)
             self._token = self._session.liveliness().declare_token(f"{self.prefix}/alive")
         except BaseException:
+            self._inline.put(_INLINE_DONE)
             self._session.close()
             raise
         log.info("bus open: %s mode, robot %r, listen %s, connect %s",
@@ -248,24 +266,30 @@ class Bus:
 
     # --- commands ---------------------------------------------------------------------------
 
-    def serve(self, verb: str, handler: Handler, *, worker: bool = False, any_payload: bool = False) -> None:
+    def serve(self, verb: str, handler: Handler, *, worker: bool = False, urgent: bool = False,
+              any_payload: bool = False) -> None:
         """Answer ``novice/<robot>/cmd/<verb>`` with ``handler(args, reply) -> dict | None``.
 
         ``reply(dict)`` sends a progress reply; the returned dict is the final reply (None
-        means ``{}``). ``worker=False`` runs the handler on the command dispatcher's thread
-        (keep it short: it holds up every other command); ``worker=True`` gives each call its
-        own thread, for jobs that take seconds or more. ``any_payload=True``: a payload that
-        is not a JSON object is logged and the handler runs with no arguments (the e-stop:
-        a garbled stop must still stop).
+        means ``{}``). By default the handler runs on the bus's one inline thread, in the
+        order the commands came (keep it short: it holds up the other inline commands; past
+        ``max_inline_queued`` waiting, a command is refused ``overloaded``). ``worker=True``
+        gives each call its own thread, for jobs that take seconds or more. ``urgent=True``
+        runs it on the dispatcher itself, as the query arrives, ahead of everything queued
+        (the e-stop: it must be quick, and never wait for a lock another handler holds).
+        ``any_payload=True``: a payload that is not a JSON object is logged and the handler
+        runs with no arguments (the e-stop: a garbled stop must still stop).
         """
         if not isinstance(verb, str) or not _CHUNK.fullmatch(verb):
             raise BusConfigError(f"verb {verb!r}: use letters, digits, '_', '.', '-'")
+        if urgent and worker:
+            raise BusConfigError(f"verb {verb!r}: urgent runs on the dispatcher, not on a worker")
         with self._lock:
             if self._closed:
                 raise BusClosed("bus is closed")
             if verb in self._verbs:
                 raise BusConfigError(f"verb {verb!r} is already served")
-            self._verbs[verb] = _Verb(handler, worker, any_payload)
+            self._verbs[verb] = _Verb(handler, worker, any_payload, urgent)
 
     def serve_records(self, kind: str, lookup: Lookup) -> None:
         """Answer a get on ``novice/<robot>/<kind>/<id>`` with one reply, ``{"ok": true,
@@ -332,6 +356,8 @@ class Bus:
                     refusal = _error("shutting_down", "the daemon is closing its bus")
                 elif entry.worker and len(self._workers) >= self._max_workers:
                     refusal = _error("overloaded", f"{self._max_workers} commands already running")
+                elif not (entry.worker or entry.urgent) and self._inline_queued >= self._max_inline_queued:
+                    refusal = _error("overloaded", f"{self._max_inline_queued} short commands already waiting")
                 else:
                     refusal = None
                     self._running += 1
@@ -342,9 +368,13 @@ class Bus:
                         self._workers.add(thread)
                         thread.start()
                         handed_over = True
+                    elif not entry.urgent:
+                        self._inline_queued += 1
+                        self._inline.put((query, verb, entry.handler, args, received))
+                        handed_over = True
             if refusal is not None:
                 self._answer(query, verb, refusal, received)
-            elif not entry.worker:
+            elif entry.urgent:
                 try:
                     self._run(query, verb, entry.handler, args, received)
                 finally:
@@ -377,6 +407,19 @@ class Bus:
         if not isinstance(args, dict):
             return f"arguments must be a JSON object, got {type(args).__name__}"
         return args
+
+    def _run_inline(self) -> None:
+        while (item := self._inline.get()) is not _INLINE_DONE:
+            query, verb, handler, args, received = item
+            try:
+                self._run(query, verb, handler, args, received)
+            except Exception:
+                log.exception("inline command %s failed", verb)
+            finally:
+                query.drop()
+                with self._lock:
+                    self._inline_queued -= 1
+                self._finished()
 
     def _run_worker(self, query: zenoh.Query, verb: str, handler: Handler, args: dict, received: float) -> None:
         try:
@@ -473,6 +516,8 @@ class Bus:
                 self._idle.wait(max(0.01, _CLOSE_QUIET_S - quiet_s))
             workers = list(self._workers)
         self._queryable.undeclare()
+        self._inline.put(_INLINE_DONE)
+        self._inline_thread.join(max(0.05, deadline - time.monotonic()))
         for queryable in self._records.values():
             queryable.undeclare()
         self._records.clear()
