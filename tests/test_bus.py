@@ -32,6 +32,7 @@ from noviced.bus import (
     access_control_rules,
     zenoh_config,
 )
+from noviced.bus.server import CommandRecord
 
 ROBOT = "testbot"
 
@@ -519,6 +520,43 @@ def test_an_inline_handler_delays_neither_the_urgent_verb_nor_a_job_on_the_same_
         assert [json.loads(r.ok.payload.to_bytes()) for r in slow_replies] == [{"ok": True, "slow": True}]
         with pytest.raises(BusConfigError, match="urgent"):
             bus.serve("both", lambda args, reply: {}, urgent=True, worker=True)
+
+
+def test_the_urgent_verb_is_answered_while_the_other_commands_queue_up_behind_a_busy_dispatcher(
+        default_zenoh) -> None:
+    """The e-stop's queryable is its own: with the command queryable's thread held up (here a
+    command tap that blocks on a refusal, standing in for a backlog of junk queries from a
+    flooding client), a stop from another session still runs and answers at once."""
+    bus, endpoint = open_bus()
+    with closing(bus):
+        jammed, release = threading.Event(), threading.Event()
+
+        def tap(record: CommandRecord) -> None:
+            if record.verb == "jam":
+                jammed.set()
+                release.wait(20.0)
+
+        bus.add_command_tap(tap)
+        stops: list[float] = []
+        bus.serve("stop", lambda args, reply: stops.append(time.monotonic()) or {"stopped": True}, urgent=True)
+        rogue, operator = default_zenoh.open(endpoint), default_zenoh.open(endpoint)
+        try:
+            jam = rogue.get(f"novice/{ROBOT}/cmd/jam")  # unknown verb: refused, then the tap holds on
+            assert jammed.wait(3.0)
+            backlog = [rogue.get(f"novice/{ROBOT}/cmd/no_such_{k}") for k in range(20)]
+            # Unconsolidated, as noviced's client asks: a reply is handed over as it comes, not
+            # held until every queryable the query reached (the catch-all too) has let it go.
+            stop = operator.get(f"novice/{ROBOT}/cmd/stop", consolidation=zenoh.ConsolidationMode.NONE)
+            reply = stop.recv()
+            assert json.loads(reply.ok.payload.to_bytes()) == {"ok": True, "stopped": True}
+            assert stops and not release.is_set()
+        finally:
+            release.set()
+        for replies in (jam, *backlog):
+            [refused] = list(replies)
+            assert json.loads(refused.err.payload.to_bytes())["error"]["code"] == "unknown_verb"
+        assert len(list(stop)) == 0  # one reply in all: the catch-all did not answer the stop too
+        assert len(stops) == 1
 
 
 def test_close_is_idempotent_and_final(bus_client: tuple[Bus, Client]) -> None:

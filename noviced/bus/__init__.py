@@ -42,11 +42,14 @@ unknown verbs would also answer known ones.
 
 Threads. zenoh-python runs each entity's Python callback on one Python thread of its own
 (named ``Thread-N (pyo3-closure)``, started at declaration, ended by undeclare or session
-close). All inline handlers therefore run one at a time on the command queryable's thread: a
-slow inline handler delays every other command, ``stop`` included. Long commands must be
-served with ``worker=True``: each call then runs on its own thread (``bus-cmd-<verb>``) and the
-dispatcher is free at once. ``Bus.close()`` waits for the commands in flight, inline or on
-workers (bounded by its grace period), before it closes the session. Zenoh's own runtime
+close), one query after the other. The command queryable's callback therefore only parses
+and hands each command on: inline handlers run one at a time on the bus's inline thread
+(``bus-inline``), so a slow one delays the other inline commands but not the dispatch; long
+commands are served with ``worker=True``, each call on its own thread (``bus-cmd-<verb>``);
+and an ``urgent`` verb (``stop``) has a queryable, so a callback thread, of its own, where it
+runs as its query arrives, behind neither a handler nor a backlog of other queries.
+``Bus.close()`` waits for the commands in flight, inline or on workers (bounded by its grace
+period), before it closes the session. Zenoh's own runtime
 threads are native (Rust) threads, invisible to :mod:`threading`, and belong to a
 process-wide runtime that outlives sessions.
 

@@ -3,11 +3,12 @@ envelope, its inline thread and worker threads, job records, the liveliness toke
 taps through which the recorder and the live view see every publication and every command)
 and ``Replies``, the reply channel a command handler gets.
 
-Zenoh calls the command queryable's callback on the thread that reads the querier's link,
-and the next query on that link waits until the callback returns. So the callback only
-parses, refuses what is malformed, and hands the command on: to a worker thread (jobs), to
-the one inline thread (short commands, in order), or, for an *urgent* verb (the e-stop),
-runs it there and then, so that nothing another handler does can delay it."""
+zenoh-python runs a queryable's callback on one Python thread of its own, one query after
+the other. So the command queryable's callback only parses, refuses what is malformed, and
+hands the command on: to a worker thread (jobs) or to the one inline thread (short commands,
+in order). An *urgent* verb (the e-stop) has a queryable, and so a thread, of its own, and
+runs there as its query arrives: no handler, and no backlog of other queries (a client
+flooding the bus with junk), stands before it."""
 
 from __future__ import annotations
 
@@ -151,6 +152,7 @@ class Bus:
         self._pub_lock = threading.Lock()  # publishers: a put must not race their undeclare
         self._verbs: dict[str, _Verb] = {}
         self._records: dict[str, zenoh.Queryable] = {}
+        self._urgent: dict[str, zenoh.Queryable] = {}  # the urgent verbs' own queryables
         self._workers: set[threading.Thread] = set()
         self._inline: queue.SimpleQueue[tuple[zenoh.Query, str, Handler, dict, float] | None] = queue.SimpleQueue()
         self._inline_queued = 0  # commands handed to the inline thread and not finished
@@ -275,8 +277,9 @@ class Bus:
         order the commands came (keep it short: it holds up the other inline commands; past
         ``max_inline_queued`` waiting, a command is refused ``overloaded``). ``worker=True``
         gives each call its own thread, for jobs that take seconds or more. ``urgent=True``
-        runs it on the dispatcher itself, as the query arrives, ahead of everything queued
-        (the e-stop: it must be quick, and never wait for a lock another handler holds).
+        gives the verb a queryable of its own and runs the handler on its thread as the
+        query arrives, ahead of every other command, queued or not (the e-stop: it must be
+        quick, and never wait for a lock another handler holds).
         ``any_payload=True``: a payload that is not a JSON object is logged and the handler
         runs with no arguments (the e-stop: a garbled stop must still stop).
         """
@@ -289,6 +292,10 @@ class Bus:
                 raise BusClosed("bus is closed")
             if verb in self._verbs:
                 raise BusConfigError(f"verb {verb!r} is already served")
+            if urgent:
+                # Its query reaches the catch-all too, which leaves it to this one.
+                self._urgent[verb] = self._session.declare_queryable(
+                    f"{self._cmd_prefix}{verb}", lambda query: self._on_query(query, urgent=True))
             self._verbs[verb] = _Verb(handler, worker, any_payload, urgent)
 
     def serve_records(self, kind: str, lookup: Lookup) -> None:
@@ -323,9 +330,9 @@ class Bus:
                 raise BusConfigError(f"records {kind!r} are already served")
             self._records[kind] = self._session.declare_queryable(f"{prefix}*", answer)
 
-    def _on_query(self, query: zenoh.Query) -> None:
-        # Runs on zenoh-python's callback thread: never raise out of it, always finish the
-        # query (drop) unless a worker thread took it over.
+    def _on_query(self, query: zenoh.Query, urgent: bool = False) -> None:
+        # Runs on zenoh-python's callback thread (the catch-all's, or an urgent verb's own):
+        # never raise out of it, always finish the query (drop) unless a thread took it over.
         handed_over = False
         received = time.time()
         with self._idle:
@@ -339,6 +346,8 @@ class Bus:
                 return
             with self._lock:
                 entry = self._verbs.get(verb)
+            if (entry is not None and entry.urgent) != urgent:
+                return  # the other queryable answers it
             if entry is None:
                 self._answer(query, verb, _error("unknown_verb", f"unknown verb {verb!r}"), received)
                 return
@@ -516,6 +525,9 @@ class Bus:
                 self._idle.wait(max(0.01, _CLOSE_QUIET_S - quiet_s))
             workers = list(self._workers)
         self._queryable.undeclare()
+        for queryable in self._urgent.values():
+            queryable.undeclare()
+        self._urgent.clear()
         self._inline.put(_INLINE_DONE)
         self._inline_thread.join(max(0.05, deadline - time.monotonic()))
         for queryable in self._records.values():
