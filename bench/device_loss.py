@@ -15,8 +15,9 @@ interface, and reads:
   unplug and the end of the trial (by rig truth), against what the whole job would have moved.
 
 The device is plugged back in and the daemon waits for it before the next trial. Writes
-``bench/out/device_loss.json``; prints the median and the maximum of ``noticed_s`` for each
-case. Nothing is asserted (tests/test_daemon.py runs one trial of each and asserts it).
+``device_loss.json`` (in ``--out``, default ``bench/out``; ``bench.report`` reads it with
+``summarize``); prints the median and the maximum of ``noticed_s`` for each case. Nothing
+is asserted (tests/test_daemon.py runs one trial of each and asserts it).
 """
 
 from __future__ import annotations
@@ -31,10 +32,13 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import harness
 from noviced.bus import Client
+
+if TYPE_CHECKING:
+    from bench.results import Experiment
 
 log = logging.getLogger("bench.device_loss")
 
@@ -130,14 +134,33 @@ def run(trials: int) -> dict[str, Any]:
     return {"settle_s": SETTLE_S, "summary": summary, "rows": rows}
 
 
+def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
+    """The report's view (``bench.report``): how soon each loss was noticed, and the jobs stopped."""
+    from bench.results import Experiment
+
+    exp = Experiment("device_loss", "A device lost during a job that leaves it alone", "— (no daemon in the paper)", [])
+    trials = max(figures["trials"] for figures in raw["summary"].values())
+    exp.basis = (f"no seed (one daemon at time scale 1): {trials} trials of each case, unplugged "
+                 f"{raw['settle_s']:g} s into the job")
+    exp.over = f"1 run (no seed): {trials} trials"
+    for case, figures in raw["summary"].items():
+        exp.add(f"{case}: noticed after, median", [figures["noticed_median_s"]], "s", headline=case.startswith("arm"))
+        exp.add(f"{case}: noticed after, max", [figures["noticed_max_s"]], "s")
+        exp.add(f"{case}: jobs stopped device_down", [figures["jobs_stopped_device_down"]], "jobs", better="higher")
+    exp.notes.append("Target (issue 15): noticed within 1 s, the job stopped.")
+    return exp
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--trials", type=int, default=10, help="trials of each case (default 10)")
+    parser.add_argument("--quick", action="store_true", help="3 trials of each case")
+    parser.add_argument("--out", type=Path, default=OUT, help="where device_loss.json goes (default bench/out)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    result = run(args.trials)
-    OUT.mkdir(exist_ok=True)
-    (OUT / "device_loss.json").write_text(json.dumps(result, indent=2) + "\n")
+    result = run(3 if args.quick else args.trials)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "device_loss.json").write_text(json.dumps(result, indent=2) + "\n")
     for case, figures in result["summary"].items():
         sys.stdout.write(f"{case}: noticed after {figures['noticed_median_s']:.2f} s median, "
                          f"{figures['noticed_max_s']:.2f} s max ({figures['trials']} trials; "

@@ -85,6 +85,8 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("servoing", "bench.servoing", needs_store=True, expected_s=155, full_s=290),
     Spec("reliability", "bench.reliability", needs_store=True, expected_s=90, full_s=490),
     Spec("daemon", "bench.daemon", alone=True, expected_s=140),
+    Spec("estop", "bench.estop", alone=True, expected_s=150, full_s=400),
+    Spec("device_loss", "bench.device_loss", alone=True, expected_s=40, full_s=100),
     Spec("speed", "bench.speed", alone=True, expected_s=2),
 )
 
