@@ -61,22 +61,27 @@ class DaemonProcess:
     """``noviced --config FILE [ARGS]`` in ``workdir``: FILE names ``robot``, listens on a
     free loopback port, stores into ``data_dir`` (when given) and appends ``config_text``.
 
-    ``args`` are the daemon's command line after ``--config`` (``["--sim", "--seed", "3"]``
-    runs it on a rig of its own through ``harness.sim``; ``()`` with ``device_config(info)``
-    in ``config_text`` runs it on a rig already running). Nothing waits here: call
+    With ``router`` (an endpoint) it is a Zenoh client of that router instead, and its
+    ``endpoint`` is the router's. ``args`` are the daemon's command line after ``--config``
+    (``["--sim", "--seed", "3"]`` runs it on a rig of its own through ``harness.sim``; ``()``
+    with ``device_config(info)`` in ``config_text`` runs it on a rig already running). Nothing waits here: call
     ``wait_ready()``. Several may run one after another in one ``workdir`` (the log is
     appended to)."""
 
     def __init__(self, workdir: Path, *, robot: str = "novice", args: Sequence[str] = ("--sim",),
-                 config_text: str = "", data_dir: Path | None = None, log_to_terminal: bool = False) -> None:
+                 config_text: str = "", data_dir: Path | None = None, log_to_terminal: bool = False,
+                 router: str | None = None) -> None:
         self.workdir = workdir
         self.robot = robot
-        self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        if router is None:  # its own router, on a free port
+            self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+            zenoh = f'[zenoh]\nlisten = ["{self.endpoint}"]\n'
+        else:  # a Zenoh client of the router at ``router``, where its clients connect too
+            self.endpoint = router
+            zenoh = f'[zenoh]\nmode = "client"\nconnect = ["{router}"]\n'
         self.data_dir = data_dir if data_dir is not None else workdir / "data"
         self.config = workdir / "noviced.toml"
-        self.config.write_text(f'robot = "{robot}"\ndata_dir = "{self.data_dir}"\n'
-                               f'[zenoh]\nlisten = ["{self.endpoint}"]\n' + config_text)
+        self.config.write_text(f'robot = "{robot}"\ndata_dir = "{self.data_dir}"\n' + zenoh + config_text)
         self.notify_path = workdir / "notify.sock"
         self.notify_path.unlink(missing_ok=True)  # a daemon before this one in the same directory
         self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
