@@ -4,7 +4,9 @@ The device emulator owns the PTY master; a driver (or a person with miniterm)
 opens the slave through a stable symlink, the way udev names real ports. The
 link paces what the device sends at the configured baud rate (10 bits a byte,
 8N1), stamps what the host sends with the time it would have arrived on a real
-wire, and can corrupt or drop bytes in either direction at a seeded rate.
+wire, and can corrupt or drop bytes in either direction at a seeded rate, independently
+byte by byte or in bursts (a run of several bytes with bits flipped, dropped or
+delivered twice, as a loose connector or a motor's interference does).
 ``unplug()`` closes the PTY (the host's port starts failing with EIO) and
 ``replug()`` makes a new one behind the same symlink.
 """
@@ -29,8 +31,11 @@ class FaultCounts:
 
     rx_corrupted: int = 0  # host -> device
     rx_dropped: int = 0
+    rx_duplicated: int = 0
     tx_corrupted: int = 0  # device -> host
     tx_dropped: int = 0
+    tx_duplicated: int = 0
+    bursts: int = 0  # bursts begun, both directions
     tx_overflow: int = 0  # host not reading: its input buffer was full
 
 
@@ -49,6 +54,9 @@ class PtyLink:
         self.faults = FaultCounts()
         self.corrupt_rate = {"rx": 0.0, "tx": 0.0}
         self.drop_rate = {"rx": 0.0, "tx": 0.0}
+        self.burst_rate = {"rx": 0.0, "tx": 0.0}
+        self.burst_bytes = 6
+        self._burst_left = {"rx": 0, "tx": 0}
         self._rng = random.Random(seed)
         self._lock = threading.RLock()
         self._master: int | None = None
@@ -109,20 +117,33 @@ class PtyLink:
                     os.unlink(path)
 
     # -- faults ----------------------------------------------------------
-    def set_faults(self, corrupt: float = 0.0, drop: float = 0.0, direction: str = "both") -> None:
-        """Corrupt / drop each byte with the given probability; direction 'rx', 'tx' or 'both'."""
-        for rate in (corrupt, drop):
+    def set_faults(self, corrupt: float = 0.0, drop: float = 0.0, direction: str = "both", burst: float = 0.0,
+                   burst_bytes: int = 6) -> None:
+        """Corrupt / drop each byte with the given probability; direction 'rx', 'tx' or 'both'.
+        ``burst``: the probability that a burst begins at a byte; it damages the next 2 to
+        ``burst_bytes`` bytes, each one's bits flipped, dropped or delivered twice (one in three)."""
+        for rate in (corrupt, drop, burst):
             if not 0.0 <= rate <= 1.0:
                 raise ValueError(f"fault rate {rate!r} outside 0..1")
+        if not isinstance(burst_bytes, int) or not 2 <= burst_bytes <= 64:
+            raise ValueError(f"burst_bytes {burst_bytes!r} outside 2..64")
         directions = ("rx", "tx") if direction == "both" else (direction,)
         for d in directions:
             if d not in ("rx", "tx"):
                 raise ValueError(f"direction must be rx, tx or both, got {direction!r}")
             self.corrupt_rate[d] = corrupt
             self.drop_rate[d] = drop
+            self.burst_rate[d] = burst
+        self.burst_bytes = burst_bytes
+
+    def _count(self, direction: str, what: str) -> None:
+        name = f"{direction}_{what}"
+        setattr(self.faults, name, getattr(self.faults, name) + 1)
 
     def _mangle(self, data: bytes, direction: str) -> bytes:
         corrupt, drop = self.corrupt_rate[direction], self.drop_rate[direction]
+        if self.burst_rate[direction] or self._burst_left[direction]:
+            data = self._burst(data, direction)
         if not corrupt and not drop:
             return data
         out = bytearray()
@@ -137,6 +158,29 @@ class PtyLink:
                     self.faults, f"{direction}_corrupted", getattr(self.faults, f"{direction}_corrupted") + 1
                 )
             out.append(byte)
+        return bytes(out)
+
+    def _burst(self, data: bytes, direction: str) -> bytes:
+        out = bytearray()
+        for byte in data:
+            if not self._burst_left[direction] and self._rng.random() < self.burst_rate[direction]:
+                self._burst_left[direction] = self._rng.randint(2, self.burst_bytes)
+                self.faults.bursts += 1
+            if not self._burst_left[direction]:
+                out.append(byte)
+                continue
+            self._burst_left[direction] -= 1
+            kind = self._rng.randrange(3)
+            if kind == 0:  # one to three bits flipped
+                for bit in self._rng.sample(range(8), self._rng.randint(1, 3)):
+                    byte ^= 1 << bit
+                out.append(byte)
+                self._count(direction, "corrupted")
+            elif kind == 1:
+                self._count(direction, "dropped")
+            else:
+                out += bytes((byte, byte))
+                self._count(direction, "duplicated")
         return bytes(out)
 
     # -- I/O ---------------------------------------------------------------

@@ -240,9 +240,11 @@ class Rig:
             raise RigError(f"unknown device {device!r} (labmate, crsplus)")
         return self.links[device]
 
-    def set_line_faults(self, device: str, corrupt: float = 0.0, drop: float = 0.0, direction: str = "both") -> None:
+    def set_line_faults(self, device: str, corrupt: float = 0.0, drop: float = 0.0, direction: str = "both",
+                        burst: float = 0.0, burst_bytes: int = 6) -> None:
         try:
-            self._link(device).set_faults(corrupt=corrupt, drop=drop, direction=direction)
+            self._link(device).set_faults(corrupt=corrupt, drop=drop, direction=direction, burst=burst,
+                                          burst_bytes=burst_bytes)
         except ValueError as exc:
             raise RigError(str(exc)) from exc
 

@@ -122,6 +122,22 @@ ARM_COMMANDS, BASE_COMMANDS = 100, 400  # the arm line (echo-paced at 9600 baud)
 @pytest.mark.slow
 def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
     """1 % of bytes corrupted and 1 % dropped, both directions, both lines: 500 commands."""
+    _commands_on_noisy_lines(tmp_path, {"corrupt": 0.01, "drop": 0.01}, ARM_COMMANDS, BASE_COMMANDS)
+
+
+def test_commands_on_both_lines_in_bursts_of_damage_never_make_a_wrong_motion(tmp_path):
+    """Issue 15: damage in bursts of 2 to 6 bytes (bits flipped, bytes dropped or delivered
+    twice), a burst beginning at 0.5 % of bytes (about 2 % of bytes damaged, as above), both
+    directions, both lines: 200 commands, each done exactly once, none wrong."""
+    injected = _commands_on_noisy_lines(tmp_path, {"burst": 0.005, "burst_bytes": 6}, ARM_COMMANDS // 2,
+                                        BASE_COMMANDS // 4)
+    for name, faults in injected.items():
+        assert faults.bursts > 5 and faults.rx_duplicated + faults.tx_duplicated > 0, (name, faults)
+
+
+def _commands_on_noisy_lines(tmp_path, line_faults: dict[str, float], arm_commands: int, base_commands: int) -> dict:
+    """Drive both lines of a rig with ``line_faults`` (``Rig.set_line_faults``) at once; assert no
+    wrong or repeated motion; the faults injected, by line."""
     rig = Rig(Scene(), time_scale=20.0, workdir=tmp_path / "rig", frame_sync=False)
     try:
         info = rig.info()
@@ -131,13 +147,13 @@ def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
         try:
             arm.set_speed(100)
             for device in ("labmate", "crsplus"):
-                rig.set_line_faults(device, corrupt=0.01, drop=0.01)
+                rig.set_line_faults(device, **line_faults)
             results: dict[str, object] = {}
 
             def drive_arm() -> None:
                 rng = random.Random(1)
                 expected = arm.commanded()
-                for i in range(ARM_COMMANDS):
+                for i in range(arm_commands):
                     kind = i % 5
                     # RAPL-II carries two decimals: the expected posture is what the wire can say.
                     if kind == 0:
@@ -163,7 +179,7 @@ def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
             def drive_base() -> None:
                 rng = random.Random(2)
                 distance = turned = 0.0
-                for i in range(BASE_COMMANDS):
+                for i in range(base_commands):
                     kind = i % 4
                     if kind == 0:
                         step = rng.choice((-1, 1)) * rng.uniform(5, 20)
@@ -192,7 +208,7 @@ def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
             emulator = rig.emulators["labmate"]
             moves, turns = emulator.commands_executed["MOVE"], emulator.commands_executed["TURN"]
             # Each executed exactly once despite retransmissions.
-            assert (moves, turns) == (len(range(0, BASE_COMMANDS, 4)), len(range(1, BASE_COMMANDS, 4)))
+            assert (moves, turns) == (len(range(0, base_commands, 4)), len(range(1, base_commands, 4)))
             base_stats, _distance, turned = results["base"]
             odo = base.odometry()
             assert math.degrees(odo.heading_rad) == pytest.approx(turned, abs=0.05)
@@ -203,6 +219,7 @@ def test_commands_on_both_noisy_lines_never_make_a_wrong_motion(tmp_path):
                 assert stats.retransmits > 0, name
             assert base_stats.crc_errors > 0 or base_stats.timeouts > 0
             assert results["arm"].echo_errors > 0
+            return faults
         finally:
             arm.close()
             base.close()
