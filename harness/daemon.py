@@ -79,6 +79,7 @@ class DaemonProcess:
         else:  # a Zenoh client of the router at ``router``, where its clients connect too
             self.endpoint = router
             zenoh = f'[zenoh]\nmode = "client"\nconnect = ["{router}"]\n'
+        self.port = int(self.endpoint.rsplit(":", 1)[1])  # where its clients connect
         self.data_dir = data_dir if data_dir is not None else workdir / "data"
         self.config = workdir / "noviced.toml"
         self.config.write_text(f'robot = "{robot}"\ndata_dir = "{self.data_dir}"\n' + zenoh + config_text)
