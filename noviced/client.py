@@ -52,6 +52,7 @@ def _parser() -> argparse.ArgumentParser:
     replay.add_argument("--as-robot", help="the robot name to publish under (default: the recording's)")
     replay.add_argument("--join", action="store_true",
                         help="join the router at --connect (default: be one, listening there, as a daemon is)")
+    sub.add_parser("fleet", help="the robots alive on the network (liveliness), each with its phase and job")
     record = sub.add_parser("record", help="record the bus's state topics, frames and jobs to an MCAP file")
     record.add_argument("file", type=Path, help="the file to write (.mcap; .1.mcap ... after an hour)")
     record.add_argument("--seconds", type=float, help="stop after this long (default: at Ctrl-C)")
@@ -128,6 +129,32 @@ def _job_line(job: dict[str, Any] | None, now: float) -> str:
     if isinstance(error, dict):
         text += f"; {error.get('code')}: {error.get('message')}"
     return text
+
+
+def _fleet(client: Client, as_json: bool, out: TextIO) -> int:
+    """``novice fleet``: one line a robot alive on the network, from its ``status``."""
+    rows = []
+    for name in client.robots():
+        try:
+            status = client.call("status", timeout=5.0, robot=name)
+        except BusError as exc:
+            status = {"ok": False, "error": {"code": "unreachable", "message": str(exc)}}
+        rows.append({"robot": name, **status})
+    if as_json:
+        out.write(json.dumps(rows) + "\n")
+        return 0
+    if not rows:
+        out.write("no robot alive on this network\n")
+        return 0
+    for row in rows:
+        if not row.get("ok"):
+            out.write(f"{row['robot']:<16} {(row.get('error') or {}).get('message', '?')}\n")
+            continue
+        phase = str(row.get("phase", "?")) + (", E-STOPPED" if row.get("estopped") else "")
+        job = row.get("job") or {}
+        what = job.get("name") or "no job"
+        out.write(f"{row['robot']:<16} {phase:<22} {what} ({job.get('state', '?')})\n")
+    return 0
 
 
 def format_status(status: dict[str, Any], now: float | None = None) -> str:
@@ -374,6 +401,8 @@ def main(argv: list[str] | None = None, out: TextIO = sys.stdout, err: TextIO = 
         with Client(args.robot, connect=args.connect, user=args.user, password=password) as client:
             if args.verb == "watch":
                 return _watch(client, args.seconds, args.json, out)
+            if args.verb == "fleet":
+                return _fleet(client, args.json, out)
             if args.verb == "record":
                 return _record(client, args.file, args.seconds, err)
             timeout = args.timeout or commands.verb(args.verb).timeout_s

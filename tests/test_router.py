@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from harness import DaemonProcess, free_port
+from harness.daemon import NOVICE
 from noviced.bus import BusError, Client
 
 pytestmark = pytest.mark.hil
@@ -97,3 +98,60 @@ def test_a_whole_noviced_in_client_mode_survives_its_router_killed_and_restarted
                 subscription.close()
         finally:
             daemon.close()
+
+
+VIRTUAL_ROBOT = ('[devices.base]\ninterface = "virtual"\nduration_scale = 1.0\n'
+                 '[devices.arm]\ninterface = "virtual"\n[devices.cameras]\ninterface = "virtual"\n')
+DOCK_TIMEOUT_S = 240.0
+
+
+def test_three_robots_behind_two_meshed_routers_are_listed_docked_and_stopped_one_by_one(
+        tmp_path: Path, trained_store) -> None:
+    """Issue 15's fleet: robot one on router 1, robots two and three on router 2 (meshed with
+    router 1), the client on router 1. It lists all three (`novice fleet`), docks robot two (on
+    the rig, with the trained networks), and a stop to robot three stops robot three only:
+    robot one's move goes on to its end. Robots one and three run on the virtual backend."""
+    first, second = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    with router_process(first), router_process(second, first):
+        dirs = {name: tmp_path / name for name in ("one", "two", "three")}
+        for path in dirs.values():
+            path.mkdir()
+        daemons = {
+            "one": DaemonProcess(dirs["one"], robot="one", router=first, args=(), config_text=VIRTUAL_ROBOT),
+            "two": DaemonProcess(dirs["two"], robot="two", router=second,
+                                 data_dir=trained_store.copy_to(dirs["two"] / "data"),
+                                 config_text="[sim]\ntime_scale = 10.0\nseed = 3\n"),
+            "three": DaemonProcess(dirs["three"], robot="three", router=second, args=(), config_text=VIRTUAL_ROBOT),
+        }
+        try:
+            for daemon in daemons.values():
+                daemon.wait_ready()
+            with Client("one", connect=first) as client:
+                assert _until(lambda: client.robots() == ["one", "three", "two"], 15), client.robots()
+                listed = subprocess.run([*NOVICE, "--connect", first, "fleet"], capture_output=True, text=True,
+                                        timeout=60, check=False)
+                assert listed.returncode == 0, listed.stderr
+                lines = listed.stdout.splitlines()
+                assert [line.split()[0] for line in lines] == ["one", "three", "two"], listed.stdout
+                assert all("ready" in line for line in lines), listed.stdout
+
+                docked = client.call("dock", robot="two", timeout=DOCK_TIMEOUT_S)
+                assert docked["ok"], docked
+                assert daemons["two"].truth()["target"]["held_and_lifted"]
+
+                moves = {name: client.call("move", {"mm": 1500}, robot=name, wait=False) for name in ("one", "three")}
+                assert all(reply["ok"] for reply in moves.values()), moves
+                assert _until(lambda: all(client.call("status", robot=n)["job"]["state"] == "running"
+                                          for n in ("one", "three")), 10)
+                stopped = client.call("stop", robot="three")
+                assert stopped["ok"] and stopped["estopped"], stopped
+                three = client.call("status", robot="three")
+                assert three["estopped"] and three["job"]["state"] in ("stopping", "estopped"), three
+                one = client.call("status", robot="one")
+                assert not one["estopped"] and one["job"]["state"] == "running", one
+                assert not client.call("status", robot="two")["estopped"]
+                assert _until(lambda: client.call("status", robot="one")["job"]["state"] == "done", 30), \
+                    client.call("status", robot="one")["job"]
+        finally:
+            for daemon in daemons.values():
+                daemon.close()

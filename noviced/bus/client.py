@@ -148,6 +148,7 @@ class Client:
         raw: bytes | None = None,
         wait: bool = True,
         caller: Mapping[str, Any] | None = None,
+        robot: str | None = None,
     ) -> dict:
         """Run a command and return its final reply (``{"ok": true, ...}`` or the error dict).
 
@@ -158,6 +159,7 @@ class Client:
         daemon with malformed commands). ``wait=False``: a job is answered at once with its
         record (``{"job": ..., "key": "novice/<robot>/job/<id>"}``), not its outcome.
         ``caller``: more about who calls, added to the attachment the command record keeps.
+        ``robot``: another robot's daemon on the same network than this client's.
         Raises :class:`BusUnavailable` when no daemon answers (not running, or this user may
         not use the verb), :class:`BusTimeout`, :class:`BusProtocolError`.
         """
@@ -165,7 +167,7 @@ class Client:
             raise BusClosed("client is closed")
         if not isinstance(verb, str) or not _CHUNK.fullmatch(verb):
             raise BusConfigError(f"verb {verb!r}: use letters, digits, '_', '.', '-'")
-        key = f"{self.prefix}/cmd/{verb}"
+        key = f"{self.prefix if robot is None else key_prefix(robot)}/cmd/{verb}"
         payload = _dumps(dict(args or {})) if raw is None else bytes(raw)
         final: dict | None = None
         finals = progress = 0
@@ -247,6 +249,19 @@ class Client:
             raise BusClosed("client is closed")
         replies = self.session.liveliness().get(f"{self.prefix}/alive", timeout=timeout)
         return any(reply.ok is not None for reply in replies)
+
+    def robots(self, timeout: float = 1.0) -> list[str]:
+        """The robots whose daemons are alive on this network (their liveliness tokens
+        ``novice/<robot>/alive``, through every router meshed with this client's), sorted."""
+        if self._closed:
+            raise BusClosed("client is closed")
+        names = set()
+        for reply in self.session.liveliness().get("novice/*/alive", timeout=timeout):
+            if reply.ok is not None:
+                parts = str(reply.ok.key_expr).split("/")
+                if len(parts) == 3 and parts[0] == "novice" and parts[2] == "alive":
+                    names.add(parts[1])
+        return sorted(names)
 
     def close(self) -> None:
         """Close every subscription, then the session. Idempotent."""
