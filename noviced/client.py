@@ -40,6 +40,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--robot", default=DEFAULT_ROBOT, help=f"robot name (default {DEFAULT_ROBOT})")
     parser.add_argument("--user", help="Zenoh user name (when the daemon requires authentication)")
     parser.add_argument("--password-file", type=Path, help="file holding the password (one line)")
+    parser.add_argument("--tls-root-ca", type=Path, help="PEM certificate of the authority that signed a tls/ "
+                                                         "router's certificate")
+    parser.add_argument("--allow-plain-remote", action="store_true",
+                        help="connect to a tcp/ endpoint off loopback (unencrypted; otherwise refused)")
     parser.add_argument("--json", action="store_true", help="print the daemon's final reply as JSON")
     parser.add_argument("--timeout", type=float, help="seconds to wait for the final reply")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="COMMAND")
@@ -398,7 +402,9 @@ def main(argv: list[str] | None = None, out: TextIO = sys.stdout, err: TextIO = 
         return _replay(args, password, out, err)
     progress: _Progress | None = None
     try:
-        with Client(args.robot, connect=args.connect, user=args.user, password=password) as client:
+        with Client(args.robot, connect=args.connect, user=args.user, password=password,
+                    tls_root_ca=str(args.tls_root_ca) if args.tls_root_ca else None,
+                    allow_plain_remote=args.allow_plain_remote) as client:
             if args.verb == "watch":
                 return _watch(client, args.seconds, args.json, out)
             if args.verb == "fleet":

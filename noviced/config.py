@@ -139,7 +139,7 @@ class _Endpoints(_Spec):
     type_text = "array of strings"
 
     def range_text(self) -> str:
-        return "each tcp/HOST:PORT or udp/HOST:PORT"
+        return "each tcp/HOST:PORT, udp/HOST:PORT or tls/HOST:PORT"
 
     def parse(self, key: str, value: object, problems: _BaseProblems) -> Any:
         if not isinstance(value, (list, tuple)):
@@ -195,7 +195,7 @@ class _Tables(_Spec):
 
 # -- string checks --------------------------------------------------------------------------
 _HOST_LABEL = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)")
-_LOCATOR = re.compile(r"(?P<proto>tcp|udp)/(?P<host>\[[^\]]*\]|[^/:\[\]]+):(?P<port>[0-9]{1,5})")
+_LOCATOR = re.compile(r"(?P<proto>tcp|udp|tls)/(?P<host>\[[^\]]*\]|[^/:\[\]]+):(?P<port>[0-9]{1,5})")
 
 
 def _endpoint_host(endpoint: str) -> str:
@@ -207,7 +207,7 @@ def _endpoint_host(endpoint: str) -> str:
 def _endpoint_problem(endpoint: str) -> str | None:
     match = _LOCATOR.fullmatch(endpoint)
     if match is None:
-        return "is not an explicit locator tcp/HOST:PORT or udp/HOST:PORT (IPv6 as tcp/[::1]:7447)"
+        return "is not an explicit locator tcp/HOST:PORT, udp/HOST:PORT or tls/HOST:PORT (IPv6 as tcp/[::1]:7447)"
     host, port = match["host"], int(match["port"])
     if not 1 <= port <= 65535:
         return f"has port {port}, out of range 1..65535"
@@ -256,6 +256,10 @@ def _non_empty(value: str) -> str | None:
 
 def _user_name_problem(name: str) -> str | None:
     return None if re.fullmatch(USER_NAME_PATTERN, name) else f"must match {USER_NAME_PATTERN}"
+
+
+def _absolute_path_problem(path: str) -> str | None:
+    return None if path == "" or path.startswith("/") else "must be an absolute path"
 
 
 def _password_file_problem(path: str) -> str | None:
@@ -374,6 +378,14 @@ class ZenohSettings:
                                    "endpoints to listen on; a non-loopback address is logged as a warning "
                                    "(a client listens on none)")
     connect: tuple[str, ...] = _key((), _Endpoints(), "endpoints to connect to (a client needs one)")
+    allow_plain_remote: bool = _key(False, _Bool(), "allow a tcp/ or udp/ endpoint that is not on loopback "
+                                    "(unencrypted across a network: a loud warning); otherwise use tls/")
+    tls_certificate: str = _key("", _Str(_absolute_path_problem, "absolute path"),
+                                "PEM certificate this daemon shows on its tls/ listen endpoints")
+    tls_private_key: str = _key("", _Str(_absolute_path_problem, "absolute path"),
+                                "PEM private key of tls_certificate")
+    tls_root_ca: str = _key("", _Str(_absolute_path_problem, "absolute path"),
+                            "PEM certificate of the authority that signed the tls/ routers it connects to")
 
 
 @dataclass(frozen=True)
@@ -512,6 +524,20 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
                 problems.add("zenoh.connect", "is empty: a Zenoh client needs an endpoint to connect to")
         elif not zenoh.listen and not zenoh.connect:
             problems.add("zenoh.listen", f"is empty, and so is zenoh.connect: nothing could reach this {zenoh.mode}")
+    if ok("zenoh.listen", "zenoh.connect", "zenoh.allow_plain_remote", "zenoh.tls_certificate",
+          "zenoh.tls_private_key"):
+        for name, endpoints in (("listen", zenoh.listen), ("connect", zenoh.connect)):
+            for index, endpoint in enumerate(endpoints):
+                proto = endpoint.split("/", 1)[0]
+                if proto != "tls" and not zenoh.allow_plain_remote and not _is_loopback(_endpoint_host(endpoint)):
+                    problems.add(f"zenoh.{name}[{index}]",
+                                 f"{_shown(endpoint)} is not on loopback and not TLS: Zenoh would carry commands "
+                                 "unencrypted across the network. Use tls/HOST:PORT with zenoh.tls_certificate "
+                                 "and tls_private_key (and tls_root_ca on the side that connects), or set "
+                                 "zenoh.allow_plain_remote = true")
+                if proto == "tls" and name == "listen" and not (zenoh.tls_certificate and zenoh.tls_private_key):
+                    problems.add(f"zenoh.{name}[{index}]", f"{_shown(endpoint)} needs zenoh.tls_certificate "
+                                                          "and zenoh.tls_private_key")
 
     auth = cfg.auth
     if ok("auth.users"):
@@ -544,7 +570,8 @@ def _warn(cfg: Config) -> None:
     exposed = [e for e in cfg.zenoh.listen if not _is_loopback(_endpoint_host(e))]
     for endpoint in exposed:
         log.warning("config key zenoh.listen: %s is not a loopback address: other machines can reach this "
-                    "daemon%s", endpoint, "" if cfg.auth.enabled else ", and auth.enabled is false")
+                    "daemon%s%s", endpoint, "" if cfg.auth.enabled else ", and auth.enabled is false",
+                    "" if endpoint.startswith("tls/") else ", UNENCRYPTED (zenoh.allow_plain_remote)")
     if cfg.live.enabled and not _is_loopback(cfg.live.host):
         log.warning("config key live.host: %s is not a loopback address: whoever reaches port %d sees the robot "
                     "and may call its services", cfg.live.host, cfg.live.port)

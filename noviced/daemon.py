@@ -55,7 +55,7 @@ from drivers import (
 from drivers.interfaces import Arm, MobileBase, Odometry
 from noviced import NovicedError, commands
 from noviced import config as configuration
-from noviced.bus import Bus, BusAuth, CommandError, Handler, Replies
+from noviced.bus import Bus, BusAuth, BusTls, CommandError, Handler, Replies
 from noviced.devices import Devices, answered
 from noviced.feeds import VisionFeed
 from noviced.jobs import Job, JobRunner
@@ -193,8 +193,12 @@ class Daemon:
         self.loaded = False
         self.phase = "starting"
         try:
-            self.bus = Bus(cfg.robot, mode=cfg.zenoh.mode, listen=list(cfg.zenoh.listen) or None,
-                           connect=list(cfg.zenoh.connect), auth=self._bus_auth())
+            zenoh = cfg.zenoh
+            tls = BusTls(certificate=zenoh.tls_certificate or None, private_key=zenoh.tls_private_key or None,
+                         root_ca=zenoh.tls_root_ca or None)
+            self.bus = Bus(cfg.robot, mode=zenoh.mode, listen=list(zenoh.listen) or None,
+                           connect=list(zenoh.connect), auth=self._bus_auth(),
+                           tls=tls if tls != BusTls() else None, allow_plain_remote=zenoh.allow_plain_remote)
         except BaseException:
             self._forget_credentials()
             raise

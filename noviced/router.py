@@ -5,8 +5,9 @@ or clients in another building, run routers of their own and point every daemon 
 mode = "client"``, ``connect``) and client (``novice --connect``) at one of them; routers that
 ``--connect`` to each other mesh, so a client on one reaches a robot on another. Zenoh's own
 ``zenohd`` does the same job and can be used instead; this command is that router with the
-project's rules: multicast scouting off, every endpoint explicit, a warning for an endpoint
-that is not on loopback (``noviced.bus.zenoh_config``).
+project's rules: multicast scouting off, every endpoint explicit, an endpoint off loopback
+refused unless it is ``tls/`` (``--tls-certificate``, ``--tls-private-key``) or
+``--allow-plain-remote`` says so (``noviced.bus.zenoh_config``).
 
 It prints ``novice-router: up`` with its endpoints on stdout once it listens, and runs until
 SIGTERM or SIGINT.
@@ -22,7 +23,7 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-from noviced.bus import BusError, zenoh_config
+from noviced.bus import BusError, BusTls, zenoh_config
 from noviced.bus.session import DEFAULT_ENDPOINT, _open
 
 log = logging.getLogger(__name__)
@@ -34,11 +35,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help=f"an endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="another router to mesh with (repeatable)")
+    parser.add_argument("--tls-certificate", help="PEM certificate shown on tls/ listen endpoints")
+    parser.add_argument("--tls-private-key", help="its PEM private key")
+    parser.add_argument("--tls-root-ca", help="PEM certificate of the authority of the tls/ routers it connects to")
+    parser.add_argument("--allow-plain-remote", action="store_true",
+                        help="allow tcp/ or udp/ endpoints off loopback (unencrypted; otherwise refused)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     listen = args.listen or [DEFAULT_ENDPOINT]
     try:
-        session = _open(zenoh_config("router", listen, args.connect), f"router, listen={listen}")
+        tls = BusTls(certificate=args.tls_certificate, private_key=args.tls_private_key, root_ca=args.tls_root_ca)
+        config = zenoh_config("router", listen, args.connect, tls=tls if tls != BusTls() else None,
+                              allow_plain_remote=args.allow_plain_remote)
+        session = _open(config, f"router, listen={listen}")
     except BusError as exc:
         sys.stderr.write(f"novice-router: {exc}\n")
         return 2

@@ -145,9 +145,16 @@ def test_bad_endpoint(endpoint: str) -> None:
 
 
 @pytest.mark.parametrize("endpoint", ["tcp/127.0.0.1:7447", "udp/127.0.0.1:7448", "tcp/[::1]:7447",
-                                      "tcp/localhost:7447", "tcp/zenohd.lab.example:7447"])
+                                      "tcp/localhost:7447", "tls/zenohd.lab.example:7447"])
 def test_good_endpoint(endpoint: str) -> None:
     assert config.from_dict({"zenoh": {"mode": "client", "connect": [endpoint]}}).zenoh.connect == (endpoint,)
+
+
+def test_a_plain_endpoint_off_loopback_needs_the_explicit_opt_in() -> None:
+    remote = "tcp/zenohd.lab.example:7447"
+    assert "is not on loopback and not TLS" in only_problem({"zenoh": {"mode": "client", "connect": [remote]}})
+    allowed = config.from_dict({"zenoh": {"mode": "client", "connect": [remote], "allow_plain_remote": True}})
+    assert allowed.zenoh.connect == (remote,)
 
 
 def test_duplicate_endpoint() -> None:
@@ -261,12 +268,15 @@ def test_cross_checks_skip_keys_that_are_already_wrong() -> None:
         "config key devices.base.max_speed_mm_s: ")
 
 
-def test_non_loopback_listen_is_a_warning(caplog: pytest.LogCaptureFixture) -> None:
+def test_non_loopback_listen_is_refused_unless_allowed_then_a_warning(caplog: pytest.LogCaptureFixture) -> None:
+    listen = ["tcp/127.0.0.1:7447", "tcp/0.0.0.0:7448", "tcp/[::1]:7449"]
+    assert only_problem({"zenoh": {"listen": listen}}).startswith("config key zenoh.listen[1]: ")
     with caplog.at_level(logging.WARNING, logger="noviced.config"):
-        cfg = config.from_dict({"zenoh": {"listen": ["tcp/127.0.0.1:7447", "tcp/0.0.0.0:7448", "tcp/[::1]:7449"]}})
+        cfg = config.from_dict({"zenoh": {"listen": listen, "allow_plain_remote": True}})
     assert cfg.zenoh.listen[1] == "tcp/0.0.0.0:7448"
     warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
     assert len(warned) == 1 and "tcp/0.0.0.0:7448" in warned[0] and "auth.enabled is false" in warned[0]
+    assert "UNENCRYPTED" in warned[0]
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="noviced.config"):
         config.default()
@@ -504,12 +514,18 @@ def test_check_command_exit_codes(tmp_path: Path) -> None:
     bad.write_text('[devices.arm]\nspeed_pct = 150\n[zenoh]\nlisten = ["tcp/0.0.0.0:7447"]\nmode = "hub"\n')
     result = run_check(bad)
     assert result.returncode == 2
-    assert result.stdout.splitlines() == [
+    lines = result.stdout.splitlines()
+    assert lines[:2] == [
         "config key devices.arm.speed_pct: 150 is out of range 1..100",
         'config key zenoh.mode: "hub" is not one of router, peer, client',
     ]
+    assert len(lines) == 3 and lines[2].startswith('config key zenoh.listen[0]: "tcp/0.0.0.0:7447" is not on '
+                                                   "loopback and not TLS"), lines
     exposed = tmp_path / "exposed.toml"
     exposed.write_text('[zenoh]\nlisten = ["tcp/0.0.0.0:7447"]\n')
+    refused = run_check(exposed)
+    assert refused.returncode == 2 and "not on loopback and not TLS" in refused.stdout, refused.stdout
+    exposed.write_text('[zenoh]\nlisten = ["tcp/0.0.0.0:7447"]\nallow_plain_remote = true\n')
     warned = run_check(exposed)
     assert (warned.returncode, warned.stdout) == (0, "ok\n") and "0.0.0.0" in warned.stderr
     missing = run_check(tmp_path / "missing.toml")

@@ -26,6 +26,7 @@ from noviced.bus.session import (
     BusError,
     BusProtocolError,
     BusTimeout,
+    BusTls,
     BusUnavailable,
     CommandError,
     _check_suffix,
@@ -110,13 +111,17 @@ class Client:
         connect: str | Sequence[str] = DEFAULT_ENDPOINT,
         user: str | None = None,
         password: str | None = None,
+        tls_root_ca: str | None = None,
+        allow_plain_remote: bool = False,
     ) -> None:
         self.robot = robot
         self.prefix = key_prefix(robot)
         auth = BusAuth(user=user, password=password) if user is not None else None
         if user is None and password is not None:
             raise BusConfigError("a password needs a user")
-        config = zenoh_config("client", (), connect, auth, robot=robot)
+        config = zenoh_config("client", (), connect, auth, robot=robot,
+                              tls=BusTls(root_ca=tls_root_ca) if tls_root_ca else None,
+                              allow_plain_remote=allow_plain_remote)
         what = f"client, connect={connect}" + (f", user {user!r}" if user else "")
         try:
             self.session = _open(config, what)

@@ -33,6 +33,7 @@ from noviced.bus.session import (
     BusClosed,
     BusConfigError,
     BusError,
+    BusTls,
     CommandError,
     PayloadError,
     _check_suffix,
@@ -135,12 +136,14 @@ class Bus:
         max_workers: int = 8,
         max_inline_queued: int = 64,
         close_grace: float = 5.0,
+        tls: BusTls | None = None,
+        allow_plain_remote: bool = False,
     ) -> None:
         self.robot = robot
         self.prefix = key_prefix(robot)
         if listen is None:
             listen = [DEFAULT_ENDPOINT] if mode == "router" else []
-        config = zenoh_config(mode, listen, connect, auth, robot=robot)
+        config = zenoh_config(mode, listen, connect, auth, robot=robot, tls=tls, allow_plain_remote=allow_plain_remote)
         self._max_workers = max_workers
         self._max_inline_queued = max_inline_queued
         self._close_grace = close_grace

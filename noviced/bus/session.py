@@ -82,6 +82,17 @@ class CommandError(BusError):
 
 
 @dataclass(frozen=True)
+class BusTls:
+    """TLS for ``tls/HOST:PORT`` endpoints (PEM files): ``certificate`` and ``private_key`` are
+    what a listening session shows; ``root_ca`` is the authority a connecting session checks
+    the router's certificate against (its name must match the endpoint's host)."""
+
+    certificate: str | None = None
+    private_key: str | None = None
+    root_ca: str | None = None
+
+
+@dataclass(frozen=True)
 class BusAuth:
     """Credentials and roles.
 
@@ -172,19 +183,38 @@ def _insert(config: zenoh.Config, key: str, value: Any) -> None:
         raise BusConfigError(f"zenoh config {key}: {exc}") from exc
 
 
-def _endpoints(name: str, endpoints: str | Sequence[str]) -> list[str]:
+def _endpoints(name: str, endpoints: str | Sequence[str], allow_plain_remote: bool = False) -> list[str]:
     if isinstance(endpoints, str):
         endpoints = [endpoints]
     out = []
     for endpoint in endpoints:
         if not isinstance(endpoint, str) or "/" not in endpoint:
             raise BusConfigError(f"{name} endpoint {endpoint!r}: expected e.g. {DEFAULT_ENDPOINT}")
-        host = endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
+        proto, _, rest = endpoint.partition("/")
+        host = rest.rsplit(":", 1)[0].strip("[]")
         if host not in ("127.0.0.1", "::1", "localhost"):
+            if proto != "tls" and not allow_plain_remote:
+                raise BusConfigError(
+                    f"{name} endpoint {endpoint} is not on loopback and not TLS: commands and state would cross "
+                    "the network unencrypted. Use tls/HOST:PORT with certificates, or allow plain remote "
+                    "endpoints explicitly (zenoh.allow_plain_remote, --allow-plain-remote)")
             # Legitimate for a multi-machine set-up (configuration only), but worth a line.
-            log.warning("%s endpoint %s is not on loopback", name, endpoint)
+            log.warning("%s endpoint %s is not on loopback%s", name, endpoint,
+                        "" if proto == "tls" else ": UNENCRYPTED, anyone on the network path can read and forge "
+                                                  "commands")
         out.append(endpoint)
     return out
+
+
+def _apply_tls(config: zenoh.Config, tls: BusTls, listen: Sequence[str], connect: Sequence[str]) -> None:
+    if any(e.startswith("tls/") for e in listen) and not (tls.certificate and tls.private_key):
+        raise BusConfigError("a tls/ listen endpoint needs a certificate and its private key")
+    for key, value in (("root_ca_certificate", tls.root_ca), ("listen_certificate", tls.certificate),
+                       ("listen_private_key", tls.private_key)):
+        if value:
+            if not os.path.isfile(value):
+                raise BusConfigError(f"TLS {key.replace('_', ' ')}: {value} is not a file")
+            _insert(config, f"transport/link/tls/{key}", str(value))
 
 
 def zenoh_config(
@@ -194,6 +224,8 @@ def zenoh_config(
     auth: BusAuth | None = None,
     *,
     robot: str = DEFAULT_ROBOT,
+    tls: BusTls | None = None,
+    allow_plain_remote: bool = False,
 ) -> zenoh.Config:
     """A zenoh 1.x config with explicit endpoints and no discovery beyond them.
 
@@ -201,11 +233,13 @@ def zenoh_config(
     single-hop and with autoconnect off for every kind, so what it learns never opens a
     connection to an endpoint not configured here. Timestamping keeps zenoh's defaults
     (routers stamp, others do not): nothing here needs ordering across sources. ``robot``
-    names the key space the access control rules cover.
+    names the key space the access control rules cover. An endpoint off loopback must be
+    ``tls/`` (with ``tls``) unless ``allow_plain_remote``; then it is logged as unencrypted.
     """
     if mode not in MODES:
         raise BusConfigError(f"mode {mode!r}: expected one of {MODES}")
-    listen, connect = _endpoints("listen", listen), _endpoints("connect", connect)
+    listen = _endpoints("listen", listen, allow_plain_remote)
+    connect = _endpoints("connect", connect, allow_plain_remote)
     if mode == "client" and not connect:
         raise BusConfigError("a client needs at least one connect endpoint")
     if mode == "client" and listen:
@@ -222,6 +256,10 @@ def zenoh_config(
         # A router's open otherwise sits out the scouting delay (500 ms, measured) waiting
         # for discoveries that cannot come with multicast off.
         _insert(config, "scouting/delay", 0)
+    if tls is not None:
+        _apply_tls(config, tls, listen, connect)
+    elif any(e.startswith("tls/") for e in listen):
+        raise BusConfigError("a tls/ listen endpoint needs a certificate and its private key")
     if auth is not None:
         _apply_auth(config, mode, auth, robot)
     return config
