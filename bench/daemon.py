@@ -837,11 +837,14 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         rows = block["rows"]
         for key, what in (("platform_stop_frame_ms", "platform STOP frame"), ("arm_halt_ms", "arm halt")):
             values = [r.get(key) for r in rows]
-            exp.add(f"e-stop to the wire, {what}, while {device} moves, median",
+            # Stamped by the rig's emulator when it gets to the bytes (its rendering can keep it
+            # waiting): bench.estop times the wire itself, with a tap of its own.
+            exp.add(f"e-stop to the rig's receipt, {what}, while {device} moves, median",
                     [percentile([v for v in values if v is not None], 0.5)] if any(v is not None for v in values)
-                    else [], "ms", headline=device == "platform")
-            exp.add(f"e-stop to the wire, {what}, while {device} moves, max", [max((v for v in values if v is not None),
-                                                                                  default=None)], "ms")
+                    else [], "ms", was=f"e-stop to the wire, {what}, while {device} moves, median")
+            exp.add(f"e-stop to the rig's receipt, {what}, while {device} moves, max",
+                    [max((v for v in values if v is not None), default=None)], "ms",
+                    was=f"e-stop to the wire, {what}, while {device} moves, max")
     for phase in ("idle", "training", "after_training", "moving"):
         block = raw[phase]
         loop = block.get("loop") or {}
@@ -854,8 +857,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         exp.add(f"noviced RSS, {phase.replace('_', ' ')}", [noviced.get("rss_mb_max")], "MB")
     exp.notes.append(f"One noviced --sim ({raw['mode']} run, time scale {raw['time_scale']:g}, loop "
                      f"{raw['config']['loop_rate_hz']:g} Hz) on a {raw['machine']['cpus']}-core machine; e-stop "
-                     "latency is from sending cmd/stop to the rig's emulator receiving the frame (rig rendering "
-                     "inflates the figures while something moves).")
+                     "latency here is from sending cmd/stop to the rig's emulator stamping the frame (rig rendering "
+                     "inflates the figures while something moves); the estop experiment times the wire itself.")
     exp.plots.append(_plot_estop(raw, out_dir))
     return exp
 
@@ -873,7 +876,7 @@ def _plot_estop(raw: dict[str, Any], out_dir: Path) -> str:
                 data.append(values)
     ax.boxplot(data)
     ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
-    ax.set_ylabel("ms from cmd/stop to the wire")
+    ax.set_ylabel("ms from cmd/stop to the rig's receipt")
     ax.set_title("E-stop latency")
     ax.grid(alpha=0.3)
     return save(fig, out_dir, "daemon-estop.png")
