@@ -87,6 +87,7 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("daemon", "bench.daemon", alone=True, expected_s=140),
     Spec("estop", "bench.estop", alone=True, expected_s=150, full_s=400),
     Spec("device_loss", "bench.device_loss", alone=True, expected_s=40, full_s=100),
+    Spec("fleet", "bench.fleet", alone=True, expected_s=40, full_s=60),
     Spec("speed", "bench.speed", alone=True, expected_s=2),
 )
 

@@ -12,7 +12,10 @@ CPU and RSS idle, training and moving; JSON in ``bench/out/daemon.json``) about 
 loop lateness p99 and e-stop latency with both off and on, alternating; JSON in
 ``bench/out/view_cost.json``) about 5 minutes; ``bench.device_loss`` (how soon a device lost
 during a job that leaves it alone is noticed, 10 trials of each; JSON in
-``bench/out/device_loss.json``) about 2 minutes. The rig experiments (``bench.reaching``, ``bench.adaptation``, ...) run
+``bench/out/device_loss.json``) about 2 minutes; ``bench.estop`` (the e-stop to the wire, tap-timed,
+in six states; ``bench/out/estop.json``) about 5 minutes; ``bench.fleet`` (20 robots on the virtual
+backend behind one router: round trips through one and two routers, state fan-in;
+``bench/out/fleet.json``) about a minute. The rig experiments (``bench.reaching``, ``bench.adaptation``, ...) run
 under ``bench.report``.
 """
 
@@ -23,7 +26,7 @@ import sys
 import time
 
 BENCHES = ("bench.render", "bench.camera_fps", "bench.labmate_rtt", "bench.crsplus_rtt", "bench.vision", "bench.nets",
-           "bench.zenoh_rtt", "bench.daemon", "bench.view_cost", "bench.device_loss")
+           "bench.zenoh_rtt", "bench.daemon", "bench.view_cost", "bench.device_loss", "bench.estop", "bench.fleet")
 
 
 def main(argv: list[str] | None = None) -> int:

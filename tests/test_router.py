@@ -134,6 +134,13 @@ def test_three_robots_behind_two_meshed_routers_are_listed_docked_and_stopped_on
                 lines = listed.stdout.splitlines()
                 assert [line.split()[0] for line in lines] == ["one", "three", "two"], listed.stdout
                 assert all("ready" in line for line in lines), listed.stdout
+                heard: set[str] = set()
+                health = client.subscribe("state/health", lambda topic, _v: heard.add(topic.split("/", 1)[0]),
+                                          every_robot=True)
+                try:  # every robot's state, through both routers, on one subscription
+                    assert _until(lambda: heard == {"one", "two", "three"}, 10), heard
+                finally:
+                    health.close()
 
                 docked = client.call("dock", robot="two", timeout=DOCK_TIMEOUT_S)
                 assert docked["ok"], docked

@@ -44,14 +44,16 @@ class Subscription:
     callback loses the oldest, never blocks zenoh) drained by a thread of its own."""
 
     def __init__(
-        self, client: Client, topic: str, callback: Callable[[str, Any], None], capacity: int
+        self, client: Client, topic: str, callback: Callable[[str, Any], None], capacity: int,
+        every_robot: bool = False,
     ) -> None:
         self.topic = topic
         self._client = client
         self._callback = callback
-        self._strip = len(client.prefix) + 1
+        prefix = "novice/*" if every_robot else client.prefix
+        self._strip = len("novice/") if every_robot else len(client.prefix) + 1
         self._subscriber = client.session.declare_subscriber(
-            f"{client.prefix}/{topic}", zenoh.handlers.RingChannel(capacity))
+            f"{prefix}/{topic}", zenoh.handlers.RingChannel(capacity))
         # recv() on the handler, not the subscriber: undeclare() needs the subscriber while
         # recv() blocks ("Already borrowed" otherwise), and it ends that recv() with an error.
         self._receiver = self._subscriber.handler
@@ -226,12 +228,14 @@ class Client:
         raise BusProtocolError(f"{key}: reply outside the command envelope: {text!r}")
 
     def subscribe(
-        self, topic: str, callback: Callable[[str, Any], None], *, capacity: int = 16
+        self, topic: str, callback: Callable[[str, Any], None], *, capacity: int = 16, every_robot: bool = False
     ) -> Subscription:
         """Call ``callback(topic, value)`` for samples on ``novice/<robot>/<topic>``.
 
         ``topic`` may hold wildcards (``state/*``); the callback gets the concrete suffix and
         the decoded JSON (or bytes for other encodings), on the subscription's own thread.
+        ``every_robot``: every robot's ``topic`` on the network (``novice/*/<topic>``); the
+        callback's topic then starts with the robot's name (``r07/state/pose``).
         """
         _check_suffix(topic, wildcards=True)
         if capacity < 1:
@@ -239,7 +243,7 @@ class Client:
         with self._lock:
             if self._closed:
                 raise BusClosed("client is closed")
-            subscription = Subscription(self, topic, callback, capacity)
+            subscription = Subscription(self, topic, callback, capacity, every_robot)
             self._subscriptions.append(subscription)
         return subscription
 
