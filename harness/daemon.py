@@ -62,7 +62,8 @@ class DaemonProcess:
     free loopback port, stores into ``data_dir`` (when given) and appends ``config_text``.
 
     With ``router`` (an endpoint) it is a Zenoh client of that router instead, and its
-    ``endpoint`` is the router's. ``args`` are the daemon's command line after ``--config``
+    ``endpoint`` is the router's; ``zenoh_text`` adds keys to its ``[zenoh]`` table. ``args``
+    are the daemon's command line after ``--config``
     (``["--sim", "--seed", "3"]`` runs it on a rig of its own through ``harness.sim``; ``()``
     with ``device_config(info)`` in ``config_text`` runs it on a rig already running). Nothing waits here: call
     ``wait_ready()``. Several may run one after another in one ``workdir`` (the log is
@@ -70,7 +71,7 @@ class DaemonProcess:
 
     def __init__(self, workdir: Path, *, robot: str = "novice", args: Sequence[str] = ("--sim",),
                  config_text: str = "", data_dir: Path | None = None, log_to_terminal: bool = False,
-                 router: str | None = None) -> None:
+                 router: str | None = None, zenoh_text: str = "") -> None:
         self.workdir = workdir
         self.robot = robot
         if router is None:  # its own router, on a free port
@@ -82,7 +83,8 @@ class DaemonProcess:
         self.port = int(self.endpoint.rsplit(":", 1)[1])  # where its clients connect
         self.data_dir = data_dir if data_dir is not None else workdir / "data"
         self.config = workdir / "noviced.toml"
-        self.config.write_text(f'robot = "{robot}"\ndata_dir = "{self.data_dir}"\n' + zenoh + config_text)
+        self.config.write_text(f'robot = "{robot}"\ndata_dir = "{self.data_dir}"\n' + zenoh + zenoh_text
+                               + config_text)
         self.notify_path = workdir / "notify.sock"
         self.notify_path.unlink(missing_ok=True)  # a daemon before this one in the same directory
         self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)

@@ -258,6 +258,10 @@ def _user_name_problem(name: str) -> str | None:
     return None if re.fullmatch(USER_NAME_PATTERN, name) else f"must match {USER_NAME_PATTERN}"
 
 
+def _login_name_problem(name: str) -> str | None:
+    return None if name == "" or re.fullmatch(r"[A-Za-z0-9_.@-]{1,64}", name) else "is not a user name"
+
+
 def _absolute_path_problem(path: str) -> str | None:
     return None if path == "" or path.startswith("/") else "must be an absolute path"
 
@@ -386,6 +390,10 @@ class ZenohSettings:
                                 "PEM private key of tls_certificate")
     tls_root_ca: str = _key("", _Str(_absolute_path_problem, "absolute path"),
                             "PEM certificate of the authority that signed the tls/ routers it connects to")
+    user: str = _key("", _Str(_login_name_problem, "[A-Za-z0-9_.@-]{1,64}"),
+                     "the user this daemon logs in as to the router it connects to (with password_file)")
+    password_file: str = _key("", _Str(_password_file_problem, "absolute path"),
+                              "file holding that user's password; read at start-up")
 
 
 @dataclass(frozen=True)
@@ -539,6 +547,9 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
                     problems.add(f"zenoh.{name}[{index}]", f"{_shown(endpoint)} needs zenoh.tls_certificate "
                                                           "and zenoh.tls_private_key")
 
+    if ok("zenoh.user", "zenoh.password_file") and bool(zenoh.user) != bool(zenoh.password_file):
+        problems.add("zenoh.password_file" if zenoh.user else "zenoh.user",
+                     "zenoh.user and zenoh.password_file go together: give both, or neither")
     auth = cfg.auth
     if ok("auth.users"):
         seen: dict[str, int] = {}
@@ -757,34 +768,53 @@ def read_credentials(cfg: Config, environ: Mapping[str, str] | None = None) -> l
     problems: list[str] = []
     found: list[Credential] = []
     for index, user in enumerate(cfg.auth.users):
-        key = f"config key auth.users[{index}].password_file"
-        try:
-            path = _expand(user.password_file, env)
-        except KeyError as exc:
-            problems.append(f"{key}: {user.password_file}: environment variable ${exc.args[0]} is not set")
-            continue
-        try:
-            with open(path, encoding="utf-8") as fh:
-                text = fh.read()
-                mode = os.fstat(fh.fileno()).st_mode
-        except (OSError, UnicodeDecodeError) as exc:
-            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-            problems.append(f"{key}: cannot read {path}: {reason}")
-            continue
-        password = text.removesuffix("\n")
-        password = password.removesuffix("\r")
-        if not password:
-            problems.append(f"{key}: {path} is empty")
-            continue
-        if "\n" in password or "\r" in password:
-            problems.append(f"{key}: {path} holds more than one line (the password is the whole first line)")
-            continue
-        if mode & (stat.S_IRWXG | stat.S_IRWXO):
-            log.warning("%s: %s is readable by group or others (chmod 600 it)", key, path)
-        found.append(Credential(user.name, user.role, password))
+        password = _read_password(f"config key auth.users[{index}].password_file", user.password_file, env, problems)
+        if password is not None:
+            found.append(Credential(user.name, user.role, password))
     if problems:
         raise ConfigError(problems)
     return found
+
+
+def read_router_login(cfg: Config, environ: Mapping[str, str] | None = None) -> tuple[str, str] | None:
+    """``zenoh.user`` and the password in ``zenoh.password_file``: how this daemon logs in to
+    the router it joins; None when no user is set. ConfigError as ``read_credentials``."""
+    if not cfg.zenoh.user:
+        return None
+    problems: list[str] = []
+    password = _read_password("config key zenoh.password_file", cfg.zenoh.password_file,
+                              os.environ if environ is None else environ, problems)
+    if password is None:
+        raise ConfigError(problems)
+    return cfg.zenoh.user, password
+
+
+def _read_password(key: str, where: str, env: Mapping[str, str], problems: list[str]) -> str | None:
+    """The one line of the password file ``where`` (``~``, ``$VAR`` expanded); None, with the
+    reason added to ``problems``, when it cannot be had."""
+    try:
+        path = _expand(where, env)
+    except KeyError as exc:
+        problems.append(f"{key}: {where}: environment variable ${exc.args[0]} is not set")
+        return None
+    try:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+            mode = os.fstat(fh.fileno()).st_mode
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        problems.append(f"{key}: cannot read {path}: {reason}")
+        return None
+    password = text.removesuffix("\n").removesuffix("\r")
+    if not password:
+        problems.append(f"{key}: {path} is empty")
+        return None
+    if "\n" in password or "\r" in password:
+        problems.append(f"{key}: {path} holds more than one line (the password is the whole first line)")
+        return None
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        log.warning("%s: %s is readable by group or others (chmod 600 it)", key, path)
+    return password
 
 
 # -- python -m noviced.config --check FILE | --reference DOC ---------------------------------

@@ -211,7 +211,11 @@ class Daemon:
     # -- start-up ---------------------------------------------------------------------------
     def _bus_auth(self) -> BusAuth | None:
         """Zenoh's user/password dictionary, written for the session's lifetime to a private
-        directory (mode 0700, file 0600), and the users of each role."""
+        directory (mode 0700, file 0600), and the users of each role; or, joining a router
+        (``zenoh.user``), the login to it."""
+        login = configuration.read_router_login(self.cfg)
+        if login is not None:
+            return BusAuth(user=login[0], password=login[1])
         if not self.cfg.auth.enabled:
             return None
         credentials = configuration.read_credentials(self.cfg)

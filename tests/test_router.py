@@ -24,11 +24,14 @@ pytestmark = pytest.mark.hil
 
 
 @contextmanager
-def router_process(listen: str, *connect: str) -> Iterator[subprocess.Popen[str]]:
-    """``novice-router --listen LISTEN [--connect ...]``, once it says it is up; SIGKILLed after."""
+def router_process(listen: str, *more: str) -> Iterator[subprocess.Popen[str]]:
+    """``novice-router --listen LISTEN [--connect ENDPOINT ...] [--OPTION VALUE ...]``, once it
+    says it is up; SIGKILLed after. ``more``: endpoints to mesh with, or options."""
     args = [sys.executable, "-m", "noviced.router", "--listen", listen]
-    for endpoint in connect:
-        args += ["--connect", endpoint]
+    options = False
+    for item in more:
+        options = options or item.startswith("--")
+        args += [item] if options else ["--connect", item]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         assert proc.stdout is not None
@@ -159,6 +162,47 @@ def test_three_robots_behind_two_meshed_routers_are_listed_docked_and_stopped_on
                 assert not client.call("status", robot="two")["estopped"]
                 assert _until(lambda: client.call("status", robot="one")["job"]["state"] == "done", 30), \
                     client.call("status", robot="one")["job"]
+        finally:
+            for daemon in daemons.values():
+                daemon.close()
+
+
+def test_behind_a_router_with_access_rules_a_commander_of_one_robot_only_observes_the_other(tmp_path: Path) -> None:
+    """Issue 15: roles per robot on the router (``novice-router --access``): alice commands
+    robot one and observes every other robot; each daemon logs in as its own user, commander
+    of itself. Alice moves robot one, reads robot two's status, and cannot move or stop it."""
+    passwords = {"alice": "alice-pw", "one": "one-pw", "two": "two-pw"}
+    dictionary = tmp_path / "users.txt"
+    dictionary.write_text("".join(f"{user}:{password}\n" for user, password in passwords.items()))
+    dictionary.chmod(0o600)
+    access = tmp_path / "access.toml"
+    access.write_text(f'dictionary_file = "{dictionary}"\n[roles.alice]\none = "commander"\n"*" = "observer"\n'
+                      '[roles.one]\none = "commander"\n[roles.two]\ntwo = "commander"\n')
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with router_process(endpoint, "--access", str(access)):
+        daemons = {}
+        for name in ("one", "two"):
+            (tmp_path / name).mkdir()
+            secret = tmp_path / name / "password"
+            secret.write_text(passwords[name] + "\n")
+            secret.chmod(0o600)
+            daemons[name] = DaemonProcess(tmp_path / name, robot=name, router=endpoint, args=(),
+                                          zenoh_text=f'user = "{name}"\npassword_file = "{secret}"\n',
+                                          config_text=VIRTUAL_ROBOT)
+        try:
+            for daemon in daemons.values():
+                daemon.wait_ready()
+            with Client("one", connect=endpoint, user="alice", password="alice-pw") as alice:
+                assert _until(lambda: alice.robots() == ["one", "two"], 15), alice.robots()
+                assert alice.call("status", robot="two")["ok"]  # an observer of robot two
+                moved = alice.call("move", {"mm": 20}, timeout=30)
+                assert moved["ok"], moved  # the commander of robot one
+                for verb, args in (("move", {"mm": 20}), ("stop", {})):
+                    with pytest.raises(BusError, match="no daemon answered"):
+                        alice.call(verb, args, robot="two", timeout=5)
+                assert not alice.call("status", robot="two")["estopped"]
+            with pytest.raises(BusError):
+                Client("one", connect=endpoint, user="alice", password="wrong").close()
         finally:
             for daemon in daemons.values():
                 daemon.close()

@@ -10,7 +10,7 @@ import logging
 import os
 import re
 import stat
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -133,33 +133,11 @@ def access_control_rules(
     (commands cannot be impersonated). Flows are explicit because a rule allowing ``put`` on
     ingress would let an observer publish state.
     """
-    prefix = key_prefix(robot)
     commanders, observers = list(commanders), list(observers)
     both = sorted(set(commanders) & set(observers))
     if both:
         raise BusConfigError(f"users in both roles: {both}")
-    kept = [f"{prefix}/{kind}/**" for kind in records]
-    streams = [f"{prefix}/state/**", f"{prefix}/camera/**", *kept]
-    alive = [f"{prefix}/alive"]
-    status = [f"{prefix}/cmd/{verb}" for verb in observer_verbs] + kept
-    rules: list[dict[str, Any]] = [
-        {"id": "commander-all", "permission": "allow", "flows": ["ingress", "egress"],
-         "messages": list(_ALL_MESSAGES), "key_exprs": [f"{prefix}/**"]},
-        # What an observer sends to the router ...
-        {"id": "observer-subscribe", "permission": "allow", "flows": ["ingress"],
-         "messages": ["declare_subscriber"], "key_exprs": streams},
-        {"id": "observer-watch-alive", "permission": "allow", "flows": ["ingress"],
-         "messages": ["liveliness_query", "declare_liveliness_subscriber"], "key_exprs": alive},
-        {"id": "observer-query-status", "permission": "allow", "flows": ["ingress"],
-         "messages": ["query"], "key_exprs": status},
-        # ... and what the router may send to it.
-        {"id": "observer-receive", "permission": "allow", "flows": ["egress"],
-         "messages": ["put", "delete"], "key_exprs": streams},
-        {"id": "observer-receive-alive", "permission": "allow", "flows": ["egress"],
-         "messages": ["liveliness_token"], "key_exprs": alive},
-        {"id": "observer-receive-status", "permission": "allow", "flows": ["egress"],
-         "messages": ["reply"], "key_exprs": status},
-    ]
+    rules = _role_rules(key_prefix(robot), "", observer_verbs, records)
     subjects, policies = [], []
     # zenoh rejects an empty usernames list, so a role without users is left out.
     if commanders:
@@ -173,6 +151,64 @@ def access_control_rules(
             "subjects": ["observer"],
         })
     return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+def _role_rules(prefix: str, tag: str, observer_verbs: Iterable[str], records: Iterable[str]) -> list[dict[str, Any]]:
+    """The two roles' rules on the key space ``prefix`` (``novice/<robot>``, or ``novice/*``
+    for every robot), their ids starting with ``tag``."""
+    kept = [f"{prefix}/{kind}/**" for kind in records]
+    streams = [f"{prefix}/state/**", f"{prefix}/camera/**", *kept]
+    alive = [f"{prefix}/alive"]
+    status = [f"{prefix}/cmd/{verb}" for verb in observer_verbs] + kept
+    return [
+        {"id": f"{tag}commander-all", "permission": "allow", "flows": ["ingress", "egress"],
+         "messages": list(_ALL_MESSAGES), "key_exprs": [f"{prefix}/**"]},
+        # What an observer sends to the router ...
+        {"id": f"{tag}observer-subscribe", "permission": "allow", "flows": ["ingress"],
+         "messages": ["declare_subscriber"], "key_exprs": streams},
+        {"id": f"{tag}observer-watch-alive", "permission": "allow", "flows": ["ingress"],
+         "messages": ["liveliness_query", "declare_liveliness_subscriber"], "key_exprs": alive},
+        {"id": f"{tag}observer-query-status", "permission": "allow", "flows": ["ingress"],
+         "messages": ["query"], "key_exprs": status},
+        # ... and what the router may send to it.
+        {"id": f"{tag}observer-receive", "permission": "allow", "flows": ["egress"],
+         "messages": ["put", "delete"], "key_exprs": streams},
+        {"id": f"{tag}observer-receive-alive", "permission": "allow", "flows": ["egress"],
+         "messages": ["liveliness_token"], "key_exprs": alive},
+        {"id": f"{tag}observer-receive-status", "permission": "allow", "flows": ["egress"],
+         "messages": ["reply"], "key_exprs": status},
+    ]
+
+
+def fleet_access_control(grants: Mapping[str, Mapping[str, str]], observer_verbs: Iterable[str] = ("status",),
+                         records: Iterable[str] = ("job",)) -> dict[str, Any]:
+    """The ``access_control`` block of a router that serves several robots (``novice-router
+    --access``): ``grants`` gives each user a role per robot, ``"*"`` standing for every robot
+    (``{"alice": {"one": "commander", "*": "observer"}}``: alice commands robot one and observes
+    the others). Allows add up, so the stronger role wins where two apply; a robot a user has
+    no role for is closed to them, beyond seeing that it is alive (``novice fleet``)."""
+    observer_verbs, records = tuple(observer_verbs), tuple(records)
+    rules: dict[str, dict[str, Any]] = {}
+    subjects, policies = [], []
+    listing: dict[str, Any] = {
+        "id": "fleet-list", "permission": "allow", "flows": ["ingress", "egress"],
+        "messages": ["liveliness_query", "declare_liveliness_subscriber", "liveliness_token"],
+        "key_exprs": ["novice/*/alive"]}
+    rules["fleet-list"] = listing
+    for user, roles in sorted(grants.items()):
+        ids = ["fleet-list"]
+        for robot, role in sorted(roles.items()):
+            if role not in ROLES:
+                raise BusConfigError(f"access: {user}'s role for {robot!r} is {role!r}, not one of {ROLES}")
+            prefix, tag = ("novice/*", "any-") if robot == "*" else (key_prefix(robot), f"{robot}-")
+            for rule in _role_rules(prefix, tag, observer_verbs, records):
+                rules.setdefault(rule["id"], rule)
+                if rule["id"].startswith(f"{tag}{role}-"):
+                    ids.append(rule["id"])
+        subjects.append({"id": f"user-{user}", "usernames": [user]})
+        policies.append({"id": f"user-{user}", "rules": ids, "subjects": [f"user-{user}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": list(rules.values()),
             "subjects": subjects, "policies": policies}
 
 
