@@ -72,6 +72,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 from bench.plots import pyplot, save
 from harness import DaemonProcess, RigClient
+from harness.daemon import process_alive
 from noviced import config as configuration
 from noviced.bus import Client
 
@@ -131,20 +132,12 @@ class DaemonUnderTest(DaemonProcess):
         """Stop it (SIGTERM, then SIGKILL), its rig too; the daemon's exit code."""
         self.forget_client()
         code = self.stop(20.0)
-        if self.rig_pid is not None and _alive(self.rig_pid):
+        if self.rig_pid is not None and process_alive(self.rig_pid):
             # The daemon normally takes its rig down; a killed daemon leaves it (own session).
             log.warning("the rig (pid %d) outlived the daemon: stopping it", self.rig_pid)
             _terminate(self.rig_pid)
         self.close()
         return code
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as fh:
-            return fh.read().rsplit(b")", 1)[1].split()[0] != b"Z"
-    except OSError:
-        return False
 
 
 def _terminate(pid: int) -> None:
@@ -154,9 +147,9 @@ def _terminate(pid: int) -> None:
         except ProcessLookupError:
             return
         deadline = time.monotonic() + wait_s
-        while _alive(pid) and time.monotonic() < deadline:
+        while process_alive(pid) and time.monotonic() < deadline:
             time.sleep(0.1)
-        if not _alive(pid):
+        if not process_alive(pid):
             return
 
 

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import harness
-from noviced.bus import Client
+from harness.daemon import wait_for_device
 
 if TYPE_CHECKING:
     from bench.results import Experiment
@@ -47,17 +47,6 @@ SETTLE_S = 1.0
 ROBOT = "losstest"
 # (the device unplugged, the rig's name for its line, the job that leaves it alone).
 CASES = (("arm", "crsplus", "move", {"mm": -2500}), ("base", "labmate", "joints", {"deg": [-150, 90, 0, 0, 0]}))
-
-
-def _wait_for(client: Client, name: str, state: str, timeout_s: float) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    status: dict[str, Any] = {}
-    while time.monotonic() < deadline:
-        status = client.call("status")
-        if status["devices"][name]["state"] == state:
-            return status
-        time.sleep(0.1)
-    raise harness.HarnessError(f"{name} not {state} within {timeout_s} s: {status.get('devices')}")
 
 
 def _posture(truth: dict[str, Any], device: str) -> list[float]:
@@ -81,12 +70,12 @@ def trial(daemon: harness.DaemonProcess, lost: str, line: str, verb: str, args: 
         at_unplug = _posture(rig.truth(), verb)
         rig.post("/fault/unplug", device=line)
         worker.join(120)
-        status = _wait_for(client, lost, "down", 10)
+        status = wait_for_device(client, lost, "down", 10)
         after = _posture(rig.truth(), verb)
     finally:
         worker.join(120)
         rig.post("/fault/replug", device=line)
-    _wait_for(client, lost, "up", 60)
+    wait_for_device(client, lost, "up", 60)
     # Back to where the trial began, for the next one.
     if verb == "move":
         back = client.call("move", {"mm": math.dist(before, _posture(rig.truth(), verb))}, timeout=120)

@@ -43,6 +43,28 @@ def auth_config(directory: Path, users: Mapping[str, tuple[str, str]]) -> str:
     return text
 
 
+def wait_for_device(client: Client, name: str, state: str, timeout_s: float) -> dict[str, Any]:
+    """The daemon's ``status`` once device ``name`` (base, arm, cameras) is ``state`` (up,
+    down); :class:`HarnessError` with the devices as they were if not within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    status: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        status = client.call("status")
+        if status["devices"][name]["state"] == state:
+            return status
+        time.sleep(0.1)
+    raise HarnessError(f"{name} not {state} within {timeout_s} s: {status.get('devices')}")
+
+
+def process_alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie has ended: its files and PTYs are closed)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return fh.read().rsplit(b")", 1)[1].split()[0] != b"Z"
+    except OSError:
+        return False
+
+
 def console_script(name: str, module_main: str) -> list[str]:
     """The installed console script beside this interpreter (``.venv/bin/novice``), else the
     same entry point through this interpreter."""

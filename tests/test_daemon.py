@@ -24,7 +24,7 @@ import pytest
 
 from bench import device_loss
 from harness import DaemonProcess, RigClient, free_port
-from harness.daemon import auth_config
+from harness.daemon import auth_config, wait_for_device
 from noviced.bus import Client
 
 pytestmark = pytest.mark.hil
@@ -170,22 +170,11 @@ def test_single_operations_and_training_choices_are_checked_before_anything_move
     assert after["platform"]["pose"] == before and after["arm"]["moving"] is False
 
 
-def _wait_for_device(client: Client, name: str, state: str, timeout_s: float) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    status: dict[str, Any] = {}
-    while time.monotonic() < deadline:
-        status = client.call("status")
-        if status["devices"][name]["state"] == state:
-            return status
-        time.sleep(0.2)
-    raise AssertionError(f"{name} not {state} within {timeout_s} s: {status.get('devices')}")
-
-
 def test_a_lost_arm_degrades_the_daemon_until_it_returns(daemon):
     client = daemon.connect()
     client.call("status")
     daemon.rig().post("/fault/unplug", device="crsplus")
-    down = _wait_for_device(client, "arm", "down", 10)
+    down = wait_for_device(client, "arm", "down", 10)
     assert down["phase"] == "degraded" and down["devices"]["arm"]["error"]
     assert down["devices"]["base"]["state"] == "up"
     refused = client.call("joints", {"deg": [0, 90, 0, 0, 0]})
@@ -194,7 +183,7 @@ def test_a_lost_arm_degrades_the_daemon_until_it_returns(daemon):
     assert client.call("move", {"mm": 50})["error"]["code"] == "device_down"
     assert daemon.truth()["platform"]["moving"] is False
     daemon.rig().post("/fault/replug", device="crsplus")
-    back = _wait_for_device(client, "arm", "up", 40)
+    back = wait_for_device(client, "arm", "up", 40)
     assert back["phase"] == "ready"
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
 
@@ -216,12 +205,12 @@ def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes
     worker.join(60)
     assert outcome["ok"] is False and outcome["error"]["code"] == "device", outcome
     assert "labmate" in outcome["error"]["message"], outcome
-    down = _wait_for_device(client, "base", "down", 10)
+    down = wait_for_device(client, "base", "down", 10)
     assert down["phase"] == "degraded" and "base" in down["held"], down
     assert daemon.truth()["arm"]["moving"] is False
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]})["error"]["code"] == "device_down"
     daemon.rig().post("/fault/replug", device="labmate")
-    back = _wait_for_device(client, "base", "up", 40)
+    back = wait_for_device(client, "base", "up", 40)
     assert back["phase"] == "ready" and back["held"] is None, back
     assert client.call("move", {"mm": 20}, timeout=30)["ok"]
     # The arm, unplugged while a joints job swings it: the job fails, the platform is held.
@@ -230,10 +219,10 @@ def test_a_device_lost_in_the_middle_of_a_job_fails_it_holds_the_other_and_comes
     daemon.rig().post("/fault/unplug", device="crsplus")
     worker.join(60)
     assert outcome["ok"] is False and outcome["error"]["code"] == "device", outcome
-    down = _wait_for_device(client, "arm", "down", 10)
+    down = wait_for_device(client, "arm", "down", 10)
     assert "arm" in down["held"] and daemon.truth()["platform"]["moving"] is False
     daemon.rig().post("/fault/replug", device="crsplus")
-    back = _wait_for_device(client, "arm", "up", 40)
+    back = wait_for_device(client, "arm", "up", 40)
     assert back["phase"] == "ready" and back["held"] is None, back
     assert client.call("joints", {"deg": [5, 88, -5, 0, 0]}, timeout=30)["ok"]
 
@@ -266,21 +255,21 @@ def test_a_stalled_or_missing_camera_is_reported_and_its_stale_frame_never_shown
     client = daemon.connect()
     client.call("status")
     daemon.rig().post("/fault/camera/freeze", camera="left", mode="stall")
-    down = _wait_for_device(client, "cameras", "down", 15)
+    down = wait_for_device(client, "cameras", "down", 15)
     assert "left" in down["devices"]["cameras"]["error"] and down["phase"] == "degraded"
     vision = _collect(client, 1.5).get("state/vision", [])
     assert vision and all("left" in v.get("error", "") for v in vision), vision[-1:]
     daemon.rig().post("/fault/camera/freeze", camera="left", mode=None)
-    _wait_for_device(client, "cameras", "up", 20)
+    wait_for_device(client, "cameras", "up", 20)
     vision = _collect(client, 1.5)["state/vision"]
     assert "error" not in vision[-1] and vision[-1]["left"]["age_s"] < 1.0
     # A camera gone altogether (its stream refused): reported the same way, and back after.
     daemon.rig().post("/fault/camera/disconnect", camera="right")
-    down = _wait_for_device(client, "cameras", "down", 15)
+    down = wait_for_device(client, "cameras", "down", 15)
     assert "right" in down["devices"]["cameras"]["error"], down["devices"]["cameras"]
     assert client.call("reach")["error"]["code"] == "device_down"  # no decision on what it cannot see
     daemon.rig().post("/fault/camera/reconnect", camera="right")
-    _wait_for_device(client, "cameras", "up", 30)
+    wait_for_device(client, "cameras", "up", 30)
 
 
 def test_absent_devices_are_awaited_with_backoff_and_sigterm_still_exits_0(tmp_path):

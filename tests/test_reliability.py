@@ -17,6 +17,7 @@ import pytest
 
 import harness
 from bench import reliability
+from harness.daemon import process_alive
 
 pytestmark = pytest.mark.hil
 
@@ -63,15 +64,6 @@ def test_parsers_refuse_random_input_with_their_own_errors():
         assert row["refused"] > 0, (name, row)
 
 
-def _alive(pid: int) -> bool:
-    """Whether ``pid`` runs (a zombie has ended: its PTYs and files are closed)."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as fh:
-            return fh.read().rsplit(b")", 1)[1].split()[0] != b"Z"
-    except FileNotFoundError:
-        return False
-
-
 def test_noviced_sim_killed_with_sigkill_leaves_no_rig_pty_or_directory_behind(tmp_path):
     """Issue 15: as a user would, ``noviced --sim`` killed with SIGKILL. The rig it started
     notices its starter gone and ends, its PTYs and temporary directory removed with it."""
@@ -81,15 +73,15 @@ def test_noviced_sim_killed_with_sigkill_leaves_no_rig_pty_or_directory_behind(t
         rig = daemon.status()["rig"]
         workdir = Path(rig["workdir"])
         ptys = [workdir / name for name in ("labmate", "crsplus")]
-        assert _alive(rig["pid"]) and all(p.is_symlink() for p in ptys), (rig, list(workdir.iterdir()))
+        assert process_alive(rig["pid"]) and all(p.is_symlink() for p in ptys), (rig, list(workdir.iterdir()))
         assert (workdir / "noviced.toml").is_file()  # the configuration written for the rig lives there too
         daemon.kill()
         deadline = time.monotonic() + 20.0
-        while _alive(rig["pid"]) and time.monotonic() < deadline:
+        while process_alive(rig["pid"]) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not _alive(rig["pid"]), f"the rig (pid {rig['pid']}) outlived its killed daemon"
+        assert not process_alive(rig["pid"]), f"the rig (pid {rig['pid']}) outlived its killed daemon"
         assert not workdir.exists(), sorted(workdir.iterdir())
     finally:
         daemon.close()
-        if "rig" in locals() and _alive(rig["pid"]):
+        if "rig" in locals() and process_alive(rig["pid"]):
             os.kill(rig["pid"], signal.SIGKILL)

@@ -15,6 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from test_bus_recovery import _answers
 
 from harness import DaemonProcess, free_port
 from harness.daemon import NOVICE
@@ -53,13 +54,6 @@ def _until(condition, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
             return True
         time.sleep(0.2)
     return False
-
-
-def _answers(client: Client) -> bool:
-    try:
-        return client.call("status", timeout=2.0).get("ok") is True
-    except BusError:
-        return False
 
 
 def test_the_router_stops_cleanly_on_sigterm() -> None:
