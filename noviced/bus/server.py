@@ -289,7 +289,7 @@ class Bus:
         if not isinstance(verb, str) or not _CHUNK.fullmatch(verb):
             raise BusConfigError(f"verb {verb!r}: use letters, digits, '_', '.', '-'")
         if urgent and worker:
-            raise BusConfigError(f"verb {verb!r}: urgent runs on the dispatcher, not on a worker")
+            raise BusConfigError(f"verb {verb!r}: an urgent verb runs on its own queryable's thread, not on a worker")
         with self._lock:
             if self._closed:
                 raise BusClosed("bus is closed")
