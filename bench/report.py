@@ -88,6 +88,7 @@ EXPERIMENTS: tuple[Spec, ...] = (
     Spec("estop", "bench.estop", alone=True, expected_s=150, full_s=400),
     Spec("device_loss", "bench.device_loss", alone=True, expected_s=40, full_s=100),
     Spec("fleet", "bench.fleet", alone=True, expected_s=40, full_s=60),
+    Spec("soak", "bench.soak", needs_store=True, alone=True, expected_s=200, full_s=900),
     Spec("speed", "bench.speed", alone=True, expected_s=2),
 )
 
@@ -138,6 +139,9 @@ def schedule(specs: list[Spec], jobs: int, launch: Callable[[Spec], float | None
                     running[pool.submit(launch, spec)] = spec
             if not waiting and not running and last:
                 spec = last.pop(0)
+                if spec.needs_store and training_failed:  # alone, and needing the networks too (soak)
+                    on_done(spec, None, RuntimeError("skipped: training failed"))
+                    continue
                 running[pool.submit(launch, spec)] = spec
             if not running:
                 continue
