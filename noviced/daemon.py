@@ -72,6 +72,7 @@ log = logging.getLogger(__name__)
 FINGERPRINT_PREFIX = "noviced"
 
 JOB_HISTORY = 20  # jobs kept for status and job/<id>
+RESET_WAIT_S = 5.0  # a reset waits this long for the job the e-stop stopped to end
 JOB_END_GRACE_S = 10.0  # at shutdown, for a cancelled job to reach its next (refused) motion
 
 Progress = Callable[[Mapping[str, Any]], None]
@@ -471,7 +472,10 @@ class Daemon:
 
     def _cmd_reset(self, args: dict[str, Any]) -> dict[str, Any]:
         current = self.jobs.current()
-        if self.estopped and current is not None:
+        # The stopped job ends at its next (refused) motion, stopping both devices once more
+        # on its way out (the arm's halt takes a line exchange): give it a moment. Only the
+        # other short commands wait meanwhile; the e-stop has a thread of its own.
+        if self.estopped and current is not None and not current.wait(RESET_WAIT_S):
             raise CommandError("busy", f"the stopped job ({current.name}, job {current.id}) is still ending: "
                                        "reset once it has")
         self.estopped = False
