@@ -514,13 +514,13 @@ def test_check_command_exit_codes(tmp_path: Path) -> None:
     bad.write_text('[devices.arm]\nspeed_pct = 150\n[zenoh]\nlisten = ["tcp/0.0.0.0:7447"]\nmode = "hub"\n')
     result = run_check(bad)
     assert result.returncode == 2
-    lines = result.stdout.splitlines()
-    assert lines[:2] == [
+    assert result.stdout.splitlines() == [
         "config key devices.arm.speed_pct: 150 is out of range 1..100",
         'config key zenoh.mode: "hub" is not one of router, peer, client',
+        ('config key zenoh.listen[0]: "tcp/0.0.0.0:7447" is not on loopback and not TLS: Zenoh would carry '
+        "commands unencrypted across the network. Use tls/HOST:PORT with zenoh.tls_certificate and "
+        "tls_private_key (and tls_root_ca on the side that connects), or set zenoh.allow_plain_remote = true"),
     ]
-    assert len(lines) == 3 and lines[2].startswith('config key zenoh.listen[0]: "tcp/0.0.0.0:7447" is not on '
-                                                   "loopback and not TLS"), lines
     exposed = tmp_path / "exposed.toml"
     exposed.write_text('[zenoh]\nlisten = ["tcp/0.0.0.0:7447"]\n')
     refused = run_check(exposed)

@@ -23,7 +23,7 @@ import pytest
 import serial
 
 from drivers import DeviceError, Disconnected, LimitViolation
-from drivers.crsplus import CrsPlusArm
+from drivers.crsplus import CrsPlusArm, rapl
 from drivers.interfaces import JointLimits
 from simrig.clock import SimClock
 from simrig.crsplus_emu import CrsPlusEmulator
@@ -352,6 +352,24 @@ def test_an_error_line_raises_its_code_and_an_unknown_verb_never_reaches_the_wir
         with pytest.raises(LimitViolation, match="not a verb this driver knows"):
             arm.write_unpaced(line)
     assert rig.emu.chars_received == received
+
+
+def test_the_controller_answers_an_unknown_verb_with_its_012_error_line(rig: Rig) -> None:
+    """The driver no longer sends a verb it does not know (above), so the controller's answer
+    to one is checked as a person at a terminal meets it: the 012 error line, which the
+    driver's reply parser turns into DeviceError 12, and STATUS's last error 012."""
+    term = Terminal(rig.path)
+    try:
+        assert term.type("\x15NOHELP\r").endswith(b">>")
+        reply = term.type("FOO\r")
+        assert reply == b"FOO\r\n012-COMMAND ERROR.\r\n>>", reply
+        with pytest.raises(DeviceError) as unknown:
+            CrsPlusArm._raise_device_error(rapl.parse_reply(reply[len(b"FOO"):]).error)
+        assert (unknown.value.code, unknown.value.text) == (12, "COMMAND ERROR")
+        assert "012" in str(unknown.value)
+        assert term.type("STATUS\r").split(b"\r\n")[1].startswith(b"ERROR 012"), "last error 012"
+    finally:
+        term.close()
 
 
 def test_raw_command_lines(rig: Rig, arm: CrsPlusArm) -> None:
