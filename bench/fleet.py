@@ -22,7 +22,6 @@ import argparse
 import json
 import logging
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -31,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bench.daemon import percentile
-from harness import DaemonProcess, free_port
+from harness import DaemonProcess, RouterProcess, free_port
 from noviced.bus import Client
 
 if TYPE_CHECKING:
@@ -43,31 +42,6 @@ OUT = Path(__file__).parent / "out"
 VIRTUAL_ROBOT = ('[devices.base]\ninterface = "virtual"\n[devices.arm]\ninterface = "virtual"\n'
                  '[devices.cameras]\ninterface = "virtual"\n')
 FAN_IN_S = 10.0
-
-
-class Router:
-    """``novice-router`` as a child process."""
-
-    def __init__(self, listen: str, *connect: str) -> None:
-        args = [sys.executable, "-m", "noviced.router", "--listen", listen]
-        for endpoint in connect:
-            args += ["--connect", endpoint]
-        self.endpoint = listen
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        assert self.proc.stdout is not None
-        if not self.proc.stdout.readline().startswith("novice-router: up"):
-            self.close()
-            raise RuntimeError(f"novice-router on {listen} did not start")
-
-    def close(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
 
 
 def round_trips(client: Client, robots: list[str], calls: int) -> dict[str, Any]:
@@ -108,10 +82,10 @@ def run(robots: int, calls: int, seconds: float) -> dict[str, Any]:
     first, second = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
     result: dict[str, Any] = {"robots": robots, "calls": calls}
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
-        routers = [Router(first)]
+        routers = [RouterProcess(first)]
         daemons: list[DaemonProcess] = []
         try:
-            routers.append(Router(second, first))
+            routers.append(RouterProcess(second, connect=[first]))
 
             def start(index: int) -> DaemonProcess:
                 where = Path(tmp) / f"r{index:02d}"

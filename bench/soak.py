@@ -38,9 +38,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench.fleet import Router
 from bench.reliability import _reaching_stamps
-from harness import DaemonProcess, HarnessError, free_port
+from harness import DaemonProcess, HarnessError, RouterProcess, free_port
 from harness.daemon import process_alive
 from noviced.bus import BusError, Client
 
@@ -73,7 +72,7 @@ class Soak:
         self.data_dir = workdir / "data"
         shutil.copytree(store, self.data_dir)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.router = Router(self.endpoint)
+        self.router = RouterProcess(self.endpoint)
         self.lives: list[dict[str, Any]] = []  # one per daemon process: pid, samples, robot seconds
         self.daemon: DaemonProcess | None = None
         self.lock = threading.Lock()  # the daemon being replaced
@@ -133,10 +132,9 @@ class Soak:
             time.sleep(3.0)
             rig.post("/fault/camera/freeze", camera="left", mode=None)
         elif kind == "router":
-            os.kill(self.router.proc.pid, 9)
-            self.router.proc.wait()
+            self.router.kill()
             time.sleep(1.0)
-            self.router = Router(self.endpoint)
+            self.router = RouterProcess(self.endpoint)
         else:
             with self.lock:
                 self.robot_s()

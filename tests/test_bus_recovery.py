@@ -12,23 +12,11 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 from test_bus import ROBOT, free_endpoint, wait_for
 
+from harness import RouterProcess
 from noviced.bus import Bus, BusError, Client
-
-_ROUTER = textwrap.dedent(
-    """
-    import sys, time, zenoh
-    from noviced.bus import zenoh_config
-    session = zenoh.open(zenoh_config("router", [sys.argv[1]]))
-    print("up", flush=True)
-    while True:
-        time.sleep(1)
-    """
-)
 
 _CLIENT_IN_A_COMMAND = textwrap.dedent(
     """
@@ -41,20 +29,6 @@ _CLIENT_IN_A_COMMAND = textwrap.dedent(
 )
 
 
-@contextmanager
-def router(endpoint: str) -> Iterator[subprocess.Popen[str]]:
-    proc = subprocess.Popen([sys.executable, "-c", _ROUTER, endpoint], stdout=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout is not None and proc.stdout.readline() == "up\n"
-        yield proc
-    finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
-        if proc.stdout is not None:
-            proc.stdout.close()
-
-
 def _answers(client: Client) -> bool:
     try:
         return client.call("status", timeout=1.0).get("ok") is True
@@ -64,16 +38,15 @@ def _answers(client: Client) -> bool:
 
 def test_the_daemon_reaches_clients_again_after_its_router_is_killed_and_restarted() -> None:
     endpoint = free_endpoint()
-    with router(endpoint) as first:
+    with RouterProcess(endpoint) as first:
         bus = Bus(ROBOT, mode="peer", listen=[], connect=[endpoint])
         try:
             calls = []
             bus.serve("status", lambda args, reply: calls.append(1) or {"calls": len(calls)})
             with Client(ROBOT, connect=endpoint) as client:
                 assert wait_for(lambda: _answers(client), timeout=10)
-            os.kill(first.pid, signal.SIGKILL)  # the router goes away, without a goodbye
-            first.wait()
-            with router(endpoint):
+            first.kill()  # the router goes away, without a goodbye
+            with RouterProcess(endpoint):
                 # The daemon retries its connect endpoint (zenoh's 1 s .. 4 s backoff) and a
                 # client arriving at the new router reaches it.
                 with Client(ROBOT, connect=endpoint) as client:

@@ -5,46 +5,19 @@ the daemon or the client. Loopback only, multicast scouting off."""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
-import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 from test_bus_recovery import _answers
 
-from harness import DaemonProcess, free_port
+from harness import DaemonProcess, RouterProcess, free_port
 from harness.daemon import NOVICE
 from noviced.bus import BusError, Client
 
 pytestmark = pytest.mark.hil
-
-
-@contextmanager
-def router_process(listen: str, *more: str) -> Iterator[subprocess.Popen[str]]:
-    """``novice-router --listen LISTEN [--connect ENDPOINT ...] [--OPTION VALUE ...]``, once it
-    says it is up; SIGKILLed after. ``more``: endpoints to mesh with, or options."""
-    args = [sys.executable, "-m", "noviced.router", "--listen", listen]
-    options = False
-    for item in more:
-        options = options or item.startswith("--")
-        args += [item] if options else ["--connect", item]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert line.startswith("novice-router: up"), line
-        yield proc
-    finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
-        if proc.stdout is not None:
-            proc.stdout.close()
 
 
 def _until(condition, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
@@ -57,14 +30,14 @@ def _until(condition, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
 
 
 def test_the_router_stops_cleanly_on_sigterm() -> None:
-    with router_process(f"tcp/127.0.0.1:{free_port()}") as proc:
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(10) == 0
+    with RouterProcess(f"tcp/127.0.0.1:{free_port()}") as router:
+        router.proc.send_signal(signal.SIGTERM)
+        assert router.proc.wait(10) == 0
 
 
 def test_a_whole_noviced_in_client_mode_survives_its_router_killed_and_restarted(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with router_process(endpoint) as first:
+    with RouterProcess(endpoint) as first:
         daemon = DaemonProcess(tmp_path, robot="routed", router=endpoint,
                                config_text="[sim]\ntime_scale = 10.0\n")
         try:
@@ -79,11 +52,10 @@ def test_a_whole_noviced_in_client_mode_survives_its_router_killed_and_restarted
             subscription = client.subscribe("state/pose", on_pose)
             try:
                 assert _until(lambda: len(poses) > 3, 10), "no state through the router"
-                os.kill(first.pid, signal.SIGKILL)  # the router goes away, without a goodbye
-                first.wait()
+                first.kill()  # the router goes away, without a goodbye
                 gone = time.monotonic()
                 time.sleep(1.0)
-                with router_process(endpoint):
+                with RouterProcess(endpoint):
                     # Daemon and client both retry the endpoint; the same subscription and the
                     # same client carry on once they are back.
                     assert _until(lambda: _answers(client), 30), "commands never came back"
@@ -109,7 +81,7 @@ def test_three_robots_behind_two_meshed_routers_are_listed_docked_and_stopped_on
     the rig, with the trained networks), and a stop to robot three stops robot three only:
     robot one's move goes on to its end. Robots one and three run on the virtual backend."""
     first, second = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-    with router_process(first), router_process(second, first):
+    with RouterProcess(first), RouterProcess(second, connect=[first]):
         dirs = {name: tmp_path / name for name in ("one", "two", "three")}
         for path in dirs.values():
             path.mkdir()
@@ -173,7 +145,7 @@ def test_behind_a_router_with_access_rules_a_commander_of_one_robot_only_observe
     access.write_text(f'dictionary_file = "{dictionary}"\n[roles.alice]\none = "commander"\n"*" = "observer"\n'
                       '[roles.one]\none = "commander"\n[roles.two]\ntwo = "commander"\n')
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with router_process(endpoint, "--access", str(access)):
+    with RouterProcess(endpoint, options=["--access", str(access)]):
         daemons = {}
         for name in ("one", "two"):
             (tmp_path / name).mkdir()
