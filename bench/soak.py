@@ -152,11 +152,11 @@ class Soak:
                 row["store_reaching_samples"] = stamps
                 row["store_problems"] = problems
                 self._start_daemon()
-        row["survived"] = self._recovered(60.0)
+        row["survived"] = self.recovered(60.0)
         row["wall_s"] = time.monotonic() - started
         return row
 
-    def _recovered(self, timeout_s: float) -> bool:
+    def recovered(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             try:
@@ -209,7 +209,7 @@ def run(store: Path, robot_hours: float, seed: int = 0) -> dict[str, Any]:
             while soak.robot_s() < target_s:
                 seed_now = SEEDS[index % len(SEEDS)]
                 index += 1
-                if not soak._recovered(120.0):  # a fault under way: wait for the daemon, not a dock
+                if not soak.recovered(120.0):  # a fault under way: wait for the daemon, not a dock
                     continue
                 row: dict[str, Any] = {"seed": seed_now, "robot_s_at_start": soak.robot_s()}
                 began = time.monotonic()

@@ -69,6 +69,7 @@ from drivers.spec import unknown as _spec_unknown
 from drivers.spec import walk as _walk_keys
 from drivers.spec import wrong_type as _wrong_type
 from noviced import NovicedError
+from noviced.bus.session import is_loopback
 from noviced.nets import DEFAULT_IMAGE_SIZE, NetworksConfig
 from noviced.robot import ControllerConfig
 from noviced.vision import VisionConfig
@@ -233,15 +234,6 @@ def _bad_host(host: str) -> str | None:
     if len(host) > 253 or not all(_HOST_LABEL.fullmatch(label) for label in host.split(".")):
         return f"has {host!r}, not a host name"
     return None
-
-
-def _is_loopback(host: str) -> bool:
-    if host.lower() == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # a host name other than localhost may resolve anywhere
 
 
 def _robot_name_problem(name: str) -> str | None:
@@ -537,7 +529,7 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
         for name, endpoints in (("listen", zenoh.listen), ("connect", zenoh.connect)):
             for index, endpoint in enumerate(endpoints):
                 proto = endpoint.split("/", 1)[0]
-                if proto != "tls" and not zenoh.allow_plain_remote and not _is_loopback(_endpoint_host(endpoint)):
+                if proto != "tls" and not zenoh.allow_plain_remote and not is_loopback(_endpoint_host(endpoint)):
                     problems.add(f"zenoh.{name}[{index}]",
                                  f"{_shown(endpoint)} is not on loopback and not TLS: Zenoh would carry commands "
                                  "unencrypted across the network. Use tls/HOST:PORT with zenoh.tls_certificate "
@@ -565,7 +557,7 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
 
     live = cfg.live
     if ok("live.enabled", "live.host", "auth.enabled") and live.enabled and auth.enabled \
-            and not _is_loopback(live.host):
+            and not is_loopback(live.host):
         problems.add("live.host", f"{_shown(live.host)} is not a loopback address while auth.enabled is true: the "
                                   "Foxglove WebSocket protocol has no authentication, so anyone reaching the port "
                                   "would see the robot; bind loopback and tunnel (ssh -L)")
@@ -578,12 +570,12 @@ def _cross_check(cfg: Config, problems: _Problems, given: set[str]) -> Config:
 
 def _warn(cfg: Config) -> None:
     """Allowed but worth an operator's attention (DESIGN: traffic on loopback only)."""
-    exposed = [e for e in cfg.zenoh.listen if not _is_loopback(_endpoint_host(e))]
+    exposed = [e for e in cfg.zenoh.listen if not is_loopback(_endpoint_host(e))]
     for endpoint in exposed:
         log.warning("config key zenoh.listen: %s is not a loopback address: other machines can reach this "
                     "daemon%s%s", endpoint, "" if cfg.auth.enabled else ", and auth.enabled is false",
                     "" if endpoint.startswith("tls/") else ", UNENCRYPTED (zenoh.allow_plain_remote)")
-    if cfg.live.enabled and not _is_loopback(cfg.live.host):
+    if cfg.live.enabled and not is_loopback(cfg.live.host):
         log.warning("config key live.host: %s is not a loopback address: whoever reaches port %d sees the robot "
                     "and may call its services", cfg.live.host, cfg.live.port)
     if cfg.auth.enabled and not any(user.role == "commander" for user in cfg.auth.users):

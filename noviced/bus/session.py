@@ -5,6 +5,7 @@ bus (``BusError`` and its subclasses)."""
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import os
@@ -219,6 +220,17 @@ def _insert(config: zenoh.Config, key: str, value: Any) -> None:
         raise BusConfigError(f"zenoh config {key}: {exc}") from exc
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address, or a name) is this machine's loopback: ``localhost``, or an
+    address in 127.0.0.0/8 or ::1. Any other name may resolve anywhere."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def _endpoints(name: str, endpoints: str | Sequence[str], allow_plain_remote: bool = False) -> list[str]:
     if isinstance(endpoints, str):
         endpoints = [endpoints]
@@ -228,7 +240,7 @@ def _endpoints(name: str, endpoints: str | Sequence[str], allow_plain_remote: bo
             raise BusConfigError(f"{name} endpoint {endpoint!r}: expected e.g. {DEFAULT_ENDPOINT}")
         proto, _, rest = endpoint.partition("/")
         host = rest.rsplit(":", 1)[0].strip("[]")
-        if host not in ("127.0.0.1", "::1", "localhost"):
+        if not is_loopback(host):
             if proto != "tls" and not allow_plain_remote:
                 raise BusConfigError(
                     f"{name} endpoint {endpoint} is not on loopback and not TLS: commands and state would cross "
