@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from test_bus import wait_for
 from test_bus_recovery import _answers
 
 from harness import DaemonProcess, RouterProcess, free_port
@@ -18,15 +19,6 @@ from harness.daemon import NOVICE
 from noviced.bus import BusError, Client
 
 pytestmark = pytest.mark.hil
-
-
-def _until(condition, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.2)
-    return False
 
 
 def test_the_router_stops_cleanly_on_sigterm() -> None:
@@ -51,15 +43,15 @@ def test_a_whole_noviced_in_client_mode_survives_its_router_killed_and_restarted
 
             subscription = client.subscribe("state/pose", on_pose)
             try:
-                assert _until(lambda: len(poses) > 3, 10), "no state through the router"
+                assert wait_for(lambda: len(poses) > 3, 10), "no state through the router"
                 first.kill()  # the router goes away, without a goodbye
                 gone = time.monotonic()
                 time.sleep(1.0)
                 with RouterProcess(endpoint):
                     # Daemon and client both retry the endpoint; the same subscription and the
                     # same client carry on once they are back.
-                    assert _until(lambda: _answers(client), 30), "commands never came back"
-                    assert _until(lambda: any(t > gone + 1.0 for t in poses), 10), \
+                    assert wait_for(lambda: _answers(client), 30), "commands never came back"
+                    assert wait_for(lambda: any(t > gone + 1.0 for t in poses), 10), \
                         "state never reached the subscription again"
                     moved = client.call("move", {"mm": 50}, timeout=60)
                     assert moved["ok"], moved
@@ -96,7 +88,7 @@ def test_three_robots_behind_two_meshed_routers_are_listed_docked_and_stopped_on
             for daemon in daemons.values():
                 daemon.wait_ready()
             with Client("one", connect=first) as client:
-                assert _until(lambda: client.robots() == ["one", "three", "two"], 15), client.robots()
+                assert wait_for(lambda: client.robots() == ["one", "three", "two"], 15), client.robots()
                 listed = subprocess.run([*NOVICE, "--connect", first, "fleet"], capture_output=True, text=True,
                                         timeout=60, check=False)
                 assert listed.returncode == 0, listed.stderr
@@ -107,7 +99,7 @@ def test_three_robots_behind_two_meshed_routers_are_listed_docked_and_stopped_on
                 health = client.subscribe("state/health", lambda topic, _v: heard.add(topic.split("/", 1)[0]),
                                           every_robot=True)
                 try:  # every robot's state, through both routers, on one subscription
-                    assert _until(lambda: heard == {"one", "two", "three"}, 10), heard
+                    assert wait_for(lambda: heard == {"one", "two", "three"}, 10), heard
                 finally:
                     health.close()
 
@@ -117,7 +109,7 @@ def test_three_robots_behind_two_meshed_routers_are_listed_docked_and_stopped_on
 
                 moves = {name: client.call("move", {"mm": 1500}, robot=name, wait=False) for name in ("one", "three")}
                 assert all(reply["ok"] for reply in moves.values()), moves
-                assert _until(lambda: all(client.call("status", robot=n)["job"]["state"] == "running"
+                assert wait_for(lambda: all(client.call("status", robot=n)["job"]["state"] == "running"
                                           for n in ("one", "three")), 10)
                 stopped = client.call("stop", robot="three")
                 assert stopped["ok"] and stopped["estopped"], stopped
@@ -126,7 +118,7 @@ def test_three_robots_behind_two_meshed_routers_are_listed_docked_and_stopped_on
                 one = client.call("status", robot="one")
                 assert not one["estopped"] and one["job"]["state"] == "running", one
                 assert not client.call("status", robot="two")["estopped"]
-                assert _until(lambda: client.call("status", robot="one")["job"]["state"] == "done", 30), \
+                assert wait_for(lambda: client.call("status", robot="one")["job"]["state"] == "done", 30), \
                     client.call("status", robot="one")["job"]
         finally:
             for daemon in daemons.values():
@@ -159,7 +151,7 @@ def test_behind_a_router_with_access_rules_a_commander_of_one_robot_only_observe
             for daemon in daemons.values():
                 daemon.wait_ready()
             with Client("one", connect=endpoint, user="alice", password="alice-pw") as alice:
-                assert _until(lambda: alice.robots() == ["one", "two"], 15), alice.robots()
+                assert wait_for(lambda: alice.robots() == ["one", "two"], 15), alice.robots()
                 assert alice.call("status", robot="two")["ok"]  # an observer of robot two
                 moved = alice.call("move", {"mm": 20}, timeout=30)
                 assert moved["ok"], moved  # the commander of robot one
