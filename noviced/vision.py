@@ -9,7 +9,7 @@ u to the right, v down).
 
 The scene provides three low-level cues in distinct colours; other things in the room may
 share or neighbour them, so each cue is also told by its shape (``VisionConfig``: a target is a
-compact blob of bounded size, pads are small blobs in a plausible pair, an edge band is a
+compact blob of bounded size, pads are small compact blobs in a plausible pair, an edge band is a
 long straight band across the image, no steeper than ``max_edge_slope``). ``VisionConfig`` is
 the configuration file's ``[vision]`` section itself (every threshold a key):
 
@@ -253,6 +253,16 @@ class VisionConfig:
     # pixels of a 256 x 240 image (the limit, 0.0065, is 400 of them).
     max_pad_area_frac: float = key(0.0065, number(0.0, 1.0, lo_open=True),
                                    "a green cluster covering more of the image is no finger pad", "of image")
+    # A finger pad is compact: over 1270 views of pads on the rig (random postures in the reaching
+    # bounds, gripper open and closed, and docks on 20 scenes) a pad's cluster filled 0.58 of its
+    # bounding box at least (1 % of them below 0.63) and was at most 3.2 times longer than wide
+    # (1 % above 2.5). Colour seams along a teal book's edges are pad-sized but thin or L-shaped:
+    # at seed 12 a 19 x 5 px seam filling 0.44 of its box, beside two pads, made the gripper
+    # "ambiguous: 3 blobs" in every look from one place. A sparser or longer cluster is no pad.
+    min_pad_fill: float = key(0.5, number(0.0, 1.0), "a green cluster filling less of its bounding box is no pad "
+                              "(a thin or L-shaped colour seam along a book's edges)", "of box")
+    max_pad_aspect: float = key(3.5, number(1.0, 100.0), "a green cluster longer than this times its width is no "
+                                "pad (a seam along an edge)")
     pad_closing_px: int = key(5, _OddInt(True, 1, 15), "closing that joins a pad's fragments; 1: none", "px")
     pad_merge_gap_px: int = key(2, integer(0, 50), "green blobs this close are fragments of one pad", "px")
     min_pad_separation: float = key(1.0, number(0.0, 100.0),
@@ -787,7 +797,7 @@ class Vision:
         closing = self._pad_kernel if cfg.pad_closing_px > 1 else None
         blobs = self._blobs(self._regions(image, rects, cfg.gripper_hsv, closing), cfg.min_pad_area_px)
         clusters = [c for c in _cluster(blobs, cfg.pad_merge_gap_px)
-                    if cfg.min_pad_px <= c.area <= cfg.max_pad_area_frac * width * height]
+                    if cfg.min_pad_px <= c.area <= cfg.max_pad_area_frac * width * height and self._pad_shaped(c)]
         if not clusters:
             absent[GRIPPER] = NOT_SEEN
             return None, None
@@ -818,6 +828,11 @@ class Vision:
             big.absorb(small)
             return (big.u, big.v), span
         return ((big.u + small.u) / 2.0, (big.v + small.v) / 2.0), span
+
+    def _pad_shaped(self, cluster: _Blob) -> bool:
+        """Compact, as a finger pad is (not a thin or L-shaped colour seam along an edge)."""
+        w, h = cluster.x1 - cluster.x0 + 1, cluster.y1 - cluster.y0 + 1
+        return cluster.area >= self.config.min_pad_fill * w * h and max(w, h) <= self.config.max_pad_aspect * min(w, h)
 
     # -- table edge ---------------------------------------------------------------------------
     def _edge(self, image: np.ndarray, rects: list[Rect],

@@ -768,6 +768,28 @@ def test_two_green_seams_along_a_teal_edge_are_not_a_gripper(vision):
     assert vision.features(image).gripper == pytest.approx((173.0, 155.5), abs=1e-6)
 
 
+def test_a_thin_or_l_shaped_green_seam_beside_the_pads_is_no_third_pad(vision):
+    """Seed 12 on the realistic rig: beside the gripper, a teal book's edges left a pad-sized seam
+    (19 x 5 px, filling 0.44 of its box) that made G "ambiguous: 3 blobs" in every look from one
+    place, and the reach failed. A pad is compact (min_pad_fill, max_pad_aspect); three compact
+    pads stay ambiguous (test_implausible_green_blobs_are_not_a_gripper)."""
+    l_shaped = canvas()
+    pads(l_shaped, (97, 85), (137, 89))  # centres (100, 90.5) and (140, 94.5)
+    l_shaped[60:63, 170:194] = GREEN  # 24 x 3 along the book's front edge...
+    l_shaped[55:60, 170:173] = GREEN  # ... and up its side: 24 x 8, filling under half its box
+    features = vision.features(l_shaped)
+    assert features.gripper == pytest.approx((120.0, 92.5), abs=1e-6), features.absent
+    straight = canvas()
+    pads(straight, (97, 85), (137, 89))
+    straight[50:53, 170:186] = GREEN  # 16 x 3: as long as a pad is tall, five times longer than wide
+    features = vision.features(straight)
+    assert features.gripper == pytest.approx((120.0, 92.5), abs=1e-6), features.absent
+    # Alone, neither is a pad: no gripper is made of a seam and a pad.
+    for seam in (l_shaped, straight):
+        seam[85:101, 97:144] = BROWN
+        assert vision.features(seam).absent[GRIPPER] == NOT_SEEN
+
+
 def test_a_red_seam_at_the_foot_of_a_crimson_locker_is_not_the_target(vision):
     """Where a crimson thing meets the brown table top, mixed pixels make a compact red speck
     (21 px at the rig's locker). Ringed by crimson it is a seam, not a target; the same speck on
