@@ -282,23 +282,27 @@ class Daemon:
                               f"against {sorted(declared)}")
         for name, handler in inline.items():
             verb = declared[name]
-            self.bus.serve(name, self._inline(verb, handler), any_payload=verb.any_payload, urgent=verb.urgent)
+            # The e-stop acts whatever its payload: nothing about it may be refused.
+            self.bus.serve(name, self._inline(handler), any_payload=verb.any_payload, urgent=verb.urgent,
+                           check=None if verb.any_payload else self._check(name))
         for name, work in jobs.items():
-            self.bus.serve(name, self._job(name, work), worker=True)
+            self.bus.serve(name, self._job(name, work), worker=True, check=self._check(name))
         self.bus.serve_records("job", self._job_record)
 
-    def _inline(self, verb: commands.Verb, handler: Callable[[dict[str, Any]], dict[str, Any]]) -> Handler:
-        def run(args: dict, reply: Replies) -> dict[str, Any]:
-            # The e-stop acts whatever its payload: nothing about it may be refused.
-            return handler({} if verb.any_payload else commands.validate(verb.name, args, self.cfg))
-        return run
+    def _check(self, name: str) -> Callable[[dict[str, Any]], dict[str, Any]]:
+        """The arguments of ``name`` checked against the command table, on the bus's
+        dispatcher as the query arrives (malformed ones are refused before a thread starts)."""
+        return lambda args: commands.validate(name, args, self.cfg)
+
+    @staticmethod
+    def _inline(handler: Callable[[dict[str, Any]], dict[str, Any]]) -> Handler:
+        return lambda args, _reply: handler(args)
 
     def _job(self, name: str, work: Work) -> Handler:
-        """The handler of a job verb (on a bus worker): check the arguments and whether the
-        job can run now, queue it; then either answer at once with the job's record, or,
+        """The handler of a job verb (on a bus worker; its arguments already checked on the
+        dispatcher): see whether the job can run now, queue it; then either answer at once with the job's record, or,
         when the query asks to ``wait``, forward its progress and answer its outcome."""
-        def handle(args: dict, reply: Replies) -> dict[str, Any]:
-            checked = commands.validate(name, args, self.cfg)
+        def handle(checked: dict, reply: Replies) -> dict[str, Any]:
             self._may_start(name, checked)
             job = self.jobs.submit(name, checked, lambda job, progress: self._run_job(job, work, progress),
                                    on_cancel=self._cancel_motion)

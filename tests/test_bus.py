@@ -418,6 +418,52 @@ def test_timeout_and_overload(bus_client: tuple[Bus, Client]) -> None:
         release.set()
 
 
+def test_malformed_arguments_are_refused_as_they_arrive_without_a_worker(bus_client: tuple[Bus, Client]) -> None:
+    """A verb's check runs on the dispatcher: a flood of malformed job commands costs no thread
+    (each used to start a worker that refused it), and is refused even when every worker is
+    busy; what the check returns is what the handler gets."""
+    bus, client = bus_client
+    release = threading.Event()
+    ran: list[dict] = []
+
+    def check(args: dict) -> dict:
+        if "mm" in args and not isinstance(args["mm"], (int, float)):
+            raise CommandError("bad_args", f"mm must be a number, got {args['mm']!r}")
+        return {"mm": 0.0, **args}
+
+    def stuck(args: dict, reply: Callable[[dict], None]) -> dict:
+        ran.append(args)
+        reply({"started": True})
+        release.wait(5.0)
+        return {}
+
+    bus.serve("move", stuck, worker=True, check=check)
+    try:
+        for _ in range(8):
+            with pytest.raises(BusTimeout):
+                client.call("move", timeout=0.05)
+        assert wait_for(lambda: len(bus._workers) == 8)
+        assert client.call("move", {"mm": "far"}) == {
+            "ok": False, "error": {"code": "bad_args", "message": "mm must be a number, got 'far'"}}
+        assert client.call("move", {"mm": 5})["error"]["code"] == "overloaded"
+        assert ran == [{"mm": 0.0}] * 8
+    finally:
+        release.set()
+
+
+def test_a_wildcard_query_gets_one_answer_and_leaves_the_urgent_verb_alone(bus_client: tuple[Bus, Client]) -> None:
+    """``cmd/*`` reaches the e-stop's own queryable as well as the catch-all: only the catch-all
+    answers it (the e-stop's thread drops it before any lock), and no stop runs."""
+    bus, client = bus_client
+    stops: list[dict] = []
+    bus.serve("stop", lambda args, reply: stops.append(args) or {"stopped": True}, urgent=True)
+    for _ in range(3):
+        (reply,) = raw_replies(client, "*", b"{}")
+        assert reply["error"]["code"] == "unknown_verb"
+    assert stops == []
+    assert client.call("stop") == {"ok": True, "stopped": True}
+
+
 def test_close_waits_for_a_running_worker() -> None:
     bus, endpoint = open_bus()
     client = Client(ROBOT, connect=endpoint)

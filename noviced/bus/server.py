@@ -6,9 +6,11 @@ and ``Replies``, the reply channel a command handler gets.
 zenoh-python runs a queryable's callback on one Python thread of its own, one query after
 the other. So the command queryable's callback only parses, refuses what is malformed, and
 hands the command on: to a worker thread (jobs) or to the one inline thread (short commands,
-in order). An *urgent* verb (the e-stop) has a queryable, and so a thread, of its own, and
-runs there as its query arrives: no handler, and no backlog of other queries (a client
-flooding the bus with junk), stands before it."""
+in order). A verb's argument check runs there too, so malformed arguments cost no thread. An
+*urgent* verb (the e-stop) has a queryable, and so a thread, of its own, and runs there as its
+query arrives: no handler, and no backlog of other queries (a client flooding the bus with
+junk), stands before it; a wildcard query (``cmd/*``) that reaches it too is left to the
+catch-all before any lock is taken."""
 
 from __future__ import annotations
 
@@ -50,6 +52,7 @@ log = logging.getLogger(__name__)
 _CLOSE_QUIET_S = 0.2
 
 Handler = Callable[[dict, "Replies"], "Mapping[str, Any] | None"]
+Check = Callable[[dict], dict]  # the arguments checked (defaults filled in), or CommandError
 Lookup = Callable[[str], "Mapping[str, Any] | None"]
 
 
@@ -111,6 +114,7 @@ class _Verb:
     worker: bool
     any_payload: bool = False
     urgent: bool = False
+    check: Check | None = None
 
 
 _INLINE_DONE = None  # the inline thread's last item
@@ -272,7 +276,7 @@ class Bus:
     # --- commands ---------------------------------------------------------------------------
 
     def serve(self, verb: str, handler: Handler, *, worker: bool = False, urgent: bool = False,
-              any_payload: bool = False) -> None:
+              any_payload: bool = False, check: Check | None = None) -> None:
         """Answer ``novice/<robot>/cmd/<verb>`` with ``handler(args, reply) -> dict | None``.
 
         ``reply(dict)`` sends a progress reply; the returned dict is the final reply (None
@@ -285,6 +289,9 @@ class Bus:
         quick, and never wait for a lock another handler holds).
         ``any_payload=True``: a payload that is not a JSON object is logged and the handler
         runs with no arguments (the e-stop: a garbled stop must still stop).
+        ``check(args)``: the arguments as the handler gets them, or a ``CommandError``; run
+        on the queryable's thread as the query arrives, before a thread or a queue place is
+        given (keep it quick and free of locks and I/O).
         """
         if not isinstance(verb, str) or not _CHUNK.fullmatch(verb):
             raise BusConfigError(f"verb {verb!r}: use letters, digits, '_', '.', '-'")
@@ -297,9 +304,9 @@ class Bus:
                 raise BusConfigError(f"verb {verb!r} is already served")
             if urgent:
                 # Its query reaches the catch-all too, which leaves it to this one.
-                self._urgent[verb] = self._session.declare_queryable(
-                    f"{self._cmd_prefix}{verb}", lambda query: self._on_query(query, urgent=True))
-            self._verbs[verb] = _Verb(handler, worker, any_payload, urgent)
+                key = f"{self._cmd_prefix}{verb}"
+                self._urgent[verb] = self._session.declare_queryable(key, lambda query: self._on_urgent(query, key))
+            self._verbs[verb] = _Verb(handler, worker, any_payload, urgent, check)
 
     def serve_records(self, kind: str, lookup: Lookup) -> None:
         """Answer a get on ``novice/<robot>/<kind>/<id>`` with one reply, ``{"ok": true,
@@ -333,6 +340,15 @@ class Bus:
                 raise BusConfigError(f"records {kind!r} are already served")
             self._records[kind] = self._session.declare_queryable(f"{prefix}*", answer)
 
+    def _on_urgent(self, query: zenoh.Query, key: str) -> None:
+        # A wildcard query (cmd/*) reaches this queryable as well as the catch-all, which
+        # answers it; dropped here before any lock, so a flood of them cannot queue up or
+        # contend ahead of an e-stop.
+        if str(query.key_expr) != key:
+            query.drop()
+            return
+        self._on_query(query, urgent=True)
+
     def _on_query(self, query: zenoh.Query, urgent: bool = False) -> None:
         # Runs on zenoh-python's callback thread (the catch-all's, or an urgent verb's own):
         # never raise out of it, always finish the query (drop) unless a thread took it over.
@@ -361,6 +377,16 @@ class Bus:
             if isinstance(args, str):
                 self._answer(query, verb, _error("bad_payload", args), received)
                 return
+            if entry.check is not None:
+                try:
+                    args = entry.check(args)
+                except CommandError as exc:
+                    self._answer(query, verb, _error(exc.code, exc.message), received)
+                    return
+                except Exception as exc:
+                    log.exception("argument check of %s raised", verb)
+                    self._answer(query, verb, _error("internal", f"{type(exc).__name__}: {exc}"), received)
+                    return
             with self._lock:
                 # Counted here, under the lock that close() takes to set _closed, so close()
                 # either refuses a command or waits for it; never neither.
