@@ -41,6 +41,11 @@ class LinkStats:
     rtt_last_s: float = 0.0
     rtt_mean_s: float = 0.0
     rtt_max_s: float = 0.0
+    # The line as the driver measures it (drivers.line_quality): the fraction of its recent
+    # trials (Labmate: attempts of an exchange; CRS: typed characters' echoes) that crossed
+    # intact, and the most attempts one exchange or typed line has needed.
+    quality: float = 1.0
+    most_attempts: int = 0
 
 
 @dataclass(frozen=True)

@@ -462,6 +462,24 @@ NOISY_COMMANDS = 100  # test_rig_hil runs the issue's 500 over both lines; this 
 
 
 @pytest.mark.slow
+def test_a_controller_whose_answers_come_back_damaged_is_not_taken_for_a_silent_one(fast_rig: Rig) -> None:
+    """20 % of the bytes coming back corrupted (the controller hears every byte intact): an answer
+    to Ctrl-U (6 bytes) arrives intact about one time in four, so the resync's fixed wait (2 s,
+    its probes spaced ever wider) ran out about one time in five: "Ctrl-U unanswered" from a
+    controller that kept answering. It now goes on probing while answers come, and the typing
+    budget follows the measured echoes (a line of 8 characters types cleanly one time in eight)."""
+    rig = fast_rig
+    arm = rig.open(echo_timeout_s=0.05)
+    rig.link.set_faults(corrupt=0.2, direction="tx")
+    for percent in (37, 64):
+        arm.set_speed(percent)
+        assert rig.model.speed_pct == percent
+    rig.link.set_faults(corrupt=0.0)
+    stats = arm.link_stats()
+    assert stats.quality < 0.9 and stats.echo_errors > 10
+
+
+@pytest.mark.slow
 def test_line_noise_commands_no_wrong_motion(fast_rig: Rig) -> None:
     """1 % corruption and 1 % loss per byte, both ways: 2 % of bytes damaged each way.
 

@@ -511,6 +511,42 @@ def test_500_commands_on_a_lossy_line_all_complete_and_move_exactly_once(lab: La
     assert 0 < counters.duplicates_suppressed <= stats.retransmits
 
 
+@pytest.mark.slow
+def test_on_a_line_that_damages_most_frames_the_resends_grow_with_its_measured_quality(lab: Lab) -> None:
+    """5 % of bytes corrupted and 5 % dropped, both directions: about nine exchanges in ten lose a
+    frame, so the configured 16 resends fail an exchange about one time in nine and a job of
+    exchanges could not finish. The driver measures the line and resends as often as it needs:
+    every command completes, each motion runs exactly once. A silent device still counts as lost
+    after the configured resends (test_a_reply_that_never_comes_is_retransmitted_but_never_re_executed)."""
+    rig = lab.rig(time_scale=40.0, seed=12)
+    base = lab.open(rig, reply_timeout_s=0.03)
+    assert base.max_retries == 16
+    rig.link.set_faults(corrupt=0.05, drop=0.05, direction="both")
+    moves = turns = 0
+    x = heading = 0.0
+    for index in range(24):
+        if index % 4 == 0:
+            base.move(10.0, wait=False)
+            moves += 1
+            x += 10.0 * math.cos(heading)
+        elif index % 4 == 1:
+            base.turn(3.0, wait=False)
+            turns += 1
+            heading += math.radians(3.0)
+        else:
+            base.status()
+    rig.link.set_faults(corrupt=0.0, drop=0.0)
+    base.move(0.0)  # waits: the last motion has finished
+    counters = rig.emulator.counters()
+    stats = base.link_stats()
+    assert counters.commands_executed["MOVE"] == moves + 1
+    assert counters.commands_executed["TURN"] == turns
+    assert base.odometry().heading_rad == pytest.approx(heading, abs=2e-4)
+    # Some exchange needed more than the configured 17 attempts: the budget grew.
+    assert stats.retransmits > 24 * 3 and stats.crc_errors > 0
+    assert stats.most_attempts > 17 and stats.quality < 0.5
+
+
 # -- unplug, replug, spy --------------------------------------------------------------------------
 
 

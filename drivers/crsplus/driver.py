@@ -34,6 +34,7 @@ import serial
 from drivers import ArmCollision, DeviceError, Disconnected, DriverError, DriverTimeout, LimitViolation, ProtocolError
 from drivers.crsplus import rapl
 from drivers.interfaces import Arm, ArmStatus, JointLimits, LinkStats, _check_held
+from drivers.line_quality import Attempts, SuccessRate, attempts_for
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +44,17 @@ _POLL_S = 0.005  # port read granularity: a read returns as soon as a byte is th
 _QUIET_S = 0.02  # silence after a ^U answer that says the controller has nothing more to say
 _HALT_REPEAT_S = 0.1  # Ctrl-C is re-sent this often while a halted move has not answered
 _PROBE_MAX_S = 1.0  # longest pause between Ctrl-U probes while waiting for a prompt
+# Retry budgets grow with the measured line quality (drivers.line_quality) up to this many
+# times the configured ones (reads: _READ_CAP_FACTOR). What an attempt needs to cross the line
+# intact, in echo round trips (one typed character and its echo each): its typing, then the
+# CR, its echo and the prompt (about 3). A read's odds are measured on reads themselves (its
+# reply rows, used field by field, are not a fixed number of round trips).
+_BUDGET_CAP_FACTOR = 50
+_READ_CAP_FACTOR = 20
+_AFTER_CR_ROUND_TRIPS = 3
+# A controller that keeps answering Ctrl-U, however damaged its answers, is alive: the resync
+# goes on probing, up to this long, instead of giving up after the usual wait.
+_RESYNC_ALIVE_MAX_S = 30.0
 _RAW_REPEATABLE = frozenset({"W0", "W2", "STATUS", "SPEED", "HELP", "NOHELP", "HALT", "LIMP", "NOLIMP"})
 
 
@@ -155,8 +167,13 @@ class CrsPlusArm(Arm):
         # Re-sends after a damaged or ambiguous outcome are limited by max_retries;
         # retyping before the CR is harmless (nothing ran), so it gets more room:
         # at 2 % of bytes lost each way a 30-character line types cleanly only
-        # about one time in four.
+        # about one time in four. On a worse line both grow with its measured quality
+        # (_budget), so that a job slows down instead of failing.
         self._typing_attempts = 5 * self.max_retries + 1
+        # Each typed character's echo is a trial of the line both ways: the budgets follow it.
+        self._echoes = SuccessRate(window=200)
+        self._reads = SuccessRate(window=50)  # read attempts that gave something usable
+        self._most_attempts = 0  # typings of one line
         # What the driver knows of the controller's state (None: unknown, read it).
         self._commanded: list[float] | None = None
         self._requested: list[float] | None = None  # the caller's exact target (see _requested_from)
@@ -351,16 +368,21 @@ class CrsPlusArm(Arm):
         motion to end. Returns everything received, as evidence of what ran.
         """
         stream = bytearray()
-        interval = max(self.echo_timeout_s, 0.05)
+        base_interval = interval = max(self.echo_timeout_s, 0.05)
+        alive_until = time.monotonic() + _RESYNC_ALIVE_MAX_S
         while True:
+            heard = len(stream)
             if self._halt_requested.is_set() and self._motion_active:
                 self._write(rapl.CTRL_C)
                 time.sleep(0.003)  # or the receiver, still busy with the Ctrl-C, drops the Ctrl-U
             self._write(rapl.CTRL_U)
             probe_end = time.monotonic() + interval
             while (left := probe_end - time.monotonic()) > 0:
-                chunk = self._read_some(left)
+                answered = len(stream) > heard
+                chunk = self._read_some(min(left, _QUIET_S) if answered else left)
                 if not chunk:
+                    if answered:
+                        break  # a damaged answer, then quiet: probe again without waiting out the interval
                     continue
                 stream += chunk
                 while stream.endswith(rapl.KILL_ANSWER):
@@ -370,7 +392,14 @@ class CrsPlusArm(Arm):
                         self._maybe_moving = False  # it answered Ctrl-U: idle
                         return bytes(stream)
                     stream += more
-            if time.monotonic() >= deadline:
+            now = time.monotonic()
+            if len(stream) > heard and now < alive_until:
+                # It answered, damaged: a noisy line, not a silent controller. Probe again at
+                # once, and give it the usual wait again from now.
+                deadline = max(deadline, now + max(2.0, 10.0 * self.echo_timeout_s))
+                interval = base_interval
+                continue
+            if now >= deadline:
                 self._timeouts += 1
                 raise DriverTimeout(f"crsplus: no prompt from the controller on {self.url} (Ctrl-U unanswered)")
             interval = min(interval * 2.0, _PROBE_MAX_S)
@@ -378,6 +407,17 @@ class CrsPlusArm(Arm):
     # ======================================================================================
     # One command line
     # ======================================================================================
+    def _budget(self, floor: int, round_trips: int) -> int:
+        """Attempts for something that needs ``round_trips`` echo round trips intact, on the
+        line as its recent echoes measure it (``floor`` on a clean one)."""
+        return attempts_for(self._echoes.rate ** round_trips, floor, floor * _BUDGET_CAP_FACTOR)
+
+    def _after_cr_attempts(self, line: str) -> Attempts:
+        """The re-sends of a line whose outcome after the CR was damaged or ambiguous. Each
+        is a whole attempt: its typing too, whose recoveries can make it ambiguous (an answer
+        to Ctrl-U damaged into a CR or a prompt: a piece of the line may have run)."""
+        return Attempts(lambda: self._budget(self.max_retries + 1, len(line) + _AFTER_CR_ROUND_TRIPS))
+
     def _resync_deadline(self) -> float:
         # A moving controller ignores Ctrl-U until the motion ends; an idle one
         # answers within milliseconds, so a silent one is gone: do not wait a minute.
@@ -393,6 +433,7 @@ class CrsPlusArm(Arm):
         for char in line.encode("ascii"):
             self._write(bytes([char]))
             echo = self._read_some(self.echo_timeout_s)
+            self._echoes.record(echo == bytes([char]))
             if echo == bytes([char]):
                 continue
             self._echo_errors += 1
@@ -410,7 +451,8 @@ class CrsPlusArm(Arm):
         """Type ``line`` paced on the echo (retyping it as often as the echo check
         fails: nothing runs before the CR), send the CR, collect the reply."""
         started = time.monotonic()
-        for typing in range(self._typing_attempts):
+        typings = Attempts(lambda: self._budget(self._typing_attempts, len(line)))
+        for typing in typings:
             if self._needs_resync or self._live_port().in_waiting:
                 self._resync(self._resync_deadline())
             if typing:
@@ -419,6 +461,7 @@ class CrsPlusArm(Arm):
             if kind in (_Kind.MOTION, _Kind.GRIPPER) and self._halt_requested.is_set():
                 return _Attempt(sent=False, maybe_ran=False, reply=None, data=b"")
             evidence = self._type(line, kind)
+            self._most_attempts = max(self._most_attempts, typings.count)
             if evidence is None:
                 break
             if _may_have_run(evidence):
@@ -428,7 +471,8 @@ class CrsPlusArm(Arm):
                 return _Attempt(sent=False, maybe_ran=True, reply=None, data=b"")
         else:
             raise ProtocolError(
-                f"crsplus: could not type {line!r}: the echo check failed {self._typing_attempts} times"
+                f"crsplus: could not type {line!r}: the echo check failed {typings.count} times "
+                f"({self._echoes.rate:.0%} of recent echoes intact)"
             )
         is_status = line == rapl.STATUS
         if not is_status:
@@ -551,7 +595,8 @@ class CrsPlusArm(Arm):
         repetition of a line that may already have run (HOME -> ALREADY HOMED).
         """
         doubt = False
-        for attempt in range(self.max_retries + 1):
+        attempts = self._after_cr_attempts(line)
+        for attempt in attempts:
             if attempt:
                 self._retransmits += 1
             result = self._attempt(line, _Kind.SETTING)
@@ -566,7 +611,7 @@ class CrsPlusArm(Arm):
                 self._validation_errors += 1
                 self._needs_resync = True
             doubt = doubt or result.maybe_ran
-        raise ProtocolError(f"crsplus: no clean reply to {line!r} after {self.max_retries + 1} attempts")
+        raise ProtocolError(f"crsplus: no clean reply to {line!r} after {attempts.count} attempts")
 
     def _read(self, line: str, accept: Callable[[list[str]], T | _Unconfirmed | None]) -> T:
         """An idempotent query: repeated until ``accept`` finds a trustworthy answer in the lines.
@@ -575,7 +620,9 @@ class CrsPlusArm(Arm):
         second one to agree) or None (nothing usable in the lines).
         """
         failed = False
-        for _attempt in range(self.max_retries * 2 + 2):
+        floor = self.max_retries * 2 + 2
+        attempts = Attempts(lambda: attempts_for(self._reads.rate, floor, floor * _READ_CAP_FACTOR))
+        for _attempt in attempts:
             if failed:
                 self._retransmits += 1
             result = self._attempt(line, _Kind.READ)
@@ -586,6 +633,7 @@ class CrsPlusArm(Arm):
             else:
                 lines = rapl.complete_lines(result.data)
             value = accept(lines) if result.sent else None
+            self._reads.record(value is not None)
             if value is not None and line != rapl.STATUS:
                 self._known_last_error = 0  # the query ran (W0, W2 and SPEED cannot fail)
             if value is _UNCONFIRMED:
@@ -596,7 +644,7 @@ class CrsPlusArm(Arm):
             if result.reply is not None:
                 self._validation_errors += 1  # well framed, but not what was asked for
             failed = True
-        raise ProtocolError(f"crsplus: no trustworthy reply to {line!r} after {self.max_retries * 2 + 2} attempts")
+        raise ProtocolError(f"crsplus: no trustworthy reply to {line!r} after {attempts.count} attempts")
 
     def _read_w0(self, candidates: Sequence[Sequence[float]], strict: bool) -> tuple[list[float], int | None]:
         """Commanded joints from W0 and the index of the candidate they equal (or None).
@@ -734,7 +782,8 @@ class CrsPlusArm(Arm):
         with MA to ``expected``). Absolute moves without ``before`` are repeated.
         """
         try:
-            for attempt in range(self.max_retries + 1):
+            attempts = self._after_cr_attempts(line)
+            for attempt in attempts:
                 if attempt:
                     self._retransmits += 1
                 result = self._attempt(line, kind)
@@ -775,7 +824,7 @@ class CrsPlusArm(Arm):
                     log.warning("crsplus: %r ended at %s, not %s; completing with MA", line, joints, expected)
                     line, before = rapl.move_absolute(expected), joints
                 # Otherwise it did not run (or an absolute move ran short): type it again.
-            raise ProtocolError(f"crsplus: motion {line!r} not confirmed after {self.max_retries + 1} attempts")
+            raise ProtocolError(f"crsplus: motion {line!r} not confirmed after {attempts.count} attempts")
         finally:
             self._motion_active = False
             if self._halt_requested.is_set():
@@ -1015,7 +1064,8 @@ class CrsPlusArm(Arm):
             return []
 
         def run() -> list[str]:
-            for attempt in range(self.max_retries + 1):
+            attempts = self._after_cr_attempts(line)
+            for attempt in attempts:
                 if attempt:
                     self._retransmits += 1
                 result = self._attempt(line, _Kind.RAW)
@@ -1028,7 +1078,7 @@ class CrsPlusArm(Arm):
                     return list(result.reply.lines)
                 if result.maybe_ran and verb not in _RAW_REPEATABLE:
                     raise ProtocolError(f"crsplus: reply to {line!r} lost; the line may or may not have run")
-            raise ProtocolError(f"crsplus: no clean reply to {line!r} after {self.max_retries + 1} attempts")
+            raise ProtocolError(f"crsplus: no clean reply to {line!r} after {attempts.count} attempts")
 
         return self._call(run)
 
@@ -1117,7 +1167,9 @@ class CrsPlusArm(Arm):
         validation (framing or cross-checks: RAPL-II has no CRC), ``timeouts``
         echoes, replies or prompts that did not come, ``duplicates`` motions found
         to have run after their reply was lost (and therefore not repeated).
-        RTT is per command line, first character to prompt, motions excluded."""
+        RTT is per command line, first character to prompt, motions excluded. ``quality`` is
+        the fraction of recent typed characters whose echo came back intact, ``most_attempts``
+        the most typings one line has needed."""
         return LinkStats(
             frames_sent=self._frames_sent,
             frames_received=self._frames_received,
@@ -1130,6 +1182,8 @@ class CrsPlusArm(Arm):
             rtt_last_s=self._rtt_last,
             rtt_mean_s=self._rtt_sum / self._rtt_count if self._rtt_count else 0.0,
             rtt_max_s=self._rtt_max,
+            quality=self._echoes.rate,
+            most_attempts=self._most_attempts,
         )
 
     @property

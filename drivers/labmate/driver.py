@@ -26,6 +26,7 @@ import serial
 from drivers import DeviceError, Disconnected, DriverTimeout, LimitViolation, ProtocolError
 from drivers.interfaces import BaseLimits, BaseStatus, LinkStats, MobileBase, Odometry
 from drivers.labmate import codec
+from drivers.line_quality import Attempts, SuccessRate, attempts_for
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +35,9 @@ READ_SLICE_S = 0.005  # pyserial read timeout: how often a waiting transaction l
 WAIT_POLL_S = 0.02  # wall-time period of GET_STATUS polls while waiting for a move/turn to end
 RECONNECT_RETRY_S = 0.05
 # Faults that a completed wait reports as an interrupted motion (low battery is informational).
+# A line that keeps answering but damages frames gets up to this many times max_retries + 1
+# attempts per exchange, as its measured quality needs (drivers.line_quality).
+_BUDGET_CAP_FACTOR = 10
 _MOTION_COMMANDS = frozenset({codec.Command.MOVE, codec.Command.TURN, codec.Command.SET_VELOCITY})
 _MOTION_FAULTS = frozenset({"bumper", "estop", "motor", "encoder", "other"})
 
@@ -48,7 +52,10 @@ class LabmateBase(MobileBase):
     round trip, < 60 ms at 9600 baud; on a line that loses every frame,
     ``(max_retries + 1) * (line time + reply_timeout_s)``, about 2 s with the
     defaults, which keep a transaction's failure odds on a line losing 2 % of its
-    bytes near 1e-7). The device's watchdog is the backstop for a host that goes silent
+    bytes near 1e-7). On a line that answers but damages more than that, the resends grow
+    with its measured quality (``drivers.line_quality``, up to ten times as many), so a
+    noisy cable slows a job down instead of failing it; a silent device still counts as
+    lost after ``max_retries``. The device's watchdog is the backstop for a host that goes silent
     in velocity mode; this driver deliberately sends no heartbeat of its own.
 
     ``move``/``turn`` with ``wait=True`` return once GET_STATUS reports the
@@ -122,6 +129,11 @@ class LabmateBase(MobileBase):
         self._rtt_sum = 0.0
         self._rtt_count = 0
         self._rtt_max = 0.0
+        # Each attempt of an exchange is a trial of the line both ways; past max_retries the
+        # resends grow with the measured quality, while the line answers (see _attempts).
+        self._replies = SuccessRate(window=100)
+        self._bytes_received = 0
+        self._most_attempts = 0
 
     @classmethod
     def open(
@@ -140,7 +152,8 @@ class LabmateBase(MobileBase):
 
         ``reply_timeout_s`` is the slack allowed for the device on top of the
         line time of the request and of the longest possible reply; after it
-        the same frame is sent again, at most ``max_retries`` times.
+        the same frame is sent again, at most ``max_retries`` times while the device is
+        silent (more on a line that answers with damaged frames: see the class).
         """
         base = cls(url, ticks_per_mm, wheelbase_mm, limits, watchdog_s, reply_timeout_s, max_retries,
                    default_speed_mm_s, default_turn_deg_s)
@@ -253,6 +266,8 @@ class LabmateBase(MobileBase):
             rtt_last_s=self._rtt_last,
             rtt_mean_s=mean,
             rtt_max_s=self._rtt_max,
+            quality=self._replies.rate,
+            most_attempts=self._most_attempts,
         )
 
     def close(self) -> None:
@@ -371,7 +386,8 @@ class LabmateBase(MobileBase):
         frame = codec.encode_request(seq, request)  # LimitViolation here: nothing was sent
         stops_before = self._stops_sent
         window = codec.line_time_s(len(frame) + codec.reply_frame_size(command)) + self.reply_timeout_s
-        for attempt in range(self.max_retries + 1):
+        attempts = self._attempts()
+        for attempt in attempts:
             if attempt:
                 if command in _MOTION_COMMANDS and self._stops_sent != stops_before:
                     # The device's duplicate memory holds only the last sequence number: after
@@ -390,8 +406,10 @@ class LabmateBase(MobileBase):
                 self._write(frame)
                 self._frames_sent += 1
                 reply_frame = self._await_reply(seq, sent_at + window)
+            self._replies.record(reply_frame is not None)
             if reply_frame is None:
                 continue
+            self._most_attempts = max(self._most_attempts, attempts.count)
             if attempt == 0:  # Karn: a retransmitted exchange gives no trustworthy RTT sample
                 self._record_rtt(time.monotonic() - sent_at)
             reply = codec.decode_reply(command, reply_frame)
@@ -399,8 +417,24 @@ class LabmateBase(MobileBase):
                 raise DeviceError(DEVICE, reply.code, reply.describe())
             return reply
         raise DriverTimeout(
-            f"{DEVICE}: no valid reply to {name} (seq {seq}) after {self.max_retries + 1} attempts on {self.url}"
+            f"{DEVICE}: no valid reply to {name} (seq {seq}) after {attempts.count} attempts on {self.url} "
+            f"({self._replies.rate:.0%} of recent attempts answered)"
         )
+
+    def _attempts(self) -> Attempts:
+        """The attempts of one exchange: ``max_retries`` resends, and more on a line that keeps
+        answering but damages what it carries, as many as its measured quality needs (up to
+        ``_BUDGET_CAP_FACTOR`` times as many). A silent device gets no more than
+        ``max_retries``: it counts as lost as soon as before."""
+        floor = self.max_retries + 1
+        heard_before = self._bytes_received
+
+        def budget() -> int:
+            if self._bytes_received == heard_before:
+                return floor
+            return attempts_for(self._replies.rate, floor, floor * _BUDGET_CAP_FACTOR)
+
+        return Attempts(budget)
 
     def _await_reply(self, seq: int, deadline: float) -> codec.Frame | None:
         """The reply frame with ``seq``, or None (timeout, or a corrupt reply: retransmit now)."""
@@ -439,10 +473,12 @@ class LabmateBase(MobileBase):
         port = self._port
         assert port is not None
         try:
-            return port.read(port.in_waiting or 1)
+            data = port.read(port.in_waiting or 1)
         except (serial.SerialException, OSError) as exc:
             self._lost(exc)
-        return b""  # not reached
+            return b""  # not reached
+        self._bytes_received += len(data)
+        return data
 
     def _lost(self, exc: BaseException) -> None:
         log.warning("%s: link to %s lost: %s", DEVICE, self.url, exc)
