@@ -2,11 +2,15 @@
 SIGKILL at random moments, and bad input thrown at the parsers, counted into the report's
 reliability table.
 
-Run ``python -m bench.reliability [--quick] [--out DIR] [--data-dir STORE]``.
+Run ``python -m bench.reliability [--quick] [--out DIR] [--data-dir STORE] [--rates R,R,...]
+[--noise-only] [--job-wall-s S]``.
 
 1. Line noise. One rig and the real drivers, the networks trained by ``bench.common``; for
-   each rate (0.1 %, 1 %, 5 % of bytes corrupted and as many dropped, both directions, both
-   lines) whole dock-and-grasp jobs (``Controller.dock``) from seeded scenes. Counted: jobs
+   each rate (0.1 %, 1 %, 2 %, 5 % of bytes corrupted and as many dropped, both directions,
+   both lines) whole dock-and-grasp jobs (``Controller.dock``) from seeded scenes. The
+   drivers' retry budgets follow the line's measured quality, so a dock on a bad line is slow
+   rather than stopped: one still running after ``--job-wall-s`` (default 900 s of wall) is
+   ended by holding and halting both devices, and counted as not completed. Counted: jobs
    completed (target held and lifted), the drivers' retransmits, timeouts, CRC and echo
    errors, and **wrong motions**: every motion the emulators carried out (their
    ``motion_log``) is matched in order against the motions the drivers were asked for; one
@@ -38,6 +42,7 @@ import argparse
 import json
 import logging
 import random
+import statistics
 import sys
 import tempfile
 import threading
@@ -60,7 +65,11 @@ log = logging.getLogger(__name__)
 
 KEY = "reliability"
 TIME_SCALE = 10.0
-RATES = (0.001, 0.01, 0.05)
+RATES = (0.001, 0.01, 0.02, 0.05)
+# A dock on a noisy line is slower, not stopped (the drivers' budgets follow the line's
+# quality); past this much wall time the bench holds and halts both devices, and the job
+# fails at its next motion ("wall limit").
+JOB_WALL_S = 900.0
 NOISE_SEEDS = (1, 5, 3, 6, 8)  # near-side scenes (bench.task): no navigation, ~10 s of wall each
 FULL_JOBS, QUICK_JOBS = 5, 1
 FULL_KILLS, QUICK_KILLS = 50, 6
@@ -154,7 +163,7 @@ def _wait_still(rig: Any, seconds: float) -> bool:
     return False
 
 
-def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int) -> list[dict[str, Any]]:
+def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int, wall_s: float = JOB_WALL_S) -> list[dict[str, Any]]:
     from noviced.master import Controller
     from noviced.robot import open_robot
     from simrig.rig import Rig
@@ -171,7 +180,7 @@ def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int) -> list[dict[st
                 for rate in rates:
                     for job in range(jobs):
                         rows.append(_noisy_dock(rig, robot, controller, recorder, rate,
-                                                NOISE_SEEDS[job % len(NOISE_SEEDS)]))
+                                                NOISE_SEEDS[job % len(NOISE_SEEDS)], wall_s))
                         r = rows[-1]
                         log.info("noise %.1f %%, seed %d: %s, %d wrong motions, retransmits %s, %.0f s",
                                  rate * 100, r["seed"], "grasped" if r["completed"] else f"failed ({r['reason']})",
@@ -180,7 +189,7 @@ def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int) -> list[dict[st
 
 
 def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder, rate: float,
-                seed: int) -> dict[str, Any]:
+                seed: int, wall_s: float = JOB_WALL_S) -> dict[str, Any]:
     from drivers import DriverError
     from simrig.scene import Scene
 
@@ -203,11 +212,20 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
         rig.set_line_faults(device, corrupt=rate, drop=rate, direction="both")
     started = time.monotonic()
     reason, ok = "", False
+    limit = threading.Timer(wall_s, _wall_limit, args=(robot,))
+    limit.start()
     try:
         result = controller.dock()
         ok, reason = bool(result.ok), result.reason
     except DriverError as exc:
         reason = f"{type(exc).__name__}: {exc}"
+    finally:
+        limit.cancel()
+        limited = limit.finished.is_set() and robot.arm.inhibited == WALL_LIMIT
+        for device in (robot.base, robot.arm):
+            device.release()
+    if limited:
+        reason = f"wall limit ({wall_s:.0f} s): {reason}"
     wall = time.monotonic() - started
     for device in ("labmate", "crsplus"):
         rig.set_line_faults(device, corrupt=0.0, drop=0.0)
@@ -226,7 +244,7 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
                          for kind in ("move", "turn", "velocity"))
     wrong_arm = wrong_motions(recorder.arm, arm_log, ARM_TOL, repeat_ok=True)
     return {"rate": rate, "seed": seed, "completed": ok and held, "ok": ok, "held": held, "reason": reason,
-            "wall_s": wall, "still_after_job": still, "collisions": collisions,
+            "wall_s": wall, "wall_limited": limited, "still_after_job": still, "collisions": collisions,
             "platform_motions": {"asked": len(recorder.platform), "done": len(platform_log)},
             "arm_motions": {"asked": len(recorder.arm), "done": len(arm_log)},
             "wrong_motions": wrong_platform + wrong_arm, "wrong_platform": wrong_platform, "wrong_arm": wrong_arm,
@@ -235,6 +253,24 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
             + emulators["labmate"].crc_errors - crc_before,
             "timeouts": base_delta["timeouts"] + arm_delta["timeouts"],
             "links": {"labmate": base_delta, "crsplus": arm_delta}, "injected": injected}
+
+
+WALL_LIMIT = "the bench's wall limit"
+
+
+def _wall_limit(robot: Any) -> None:
+    """End a dock that ran out of wall time: its next motion is refused, and a line being
+    typed or a move running is halted."""
+    from drivers import DriverError
+
+    log.warning("noise: the dock ran out of wall time; holding and halting both devices")
+    for device in (robot.base, robot.arm):
+        device.inhibit(WALL_LIMIT)
+    for stop in (robot.base.stop, robot.arm.halt):
+        try:
+            stop()
+        except DriverError as exc:
+            log.warning("noise: stopping at the wall limit: %s", exc)
 
 
 # --- kill -9 -------------------------------------------------------------------------------------
@@ -432,17 +468,19 @@ def bad_inputs(count: int, seed: int = 0) -> dict[str, dict[str, int]]:
 # --- the whole run -------------------------------------------------------------------------------
 
 
-def run(quick: bool, store: Path) -> dict[str, Any]:
+def run(quick: bool, store: Path, rates: tuple[float, ...] = RATES, noise_only: bool = False,
+        job_wall_s: float = JOB_WALL_S) -> dict[str, Any]:
     started = time.monotonic()
     ensure_trained(store)
     jobs, kills = (QUICK_JOBS, QUICK_KILLS) if quick else (FULL_JOBS, FULL_KILLS)
-    raw: dict[str, Any] = {"bench": KEY, "schema": 1, "quick": quick, "seeds": [0], "rates": list(RATES),
-                           "time_scale": TIME_SCALE}
-    log.info("line noise: %d dock job(s) at each of %s", jobs, ", ".join(f"{r:.1%}" for r in RATES))
-    raw["noise"] = noise_jobs(store, RATES, jobs)
-    log.info("kill -9: %d cycles", kills)
-    raw["kills"] = kill_cycles(store, kills)
-    raw["bad_inputs"] = bad_inputs(2000 if quick else 10000)
+    raw: dict[str, Any] = {"bench": KEY, "schema": 1, "quick": quick, "seeds": [0], "rates": list(rates),
+                           "time_scale": TIME_SCALE, "job_wall_s": job_wall_s}
+    log.info("line noise: %d dock job(s) at each of %s", jobs, ", ".join(f"{r:.1%}" for r in rates))
+    raw["noise"] = noise_jobs(store, rates, jobs, job_wall_s)
+    if not noise_only:
+        log.info("kill -9: %d cycles", kills)
+        raw["kills"] = kill_cycles(store, kills)
+        raw["bad_inputs"] = bad_inputs(2000 if quick else 10000)
     raw["wall_s"] = time.monotonic() - started
     return raw
 
@@ -452,7 +490,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     from bench.results import Experiment, collisions_with, seeds_text
 
     exp = Experiment(KEY, "Reliability: line noise on whole jobs, kill -9, bad input", "- (issue 6)", raw["seeds"])
-    kills = [r for r in raw["kills"] if r["action"] != "final start"]
+    kills = [r for r in raw.get("kills", []) if r["action"] != "final start"]
     scenes = sorted({int(r["seed"]) for r in raw["noise"]})
     per_rate = sorted({sum(1 for r in raw["noise"] if r["rate"] == rate) for rate in raw["rates"]})
     exp.basis = (f"{seeds_text(raw['seeds'])}: {' or '.join(map(str, per_rate))} dock jobs per noise level "
@@ -466,6 +504,9 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         exp.add(f"{name}: jobs completed (target held)", [sum(r["completed"] for r in rows)], "jobs")
         exp.add(f"{name}: wrong motions", [sum(r["wrong_motions"] for r in rows)], "motions",
                 headline=rate == max(raw["rates"]), over=f"{seeds_text(raw['seeds'])}: {len(rows)} dock jobs")
+        limit_s = raw.get("job_wall_s", JOB_WALL_S)
+        exp.add(f"{name}: wall time per dock, median", [statistics.median(r["wall_s"] for r in rows)] if rows else [],
+                "s", note=f"time scale {raw['time_scale']:g}; a dock is ended after {limit_s:g} s")
         exp.add(f"{name}: retransmits", [sum(r["retransmits"] for r in rows)], "frames or lines")
         exp.add(f"{name}: corruptions detected (CRC, echo)", [sum(r["corruptions_detected"] for r in rows)], "count")
         exp.add(f"{name}: a device still moving after its job ended", [sum(not r["still_after_job"] for r in rows)],
@@ -476,6 +517,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         for r in rows:
             if not r["completed"]:
                 exp.notes.append(f"noise {rate:.1%}, scene {r['seed']}: not completed: {r['reason'] or 'not held'}")
+    if "kills" not in raw:  # a --noise-only run
+        return exp
     starts = [r for r in raw["kills"] if "still_at_ready" in r]
     exp.add("kill -9 of the daemon: restarts", [len(kills)], "kills", note=", ".join(
         f"{a}: {sum(r['action'] == a for r in kills)}" for a in ACTIONS))
@@ -499,15 +542,32 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     return exp
 
 
+def _rates(text: str) -> tuple[float, ...]:
+    try:
+        rates = tuple(float(part) for part in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: comma-separated fractions, such as 0.01,0.05") from exc
+    if not rates or any(not 0.0 <= r < 0.5 for r in rates):
+        raise argparse.ArgumentTypeError(f"{text!r}: each rate in [0, 0.5)")
+    return rates
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.reliability", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true",
                         help=f"{QUICK_JOBS} dock per noise rate, {QUICK_KILLS} kills (full: {FULL_JOBS}, {FULL_KILLS})")
     parser.add_argument("--out", type=Path, default=Path("bench/out"))
     parser.add_argument("--data-dir", type=Path, help="the shared trained store (default OUT/store)")
+    parser.add_argument("--rates", type=_rates, default=RATES,
+                        help="line noise levels, comma-separated fractions (default "
+                             f"{','.join(map(str, RATES))}): each corrupts and drops that share of bytes")
+    parser.add_argument("--noise-only", action="store_true", help="only the line-noise docks (no kill -9, no bad "
+                                                                  "input): the report needs the whole run")
+    parser.add_argument("--job-wall-s", type=float, default=JOB_WALL_S,
+                        help=f"a noisy dock is ended after this much wall time (default {JOB_WALL_S:g})")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    raw = run(args.quick, args.data_dir or args.out / "store")
+    raw = run(args.quick, args.data_dir or args.out / "store", args.rates, args.noise_only, args.job_wall_s)
     args.out.mkdir(parents=True, exist_ok=True)
     where = args.out / f"{KEY}.json"
     where.write_text(json.dumps(raw, indent=2, default=str))

@@ -32,6 +32,15 @@ def test_a_dock_on_lines_with_1_percent_noise_makes_no_wrong_motion(trained_stor
     assert row["retransmits"] > 0 and row["corruptions_detected"] > 0, row
 
 
+def test_a_dock_past_the_benchs_wall_limit_is_ended_with_that_reason_and_nothing_moving(trained_store):
+    """On a very noisy line a dock is slow, not stopped: the bench ends one that runs past its
+    wall limit by holding and halting both devices, and says so."""
+    [row] = reliability.noise_jobs(trained_store.data_dir, (0.0,), 1, wall_s=1.5)
+    assert row["wall_limited"] and row["reason"].startswith("wall limit (2 s)"), row
+    assert not row["completed"] and row["wrong_motions"] == 0 and row["still_after_job"], row
+    assert row["wall_s"] < 60, row
+
+
 def test_wrong_motions_are_counted():
     asked = [("move", 100.0), ("turn", 5.0), ("move", -20.0)]
     assert reliability.wrong_motions(asked, [("move", 100.0), ("move", -20.0)], 0.11, repeat_ok=False) == 0
