@@ -17,8 +17,11 @@ import math
 import threading
 from collections.abc import Callable, Iterator
 
-# The chance left that an operation fails on a line as good as measured.
-DEFAULT_RISK = 1e-3
+# The chance left that an operation fails on a line as good as measured. A dock makes some
+# 500 exchanges: one in a thousand each (the first choice) failed a dock at 2 % noise on the
+# bench; one in a million each leaves a dock's odds near one in two thousand, at the cost of
+# about twice the attempts in the rare long runs of failures.
+DEFAULT_RISK = 1e-6
 
 
 class SuccessRate:

@@ -28,6 +28,7 @@ def test_the_budget_leaves_the_chosen_risk_within_floor_and_cap() -> None:
     needed = attempts_for(0.1, 17, 1000, risk=1e-3)
     assert (1 - 0.1) ** needed <= 1e-3 < (1 - 0.1) ** (needed - 1)
     assert needed == math.ceil(math.log(1e-3) / math.log(0.9)) == 66
+    assert attempts_for(0.1, 17, 1000) == 132  # the default risk: one in a million
     assert attempts_for(0.1, 17, 40) == 40
     assert attempts_for(0.9, 17, 170) == 17  # a good line: the configured budget
     with pytest.raises(ValueError):
