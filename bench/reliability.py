@@ -497,6 +497,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                  f"(scenes {', '.join(map(str, scenes))}), {len(kills)} kill -9 cycles, and the bad inputs each row "
                  "says; each figure a count over them, so no spread")
     exp.over = f"{seeds_text(raw['seeds'])}"
+    exp.notes.extend(raw.get("notes", []))  # where the parts of a composed file come from
     for rate in raw["rates"]:
         rows = [r for r in raw["noise"] if r["rate"] == rate]
         name = f"line noise {rate:.1%} corrupt + {rate:.1%} drop, both lines"

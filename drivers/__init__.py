@@ -1,6 +1,7 @@
 """Device drivers for NOVICE: the abstract interface of each device kind, the one
 exception root every driver raises from, the serial link helpers shared by the
-serial drivers, one subpackage per device (``labmate``, ``crsplus``, ``camera``), the
+serial drivers (``drivers.line_quality``: a line's measured quality and the retry budgets it
+gives), one subpackage per device (``labmate``, ``crsplus``, ``camera``), the
 kinematic ``virtual`` backend of every interface, and the backend registry
 (``drivers.registry``: ``open_base``, ``open_arm``, ``open_cameras`` open a device from its
 configuration section, whose ``interface`` key names the backend). Serial devices are
