@@ -1,7 +1,7 @@
 """A long day of faults: repeated docks for ``--robot-hours`` of robot time (default 2) at the
 rig's time scale 10, with a random fault every 3 to 5 robot minutes (issue 15's soak).
 
-Run ``python -m bench.soak --data-dir STORE [--robot-hours H]``. It starts ``novice-router`` and
+Run ``python -m bench.soak --data-dir STORE [--robot-hours H] [--faults KIND,...]``. It starts ``novice-router`` and
 ``noviced --sim`` as a Zenoh client of it, on a copy of the trained store ``STORE``, then docks
 again and again (the scene reset between docks, seeds 3, 4, 6, 7, 10, 12 in turn) while a
 fault injector picks, each time, one of:
@@ -174,7 +174,7 @@ class Soak:
         self.router.close()
 
 
-def run(store: Path, robot_hours: float, seed: int = 0) -> dict[str, Any]:
+def run(store: Path, robot_hours: float, seed: int = 0, kinds: tuple[str, ...] = FAULTS) -> dict[str, Any]:
     rng = random.Random(seed)
     docks: list[dict[str, Any]] = []
     faults: list[dict[str, Any]] = []
@@ -192,7 +192,7 @@ def run(store: Path, robot_hours: float, seed: int = 0) -> dict[str, Any]:
                     soak.sample()
                     sampled = time.monotonic()
                 if soak.robot_s() >= next_at:
-                    kind = rng.choice(FAULTS)
+                    kind = rng.choice(kinds)
                     begun.append((time.monotonic(), kind))
                     try:
                         row = soak.fault(kind, rng)
@@ -235,8 +235,8 @@ def run(store: Path, robot_hours: float, seed: int = 0) -> dict[str, Any]:
             robot_s_run = soak.robot_s()
             lives = soak.lives
             soak.close()
-    return {"robot_hours": robot_hours, "robot_hours_run": robot_s_run / 3600.0, "time_scale": TIME_SCALE,
-            "docks": docks, "faults": faults,
+    return {"robot_hours": robot_hours, "fault_kinds": list(kinds), "robot_hours_run": robot_s_run / 3600.0,
+            "time_scale": TIME_SCALE, "docks": docks, "faults": faults,
             "lives": [_life_summary(life) for life in lives], "summary": _summary(docks, faults, lives)}
 
 
@@ -276,7 +276,7 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     exp = Experiment("soak", f"A long day of faults: {raw['robot_hours_run']:.2f} h of robot time of docks",
                      "— (no daemon in the paper)", [])
     exp.basis = (f"no seed (one run at time scale {raw['time_scale']:g}): {summary['docks']} docks, "
-                 f"{summary['faults']} faults")
+                 f"{summary['faults']} faults drawn from {', '.join(raw.get('fault_kinds', FAULTS))}")
     exp.over = f"1 run: {summary['docks']} docks, {summary['faults']} faults"
     exp.add("docks completed", [summary["docks_ok"]], "docks", better="higher", headline=True,
             note=f"of {summary['docks']}")
@@ -299,9 +299,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robot-hours", type=float, default=2.0)
     parser.add_argument("--quick", action="store_true", help="half a robot hour")
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--faults", default=",".join(FAULTS),
+                        help="the faults to draw from, comma-separated (default all: " + ", ".join(FAULTS) + "); "
+                             "without kill, one daemon lives the whole run, which shows its growth")
     args = parser.parse_args(argv)
+    kinds = tuple(k.strip() for k in args.faults.split(",") if k.strip())
+    if not kinds or set(kinds) - set(FAULTS):
+        parser.error(f"--faults: choose from {', '.join(FAULTS)}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    result = run(args.data_dir, 0.5 if args.quick else args.robot_hours)
+    result = run(args.data_dir, 0.5 if args.quick else args.robot_hours, kinds=kinds)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "soak.json").write_text(json.dumps(result, indent=2) + "\n")
     sys.stdout.write(json.dumps(result["summary"], indent=2) + "\n")
