@@ -42,6 +42,7 @@ from bench.reliability import _reaching_stamps
 from harness import DaemonProcess, HarnessError, RouterProcess, free_port
 from harness.daemon import process_alive
 from noviced.bus import BusError, Client
+from noviced.jobs import QUEUED, RUNNING, STOPPING
 
 if TYPE_CHECKING:
     from bench.results import Experiment
@@ -156,12 +157,16 @@ class Soak:
         row["wall_s"] = time.monotonic() - started
         return row
 
-    def recovered(self, timeout_s: float) -> bool:
+    def recovered(self, timeout_s: float, idle: bool = False) -> bool:
+        """Whether the daemon answers with every device up within ``timeout_s``; ``idle``:
+        and no job running (a dock whose reply a router restart lost goes on in the daemon, and
+        the next one would be refused, or its scene reset under it)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             try:
                 status = self.client().call("status", timeout=2.0)
-                if status.get("ok") and all(d["state"] == "up" for d in status["devices"].values()):
+                if (status.get("ok") and all(d["state"] == "up" for d in status["devices"].values())
+                        and not (idle and status["job"]["state"] in (QUEUED, RUNNING, STOPPING))):
                     return True
             except BusError:
                 pass
@@ -209,7 +214,7 @@ def run(store: Path, robot_hours: float, seed: int = 0, kinds: tuple[str, ...] =
             while soak.robot_s() < target_s:
                 seed_now = SEEDS[index % len(SEEDS)]
                 index += 1
-                if not soak.recovered(120.0):  # a fault under way: wait for the daemon, not a dock
+                if not soak.recovered(120.0, idle=True):  # a fault or a job under way: wait, do not dock
                     continue
                 row: dict[str, Any] = {"seed": seed_now, "robot_s_at_start": soak.robot_s()}
                 began = time.monotonic()
