@@ -250,10 +250,14 @@ def _life_summary(life: dict[str, Any]) -> dict[str, Any]:
     if not samples:
         return {"pid": life["pid"], "samples": 0}
     first, last = samples[0], samples[-1]
+    middle = samples[len(samples) // 2]
     return {"pid": life["pid"], "samples": len(samples), "wall_s": last["t"] - first["t"],
             **{f"{k}_first": first[k] for k in ("rss_mb", "fds", "threads")},
+            # Growth that levels off is a warm-up; growth that goes on in the second half is a leak.
+            **{f"{k}_middle": middle[k] for k in ("rss_mb", "fds", "threads")},
             **{f"{k}_last": last[k] for k in ("rss_mb", "fds", "threads")},
-            **{f"{k}_max": max(s[k] for s in samples) for k in ("rss_mb", "fds", "threads")}}
+            **{f"{k}_max": max(s[k] for s in samples) for k in ("rss_mb", "fds", "threads")},
+            "rss_mb_series": [[round(s["t"] - first["t"], 1), round(s["rss_mb"], 2)] for s in samples]}
 
 
 def _summary(docks: list[dict[str, Any]], faults: list[dict[str, Any]], lives: list[dict[str, Any]]) -> dict[str, Any]:
@@ -293,6 +297,9 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
         if f"{key}_first" in longest:
             exp.add(f"noviced {key.split('_')[0]} growth over its longest life ({longest['wall_s']:.0f} s)",
                     [longest[f"{key}_last"] - longest[f"{key}_first"]], unit, better="lower")
+        if f"{key}_middle" in longest:
+            exp.add(f"noviced {key.split('_')[0]} growth over the second half of that life",
+                    [longest[f"{key}_last"] - longest[f"{key}_middle"]], unit, better="lower")
     for reason, count in summary["failures"].items():
         exp.notes.append(f"failed docks ({count}): {reason}")
     return exp
