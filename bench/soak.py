@@ -291,7 +291,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
             note=f"of {summary['docks']}")
     exp.add("faults survived (status and every device up within 60 s)", [summary["faults_survived"]], "faults",
             better="higher", headline=True, note=f"of {summary['faults']}")
-    exp.add("reaching samples lost across daemon kills", [summary["samples_lost"]], "samples", headline=True)
+    if "kill" in raw.get("fault_kinds", FAULTS):  # without kills there is nothing to lose
+        exp.add("reaching samples lost across daemon kills", [summary["samples_lost"]], "samples", headline=True)
     longest = summary["longest_life"]
     for key, unit in (("rss_mb", "MB"), ("fds", "descriptors"), ("threads", "threads")):
         if f"{key}_first" in longest:
