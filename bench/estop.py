@@ -31,6 +31,7 @@ per state and device, the median, p99 and max, beside the published report's
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -41,8 +42,9 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import zenoh
 
@@ -312,39 +314,53 @@ def published() -> dict[str, Any]:
     return out
 
 
+class TappedDaemon(NamedTuple):
+    """A daemon on the tap's lines, the tap, and the rig behind it."""
+
+    daemon: DaemonProcess
+    tap: Tap
+    rig: Rig
+    rig_pid: int
+
+
+@contextlib.contextmanager
+def tapped_daemon(work: Path, time_scale: float = 1.0, extra_config: str = "") -> Iterator[TappedDaemon]:
+    """The rig (at nice ``RIG_NICE``), the tap on both of its lines, and ``noviced`` on the
+    tap's PTYs with ``extra_config`` (TOML) beside the device tables; each closed again."""
+    with RigProcess(["--time-scale", f"{time_scale:g}"]) as rig_process:
+        _lower_priority(rig_process.info["pid"], RIG_NICE)
+        tap = Tap(work, rig_process.info)
+        try:
+            tapped = {**rig_process.info, **tap.links}
+            daemon = DaemonProcess(work, robot=ROBOT, args=(), config_text=device_config(tapped) + extra_config)
+            try:
+                daemon.wait_ready()
+                yield TappedDaemon(daemon, tap, Rig(rig_process.info["control"]), int(rig_process.info["pid"]))
+            finally:
+                daemon.close()
+        finally:
+            tap.close()
+
+
 def run(repeats: int, flood_in_flight: int, states: tuple[str, ...]) -> dict[str, Any]:
     rng = random.Random(3)
     results: dict[str, Any] = {"repeats": repeats, "bound_ms": {"p99": BOUND_P99_MS, "max": BOUND_MAX_MS},
                                "line_floor_ms": {"platform STOP frame (8 bytes at 9600 8N1)": 8 * 10 / 9.6,
                                                  "arm Ctrl-C (1 byte)": 10 / 9.6},
                                "published": published(), "states": {}}
-    with tempfile.TemporaryDirectory(prefix="bench-estop-") as tmp:
-        work = Path(tmp)
-        with RigProcess(["--time-scale", "1"]) as rig_process:
-            _lower_priority(rig_process.info["pid"], RIG_NICE)
-            tap = Tap(work, rig_process.info)
-            try:
-                tapped = {**rig_process.info, **tap.links}
-                daemon = DaemonProcess(work, robot=ROBOT, args=(), config_text=device_config(tapped))
-                try:
-                    daemon.wait_ready()
-                    client = daemon.client()
-                    saver = Client(ROBOT, connect=daemon.endpoint)
-                    try:
-                        rig = Rig(rig_process.info["control"])
-                        for state in states:
-                            started = time.monotonic()
-                            result = state_repeats(state, repeats, client, saver, tap, rig, daemon.endpoint,
-                                                   flood_in_flight, rng)
-                            result["seconds"] = time.monotonic() - started
-                            results["states"][state] = result
-                            log.info("%s: %s", state, result["summary"])
-                    finally:
-                        saver.close()
-                finally:
-                    daemon.close()
-            finally:
-                tap.close()
+    with tempfile.TemporaryDirectory(prefix="bench-estop-") as tmp, tapped_daemon(Path(tmp)) as under_test:
+        client = under_test.daemon.client()
+        saver = Client(ROBOT, connect=under_test.daemon.endpoint)
+        try:
+            for state in states:
+                started = time.monotonic()
+                result = state_repeats(state, repeats, client, saver, under_test.tap, under_test.rig,
+                                       under_test.daemon.endpoint, flood_in_flight, rng)
+                result["seconds"] = time.monotonic() - started
+                results["states"][state] = result
+                log.info("%s: %s", state, result["summary"])
+        finally:
+            saver.close()
     return results
 
 

@@ -1,9 +1,11 @@
 """What the live view and the recording cost the daemon: its CPU, its control loop's lateness
 (p99) and the e-stop's latency to the wire, each with both features off and on, in one run.
 
-Run ``python -m bench.view_cost [--quick]``. It starts ``noviced --sim`` four times in turn,
-off, on, off, on (so drift in the host's load falls on both sides alike), each time on the
-same standard scene at the same time scale:
+Run ``python -m bench.view_cost [--quick]``. It sets up ``bench.estop``'s daemon four times in
+turn, off, on, off, on (so drift in the host's load falls on both sides alike): the rig as a
+process of its own at nice 10, standing in for the robot's own devices, at time scale 4 on the
+standard scene; ``bench.wire_tap`` on both of its lines; ``noviced`` on the tap's PTYs, as on
+the robot (not ``--sim``: so ``/rig/truth`` is not recorded, as on the robot):
 
 - *off*: ``record.enabled = false``, ``live.enabled = false`` (the defaults);
 - *on*: recording to a temporary directory and the live view on a free port, with a viewer
@@ -12,10 +14,11 @@ same standard scene at the same time scale:
 
 In each, for ``--move-s`` seconds, back-and-forth 3000 mm ``move`` jobs (``bench.daemon``'s
 moving phase: the daemon's CPU from ``/proc``, the loop's lateness over its last window of
-ticks), then ``--repeats`` e-stops while the platform moves (``bench.daemon``'s e-stop
-repeats: from sending ``cmd/stop`` to the emulator's receipt of the STOP frame, on one
-monotonic clock). Writes ``bench/out/view_cost.json`` and prints the medians of each
-condition with the ratio on/off. Nothing is asserted.
+ticks), then ``--repeats`` e-stops while the platform moves (``bench.estop``'s *platform
+moving* state: from sending ``cmd/stop`` to the stop's last byte crossing a 9600-baud line,
+timed by the tap, for the platform's STOP frame and the arm's first Ctrl-C). Writes
+``bench/out/view_cost.json`` and prints the medians of each condition with the ratio on/off.
+Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -35,7 +38,8 @@ from typing import Any
 from websockets.sync.client import connect
 from websockets.typing import Subprotocol
 
-from bench.daemon import QUICK_WINDOW_TICKS, DaemonUnderTest, Rig, estop_repeats, move_phase
+from bench.daemon import QUICK_WINDOW_TICKS, move_phase
+from bench.estop import state_repeats, tapped_daemon
 from harness import free_port
 
 log = logging.getLogger("bench.view_cost")
@@ -84,45 +88,52 @@ class Viewer:
 
 
 def one_condition(on: bool, move_s: float, repeats: int, seed: int, workdir: Path) -> dict[str, Any]:
-    extra = ""
+    extra = f"[loop]\ntiming_window = {QUICK_WINDOW_TICKS}\n"
     recordings = workdir / "recordings"
     if on:
-        extra = (f'[record]\nenabled = true\ndirectory = "{recordings}"\n'
-                 f"[live]\nenabled = true\nport = {free_port()}\n")
-    daemon = DaemonUnderTest(workdir, TIME_SCALE, None, QUICK_WINDOW_TICKS, extra_config=extra)
+        extra += (f'[record]\nenabled = true\ndirectory = "{recordings}"\n'
+                  f"[live]\nenabled = true\nport = {free_port()}\n")
     viewer: Viewer | None = None
     out: dict[str, Any] = {"on": on}
-    try:
-        client = daemon.connect()
+    with tapped_daemon(workdir, TIME_SCALE, extra) as under_test:
+        client = under_test.daemon.client()
         status = client.call("status", check=True)
-        rig = Rig(status["rig"]["control"])
-        pids = {"noviced": daemon.proc.pid, "rig": int(status["rig"]["pid"])}
-        if on:
-            viewer = Viewer(status["live"]["url"])
-            time.sleep(1.0)  # advertised and subscribed
-        out["moving"] = move_phase(client, rig, pids, move_s)
-        out["estop"] = estop_repeats(client, rig, "platform", repeats, random.Random(seed))["summary"]
-        out["recording"] = client.call("status").get("recording")
-    finally:
-        if viewer is not None:
-            out["viewer"] = viewer.close()
-        out["daemon_exit"] = daemon.finish()
+        pids = {"noviced": under_test.daemon.proc.pid, "rig": under_test.rig_pid}
+        try:
+            if on:
+                viewer = Viewer(status["live"]["url"])
+                time.sleep(1.0)  # advertised and subscribed
+            out["moving"] = move_phase(client, under_test.rig, pids, move_s)
+            out["estop"] = state_repeats("platform moving", repeats, client, client, under_test.tap, under_test.rig,
+                                         under_test.daemon.endpoint, 0, random.Random(seed))["summary"]
+            out["recording"] = client.call("status").get("recording")
+        finally:
+            if viewer is not None:
+                out["viewer"] = viewer.close()
+            out["daemon_exit"] = under_test.daemon.stop()
     if on:
         out["recorded_bytes"] = sum(p.stat().st_size for p in recordings.glob("*.mcap"))
     return out
 
 
+FIGURES = ("cpu_pct_of_one_core", "loop_late_p99_ms", "estop_platform_to_wire_median_ms",
+           "estop_platform_to_wire_max_ms", "estop_arm_to_wire_median_ms", "estop_arm_to_wire_max_ms")
+
+
 def figures(condition: dict[str, Any]) -> dict[str, float | None]:
     moving = condition["moving"]
-    stop = condition["estop"]["platform_stop_frame_ms"] or {}
+    platform = condition["estop"]["platform_wire_ms"] or {}
+    arm = condition["estop"]["arm_wire_ms"] or {}
     return {"cpu_pct_of_one_core": moving["process"]["noviced"].get("cpu_pct_of_one_core"),
             "loop_late_p99_ms": moving["loop"]["late_p99_ms"],
-            "estop_to_wire_median_ms": stop.get("median"), "estop_to_wire_max_ms": stop.get("max")}
+            "estop_platform_to_wire_median_ms": platform.get("median"),
+            "estop_platform_to_wire_max_ms": platform.get("max"),
+            "estop_arm_to_wire_median_ms": arm.get("median"), "estop_arm_to_wire_max_ms": arm.get("max")}
 
 
 def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
     table: dict[str, Any] = {}
-    for name in ("cpu_pct_of_one_core", "loop_late_p99_ms", "estop_to_wire_median_ms", "estop_to_wire_max_ms"):
+    for name in FIGURES:
         row: dict[str, float | None] = {}
         for label, on in (("off", False), ("on", True)):
             values = [v for r in runs if r["on"] is on for v in (figures(r)[name],) if v is not None]
@@ -160,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     sys.stdout.write(f"view cost, {len(order)} conditions alternating off/on, time scale {TIME_SCALE:g}:\n")
     for name, row in result["summary"].items():
         ratio = row["ratio_on_off"]
-        sys.stdout.write(f"  {name:<26} off {_shown(row['off'])}  on {_shown(row['on'])}  on/off "
+        sys.stdout.write(f"  {name:<34} off {_shown(row['off'])}  on {_shown(row['on'])}  on/off "
                          f"{'n/a' if ratio is None else f'{ratio:.2f}'}\n")
     for run in runs:
         if run["on"]:
