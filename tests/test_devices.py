@@ -220,3 +220,45 @@ def test_a_lost_base_halts_the_arm(supervised):
     devices.base.lost = False
     assert _until(lambda: devices.down() == [], timeout_s=10)
     assert devices.arm.inhibited is None and devices.held is None
+
+
+def test_an_e_stop_starts_no_thread_and_the_arms_halt_runs_beside_the_platforms_stop(supervised, monkeypatch):
+    """Starting a thread waits for it to run (under a junk flood, p90 3.1 ms and up to 8 ms
+    measured), and the platform's STOP frame waited with it: the supervisor keeps one ready."""
+    devices, _idle = supervised
+    halted_on: list[threading.Thread] = []
+    halted = threading.Event()
+
+    def stop() -> None:  # returns only once the halt ran: the two run at once
+        assert halted.wait(2.0), "the arm's halt waited for the platform's stop"
+
+    def halt() -> None:
+        halted_on.append(threading.current_thread())
+        halted.set()
+
+    monkeypatch.setattr(devices.base, "stop", stop)
+    monkeypatch.setattr(devices.arm, "halt", halt)
+    started: list[str] = []
+    start = threading.Thread.start
+
+    def recorded_start(thread: threading.Thread) -> None:
+        started.append(thread.name)
+        start(thread)
+
+    running = set(threading.enumerate())
+    monkeypatch.setattr(threading.Thread, "start", recorded_start)
+    for _ in range(3):
+        halted.clear()
+        assert devices.stop_all() == []
+    assert started == [], started
+    assert len(set(halted_on)) == 1 and halted_on[0] in running, halted_on
+
+
+def test_without_a_supervisor_an_e_stop_still_stops_both_devices():
+    devices = Devices(configuration.default())
+    devices.base, devices.arm = FakeBase(), FakeArm()  # type: ignore[assignment]
+    try:
+        assert devices.stop_all() == []
+        assert (devices.base.stops, devices.arm.halts) == (1, 1)  # type: ignore[union-attr]
+    finally:
+        devices.close()
