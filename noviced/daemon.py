@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import gc
 import itertools
 import logging
 import math
@@ -258,6 +259,13 @@ class Daemon:
         self.feed = VisionFeed(devices.cameras, self.bus, cfg.publish.vision, cfg.publish.camera,
                                cfg.publish.camera_jpeg_quality, vision=vision, guard=devices.camera_report_lock)
         self.feed.start()
+        # What is imported and loaded by now lives as long as the process. Left in the
+        # collector's sight, each full collection walks it, some 40 000 objects, for 25-35 ms
+        # with the interpreter lock held on this 2-core host (measured), and an e-stop that
+        # arrives meanwhile waits as long; frozen, a full collection walks what came after.
+        gc.collect()
+        gc.freeze()
+        log.info("%d objects of the start-up moved out of the collector's way", gc.get_freeze_count())
         self.phase = "ready"
         return True
 
@@ -457,6 +465,8 @@ class Daemon:
                          for r in (j.record(outcome=False) for j in self.jobs.history())],
                 "devices": self.devices.as_dict(), "networks_loaded": self.loaded,
                 "loop": self.timing.as_dict(), "recording": self.view.status(), "live": self.view.live_status(),
+                "gc": {"frozen_objects": gc.get_freeze_count(),
+                       "full_collections": gc.get_stats()[-1]["collections"]},
                 "rig": self.rig_info}
 
     def _phase(self) -> str:

@@ -61,6 +61,9 @@ def test_ready_watchdog_status_and_state_topics(daemon):
     status = client.call("status")
     assert status["ok"] and status["robot"] == ROBOT and status["estopped"] is False
     assert status["loop"]["iterations"] > 0
+    # The start-up's objects are out of the collector's way (a full collection over them held
+    # the interpreter lock 25-35 ms, and the e-stop waited); tens of thousands of them.
+    assert status["gc"]["frozen_objects"] > 10000, status["gc"]
     seen: dict[str, int] = {}
     arms: list[dict[str, Any]] = []
     done = threading.Event()
