@@ -260,7 +260,7 @@ class Daemon:
                                cfg.publish.camera_jpeg_quality, vision=vision, guard=devices.camera_report_lock)
         self.feed.start()
         # What is imported and loaded by now lives as long as the process. Left in the
-        # collector's sight, each full collection walks it, some 40 000 objects, for 25-35 ms
+        # collector's sight, each full collection walks it, some 40 000 objects, for 23-34 ms
         # with the interpreter lock held on this 2-core host (measured), and an e-stop that
         # arrives meanwhile waits as long; frozen, a full collection walks what came after.
         gc.collect()

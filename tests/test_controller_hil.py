@@ -243,7 +243,7 @@ def test_a_dock_that_meets_the_side_edge_askew_squares_up_and_grasps_without_goi
         operations = [s["operation"] for s in result.steps]
         print("\nskewed 35 deg at the side edge:", result.ok, held, result.reason, operations)
         # What each failed step and each line-up saw: a fresh-clone make test (2026-12-25)
-        # failed "out of reach from this side too" after two line-ups, 29 runs since passed,
+        # failed "out of reach from this side too" after two line-ups, 30 runs since passed,
         # and nothing of the failed one said why.
         for step in result.steps:
             if not step["ok"] or step["operation"] == "line_up":
