@@ -8,6 +8,11 @@ directory with the foxglove SDK's MCAP writer.
   in one file or both, never in neither.
 - Chunks are finished every ``flush_s``: a killed daemon leaves a file whose complete chunks
   an MCAP reader reads (everything but the last ``flush_s`` or so; ``replay.read`` does).
+  They are LZ4-compressed: the SDK's writer compresses and writes a chunk, and takes its
+  messages, with the interpreter lock held, so every thread of the daemon (the control loop,
+  the e-stop) waits while it does. Its default, multithreaded zstd, made the control loop's
+  lateness p99 3.2 ms against 0.8 without the recording; LZ4 none measurable, for files 4 %
+  larger (``bench.view_cost``).
 - Disk budget: after each rotation and at start, the oldest ``*.mcap`` files of the directory
   are deleted while all of them together exceed ``budget_bytes`` (never the file being
   written).
@@ -27,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
-from foxglove.mcap import MCAPWriteOptions, MCAPWriter
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions, MCAPWriter
 
 from noviced.view import ViewError
 from noviced.view.channels import ViewChannels
@@ -76,7 +81,7 @@ class Recorder:
         self.max_file_age_s = float(max_file_age_s)
         self.budget_bytes = int(budget_bytes)
         self.flush_s = float(flush_s)
-        self._options = MCAPWriteOptions(chunk_size=int(chunk_bytes))
+        self._options = MCAPWriteOptions(chunk_size=int(chunk_bytes), compression=MCAPCompression.Lz4)  # see above
         self._lock = threading.Lock()
         self._writer: MCAPWriter | None = None
         self._file: _File | None = None
