@@ -111,12 +111,11 @@ class DaemonUnderTest(DaemonProcess):
     """``noviced --sim`` through the harness, on a free loopback port, its log in a file;
     close() stops it with SIGTERM (then SIGKILL) and makes sure its rig child is gone too."""
 
-    def __init__(self, workdir: Path, time_scale: float, seed: int | None, window_ticks: int,
-                 extra_config: str = "") -> None:
+    def __init__(self, workdir: Path, time_scale: float, seed: int | None, window_ticks: int) -> None:
         sim = f"time_scale = {float(time_scale)}\n" + (f"seed = {int(seed)}\n" if seed is not None else "")
         # The daemon sets scouting/multicast/enabled=false itself (no key can enable it).
         super().__init__(workdir, robot=ROBOT, args=("--sim",),
-                         config_text=f"[loop]\ntiming_window = {int(window_ticks)}\n[sim]\n{sim}" + extra_config)
+                         config_text=f"[loop]\ntiming_window = {int(window_ticks)}\n[sim]\n{sim}")
         self.rig_pid: int | None = None
 
     def connect(self) -> Client:

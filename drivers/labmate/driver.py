@@ -34,10 +34,10 @@ DEVICE = "labmate"
 READ_SLICE_S = 0.005  # pyserial read timeout: how often a waiting transaction looks at its deadline
 WAIT_POLL_S = 0.02  # wall-time period of GET_STATUS polls while waiting for a move/turn to end
 RECONNECT_RETRY_S = 0.05
-# Faults that a completed wait reports as an interrupted motion (low battery is informational).
 # A line that keeps answering but damages frames gets up to this many times max_retries + 1
 # attempts per exchange, as its measured quality needs (drivers.line_quality).
 _BUDGET_CAP_FACTOR = 10
+# Faults that a completed wait reports as an interrupted motion (low battery is informational).
 _MOTION_COMMANDS = frozenset({codec.Command.MOVE, codec.Command.TURN, codec.Command.SET_VELOCITY})
 _MOTION_FAULTS = frozenset({"bumper", "estop", "motor", "encoder", "other"})
 
