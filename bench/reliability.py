@@ -3,11 +3,14 @@ SIGKILL at random moments, and bad input thrown at the parsers, counted into the
 reliability table.
 
 Run ``python -m bench.reliability [--quick] [--out DIR] [--data-dir STORE] [--rates R,R,...]
-[--noise-only] [--job-wall-s S]``.
+[--noise-only] [--kinds independent,bursts] [--job-wall-s S]``.
 
 1. Line noise. One rig and the real drivers, the networks trained by ``bench.common``; for
-   each rate (0.1 %, 1 %, 2 %, 5 % of bytes corrupted and as many dropped, both directions,
-   both lines) whole dock-and-grasp jobs (``Controller.dock``) from seeded scenes. The
+   each rate r (0.1 %, 1 %, 2 %, 5 %), both directions, both lines, and two kinds of damage,
+   *independent* (each byte corrupted with probability r, or dropped with probability r) and
+   *bursts* (a burst of 2 to 6 bytes, each flipped, dropped or delivered twice, begins at r / 2
+   of bytes: about as many bytes damaged, 2r, but bunched), whole dock-and-grasp jobs
+   (``Controller.dock``) from seeded scenes. The
    drivers' retry budgets follow the line's measured quality, so a dock on a bad line is slow
    rather than stopped: one still running after ``--job-wall-s`` (default 900 s of wall) is
    ended by holding and halting both devices, and counted as not completed. Counted: jobs
@@ -77,6 +80,8 @@ ACTIONS = ("train", "dock", "save")
 ROBOT = "reliability"
 MM_TOL, DEG_TOL = 0.11, 0.011  # the Labmate codec's 0.1 mm / 0.01 deg steps
 ARM_TOL = 0.006  # RAPL-II's 0.01 deg arguments
+KINDS = ("independent", "bursts")
+BURST_BYTES = 6  # a burst damages 2..6 bytes, 4 on average: begun at rate / 2, 2 x rate of bytes
 
 
 # --- line noise on whole jobs --------------------------------------------------------------------
@@ -163,7 +168,8 @@ def _wait_still(rig: Any, seconds: float) -> bool:
     return False
 
 
-def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int, wall_s: float = JOB_WALL_S) -> list[dict[str, Any]]:
+def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int, wall_s: float = JOB_WALL_S,
+               kinds: tuple[str, ...] = KINDS) -> list[dict[str, Any]]:
     from noviced.master import Controller
     from noviced.robot import open_robot
     from simrig.rig import Rig
@@ -178,18 +184,29 @@ def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int, wall_s: float =
                 if not controller.load():
                     raise RuntimeError(f"{data_dir}: no networks to load")
                 for rate in rates:
-                    for job in range(jobs):
-                        rows.append(_noisy_dock(rig, robot, controller, recorder, rate,
-                                                NOISE_SEEDS[job % len(NOISE_SEEDS)], wall_s))
-                        r = rows[-1]
-                        log.info("noise %.1f %%, seed %d: %s, %d wrong motions, retransmits %s, %.0f s",
-                                 rate * 100, r["seed"], "grasped" if r["completed"] else f"failed ({r['reason']})",
-                                 r["wrong_motions"], r["retransmits"], r["wall_s"])
+                    for kind in kinds:
+                        for job in range(jobs):
+                            rows.append(_noisy_dock(rig, robot, controller, recorder, rate,
+                                                    NOISE_SEEDS[job % len(NOISE_SEEDS)], wall_s, kind))
+                            r = rows[-1]
+                            log.info("noise %.1f %% %s, seed %d: %s, %d wrong motions, retransmits %s, %.0f s",
+                                     rate * 100, kind, r["seed"],
+                                     "grasped" if r["completed"] else f"failed ({r['reason']})",
+                                     r["wrong_motions"], r["retransmits"], r["wall_s"])
     return rows
 
 
+def line_faults(rate: float, kind: str) -> dict[str, Any]:
+    """``Rig.set_line_faults`` arguments for noise level ``rate`` of ``kind`` (see the module doc)."""
+    if kind == "independent":
+        return {"corrupt": rate, "drop": rate}
+    if kind == "bursts":
+        return {"burst": rate / 2, "burst_bytes": BURST_BYTES}
+    raise ValueError(f"noise kind {kind!r}: one of {', '.join(KINDS)}")
+
+
 def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder, rate: float,
-                seed: int, wall_s: float = JOB_WALL_S) -> dict[str, Any]:
+                seed: int, wall_s: float = JOB_WALL_S, kind: str = "independent") -> dict[str, Any]:
     from drivers import DriverError
     from simrig.scene import Scene
 
@@ -209,7 +226,7 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
     crc_before = emulators["labmate"].crc_errors
     injected_before = {name: dict(vars(link.faults)) for name, link in rig.links.items()}
     for device in ("labmate", "crsplus"):
-        rig.set_line_faults(device, corrupt=rate, drop=rate, direction="both")
+        rig.set_line_faults(device, direction="both", **line_faults(rate, kind))
     started = time.monotonic()
     reason, ok = "", False
     limit = threading.Timer(wall_s, _wall_limit, args=(robot,))
@@ -228,7 +245,7 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
         reason = f"wall limit ({wall_s:.0f} s): {reason}"
     wall = time.monotonic() - started
     for device in ("labmate", "crsplus"):
-        rig.set_line_faults(device, corrupt=0.0, drop=0.0)
+        rig.set_line_faults(device)
     still = _wait_still(rig, 5.0)
     collisions = take_collisions(rig)
     held = bool(rig.truth()["target"]["held_and_lifted"])
@@ -243,7 +260,8 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
                                        MM_TOL if kind != "turn" else DEG_TOL, repeat_ok=False)
                          for kind in ("move", "turn", "velocity"))
     wrong_arm = wrong_motions(recorder.arm, arm_log, ARM_TOL, repeat_ok=True)
-    return {"rate": rate, "seed": seed, "completed": ok and held, "ok": ok, "held": held, "reason": reason,
+    return {"rate": rate, "kind": kind, "seed": seed, "completed": ok and held, "ok": ok, "held": held,
+            "reason": reason,
             "wall_s": wall, "wall_limited": limited, "still_after_job": still, "collisions": collisions,
             "platform_motions": {"asked": len(recorder.platform), "done": len(platform_log)},
             "arm_motions": {"asked": len(recorder.arm), "done": len(arm_log)},
@@ -469,14 +487,15 @@ def bad_inputs(count: int, seed: int = 0) -> dict[str, dict[str, int]]:
 
 
 def run(quick: bool, store: Path, rates: tuple[float, ...] = RATES, noise_only: bool = False,
-        job_wall_s: float = JOB_WALL_S) -> dict[str, Any]:
+        job_wall_s: float = JOB_WALL_S, kinds: tuple[str, ...] = KINDS) -> dict[str, Any]:
     started = time.monotonic()
     ensure_trained(store)
     jobs, kills = (QUICK_JOBS, QUICK_KILLS) if quick else (FULL_JOBS, FULL_KILLS)
     raw: dict[str, Any] = {"bench": KEY, "schema": 1, "quick": quick, "seeds": [0], "rates": list(rates),
-                           "time_scale": TIME_SCALE, "job_wall_s": job_wall_s}
-    log.info("line noise: %d dock job(s) at each of %s", jobs, ", ".join(f"{r:.1%}" for r in rates))
-    raw["noise"] = noise_jobs(store, rates, jobs, job_wall_s)
+                           "kinds": list(kinds), "time_scale": TIME_SCALE, "job_wall_s": job_wall_s}
+    log.info("line noise: %d dock job(s) at each of %s, %s", jobs, ", ".join(f"{r:.1%}" for r in rates),
+             " and ".join(kinds))
+    raw["noise"] = noise_jobs(store, rates, jobs, job_wall_s, kinds)
     if not noise_only:
         log.info("kill -9: %d cycles", kills)
         raw["kills"] = kill_cycles(store, kills)
@@ -492,15 +511,19 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     exp = Experiment(KEY, "Reliability: line noise on whole jobs, kill -9, bad input", "- (issue 6)", raw["seeds"])
     kills = [r for r in raw.get("kills", []) if r["action"] != "final start"]
     scenes = sorted({int(r["seed"]) for r in raw["noise"]})
-    per_rate = sorted({sum(1 for r in raw["noise"] if r["rate"] == rate) for rate in raw["rates"]})
-    exp.basis = (f"{seeds_text(raw['seeds'])}: {' or '.join(map(str, per_rate))} dock jobs per noise level "
+    kinds = raw.get("kinds", ["independent"])
+    per_rate = sorted({sum(1 for r in raw["noise"] if r["rate"] == rate and r.get("kind", "independent") == kind)
+                       for rate in raw["rates"] for kind in kinds})
+    exp.basis = (f"{seeds_text(raw['seeds'])}: {' or '.join(map(str, per_rate))} dock jobs per noise level and kind "
                  f"(scenes {', '.join(map(str, scenes))}), {len(kills)} kill -9 cycles, and the bad inputs each row "
                  "says; each figure a count over them, so no spread")
     exp.over = f"{seeds_text(raw['seeds'])}"
     exp.notes.extend(raw.get("notes", []))  # where the parts of a composed file come from
-    for rate in raw["rates"]:
-        rows = [r for r in raw["noise"] if r["rate"] == rate]
-        name = f"line noise {rate:.1%} corrupt + {rate:.1%} drop, both lines"
+    for rate, kind in ((rate, kind) for rate in raw["rates"] for kind in kinds):
+        rows = [r for r in raw["noise"] if r["rate"] == rate and r.get("kind", "independent") == kind]
+        name = (f"line noise {rate:.1%} corrupt + {rate:.1%} drop, both lines" if kind == "independent" else
+                f"line noise {rate:.1%} in bursts (2-{BURST_BYTES} bytes, begun at {rate / 2:.2%} of bytes), "
+                "both lines")
         exp.add(f"{name}: dock jobs run", [len(rows)], "jobs")
         exp.add(f"{name}: jobs completed (target held)", [sum(r["completed"] for r in rows)], "jobs")
         exp.add(f"{name}: wrong motions", [sum(r["wrong_motions"] for r in rows)], "motions",
@@ -517,7 +540,8 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                     [sum(collisions_with(r.get("collisions")) for r in rows)], "collisions")
         for r in rows:
             if not r["completed"]:
-                exp.notes.append(f"noise {rate:.1%}, scene {r['seed']}: not completed: {r['reason'] or 'not held'}")
+                exp.notes.append(f"noise {rate:.1%} {kind}, scene {r['seed']}: not completed: "
+                                 f"{r['reason'] or 'not held'}")
     if "kills" not in raw:  # a --noise-only run
         return exp
     starts = [r for r in raw["kills"] if "still_at_ready" in r]
@@ -553,6 +577,13 @@ def _rates(text: str) -> tuple[float, ...]:
     return rates
 
 
+def _kinds(text: str) -> tuple[str, ...]:
+    kinds = tuple(part.strip() for part in text.split(","))
+    if not kinds or any(k not in KINDS for k in kinds):
+        raise argparse.ArgumentTypeError(f"{text!r}: comma-separated, each one of {', '.join(KINDS)}")
+    return kinds
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.reliability", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true",
@@ -564,11 +595,14 @@ def main(argv: list[str] | None = None) -> int:
                              f"{','.join(map(str, RATES))}): each corrupts and drops that share of bytes")
     parser.add_argument("--noise-only", action="store_true", help="only the line-noise docks (no kill -9, no bad "
                                                                   "input): the report needs the whole run")
+    parser.add_argument("--kinds", type=_kinds, default=KINDS,
+                        help=f"kinds of damage, comma-separated (default {','.join(KINDS)})")
     parser.add_argument("--job-wall-s", type=float, default=JOB_WALL_S,
                         help=f"a noisy dock is ended after this much wall time (default {JOB_WALL_S:g})")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    raw = run(args.quick, args.data_dir or args.out / "store", args.rates, args.noise_only, args.job_wall_s)
+    raw = run(args.quick, args.data_dir or args.out / "store", args.rates, args.noise_only, args.job_wall_s,
+              args.kinds)
     args.out.mkdir(parents=True, exist_ok=True)
     where = args.out / f"{KEY}.json"
     where.write_text(json.dumps(raw, indent=2, default=str))

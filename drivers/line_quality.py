@@ -48,6 +48,19 @@ class SuccessRate:
         with self._lock:
             return (self._successes + 1) / (len(self._outcomes) + 1)
 
+    def lower_bound(self, z: float = 3.0) -> float:
+        """The rate the recent trials rule out only ``z`` standard deviations below (Wilson's
+        score interval): what a budget should assume when it raises the rate to a power, since
+        an estimate a few per cent high over 200 trials is ten times too high over 30 in a row."""
+        with self._lock:
+            n, successes = len(self._outcomes), self._successes
+        if n == 0:
+            return 1.0
+        p, z2 = successes / n, z * z
+        centre = p + z2 / (2 * n)
+        spread = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+        return max(0.0, (centre - spread) / (1 + z2 / n))
+
 
 def attempts_for(success: float, floor: int, cap: int, risk: float = DEFAULT_RISK) -> int:
     """Attempts of an operation that succeeds with probability ``success`` each time, so that

@@ -550,6 +550,49 @@ def test_line_noise_commands_no_wrong_motion(fast_rig: Rig) -> None:
     assert arm.commanded() == pytest.approx(expected, abs=0.006)
 
 
+def test_on_a_bad_line_a_move_is_typed_short_and_w0_is_read_only_when_a_piece_could_have_moved(
+        fast_rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    """5 % of bytes corrupted and 5 % lost, both ways (the reliability bench's 5 %): a typed
+    character survives the round trip about 85 % of the time, and half the recoveries (Ctrl-U)
+    are answered damaged, which reads as "a piece of the line may have run". The driver used
+    to read W0 after each of those, some 20 tries of its own at this rate, and one MA took
+    minutes. Now it reads W0 only when the piece the controller held could have been a motion
+    (rapl.motion_completion), and types a move as the shortest of MA, MI and JOINT. Ground
+    truth after every move: the controller's commanded position is exactly the target, and no
+    motion ran that was not asked for."""
+    rig = fast_rig
+    arm = rig.open(echo_timeout_s=0.05)
+    reads = []
+    read_w0 = CrsPlusArm._read_w0
+
+    def counted(self: CrsPlusArm, *args: Any, **kwargs: Any) -> Any:
+        reads.append(args)
+        return read_w0(self, *args, **kwargs)
+
+    monkeypatch.setattr(CrsPlusArm, "_read_w0", counted)
+    start = [0.63, 40.39, -23.57, -106.82, 0.63]
+    arm.move_to(start)
+    targets = [[0.63, 34.39, -17.57, -106.82, 0.63], [0.63, 28.39, -11.57, -106.82, 0.63],
+               [0.63, 40.39, -11.57, -106.82, 0.63], [0.63, 40.39, -23.57, -106.82, 0.63]]
+    reads.clear()
+    motions_before = rig.emu.motions_started
+    typings_before = arm.link_stats().retransmits
+    rig.link.set_faults(corrupt=0.05, drop=0.05, direction="both")
+    try:
+        for target in targets:
+            arm.move_to(target)
+            assert _close_to(rig.model.commanded_deg(), target, 1e-6), (rig.model.commanded_deg(), target)
+    finally:
+        rig.link.set_faults(corrupt=0.0, drop=0.0)
+    retyped = arm.link_stats().retransmits - typings_before
+    print(f"\n{len(targets)} moves: {retyped} retypings, {len(reads)} W0 reads, "
+          f"{rig.emu.motions_started - motions_before} motions started; {rig.link.faults}")
+    assert retyped >= 8  # the line really was bad
+    assert len(reads) <= len(targets)  # one for a move whose CR or its echo was damaged, at most
+    assert rig.emu.motions_started - motions_before <= len(targets) + 1  # + a damaged line's finish
+    assert rig.emu.commands_executed["MI"] + rig.emu.commands_executed["JOINT"] >= len(targets)
+
+
 # ---------------------------------------------------------------------------------------------
 # The link itself
 # ---------------------------------------------------------------------------------------------

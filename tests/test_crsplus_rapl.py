@@ -7,6 +7,7 @@ the codec is checked against the document, not against itself.
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 from hypothesis import given, settings
@@ -26,11 +27,12 @@ READY_W0 = [
 # ---------------------------------------------------------------------------------------------
 # Formatting
 # ---------------------------------------------------------------------------------------------
-def test_motion_commands_use_two_fixed_decimals() -> None:
-    assert rapl.move_absolute([0, 90, -12.345, 1e-9, -0.004]) == "MA 0.00,90.00,-12.35,0.00,0.00"
-    assert rapl.move_incremental([0.5, -0.25, 0, 0, 1]) == "MI 0.50,-0.25,0.00,0.00,1.00"
-    assert rapl.move_joint(1, 0.5) == "JOINT 1,0.50"
-    assert rapl.move_joint(5, -180) == "JOINT 5,-180.00"
+def test_motion_commands_give_hundredths_without_trailing_zeros() -> None:
+    assert rapl.move_absolute([0, 90, -12.345, 1e-9, -0.004]) == "MA 0,90,-12.35,0,0"
+    assert rapl.move_absolute([100, 10.5, -0.1, 250.01, 0.0999]) == "MA 100,10.5,-0.1,250.01,0.1"
+    assert rapl.move_incremental([0.5, -0.25, 0, 0, 1]) == "MI 0.5,-0.25,0,0,1"
+    assert rapl.move_joint(1, 0.5) == "JOINT 1,0.5"
+    assert rapl.move_joint(5, -180) == "JOINT 5,-180"
 
 
 def test_simple_commands() -> None:
@@ -40,8 +42,8 @@ def test_simple_commands() -> None:
     assert (rapl.W0, rapl.W2, rapl.STATUS, rapl.SPEED_QUERY) == ("W0", "W2", "STATUS", "SPEED")
     assert rapl.set_speed(50) == "SPEED 50"
     assert rapl.set_speed(1) == "SPEED 1" and rapl.set_speed(100) == "SPEED 100"
-    assert rapl.grip(30) == "GRIP 30.00"
-    assert rapl.grip(0) == "GRIP 0.00" and rapl.grip(75) == "GRIP 75.00"
+    assert rapl.grip(30) == "GRIP 30"
+    assert rapl.grip(0) == "GRIP 0" and rapl.grip(75) == "GRIP 75"
     assert rapl.limp() == "LIMP" and rapl.limp(3) == "LIMP 3"
     assert rapl.nolimp() == "NOLIMP" and rapl.nolimp(5) == "NOLIMP 5"
 
@@ -84,7 +86,7 @@ def test_out_of_range_arguments_are_refused() -> None:
 def test_quantize_is_what_goes_on_the_wire() -> None:
     assert rapl.quantize(0.125) == float(rapl.format_number(0.125))
     assert rapl.quantize(-0.001) == 0.0
-    assert rapl.format_number(-0.001) == "0.00"
+    assert rapl.format_number(-0.001) == "0"
 
 
 def test_free_text_commands_are_checked() -> None:
@@ -220,11 +222,19 @@ def test_lenient_framing_keeps_what_survived() -> None:
     damaged = b"\r\nPULSES 0 32760 0 0 0\r\nJOINTS 0.00 9\xb70.00 0.00 0.00 0.00\r\nWORLD 0.00\r>>"
     lines = rapl.complete_lines(damaged)
     assert lines[0] == "PULSES 0 32760 0 0 0" and lines[1].startswith("JOINTS")
-    assert rapl.complete_lines(b"x\nPULSES 1 2 3 4 5\r\n") == []
+    assert rapl.complete_lines(b"x PULSES 1 2 3 4 5\r\n") == []  # no line end before it
+    # A CR or an LF alone ends a line: on a noisy line one of the pair is often damaged.
+    assert rapl.complete_lines(b"x\nPULSES 1 2 3 4 5\r\x8bJOINTS 1 2\n>>") == ["PULSES 1 2 3 4 5", "\x8bJOINTS 1 2"]
     assert rapl.pulses_fields(lines[0]) == [0, 32760, 0, 0, 0]
     assert rapl.joints_fields(lines[1]) == [0.0, None, 0.0, 0.0, 0.0]
     assert rapl.joints_fields("JOINTS 0.00 90.00 0.00 0.00") is None
-    assert rapl.pulses_fields("PULSEZ 0 1 2 3 4") is None
+    # A row is told by its place and shape; its label only has to be recognisable.
+    assert rapl.pulses_fields("PULSEZ 0 1 2 3 4") == [0, 1, 2, 3, 4]
+    assert rapl.pulses_fields("P\x1bLSES 0 1 2 3 4") == [0, 1, 2, 3, 4]
+    assert rapl.joints_fields("JOITS 0.00 90.00 0.00 0.00 0.00") == [0.0, 90.0, 0.0, 0.0, 0.0]
+    assert rapl.pulses_fields("PUXXXZ 0 1 2 3 4") is None
+    assert rapl.joints_fields("PULSES 0.00 90.00 0.00 0.00 0.00") is None  # the other row's label
+    assert rapl.pulses_fields("JOINTS 0 1 2 3 4") is None
     assert rapl.pulse_agrees(1, 32760, 90.0)
     assert rapl.pulse_agrees(1, 32762, 90.0)  # a W2 rounding
     assert not rapl.pulse_agrees(1, 32760, 90.01)
@@ -232,6 +242,33 @@ def test_lenient_framing_keeps_what_survived() -> None:
     assert fields is not None and fields.last_error is None and fields.speed_pct == 50
     assert fields.complete() is None
     assert rapl.status_fields("ERROR 000 SPEED 050 HOMED Y DONE YYYYY LIMP  NNNNN") is None
+    fields = rapl.status_fields("ERROR 000 SPE\x8bD 050 HOMED Y DONE YYYYY LIXP NNNNN")
+    clean = rapl.parse_status("ERROR 000 SPEED 050 HOMED Y DONE YYYYY LIMP NNNNN")
+    assert fields is not None and fields.complete() == clean
+    fields = rapl.status_fields("ERROR 000 SPEED 050 HOMED Y DXXE YYYYY LIMP NNNNN")
+    assert fields is not None and fields.done is None and fields.limp == (False,) * 5
+
+
+def test_a_label_may_lose_a_third_of_its_characters() -> None:
+    assert rapl.label_matches("JOINTS", "JOINTS") and rapl.label_matches("JOINTn", "JOINTS")
+    assert rapl.label_matches("JOIS", "JOINTS") and not rapl.label_matches("JOI", "JOINTS")
+    assert rapl.label_matches("DONE", "DONE") and rapl.label_matches("DOE", "DONE")
+    assert not rapl.label_matches("DO", "DONE") and not rapl.label_matches("LIMP", "DONE")
+
+
+def test_motion_completion_counts_the_characters_a_piece_of_a_motion_lacks() -> None:
+    line = "MA 0.63,40.39,-23.57,-106.82,0.63"
+    assert [rapl.motion_completion(line[:n]) for n in (len(line), len(line) - 1, len(line) - 2)] == [0, 0, 1]
+    assert rapl.motion_completion("MA 0.63,40.39,-23.57,-106.82,") == 1
+    assert rapl.motion_completion("MA 0.63,40.39,-23.57,-106.82") == 2
+    assert rapl.motion_completion("MA 0.63,40.39,-23.5") == 4
+    assert rapl.motion_completion("MA ") == 9 and rapl.motion_completion("M") == 11
+    assert rapl.motion_completion("") == 5  # READY
+    assert rapl.motion_completion("READ") == 1 and rapl.motion_completion("READY") == 0
+    assert rapl.motion_completion("JOINT 2,") == 1 and rapl.motion_completion("JOINT 2,-") == 1
+    assert rapl.motion_completion("JOINT 2") == 2 and rapl.motion_completion("JOINT 2,1") == 0
+    assert rapl.motion_completion("W") is None and rapl.motion_completion("GRIP 3") is None
+    assert rapl.motion_completion("MA 1,2,3,4,5,6") is None  # too many to be one
 
 
 # ---------------------------------------------------------------------------------------------
@@ -346,4 +383,5 @@ def test_fuzz_reply_framing(data: bytes) -> None:
 def test_fuzz_number_formatting_round_trips(value: float) -> None:
     text = rapl.format_number(value)
     assert abs(float(text) - value) <= 0.005 + 1e-9
-    assert text.count(".") == 1 and len(text.split(".")[1]) == 2 and "e" not in text.lower()
+    assert re.fullmatch(r"-?[0-9]+(\.[0-9]?[1-9])?", text), text  # the grammar's numbers, no trailing zero
+    assert float(text) == float(f"{value:.2f}") and text != "-0"

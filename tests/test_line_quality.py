@@ -22,6 +22,19 @@ def test_a_fresh_line_is_clean_and_a_bad_run_shows_within_a_few_trials() -> None
         SuccessRate(window=0)
 
 
+def test_the_lower_bound_is_what_a_budget_raised_to_a_power_should_assume() -> None:
+    rate = SuccessRate(window=200)
+    assert rate.lower_bound() == 1.0  # nothing measured yet
+    for i in range(200):
+        rate.record(i % 10 != 0)  # 90 % succeed
+    assert 0.80 < rate.lower_bound() < 0.84  # about three standard deviations (2.1 %) below 0.9
+    assert rate.rate > 0.9
+    assert rate.lower_bound(z=0.0) == pytest.approx(0.9)
+    for _ in range(200):
+        rate.record(False)
+    assert rate.lower_bound() == 0.0
+
+
 def test_the_budget_leaves_the_chosen_risk_within_floor_and_cap() -> None:
     assert attempts_for(1.0, 17, 170) == 17
     assert attempts_for(0.0, 17, 170) == 170

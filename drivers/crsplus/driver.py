@@ -21,6 +21,7 @@ the connect handshake.
 
 from __future__ import annotations
 
+import collections
 import enum
 import logging
 import threading
@@ -42,14 +43,25 @@ T = TypeVar("T")
 
 _POLL_S = 0.005  # port read granularity: a read returns as soon as a byte is there
 _QUIET_S = 0.02  # silence after a ^U answer that says the controller has nothing more to say
+# A lost echo is waited for this many times the slowest of the recent echoes (its 98th
+# percentile over the last _ECHO_SAMPLES), but no less than _ECHO_WAIT_MIN_S and no longer than
+# the configured echo_timeout_s: a clean line seldom waits at all, and on a noisy one, where
+# every tenth echo never comes, the configured 80 ms per lost echo was a third of the time.
+# An echo that comes later than the wait only costs a retyping (the resync reads it).
+_ECHO_WAIT_FACTOR = 3.0
+_ECHO_WAIT_MIN_S = 0.015
+_ECHO_SAMPLES = 200
 _HALT_REPEAT_S = 0.1  # Ctrl-C is re-sent this often while a halted move has not answered
 _PROBE_MAX_S = 1.0  # longest pause between Ctrl-U probes while waiting for a prompt
 # Retry budgets grow with the measured line quality (drivers.line_quality) up to this many
-# times the configured ones (reads: _READ_CAP_FACTOR). What an attempt needs to cross the line
-# intact, in echo round trips (one typed character and its echo each): its typing, then the
-# CR, its echo and the prompt (about 3). A read's odds are measured on reads themselves (its
-# reply rows, used field by field, are not a fixed number of round trips).
-_BUDGET_CAP_FACTOR = 50
+# times the configured ones (reads: _READ_CAP_FACTOR): at 5 % of bytes corrupted and 5 % lost
+# each way a 33-character MA line types cleanly once in about 1000 tries, and 10 000 leave it
+# failing about once in 20 000 (no typing runs anything: retyping is safe, only slow). What an
+# attempt needs to cross the line intact, in echo round trips (one typed character and its
+# echo each): its typing, then the CR, its echo and the prompt (about 3). A read's odds are
+# measured on reads themselves (its reply rows, used field by field, are not a fixed number of
+# round trips).
+_BUDGET_CAP_FACTOR = 200
 _READ_CAP_FACTOR = 20
 _AFTER_CR_ROUND_TRIPS = 3
 # A controller that keeps answering Ctrl-U, however damaged its answers, is alive: the resync
@@ -135,6 +147,37 @@ def _may_have_run(data: bytes) -> bool:
     return b"\r" in rest or rapl.PROMPT in rest
 
 
+def _move_line(target: Sequence[float], before: Sequence[float] | None) -> str:
+    """The shortest line that takes the arm to ``target`` (in 0.01 deg) from ``before``, the
+    commanded position when the driver knows it exactly: MA, or MI or JOINT with the same
+    coordinated path. Every character is one more that line noise can damage, and a damaged
+    one costs typing the whole line again: a 6-degree descent is ``MI 0,-6,6,0,0`` rather than
+    ``MA 0.63,34.39,-17.57,-106.82,0.63``, about 70 times likelier to cross a bad line intact."""
+    lines = [rapl.move_absolute(target)]
+    if before is not None:
+        steps = [_hundredths(t) - _hundredths(b) for t, b in zip(target, before)]
+        lines.append(rapl.move_incremental([s / 100.0 for s in steps]))
+        moving = [joint for joint, step in enumerate(steps) if step]
+        if len(moving) == 1:
+            lines.append(rapl.move_joint(moving[0] + 1, steps[moving[0]] / 100.0))
+    return min(lines, key=len)
+
+
+def _piece_may_move(line: str, failed_at: int) -> bool:
+    """Could the piece of a motion ``line`` left in the controller's buffer, when the echo of
+    character ``failed_at`` failed, have run as a motion?
+
+    The buffer holds ``line[:failed_at]`` (every echo before matched), then that character,
+    as typed, damaged or lost, then whatever the recovery's damaged Ctrl-U bytes became. To
+    run, the piece needs one of those bytes damaged into a CR (1 in 255 damaged bytes), and
+    each character it lacks (``rapl.motion_completion``) another damaged into a digit or a
+    separator (about 1 in 20): a piece two or more short runs as a motion less than once in
+    1e9 failed typings at 5 % of bytes corrupted. One short, or none, is treated as run.
+    """
+    needs = [rapl.motion_completion(line[:end]) for end in (failed_at, failed_at + 1)]
+    return any(n is not None and n <= 1 for n in needs)
+
+
 class CrsPlusArm(Arm):
     """A CRS Plus arm on a serial line (device path, PTY symlink or any pyserial URL)."""
 
@@ -172,6 +215,9 @@ class CrsPlusArm(Arm):
         self._typing_attempts = 5 * self.max_retries + 1
         # Each typed character's echo is a trial of the line both ways: the budgets follow it.
         self._echoes = SuccessRate(window=200)
+        self._echo_times: collections.deque[float] = collections.deque(maxlen=_ECHO_SAMPLES)
+        self._echo_wait_s = self.echo_timeout_s  # until the line's echoes have been timed
+        self._echoes_timed = 0
         self._reads = SuccessRate(window=50)  # read attempts that gave something usable
         self._most_attempts = 0  # typings of one line
         # What the driver knows of the controller's state (None: unknown, read it).
@@ -410,7 +456,7 @@ class CrsPlusArm(Arm):
     def _budget(self, floor: int, round_trips: int) -> int:
         """Attempts for something that needs ``round_trips`` echo round trips intact, on the
         line as its recent echoes measure it (``floor`` on a clean one)."""
-        return attempts_for(self._echoes.rate ** round_trips, floor, floor * _BUDGET_CAP_FACTOR)
+        return attempts_for(self._echoes.lower_bound() ** round_trips, floor, floor * _BUDGET_CAP_FACTOR)
 
     def _after_cr_attempts(self, line: str) -> Attempts:
         """The re-sends of a line whose outcome after the CR was damaged or ambiguous. Each
@@ -424,28 +470,38 @@ class CrsPlusArm(Arm):
         wait = self.motion_timeout_s if self._maybe_moving else max(2.0, 10.0 * self.echo_timeout_s)
         return time.monotonic() + wait
 
-    def _type(self, line: str, kind: _Kind) -> bytes | None:
+    def _type(self, line: str, kind: _Kind) -> tuple[int, bytes] | None:
         """Type ``line`` one character at a time, each checked against its echo.
 
         None when every echo matched (the CR is not sent). Otherwise the line
-        is killed (resync) and what came back is returned, as evidence.
+        is killed (resync), and the index of the character whose echo failed and
+        what came back are returned, as evidence.
         """
-        for char in line.encode("ascii"):
+        for index, char in enumerate(line.encode("ascii")):
+            written = time.monotonic()
             self._write(bytes([char]))
-            echo = self._read_some(self.echo_timeout_s)
+            echo = self._read_some(self._echo_wait_s)
             self._echoes.record(echo == bytes([char]))
             if echo == bytes([char]):
+                self._note_echo(time.monotonic() - written)
                 continue
             self._echo_errors += 1
             if not echo:
                 self._timeouts += 1
             log.debug("crsplus: echo of %r was %r while typing %r", chr(char), echo, line)
-            if kind in (_Kind.MOTION, _Kind.GRIPPER):
+            if kind is _Kind.GRIPPER or (kind is _Kind.MOTION and _piece_may_move(line, index)):
                 # A damaged character may have become a CR and started a piece of
                 # this move; Ctrl-U is ignored until it ends.
                 self._maybe_moving = True
-            return echo + self._resync(self._resync_deadline())
+            return index, echo + self._resync(self._resync_deadline())
         return None
+
+    def _note_echo(self, seconds: float) -> None:
+        self._echo_times.append(seconds)
+        self._echoes_timed += 1
+        if len(self._echo_times) >= _ECHO_SAMPLES // 4 and self._echoes_timed % 25 == 0:
+            slow = sorted(self._echo_times)[int(0.98 * (len(self._echo_times) - 1))]
+            self._echo_wait_s = min(self.echo_timeout_s, max(_ECHO_WAIT_MIN_S, _ECHO_WAIT_FACTOR * slow))
 
     def _attempt(self, line: str, kind: _Kind) -> _Attempt:
         """Type ``line`` paced on the echo (retyping it as often as the echo check
@@ -460,15 +516,20 @@ class CrsPlusArm(Arm):
                 started = time.monotonic()
             if kind in (_Kind.MOTION, _Kind.GRIPPER) and self._halt_requested.is_set():
                 return _Attempt(sent=False, maybe_ran=False, reply=None, data=b"")
-            evidence = self._type(line, kind)
+            failure = self._type(line, kind)
             self._most_attempts = max(self._most_attempts, typings.count)
-            if evidence is None:
+            if failure is None:
                 break
+            index, evidence = failure
             if _may_have_run(evidence):
                 # A damaged character became a CR (or a recovery byte did): a piece
-                # of the line may have run. The caller finds out what happened.
+                # of the line may have run.
                 self._known_last_error = None
-                return _Attempt(sent=False, maybe_ran=True, reply=None, data=b"")
+                if kind is not _Kind.MOTION or _piece_may_move(line, index):
+                    return _Attempt(sent=False, maybe_ran=True, reply=None, data=b"")
+                # The piece the controller held could not have been a motion: if it ran, it
+                # was refused (013). Nothing moved, so the line is simply typed again,
+                # without reading W0 first, which on a noisy line costs more than the typing.
         else:
             raise ProtocolError(
                 f"crsplus: could not type {line!r}: the echo check failed {typings.count} times "
@@ -822,7 +883,7 @@ class CrsPlusArm(Arm):
                 if which is None and before is not None:
                     # Halted by line noise or a damaged line ran: finish the job absolutely.
                     log.warning("crsplus: %r ended at %s, not %s; completing with MA", line, joints, expected)
-                    line, before = rapl.move_absolute(expected), joints
+                    line, before = _move_line(expected, joints), joints
                 # Otherwise it did not run (or an absolute move ran short): type it again.
             raise ProtocolError(f"crsplus: motion {line!r} not confirmed after {attempts.count} attempts")
         finally:
@@ -835,11 +896,12 @@ class CrsPlusArm(Arm):
     # Arm hooks
     # ======================================================================================
     def _move_absolute(self, joints_deg: list[float]) -> None:
-        line = rapl.move_absolute(joints_deg)
+        rapl.move_absolute(joints_deg)  # refused before anything is sent
         expected = [rapl.quantize(j) for j in joints_deg]
 
         def run() -> None:
-            self._motion(line, expected, None)
+            before = self._commanded  # known exactly, or None: then MA, without reading W0 first
+            self._motion(_move_line(expected, before), expected, before)
             self._requested = list(joints_deg)
 
         self._call(run)

@@ -81,6 +81,7 @@ W2 = "W2"
 STATUS = "STATUS"
 SPEED_QUERY = "SPEED"
 MOTION_VERBS = frozenset({"MA", "MI", "JOINT", "READY"})
+MOTION_ARGUMENTS = {"MA": JOINT_COUNT, "MI": JOINT_COUNT, "JOINT": 2, "READY": 0}
 GRIPPER_VERBS = frozenset({"OPEN", "CLOSE", "GRIP"})
 CONTINUOUS_VERBS = frozenset({"W1", "W3", "W5"})
 # Every verb of docs/protocols/crsplus.md. RAPL-II firmware knows more, and some of them
@@ -107,14 +108,17 @@ _INTEGER = re.compile(r"[+-]?[0-9]+")
 # Formatting
 # ==========================================================================================
 def format_number(value: float, what: str = "value") -> str:
-    """``value`` with fixed decimals; LimitViolation for non-finite or absurd values."""
+    """``value`` to 0.01, without trailing zeros ("90", "0.5"); LimitViolation for non-finite or
+    absurd values."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise LimitViolation(f"{DEVICE}: {what} {value!r} is not a number")
     number = float(value)
     if not math.isfinite(number) or abs(number) >= 1e6:
         raise LimitViolation(f"{DEVICE}: {what} {value!r} cannot be sent (not finite or too large)")
-    text = f"{number:.{DECIMALS}f}"
-    return "0.00" if text == "-0.00" else text
+    text = f"{number:.{DECIMALS}f}".rstrip("0").rstrip(".")
+    # The grammar allows "90" for 90.00 (section 3): each character typed is one more that a
+    # noisy line can damage, and a damaged one costs retyping the whole line.
+    return "0" if text == "-0" else text
 
 
 def quantize(value: float) -> float:
@@ -208,6 +212,43 @@ def parse_integer_argument(token: str) -> int:
     if not _INTEGER.fullmatch(token):
         raise LimitViolation(f"{DEVICE}: argument {token!r} is not an integer")
     return int(token)
+
+
+def motion_completion(prefix: str) -> int | None:
+    """The fewest characters that, typed after ``prefix``, make a line the controller runs as a
+    motion (MA, MI, JOINT, READY: section 4's grammar), or None if none can.
+
+    A host that lost its line halfway through typing knows which prefix the controller holds
+    (every echo before the failure matched); a damaged byte becoming a CR runs that prefix, and
+    each further character it would need is another damaged byte that must land just so.
+    """
+    text = prefix.upper().lstrip()
+    verb, space, rest = text.partition(" ")
+    best: int | None = None
+    for motion, count in MOTION_ARGUMENTS.items():
+        arguments_min = 2 * count - 1 if count else 0  # "1,1,...": a digit each, separators between
+        if not space:
+            if not motion.startswith(verb):
+                continue
+            need = len(motion) - len(verb) + (1 + arguments_min if count else 0)
+        elif verb != motion or (count == 0 and rest.strip()):
+            continue
+        elif count == 0:
+            need = 0
+        else:
+            args = [a for a in re.split(r"[,\s]+", rest) if a]
+            if len(args) > count or any(not _NUMBER.fullmatch(a) for a in args[:-1]):
+                continue
+            if not args or rest[-1] in ", ":
+                need = 2 * (count - len(args)) - 1
+            elif _NUMBER.fullmatch(args[-1]):
+                need = 2 * (count - len(args))
+            elif re.fullmatch(r"[+-]?([0-9]+\.)?", args[-1]):
+                need = 1 + 2 * (count - len(args))
+            else:
+                continue
+        best = need if best is None else min(best, need)
+    return best
 
 
 # ==========================================================================================
@@ -409,7 +450,8 @@ def parse_reply(data: bytes) -> Reply:
 
 
 def complete_lines(data: object) -> list[str]:
-    """Lenient framing for reads: the lines of ``data`` that are both preceded and ended by CR LF.
+    """Lenient framing for reads: the lines of ``data`` that are both preceded and ended by a
+    line end (a CR, an LF or both: on a noisy line one of the pair is often damaged).
 
     Used when a reply may be damaged: every segment between two line ends is
     returned, decoded as Latin-1 and possibly damaged (the row and field
@@ -421,7 +463,7 @@ def complete_lines(data: object) -> list[str]:
     end = data.rfind(PROMPT)
     if end >= 0:
         data = data[:end]
-    return [raw.decode("latin-1") for raw in data.split(LINE_END)[1:-1] if raw]
+    return [raw.decode("latin-1") for raw in re.split(rb"[\r\n]+", data)[1:-1] if raw]
 
 
 # -- field by field, for damaged replies ---------------------------------------------------
@@ -434,11 +476,29 @@ _CODE_FIELD = re.compile(r"[0-9]{3}")
 _FLAGS_FIELD = re.compile(rf"[YN]{{{JOINT_COUNT}}}")
 
 
+def _edits(a: str, b: str) -> int:
+    """Levenshtein distance: characters inserted, deleted or replaced to make ``a`` into ``b``."""
+    row = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        diagonal, row[0] = row[0], i
+        for j, cb in enumerate(b, 1):
+            diagonal, row[j] = row[j], min(row[j] + 1, row[j - 1] + 1, diagonal + (ca != cb))
+    return row[-1]
+
+
+def label_matches(word: str, label: str) -> bool:
+    """Is ``word`` the fixed label ``label`` of a row or field, damaged in at most a third of
+    its characters? A row is told by its place and shape (a label, then ``count`` fields);
+    the label only has to be recognisable, since what a host acts on is the fields, each
+    cross-checked (PULSES against JOINTS, or read twice)."""
+    return _edits(word, label) <= max(1, len(label) // 3)
+
+
 def _row_parts(line: object, label: str, count: int) -> list[str] | None:
     if not isinstance(line, str):
         return None
     parts = line.split(" ")
-    if len(parts) != count + 1 or parts[0] != label:
+    if len(parts) != count + 1 or not label_matches(parts[0], label):
         return None
     return parts[1:]
 
@@ -488,14 +548,15 @@ def status_fields(line: str) -> StatusFields | None:
     if parts is None:
         return None
     error, speed_label, speed, homed_label, homed, done_label, done, limp_label, limp_flags = parts
-    speed_pct = int(speed) if speed_label == "SPEED" and _CODE_FIELD.fullmatch(speed) else None
+    speed_pct = int(speed) if label_matches(speed_label, "SPEED") and _CODE_FIELD.fullmatch(speed) else None
     return StatusFields(
         last_error=int(error) if _CODE_FIELD.fullmatch(error) else None,
         speed_pct=speed_pct if speed_pct is not None and 1 <= speed_pct <= 100 else None,
-        homed=(homed == "Y") if homed_label == "HOMED" and homed in ("Y", "N") else None,
-        done=tuple(f == "Y" for f in done) if done_label == "DONE" and _FLAGS_FIELD.fullmatch(done) else None,
+        homed=(homed == "Y") if label_matches(homed_label, "HOMED") and homed in ("Y", "N") else None,
+        done=tuple(f == "Y" for f in done)
+        if label_matches(done_label, "DONE") and _FLAGS_FIELD.fullmatch(done) else None,
         limp=tuple(f == "Y" for f in limp_flags)
-        if limp_label == "LIMP" and _FLAGS_FIELD.fullmatch(limp_flags)
+        if label_matches(limp_label, "LIMP") and _FLAGS_FIELD.fullmatch(limp_flags)
         else None,
     )
 
@@ -522,7 +583,9 @@ __all__ = [
     "grip",
     "is_error_line",
     "joints_fields",
+    "label_matches",
     "limp",
+    "motion_completion",
     "move_absolute",
     "move_incremental",
     "move_joint",
