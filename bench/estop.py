@@ -63,6 +63,9 @@ PUBLISHED = Path(__file__).parent.parent / "docs" / "bench" / "daemon.json"
 ROBOT = "estop"
 STATES = ("idle", "platform moving", "arm moving", "training", "saving", "flood")
 BOUND_P99_MS, BOUND_MAX_MS = 20.0, 30.0
+# A p99 (nearest rank) of 40 stops is the largest of them, the same figure as the max; of 200 it
+# is the third largest, so the two bounds are checked apart.
+REPEATS = 200
 # The rig stands in for devices with processors of their own and for cameras that render
 # nothing on the daemon's machine; on two shared cores its renderer would otherwise take
 # the daemon's turn. Lowered, it still answers the lines (later, if anything: never sooner).
@@ -421,7 +424,7 @@ def _fmt(figures: dict[str, Any] | None) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=40, help="stops in each state (default 40)")
+    parser.add_argument("--repeats", type=int, default=REPEATS, help=f"stops in each state (default {REPEATS})")
     parser.add_argument("--quick", action="store_true", help="10 stops in each state")
     parser.add_argument("--flood-in-flight", type=int, default=64, help="the rogue client's queries in flight")
     parser.add_argument("--states", default=",".join(STATES), help="comma-separated subset of: " + ", ".join(STATES))

@@ -13,7 +13,7 @@ loop lateness p99 and e-stop latency with both off and on, alternating; JSON in
 ``bench/out/view_cost.json``) about 5 minutes; ``bench.device_loss`` (how soon a device lost
 during a job that leaves it alone is noticed, 10 trials of each; JSON in
 ``bench/out/device_loss.json``) about 2 minutes; ``bench.estop`` (the e-stop to the wire, tap-timed,
-in six states; ``bench/out/estop.json``) about 5 minutes; ``bench.fleet`` (20 robots on the virtual
+in six states, 200 stops each; ``bench/out/estop.json``) about 25 minutes; ``bench.fleet`` (20 robots on the virtual
 backend behind one router: round trips through one and two routers, state fan-in;
 ``bench/out/fleet.json``) about a minute. The rig experiments (``bench.reaching``, ``bench.adaptation``, ...) run
 under ``bench.report``.
