@@ -169,7 +169,10 @@ def _wait_still(rig: Any, seconds: float) -> bool:
 
 
 def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int, wall_s: float = JOB_WALL_S,
-               kinds: tuple[str, ...] = KINDS) -> list[dict[str, Any]]:
+               kinds: tuple[str, ...] = KINDS,
+               on_row: Callable[[list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
+    """Dock ``jobs`` scenes at each rate and kind of line damage; ``on_row`` is given the rows so
+    far after each dock, so that a run cut short keeps what it measured."""
     from noviced.master import Controller
     from noviced.robot import open_robot
     from simrig.rig import Rig
@@ -193,6 +196,8 @@ def noise_jobs(store: Path, rates: tuple[float, ...], jobs: int, wall_s: float =
                                      rate * 100, kind, r["seed"],
                                      "grasped" if r["completed"] else f"failed ({r['reason']})",
                                      r["wrong_motions"], r["retransmits"], r["wall_s"])
+                            if on_row is not None:
+                                on_row(rows)
     return rows
 
 
@@ -487,7 +492,9 @@ def bad_inputs(count: int, seed: int = 0) -> dict[str, dict[str, int]]:
 
 
 def run(quick: bool, store: Path, rates: tuple[float, ...] = RATES, noise_only: bool = False,
-        job_wall_s: float = JOB_WALL_S, kinds: tuple[str, ...] = KINDS) -> dict[str, Any]:
+        job_wall_s: float = JOB_WALL_S, kinds: tuple[str, ...] = KINDS,
+        partial: Path | None = None) -> dict[str, Any]:
+    """The whole bench; with ``partial``, the noise rows so far are written there after each dock."""
     started = time.monotonic()
     ensure_trained(store)
     jobs, kills = (QUICK_JOBS, QUICK_KILLS) if quick else (FULL_JOBS, FULL_KILLS)
@@ -495,7 +502,12 @@ def run(quick: bool, store: Path, rates: tuple[float, ...] = RATES, noise_only: 
                            "kinds": list(kinds), "time_scale": TIME_SCALE, "job_wall_s": job_wall_s}
     log.info("line noise: %d dock job(s) at each of %s, %s", jobs, ", ".join(f"{r:.1%}" for r in rates),
              " and ".join(kinds))
-    raw["noise"] = noise_jobs(store, rates, jobs, job_wall_s, kinds)
+
+    def keep(rows: list[dict[str, Any]]) -> None:
+        if partial is not None:
+            partial.write_text(json.dumps({**raw, "noise": rows, "partial": True}, indent=2, default=str))
+
+    raw["noise"] = noise_jobs(store, rates, jobs, job_wall_s, kinds, keep)
     if not noise_only:
         log.info("kill -9: %d cycles", kills)
         raw["kills"] = kill_cycles(store, kills)
@@ -601,10 +613,10 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"a noisy dock is ended after this much wall time (default {JOB_WALL_S:g})")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    raw = run(args.quick, args.data_dir or args.out / "store", args.rates, args.noise_only, args.job_wall_s,
-              args.kinds)
     args.out.mkdir(parents=True, exist_ok=True)
     where = args.out / f"{KEY}.json"
+    raw = run(args.quick, args.data_dir or args.out / "store", args.rates, args.noise_only, args.job_wall_s,
+              args.kinds, partial=args.out / f"{KEY}.partial.json")
     where.write_text(json.dumps(raw, indent=2, default=str))
     experiment = summarize(raw, args.out)
     for figure in experiment.figures:
