@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import random
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -545,6 +546,51 @@ def test_on_a_line_that_damages_most_frames_the_resends_grow_with_its_measured_q
     # Some exchange needed more than the configured 17 attempts: the budget grew.
     assert stats.retransmits > 24 * 3 and stats.crc_errors > 0
     assert stats.most_attempts > 17 and stats.quality < 0.5
+
+
+@pytest.mark.slow
+def test_a_device_whose_requests_the_line_damages_is_given_as_long_as_a_live_one_needs(lab: Lab) -> None:
+    """7 % of the bytes to the device corrupted and 7 % dropped, the replies clean: the device
+    answers only the requests it receives intact (a 14-byte MOVE one time in eight), so a live
+    device is silent for 17 attempts in a row about once in eleven MOVEs, and the configured 16
+    resends failed jobs at 5 % line noise. The driver gives a silent exchange as many attempts as
+    a live device on this line needs to be heard: every command completes, each motion runs
+    once. A device that is then lost still counts as lost, and its silence does not lengthen
+    the wait for the next exchange."""
+    rig = lab.rig(time_scale=40.0, seed=13)
+    base = lab.open(rig, reply_timeout_s=0.03)
+    assert base.max_retries == 16
+    rig.link.set_faults(corrupt=0.07, drop=0.07, direction="rx")
+    moves = turns = 0
+    heading = 0.0
+    for index in range(48):
+        if index % 3 == 0:
+            base.move(10.0, wait=False)
+            moves += 1
+        elif index % 3 == 1:
+            base.turn(3.0, wait=False)
+            turns += 1
+            heading += math.radians(3.0)
+        else:
+            base.status()
+    stats = base.link_stats()
+    # Replies were never damaged, so every attempt past the 17th was one of a silent run.
+    assert stats.crc_errors == 0 and stats.most_attempts > 17
+
+    rig.link.set_faults(drop=1.0, direction="tx")  # the device is lost to the host
+    counts = []
+    for _ in range(2):
+        with pytest.raises(DriverTimeout, match="GET_STATUS") as lost:
+            base.status()
+        counts.append(int(re.search(r"after (\d+) attempts", str(lost.value)).group(1)))
+    assert 17 < counts[0] == counts[1] <= 17 * 10
+
+    rig.link.set_faults(corrupt=0.0, drop=0.0)
+    base.move(0.0)  # waits: the last motion has finished
+    counters = rig.emulator.counters()
+    assert counters.commands_executed["MOVE"] == moves + 1
+    assert counters.commands_executed["TURN"] == turns
+    assert base.odometry().heading_rad == pytest.approx(heading, abs=2e-4)
 
 
 # -- unplug, replug, spy --------------------------------------------------------------------------

@@ -55,8 +55,10 @@ class LabmateBase(MobileBase):
     bytes near 1e-7). On a line that answers but damages more than that, the resends grow
     with its measured quality (``drivers.line_quality``, up to ten times as many), so a
     noisy cable slows a job down instead of failing it; a silent device still counts as
-    lost after ``max_retries``. The device's watchdog is the backstop for a host that goes silent
-    in velocity mode; this driver deliberately sends no heartbeat of its own.
+    lost after ``max_retries`` on a clean line (on a noisy one, after as many silent attempts
+    as a live device there could take to hear a request intact). The device's watchdog is the
+    backstop for a host that goes silent in velocity mode; this driver deliberately sends no
+    heartbeat of its own.
 
     ``move``/``turn`` with ``wait=True`` return once GET_STATUS reports the
     platform stopped; if it stopped with a motion-blocking fault latched
@@ -132,6 +134,10 @@ class LabmateBase(MobileBase):
         # Each attempt of an exchange is a trial of the line both ways; past max_retries the
         # resends grow with the measured quality, while the line answers (see _attempts).
         self._replies = SuccessRate(window=100)
+        # Of the attempts of exchanges a live device answered in the end, those after which
+        # anything came back at all: a device answers only a request it received intact, so
+        # on a line that damages requests a live one is silent for a while (see _attempts).
+        self._heard = SuccessRate(window=100)
         self._bytes_received = 0
         self._most_attempts = 0
 
@@ -387,6 +393,7 @@ class LabmateBase(MobileBase):
         stops_before = self._stops_sent
         window = codec.line_time_s(len(frame) + codec.reply_frame_size(command)) + self.reply_timeout_s
         attempts = self._attempts()
+        heard: list[bool] = []
         for attempt in attempts:
             if attempt:
                 if command in _MOTION_COMMANDS and self._stops_sent != stops_before:
@@ -396,6 +403,7 @@ class LabmateBase(MobileBase):
                                         "not sent again")
                 self._retransmits += 1
                 log.debug("%s: retransmit %s seq %d (attempt %d)", DEVICE, name, seq, attempt + 1)
+            bytes_before = self._bytes_received
             if attempt == 0 and sent_at is not None:
                 # Its reply may have come while another exchange held the line (kept for us),
                 # or be on its way: a full reply window from now, not from the early send.
@@ -407,9 +415,12 @@ class LabmateBase(MobileBase):
                 self._frames_sent += 1
                 reply_frame = self._await_reply(seq, sent_at + window)
             self._replies.record(reply_frame is not None)
+            heard.append(self._bytes_received != bytes_before)
             if reply_frame is None:
                 continue
             self._most_attempts = max(self._most_attempts, attempts.count)
+            for outcome in heard:  # the device is alive: its silences were the line's
+                self._heard.record(outcome)
             if attempt == 0:  # Karn: a retransmitted exchange gives no trustworthy RTT sample
                 self._record_rtt(time.monotonic() - sent_at)
             reply = codec.decode_reply(command, reply_frame)
@@ -424,15 +435,25 @@ class LabmateBase(MobileBase):
     def _attempts(self) -> Attempts:
         """The attempts of one exchange: ``max_retries`` resends, and more on a line that keeps
         answering but damages what it carries, as many as its measured quality needs (up to
-        ``_BUDGET_CAP_FACTOR`` times as many). A silent device gets no more than
-        ``max_retries``: it counts as lost as soon as before."""
+        ``_BUDGET_CAP_FACTOR`` times as many).
+
+        While nothing at all has come back during the exchange, the device may be lost, or
+        alive with every request so far damaged on its way (it answers only what it receives
+        intact: at 5 % of bytes corrupted and 5 % lost, a MOVE's 14 bytes arrive one time in
+        four, and 17 silent attempts in a row came once in 100 MOVEs). It then gets as many
+        attempts as a live device on this line needs to be heard once in a million, judged
+        by the silences of exchanges a live device answered (the lower bound of that rate, so
+        a lost device's own silence does not lengthen its wait). On a clean line that is
+        ``max_retries``: a silent device counts as lost as soon as before."""
         floor = self.max_retries + 1
+        cap = floor * _BUDGET_CAP_FACTOR
         heard_before = self._bytes_received
+        silent_budget = attempts_for(self._heard.lower_bound(), floor, cap)
 
         def budget() -> int:
             if self._bytes_received == heard_before:
-                return floor
-            return attempts_for(self._replies.rate, floor, floor * _BUDGET_CAP_FACTOR)
+                return silent_budget
+            return attempts_for(self._replies.rate, floor, cap)
 
         return Attempts(budget)
 
