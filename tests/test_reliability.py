@@ -23,7 +23,7 @@ pytestmark = pytest.mark.hil
 
 
 def test_a_dock_on_lines_with_1_percent_noise_makes_no_wrong_motion(trained_store):
-    [row] = reliability.noise_jobs(trained_store.data_dir, (0.01,), 1)
+    [row] = reliability.noise_jobs(trained_store.data_dir, (0.01,), 1, kinds=("independent",))
     assert row["injected"]["labmate"]["rx_corrupted"] + row["injected"]["crsplus"]["rx_corrupted"] > 0
     assert row["wrong_motions"] == 0, row
     assert row["still_after_job"], row
@@ -35,7 +35,7 @@ def test_a_dock_on_lines_with_1_percent_noise_makes_no_wrong_motion(trained_stor
 def test_a_dock_past_the_benchs_wall_limit_is_ended_with_that_reason_and_nothing_moving(trained_store):
     """On a very noisy line a dock is slow, not stopped: the bench ends one that runs past its
     wall limit by holding and halting both devices, and says so."""
-    [row] = reliability.noise_jobs(trained_store.data_dir, (0.0,), 1, wall_s=1.5)
+    [row] = reliability.noise_jobs(trained_store.data_dir, (0.0,), 1, wall_s=1.5, kinds=("independent",))
     assert row["wall_limited"] and row["reason"].startswith("wall limit (2 s)"), row
     assert not row["completed"] and row["wrong_motions"] == 0 and row["still_after_job"], row
     assert row["wall_s"] < 60, row
