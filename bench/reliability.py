@@ -260,10 +260,10 @@ def _noisy_dock(rig: Any, robot: Any, controller: Any, recorder: MotionRecorder,
                 for name, link in rig.links.items()}
     platform_log = list(emulators["labmate"].motion_log)[platform_done:]
     arm_log = list(emulators["crsplus"].motion_log)[arm_done:]
-    wrong_platform = sum(wrong_motions([m for m in recorder.platform if m[0] == kind],
-                                       [m for m in platform_log if m[0] == kind],
-                                       MM_TOL if kind != "turn" else DEG_TOL, repeat_ok=False)
-                         for kind in ("move", "turn", "velocity"))
+    wrong_platform = sum(wrong_motions([m for m in recorder.platform if m[0] == motion],
+                                       [m for m in platform_log if m[0] == motion],
+                                       MM_TOL if motion != "turn" else DEG_TOL, repeat_ok=False)
+                         for motion in ("move", "turn", "velocity"))
     wrong_arm = wrong_motions(recorder.arm, arm_log, ARM_TOL, repeat_ok=True)
     return {"rate": rate, "kind": kind, "seed": seed, "completed": ok and held, "ok": ok, "held": held,
             "reason": reason,
