@@ -512,6 +512,22 @@ def test_500_commands_on_a_lossy_line_all_complete_and_move_exactly_once(lab: La
     assert 0 < counters.duplicates_suppressed <= stats.retransmits
 
 
+def _moves_turns_and_statuses(base: LabmateBase, commands: int, period: int) -> tuple[int, int, float]:
+    """``commands`` commands without waiting, in turn a 10 mm MOVE, a 3-degree TURN and, for the
+    rest of each ``period``, GET_STATUS; the MOVEs and TURNs sent and the heading they add up to."""
+    moves = turns = 0
+    for index in range(commands):
+        if index % period == 0:
+            base.move(10.0, wait=False)
+            moves += 1
+        elif index % period == 1:
+            base.turn(3.0, wait=False)
+            turns += 1
+        else:
+            base.status()
+    return moves, turns, math.radians(3.0) * turns
+
+
 @pytest.mark.slow
 def test_on_a_line_that_damages_most_frames_the_resends_grow_with_its_measured_quality(lab: Lab) -> None:
     """5 % of bytes corrupted and 5 % dropped, both directions: about nine exchanges in ten lose a
@@ -523,19 +539,7 @@ def test_on_a_line_that_damages_most_frames_the_resends_grow_with_its_measured_q
     base = lab.open(rig, reply_timeout_s=0.03)
     assert base.max_retries == 16
     rig.link.set_faults(corrupt=0.05, drop=0.05, direction="both")
-    moves = turns = 0
-    x = heading = 0.0
-    for index in range(24):
-        if index % 4 == 0:
-            base.move(10.0, wait=False)
-            moves += 1
-            x += 10.0 * math.cos(heading)
-        elif index % 4 == 1:
-            base.turn(3.0, wait=False)
-            turns += 1
-            heading += math.radians(3.0)
-        else:
-            base.status()
+    moves, turns, heading = _moves_turns_and_statuses(base, 24, period=4)
     rig.link.set_faults(corrupt=0.0, drop=0.0)
     base.move(0.0)  # waits: the last motion has finished
     counters = rig.emulator.counters()
@@ -561,18 +565,7 @@ def test_a_device_whose_requests_the_line_damages_is_given_as_long_as_a_live_one
     base = lab.open(rig, reply_timeout_s=0.03)
     assert base.max_retries == 16
     rig.link.set_faults(corrupt=0.07, drop=0.07, direction="rx")
-    moves = turns = 0
-    heading = 0.0
-    for index in range(48):
-        if index % 3 == 0:
-            base.move(10.0, wait=False)
-            moves += 1
-        elif index % 3 == 1:
-            base.turn(3.0, wait=False)
-            turns += 1
-            heading += math.radians(3.0)
-        else:
-            base.status()
+    moves, turns, heading = _moves_turns_and_statuses(base, 48, period=3)
     stats = base.link_stats()
     # Replies were never damaged, so every attempt past the 17th was one of a silent run.
     assert stats.crc_errors == 0 and stats.most_attempts > 17
