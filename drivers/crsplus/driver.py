@@ -470,12 +470,13 @@ class CrsPlusArm(Arm):
         wait = self.motion_timeout_s if self._maybe_moving else max(2.0, 10.0 * self.echo_timeout_s)
         return time.monotonic() + wait
 
-    def _type(self, line: str, kind: _Kind) -> tuple[int, bytes] | None:
+    def _type(self, line: str, kind: _Kind) -> tuple[bool, bytes] | None:
         """Type ``line`` one character at a time, each checked against its echo.
 
         None when every echo matched (the CR is not sent). Otherwise the line
-        is killed (resync), and the index of the character whose echo failed and
-        what came back are returned, as evidence.
+        is killed (resync), and returned are whether the piece the controller
+        held could have moved the arm or the gripper, had it run, and what came
+        back, as evidence.
         """
         for index, char in enumerate(line.encode("ascii")):
             written = time.monotonic()
@@ -489,11 +490,12 @@ class CrsPlusArm(Arm):
             if not echo:
                 self._timeouts += 1
             log.debug("crsplus: echo of %r was %r while typing %r", chr(char), echo, line)
-            if kind is _Kind.GRIPPER or (kind is _Kind.MOTION and _piece_may_move(line, index)):
+            may_move = kind is _Kind.GRIPPER or (kind is _Kind.MOTION and _piece_may_move(line, index))
+            if may_move:
                 # A damaged character may have become a CR and started a piece of
                 # this move; Ctrl-U is ignored until it ends.
                 self._maybe_moving = True
-            return index, echo + self._resync(self._resync_deadline())
+            return may_move, echo + self._resync(self._resync_deadline())
         return None
 
     def _note_echo(self, seconds: float) -> None:
@@ -520,12 +522,12 @@ class CrsPlusArm(Arm):
             self._most_attempts = max(self._most_attempts, typings.count)
             if failure is None:
                 break
-            index, evidence = failure
+            may_move, evidence = failure
             if _may_have_run(evidence):
                 # A damaged character became a CR (or a recovery byte did): a piece
                 # of the line may have run.
                 self._known_last_error = None
-                if kind is not _Kind.MOTION or _piece_may_move(line, index):
+                if may_move or kind is not _Kind.MOTION:
                     return _Attempt(sent=False, maybe_ran=True, reply=None, data=b"")
                 # The piece the controller held could not have been a motion: if it ran, it
                 # was refused (013). Nothing moved, so the line is simply typed again,
