@@ -148,7 +148,10 @@ def wait_for(condition, timeout_s: float = 5.0) -> None:
 
 
 def test_handshake_configures_the_firmware_and_every_command_works(lab: Lab, rig: Rig) -> None:
-    base = lab.open(rig, ticks_per_mm=20.0, wheelbase_mm=338.5, watchdog_s=0.75)
+    # A generous reply slack: this test counts the exchanges of a clean line, and the emulator,
+    # a thread of this process on a shared host, can answer later than the 80 ms default
+    # (CI once saw one resend here, a late reply the device rightly took as a duplicate).
+    base = lab.open(rig, ticks_per_mm=20.0, wheelbase_mm=338.5, watchdog_s=0.75, reply_timeout_s=1.0)
     assert base.firmware is not None and base.firmware.protocol_version == 1
     assert base.firmware.max_linear_mm_s == 600 and base.firmware.max_angular_deg_s == 120.0
     # SET_GEOMETRY reached BaseModel.configure, SET_WATCHDOG the firmware.
