@@ -586,7 +586,7 @@ def test_bad_vision_keys_are_named() -> None:
     assert "vision.min_pad_separation" in only_problem({"vision": {"min_pad_separation": 20.0}})
     assert "S and V" in only_problem({"vision": {"edge_hsv_low": [20, 150, 60], "edge_hsv_high": [34, 100, 255]}})
     assert only_problem({"vision": {"gripper_point": "centroid"}}) == \
-        'config key vision.gripper_point: "centroid" is not one of midpoint, union'
+        'config key vision.gripper_point: "centroid" is not one of outline, midpoint, union'
     assert only_problem({"vision": {"coarse_step": 0}}) == "config key vision.coarse_step: 0 is out of range 1..32"
     assert only_problem({"vision": {"single_pad_blob": 1}}).startswith(
         "config key vision.single_pad_blob: expected true or false")

@@ -177,7 +177,8 @@ FREE_POINTS = [(260.0, 0.0, 120.0), (300.0, 40.0, 160.0), (340.0, 0.0, 90.0), (3
 
 def test_gripper_in_free_space_matches_the_grasp_point(rig, vision):
     rig.place(DOCKED, (1900.0, 400.0))  # target far off, out of the way
-    errors = []
+    centroids = Vision(VisionConfig(gripper_point="midpoint"))
+    errors, offsets, centroid_offsets = [], [], []
     for point in FREE_POINTS:
         rig.move_arm(grasp_posture(np.array(point), rig.scene.arm))
         truth = rig.world.image_points()
@@ -188,8 +189,12 @@ def test_gripper_in_free_space_matches_the_grasp_point(rig, vision):
             error = math.dist(features.gripper, truth[side]["gripper"])
             assert error < G_FREE, (point, side, features.gripper, truth[side]["gripper"])
             errors.append(error)
-    # The pads' visible faces sit ~1 px below their centres (the grasp point) in these views.
-    assert np.median(errors) < 1.5
+            offsets.append(features.gripper[1] - truth[side]["gripper"][1])
+            centroid_offsets.append(centroids.features(image).gripper[1] - truth[side]["gripper"][1])
+    # The finger hides the top of its pad: the green's centroid sits ~1 px below the pad's
+    # centre in these views; the pads' outlines find the centre (0.6 px median error here).
+    assert np.mean(centroid_offsets) > 0.8
+    assert abs(np.mean(offsets)) < 0.3 and np.median(errors) < 0.8
 
 
 def test_gripper_and_target_near_each_other(rig, vision):
