@@ -106,13 +106,6 @@ class ControllerConfig:
     pad_spacing_beyond_opening_mm: float = key(8.0, number(0.0, 100.0),
                                                "the pads' centroids lie the commanded opening plus this apart (one "
                                                "pad's thickness)", "mm")
-    # A pad partly hidden (by the arm's own links, or by the target beside it) shows less of
-    # itself than its twin, and G is off: over a training sweep on the rig, sightings whose pads'
-    # areas differed by more than 1.4 times had G 2.0 px from the grasp point, the rest 0.8 px.
-    # Such a sighting still steers an adjust; it is not kept as a reaching sample.
-    max_sample_pad_ratio: float = key(1.4, number(1.0, 100.0),
-                                      "a gripper sighting whose bigger pad covers more than this times the smaller's "
-                                      "area (one partly hidden) is not kept as a reaching sample")
     # Figure 10's REACH_THRESHOLD: adjust only when the reaching error would endanger the grasp.
     # The fingers open 75 mm round a 40 mm target (+-17 mm); 8 mm keeps a margin.
     reach_threshold_mm: float = key(8.0, number(0.1, 100.0), "adjust when a reach's error at the gripper exceeds this",

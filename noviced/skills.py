@@ -18,7 +18,7 @@ import numpy as np
 
 from noviced.nets import Network, may_approach, reachable
 from noviced.robot import Robot
-from noviced.training import gripper_vector, pads_whole, target_vector
+from noviced.training import gripper_vector, target_vector
 from noviced.vision import StereoFeatures
 
 log = logging.getLogger(__name__)
@@ -636,7 +636,7 @@ class Skills:
             # What to go on when a reach ends unseen (an intermittent HIL failure left nothing else).
             log.warning("gripper not seen in posture %s: left %s, right %s", [round(v, 2) for v in joints],
                      features.left.absent.get("gripper", "seen"), features.right.absent.get("gripper", "seen"))
-        if seen is not None and self.learn and pads_whole(features, self.robot.config.max_sample_pad_ratio):
+        if seen is not None and self.learn:
             self.learn_sample(self.nets.reaching, seen, joints, stale_error=self.robot.config.reaching_stale_deg)
         return seen
 

@@ -189,14 +189,6 @@ def gripper_vector(features: StereoFeatures) -> list[float] | None:
     return [left[0], left[1], right[0], right[1]]
 
 
-def pads_whole(features: StereoFeatures, max_ratio: float) -> bool:
-    """Whether no image shows one pad partly hidden (the bigger one's area over ``max_ratio``
-    times the smaller's), so that G is fit to learn from. An image whose G came from one blob
-    (``VisionConfig.single_pad_blob``) has no ratio and passes."""
-    ratios = (features.left.pad_area_ratio, features.right.pad_area_ratio)
-    return all(r is None or r <= max_ratio for r in ratios)
-
-
 def target_vector(features: StereoFeatures) -> list[float] | None:
     left, right = features.left.target, features.right.target
     if left is None or right is None:
@@ -272,11 +264,6 @@ def _sample_posture(robot: Robot, reaching: Network, joints: list[float], report
     features = robot.look()
     report.looks += 1
     seen = gripper_vector(features)
-    if seen is not None and not pads_whole(features, robot.config.max_sample_pad_ratio):
-        report.reject("a pad partly hidden in an image (its twin's area over max_sample_pad_ratio times its own)")
-        if memory is not None:
-            memory.add(joints, None, (features.left.width, features.left.height))
-        return None
     if memory is not None:
         memory.add(joints, seen, (features.left.width, features.left.height))
     if seen is None:

@@ -406,9 +406,6 @@ class ImageFeatures:
     # How far apart the two pads' centroids are (px) when G comes from two pads: the gripper's
     # opening as this image shows it at the gripper's depth, which gives pixels a size there.
     pad_span_px: float | None = None
-    # With G from two pads, how many times the bigger pad's area is the smaller one's (1 or
-    # more): twins seen alike, unless something (the arm, the target) hides part of one.
-    pad_area_ratio: float | None = None
 
     @property
     def centre_x(self) -> float:
@@ -644,12 +641,11 @@ class Vision:
         absent: dict[str, str] = {}
         regions = self._coarse_regions(image)
         target = self._target(image, regions[TARGET], absent)
-        gripper, pad_span, pad_ratio = self._gripper(image, regions[GRIPPER], absent)
+        gripper, pad_span = self._gripper(image, regions[GRIPPER], absent)
         edge_y, edge_slope, edge_span = self._edge(image, regions[EDGE_Y], absent)
         if absent and log.isEnabledFor(logging.DEBUG):
             log.debug("%dx%d image: absent %s", width, height, absent)
-        return ImageFeatures(gripper, target, edge_y, edge_slope, width, height, absent, edge_span, pad_span,
-                             pad_ratio)
+        return ImageFeatures(gripper, target, edge_y, edge_slope, width, height, absent, edge_span, pad_span)
 
     def stereo(self, pair: StereoFrame) -> StereoFeatures:
         """Features of both images of a stereo pair."""
@@ -848,9 +844,8 @@ class Vision:
 
     # -- gripper ------------------------------------------------------------------------------
     def _gripper(self, image: np.ndarray, rects: list[Rect], absent: dict[str, str]
-                 ) -> tuple[tuple[float, float] | None, float | None, float | None]:
-        """G and, when it comes from two pads, the distance between their centroids (px) and
-        how many times the bigger one's area is the smaller one's."""
+                 ) -> tuple[tuple[float, float] | None, float | None]:
+        """G and, when it comes from two pads, the distance between their centroids (px)."""
         cfg = self.config
         height, width = image.shape[:2]
         closing = self._pad_kernel if cfg.pad_closing_px > 1 else None
@@ -859,38 +854,37 @@ class Vision:
                     if cfg.min_pad_px <= c.area <= cfg.max_pad_area_frac * width * height and self._pad_shaped(c)]
         if not clusters:
             absent[GRIPPER] = NOT_SEEN
-            return None, None, None
+            return None, None
         # Far smaller than the biggest, a cluster is no pad of the same gripper: a leftover
         # fragment of speckle (or a lone pad's), not counted.
         pads = [c for c in clusters if c.area * cfg.max_pad_area_ratio >= clusters[0].area]
         if len(pads) > 2:
             absent[GRIPPER] = ambiguous(len(pads))
-            return None, None, None
+            return None, None
         if any(p.touches_border(width, height, cfg.border_margin_px) for p in pads):
             absent[GRIPPER] = CUT_BY_BORDER
-            return None, None, None
+            return None, None
         if len(pads) == 1:
             if not cfg.single_pad_blob:
                 absent[GRIPPER] = ONE_PAD
-                return None, None, None
-            return (pads[0].u, pads[0].v), None, None
+                return None, None
+            return (pads[0].u, pads[0].v), None
         big, small = pads
         span = math.hypot(big.u - small.u, big.v - small.v)
-        ratio = big.area / small.area
         separation = span / math.sqrt(big.area)
         if separation > cfg.max_pad_separation:
             absent[GRIPPER] = ambiguous(2, "too far apart for one gripper")
-            return None, None, None
+            return None, None
         if separation < cfg.min_pad_separation:
             absent[GRIPPER] = ambiguous(2, "too close for two pads")
-            return None, None, None
+            return None, None
         if cfg.gripper_point == "union":
             big.absorb(small)
-            return (big.u, big.v), span, ratio
+            return (big.u, big.v), span
         if cfg.gripper_point == "outline":
             (bu, bv), (su, sv) = (_pad_centre(image, pad, cfg.gripper_hsv) for pad in (big, small))
-            return ((bu + su) / 2.0, (bv + sv) / 2.0), span, ratio
-        return ((big.u + small.u) / 2.0, (big.v + small.v) / 2.0), span, ratio
+            return ((bu + su) / 2.0, (bv + sv) / 2.0), span
+        return ((big.u + small.u) / 2.0, (big.v + small.v) / 2.0), span
 
     def _pad_shaped(self, cluster: _Blob) -> bool:
         """Compact, as a finger pad is (not a thin or L-shaped colour seam along an edge)."""
