@@ -73,6 +73,7 @@ if TYPE_CHECKING:
 
 KEY = "calibrated"
 PEER = "calibrated (OpenCV)"
+ADJUSTED = "NOVICE reach + adjust"  # NOVICE's reach followed by its adjusting, as a dock does it
 CONDITIONS = ("unperturbed", "cameras turned", "forearm changed")
 FOREARM_CHANGED_MM = 280.0
 REGIONS = ("centre", "left", "right", "top", "bottom", "top-left", "bottom-right")
@@ -215,17 +216,19 @@ def run(quick: bool, out_dir: Path, store: Path) -> dict[str, Any]:
                 raise SystemExit("bench.calibrated: the shared store has no trained networks")
             novice_net = controller.nets.reaching
             skills = Skills(session.robot, controller.nets, learn=False)
-            methods: list[tuple[str, Any]] = [("novice", novice_net)]
+            methods: list[tuple[str, Any, bool]] = [("novice", novice_net, False), (ADJUSTED, novice_net, True)]
             if calibration is not None:
-                methods.append((PEER, CalibratedReacher(calibration)))
+                methods.append((PEER, CalibratedReacher(calibration), False))
             for condition in CONDITIONS:
                 perturb(session, condition)
                 for region in regions:
                     place = tuple(placements[region]["table_mm"])
-                    for method, reacher in methods:
+                    for method, reacher, adjust in methods:
                         t0, r0 = time.monotonic(), session.rig.clock.now()
                         trial = {"condition": condition, "method": method, "region": region, "motions": 1,
-                                 **reach_once(session, skills, reacher, place)}
+                                 **reach_once(session, skills, reacher, place, adjust=adjust)}
+                        if adjust:
+                            del trial["motions"]  # the reach's and each step's: counted as steps and probes
                         trial["wall_s"] = round(time.monotonic() - t0, 1)
                         trial["robot_s"] = round(session.rig.clock.now() - r0, 1)
                         trials.append(trial)
@@ -299,6 +302,15 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                         values, unit, method=method, headline=unit == "mm" and condition in ("unperturbed",
                                                                                             "cameras turned"),
                         note=note if values else (note or "no reaches"))
+            if method == ADJUSTED:
+                adjusted = [t for t in mine if "adjust_steps" in t]
+                exp.add(f"adjusting steps per run, {condition}", [t["adjust_steps"] for t in adjusted], "steps",
+                        method=method, better="lower", headline=condition == "unperturbed",
+                        note=f"{len(adjusted)} of {len(mine)} runs adjusted (the rest: no reach to adjust from); "
+                             f"ended under the threshold: {sum(bool(t['ok']) for t in adjusted)}")
+                exp.add(f"probe motions per run (measured Jacobian), {condition}",
+                        [t["adjust_probes"] for t in adjusted], "motions", method=method, better="lower")
+                continue
             exp.add(f"motions per reach, {condition}", [t["motions"] for t in mine], "motions", method=method,
                     note="Skills.reach() is one open-loop arm motion (by construction, not counted on the rig)")
             if any("collisions" in t for t in mine):
@@ -327,8 +339,11 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
     training = raw.get("novice_training_cost", {})
     if training.get("robot_s") is not None:
         exp.add("training robot time (all five networks, shared store)", [training["robot_s"]], "s")
-    exp.notes.append("One open-loop reach per placement and condition (no adjusting), the same placements for both "
-                     "methods; errors judged by rig truth. Neither method is recalibrated or retrained after a "
+    exp.notes.append(f"One open-loop reach per placement and condition, the same placements for every method; "
+                     f"'{ADJUSTED}' is NOVICE's reach followed by Skills.adjust (the heuristic, paper eq. 8, with its "
+                     f"measured-Jacobian fallback; the controller's adjust_threshold_mm at the gripper by the pads' "
+                     f"scale; at most max_adjust_steps), judged where adjusting left the arm; errors judged by rig "
+                     f"truth. Neither method is recalibrated or retrained after a "
                      "perturbation (NOVICE with learn=False), so this shows how each degrades, not how NOVICE adapts "
                      "(bench.adaptation does that).")
     exp.notes.append("The calibration uses only images, the commanded joints and the nominal (data-sheet) arm "
@@ -372,7 +387,7 @@ def _plot(raw: dict[str, Any], methods: list[str], out_dir: Path) -> str:
     ax.set_xticks(np.arange(len(conditions)))
     ax.set_xticklabels(conditions)
     ax.set_ylabel("final reach error (mm, rig truth)")
-    ax.set_title("One open-loop reach, no recalibration / retraining")
+    ax.set_title(f"One open-loop reach ({ADJUSTED}: then adjusting), no recalibration / retraining")
     ax.legend()
     fig.tight_layout()
     out_dir.mkdir(parents=True, exist_ok=True)

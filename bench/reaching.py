@@ -353,7 +353,12 @@ def train_seed(session: Session, seed: int, sizes: tuple[int, ...], steps: int) 
 
 # -- reaching -------------------------------------------------------------------------------------
 
-def reach_once(session: Session, skills: Skills, reacher: Any, place: tuple[float, float]) -> dict[str, Any]:
+def reach_once(session: Session, skills: Skills, reacher: Any, place: tuple[float, float],
+               adjust: bool = False) -> dict[str, Any]:
+    """One reach at ``place`` with ``reacher`` as the reaching map, judged by rig truth; with
+    ``adjust``, followed by ``Skills.adjust`` (the heuristic, the controller's threshold at the
+    gripper) from where the reach left the arm, and judged after it (``adjust_*``: its steps,
+    probe motions, outcome; ``px_vision`` is then its best error)."""
     before = session.place_target(place)
     skills.nets.reaching = reacher
     trial: dict[str, Any] = {"ok": False, "reason": "", "px_vision": None, "px_true": None, "mm": None,
@@ -376,6 +381,23 @@ def reach_once(session: Session, skills: Skills, reacher: Any, place: tuple[floa
         trial["px_vision"] = float(result.data["error_px"])
     if not result.ok and result.reason != GRIPPER_HIDDEN:
         return trial  # no motion made (out of reach, target unseen): nothing to measure
+    if adjust:
+        try:
+            adjusted = skills.adjust(result.data["target_px"], seen=result.data.get("gripper_px"))
+        except DriverError as exc:
+            trial["ok"], trial["reason"] = False, f"device error while adjusting: {exc}"
+            if acknowledge_stop(session.robot, exc):
+                trial["reason"] = f"collision stop while adjusting: {exc}"
+            trial["collisions"] += take_collisions(session.rig)
+            return trial
+        trial["collisions"] += take_collisions(session.rig)
+        trial["ok"], trial["reason"] = adjusted.ok, adjusted.reason
+        trial["adjust_steps"] = int(adjusted.data.get("steps", 0))
+        trial["adjust_probes"] = int(adjusted.data.get("probes", 0))
+        best = adjusted.data.get("best_error_px")
+        trial["px_vision"] = None if best is None else float(best)
+        joints = adjusted.data.get("joints_deg")
+        trial["joints_deg"] = None if joints is None else [round(float(j), 2) for j in joints]
     truth = session.rig.truth()
     start = before["target"]["position_mm"]
     trial["mm"] = float(math.dist(truth["arm"]["grasp_point_mm"], start))
