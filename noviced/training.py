@@ -68,8 +68,10 @@ class VisibilityMemory:
       their bounds), showed the gripper in neither sweep look (something hides it there: the
       table top, one finger behind the other), or
     * once ``min_fit`` postures have shown it, a quadratic fit of the image points on the
-      joints, made from those sightings alone, puts it ``margin_px`` or more outside either
-      image.
+      joints, made from those sightings alone, puts it less than ``margin_px`` inside either
+      image, or, across the image, less than half the pads' span (their median in the
+      sightings so far): a pad would then be cut by the border. In a blind sweep on the rig
+      a fifth of the motions that saw no gripper had a pad cut by the border.
 
     Far from every visited posture the first rule predicts nothing, so unexplored parts of
     the ranges are still tried. Only this sweep's own looks count: after a camera is knocked
@@ -84,6 +86,7 @@ class VisibilityMemory:
         self.postures: list[np.ndarray] = []
         self.seen: list[bool] = []
         self.sightings: list[tuple[np.ndarray, list[float]]] = []
+        self.spans: list[float] = []
         self.image_size: tuple[int, int] | None = None
         self._fit: np.ndarray | None = None
 
@@ -95,14 +98,17 @@ class VisibilityMemory:
         r, s, e = x
         return np.array([1.0, r, s, e, r * r, s * s, e * e, r * s, r * e, s * e])
 
-    def add(self, joints: list[float], gripper: list[float] | None, image_size: tuple[int, int]) -> None:
-        """A visited posture and the gripper vector its look gave (None: not seen in both)."""
+    def add(self, joints: list[float], gripper: list[float] | None, image_size: tuple[int, int],
+            pad_spans_px: tuple[float | None, float | None] = (None, None)) -> None:
+        """A visited posture and the gripper vector its look gave (None: not seen in both), with
+        how far apart each image showed the pads (``ImageFeatures.pad_span_px``)."""
         x = self._scaled(joints)
         self.postures.append(x)
         self.seen.append(gripper is not None)
         self.image_size = image_size
         if gripper is not None:
             self.sightings.append((x, list(gripper)))
+            self.spans.extend(span for span in pad_spans_px if span is not None)
             self._fit = None
 
     def predicted_unseen(self, joints: list[float]) -> bool:
@@ -120,7 +126,8 @@ class VisibilityMemory:
         u_l, v_l, u_r, v_r = self._quadratic(x) @ self._fit
         width, height = self.image_size
         margin = self.margin_px
-        return not all(margin <= u <= width - 1 - margin for u in (u_l, u_r)) or \
+        across = max(margin, 0.5 * float(np.median(self.spans))) if self.spans else margin
+        return not all(across <= u <= width - 1 - across for u in (u_l, u_r)) or \
             not all(margin <= v <= height - 1 - margin for v in (v_l, v_r))
 
 
@@ -265,7 +272,8 @@ def _sample_posture(robot: Robot, reaching: Network, joints: list[float], report
     report.looks += 1
     seen = gripper_vector(features)
     if memory is not None:
-        memory.add(joints, seen, (features.left.width, features.left.height))
+        memory.add(joints, seen, (features.left.width, features.left.height),
+                   (features.left.pad_span_px, features.right.pad_span_px))
     if seen is None:
         report.reject("gripper not seen in both images")
         return None

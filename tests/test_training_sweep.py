@@ -55,6 +55,30 @@ def test_once_enough_sightings_a_posture_whose_fit_leaves_the_image_is_predicted
     assert not memory.predicted_unseen(near_bottom) and not memory.predicted_unseen([0.0, 60.0, -80.0])
 
 
+def test_a_posture_whose_gripper_would_lie_within_half_the_pads_span_of_a_side_is_predicted_unseen():
+    """A pad lies half the pads' span beside G: nearer a side than that, it is cut by the border."""
+    def image_of(joints: list[float]) -> list[float]:
+        r, s, e = joints
+        u, v = 128.0 + 4.0 * r, 60.0 + 1.2 * (s - 20.0) + 0.5 * (e + 125.0)
+        return [u - 30.0, v, u + 30.0, v]
+
+    rng = np.random.default_rng(3)
+    sightings = [[float(rng.uniform(-10, 10)), float(rng.uniform(30, 80)), float(rng.uniform(-110, -60))]
+                 for _ in range(20)]
+    beside = [-20.0, 60.0, -80.0]  # the left image's u at 18: 18 px inside, half a 44 px span is 22
+    assert memory_margin_case(sightings, image_of, beside, spans=(44.0, 44.0))
+    assert not memory_margin_case(sightings, image_of, beside, spans=(None, None))  # no span seen: 4 px
+    assert not memory_margin_case(sightings, image_of, beside, spans=(30.0, 30.0))  # a narrower span: fits
+
+
+def memory_margin_case(sightings: list[list[float]], image_of, posture: list[float],
+                       spans: tuple[float | None, float | None]) -> bool:
+    memory = VisibilityMemory(BOUNDS, radius=0.0)
+    for joints in sightings:
+        memory.add(joints, image_of(joints), SIZE, spans)
+    return memory.predicted_unseen(posture)
+
+
 @pytest.fixture
 def robot(tmp_path) -> Iterator[tuple[Rig, Robot]]:
     scene = Scene()
