@@ -257,7 +257,17 @@ class Session:
     def place_target(self, place: tuple[float, float]) -> dict[str, Any]:
         """Park, open, put the target at ``place``, wait for a fresh frame; the truth then."""
         self.robot.arm.open_gripper()
-        self.robot.park()
+        try:
+            self.robot.park()
+        except DriverError as exc:
+            # The way to the park posture met something (a run ended with the fingers low beside
+            # the target): acknowledge, lift as a reach arrives (shoulder up, elbow down), park.
+            if not acknowledge_stop(self.robot, exc):
+                raise
+            rotor, shoulder, elbow = self.robot.arm_joints3()
+            lift = self.robot.config.raise_deg
+            self.robot.set_arm([rotor, shoulder + lift, elbow - lift])
+            self.robot.park()
         truth: dict[str, Any] = {}
         position: list[float] = []
         for _ in range(3):  # (always runs: the two names above are only for the type checker)
