@@ -578,7 +578,41 @@ def _crossing(profile: np.ndarray, level: float, below: int) -> float:
     return below + (level - a) / (b - a) if b != a else below + 0.5
 
 
-def _pad_centre(image: np.ndarray, pad: _Blob, colour: HsvRange) -> tuple[float, float]:
+@dataclass(frozen=True)
+class _PadOutline:
+    """A pad's centre and the columns its outline spans (sub-pixel), in image coordinates."""
+
+    u: float
+    v: float
+    left: float
+    right: float
+
+    @property
+    def width(self) -> float:
+        return self.right - self.left
+
+
+# Twin pads show alike in width (within 0.83..1.2 of each other in 95 % of 460 rig views);
+# one under this share of its twin's width has lost a side to something in front of it.
+_CUT_PAD_WIDTH = 0.8
+
+
+def _whole_width(pad: _PadOutline, twin: _PadOutline) -> _PadOutline:
+    """``pad``, its centre put half its twin's width from its side that faces the twin when it
+    shows under ``_CUT_PAD_WIDTH`` of the twin's width.
+
+    Seen past the arm or the other finger, a pad loses its side away from its twin (over 460
+    pads on the rig, 31 of the 44 whose centre was more than 0.5 px off showed under 0.8 of
+    their twin's width, and all but two of those had moved towards the twin, by 1.3-3.7 px);
+    the side towards the twin is then still the pad's own edge."""
+    if pad.width >= _CUT_PAD_WIDTH * twin.width:
+        return pad
+    if twin.u > pad.u:
+        return _PadOutline(pad.right - twin.width / 2.0, pad.v, pad.right - twin.width, pad.right)
+    return _PadOutline(pad.left + twin.width / 2.0, pad.v, pad.left, pad.left + twin.width)
+
+
+def _pad_centre(image: np.ndarray, pad: _Blob, colour: HsvRange) -> _PadOutline:
     """A finger pad's centre from its outline, sub-pixel, or its centroid where the outline is too small.
 
     A pad wraps a finger's tip, so the finger hides the pad's face towards the palm and what
@@ -600,7 +634,7 @@ def _pad_centre(image: np.ndarray, pad: _Blob, colour: HsvRange) -> tuple[float,
     inside = excess >= level
     columns = np.nonzero(inside.any(axis=0))[0]
     if level <= 0.0 or len(columns) < 4 or columns[-1] - columns[0] + 1 != len(columns):
-        return pad.u, pad.v
+        return _PadOutline(pad.u, pad.v, pad.x0 - 0.5, pad.x1 + 0.5)
     rows = np.arange(excess.shape[0])
     middles = np.empty(len(columns))
     for k, c in enumerate(columns):
@@ -618,7 +652,7 @@ def _pad_centre(image: np.ndarray, pad: _Blob, colour: HsvRange) -> tuple[float,
     a_left, b_left = np.polyfit(u[:half], middles[:half], 1)
     a_right, b_right = np.polyfit(u[-half:], middles[-half:], 1)
     v = (a_left * left + b_left + a_right * right + b_right) / 2.0
-    return x0 + (left + right) / 2.0, y0 + float(v)
+    return _PadOutline(x0 + (left + right) / 2.0, y0 + float(v), x0 + left, x0 + right)
 
 
 class Vision:
@@ -882,8 +916,9 @@ class Vision:
             big.absorb(small)
             return (big.u, big.v), span
         if cfg.gripper_point == "outline":
-            (bu, bv), (su, sv) = (_pad_centre(image, pad, cfg.gripper_hsv) for pad in (big, small))
-            return ((bu + su) / 2.0, (bv + sv) / 2.0), span
+            first, second = (_pad_centre(image, pad, cfg.gripper_hsv) for pad in (big, small))
+            first, second = _whole_width(first, second), _whole_width(second, first)
+            return ((first.u + second.u) / 2.0, (first.v + second.v) / 2.0), span
         return ((big.u + small.u) / 2.0, (big.v + small.v) / 2.0), span
 
     def _pad_shaped(self, cluster: _Blob) -> bool:

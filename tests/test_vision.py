@@ -450,11 +450,21 @@ def test_two_pads_give_how_far_apart_they_show_and_one_blob_gives_no_span(vision
 def test_pads_of_unequal_size_still_give_their_midpoint(vision):
     image = canvas()
     image[84:96, 97:104] = GREEN  # 7 x 12, centre (100, 89.5)
-    image[84:96, 137:150] = GREEN  # 13 x 12, centre (143, 89.5)
-    assert vision.features(image).gripper == pytest.approx((121.5, 89.5), abs=1e-6)
+    image[84:104, 137:144] = GREEN  # 7 x 20, centre (140, 93.5)
+    assert vision.features(image).gripper == pytest.approx((120.0, 91.5), abs=1e-6)
     # The union's centroid is pulled towards the bigger pad.
     union = Vision(VisionConfig(gripper_point="union")).features(image).gripper
-    assert union[0] > 127.0 and union[1] == pytest.approx(89.5, abs=1e-6)
+    assert union[0] > 122.0
+
+
+def test_a_pad_narrower_than_its_twin_is_centred_half_the_twins_width_from_its_inner_side(vision):
+    """Something in front hid the right pad's outer side: its inner edge is still its own."""
+    image = canvas()
+    image[84:96, 97:109] = GREEN  # 12 wide, centre (102.5, 89.5)
+    image[84:96, 141:146] = GREEN  # 5 wide: inner edge at 140.5, so its centre is 146.5
+    assert vision.features(image).gripper == pytest.approx((124.5, 89.5), abs=1e-6)
+    centroids = Vision(VisionConfig(gripper_point="midpoint")).features(image).gripper
+    assert centroids == pytest.approx((122.75, 89.5), abs=1e-6)
 
 
 def test_one_green_blob_is_not_taken_for_the_gripper(vision):
