@@ -26,6 +26,9 @@ How it is measured (everything on the rig through the real drivers):
    method is recalibrated or retrained between conditions. Each reach is one open-loop
    motion: ``Skills(robot, nets, learn=False).reach()`` with the trained reaching network
    from the shared store (NOVICE) or with a ``CalibratedReacher`` on the measured calibration.
+   A third method, ``ADJUSTED``, is NOVICE's reach followed by ``Skills.adjust`` (the
+   controller's threshold at the gripper), judged where adjusting left the arm: NOVICE's
+   error after adjusting beside the peer's, in the same run.
    The errors are judged by rig truth: px between the gripper's and the target's true image
    points (paper eq. 1, mean of both images) and mm from the grasp point to the target centre.
 
