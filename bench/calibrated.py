@@ -313,9 +313,9 @@ def summarize(raw: dict[str, Any], out_dir: Path) -> Experiment:
                              f"ended under the threshold: {sum(bool(t['ok']) for t in adjusted)}")
                 exp.add(f"probe motions per run (measured Jacobian), {condition}",
                         [t["adjust_probes"] for t in adjusted], "motions", method=method, better="lower")
-                continue
-            exp.add(f"motions per reach, {condition}", [t["motions"] for t in mine], "motions", method=method,
-                    note="Skills.reach() is one open-loop arm motion (by construction, not counted on the rig)")
+            else:
+                exp.add(f"motions per reach, {condition}", [t["motions"] for t in mine], "motions", method=method,
+                        note="Skills.reach() is one open-loop arm motion (by construction, not counted on the rig)")
             if any("collisions" in t for t in mine):
                 counts = [collisions_with(t.get("collisions")) for t in mine]
                 exp.add(f"arm collisions with the table or the platform per reach, {condition} (rig truth)", counts,
