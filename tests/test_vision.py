@@ -450,11 +450,20 @@ def test_two_pads_give_how_far_apart_they_show_and_one_blob_gives_no_span(vision
 def test_pads_of_unequal_size_still_give_their_midpoint(vision):
     image = canvas()
     image[84:96, 97:104] = GREEN  # 7 x 12, centre (100, 89.5)
-    image[84:104, 137:144] = GREEN  # 7 x 20, centre (140, 93.5)
-    assert vision.features(image).gripper == pytest.approx((120.0, 91.5), abs=1e-6)
+    image[84:96, 137:150] = GREEN  # 13 x 12, centre (143, 89.5)
+    centroids = Vision(VisionConfig(gripper_point="midpoint")).features(image).gripper
+    assert centroids == pytest.approx((121.5, 89.5), abs=1e-6)
     # The union's centroid is pulled towards the bigger pad.
     union = Vision(VisionConfig(gripper_point="union")).features(image).gripper
-    assert union[0] > 122.0
+    assert union[0] > 127.0 and union[1] == pytest.approx(89.5, abs=1e-6)
+    # By their outlines the narrower pad, under 0.8 of its twin's width, has lost its outer
+    # side: it is centred half its twin's width (6.5 px) from its inner edge at 103.5.
+    assert vision.features(image).gripper == pytest.approx((120.0, 89.5), abs=1e-6)
+    # Alike in width, pads of unequal height give their midpoint by their outlines too.
+    taller = canvas()
+    taller[84:96, 97:104] = GREEN  # 7 x 12, centre (100, 89.5)
+    taller[84:104, 137:144] = GREEN  # 7 x 20, centre (140, 93.5)
+    assert vision.features(taller).gripper == pytest.approx((120.0, 91.5), abs=1e-6)
 
 
 def test_a_pad_narrower_than_its_twin_is_centred_half_the_twins_width_from_its_inner_side(vision):
