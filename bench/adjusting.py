@@ -123,7 +123,7 @@ from drivers import DriverError
 from noviced.master import Controller, TrainingPlan, build_networks
 from noviced.nets import Network
 from noviced.robot import ControllerConfig
-from noviced.skills import HEURISTIC, NETWORK, Skills, reaching_error
+from noviced.skills import HEURISTIC, NETWORK, Skills, raised, reaching_error
 from noviced.training import TrainingError, gripper_vector, train_adjusting
 
 if TYPE_CHECKING:
@@ -376,13 +376,12 @@ def lift_into_view(robot: Any, joints: list[float]) -> str | None:
     raises it (shoulder up, elbow down by ``raise_deg``), up to ``MAX_LIFTS`` times, until
     both cameras see the gripper: where adjusting starts then. None if it never shows."""
     lift = robot.config.raise_deg
-    rotor, shoulder, elbow = joints
     for m in range(1, MAX_LIFTS + 1):
-        raised = [rotor, shoulder + m * lift, elbow - m * lift]
-        if not robot.posture_allowed(raised):
+        lifted = raised(joints, m * lift)
+        if not robot.posture_allowed(lifted):
             break
         try:
-            robot.set_arm(raised)
+            robot.set_arm(lifted)
         except DriverError as exc:
             if not acknowledge_stop(robot, exc):
                 raise

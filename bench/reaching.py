@@ -112,7 +112,7 @@ from drivers import DriverError, registry
 from noviced.master import TrainingPlan, build_networks
 from noviced.nets import Network, TrainingSet
 from noviced.robot import ControllerConfig, Robot, rig_sections
-from noviced.skills import Skills, reaching_error
+from noviced.skills import Skills, raised, reaching_error
 from noviced.training import TrainingError, halton, train_reaching
 from noviced.vision import Vision
 from simrig.calibration import calibration_of
@@ -264,9 +264,7 @@ class Session:
             # the target): acknowledge, lift as a reach arrives (shoulder up, elbow down), park.
             if not acknowledge_stop(self.robot, exc):
                 raise
-            rotor, shoulder, elbow = self.robot.arm_joints3()
-            lift = self.robot.config.raise_deg
-            self.robot.set_arm([rotor, shoulder + lift, elbow - lift])
+            self.robot.set_arm(raised(self.robot.arm_joints3(), self.robot.config.raise_deg))
             self.robot.park()
         truth: dict[str, Any] = {}
         position: list[float] = []

@@ -15,7 +15,8 @@ How it is measured
   from the parked posture), then ``Skills.adjust(target)`` with the heuristic (paper eq. 8)
   and its Jacobian-probing fallback, exactly as the controller calls it.
 * The servo (``BroydenServo`` below; it uses only the robot's vision: ``robot.look()``,
-  ``noviced.training.target_vector`` / ``gripper_vector``, ``noviced.skills.reaching_error``):
+  ``noviced.training.target_vector`` / ``gripper_vector``, ``noviced.skills.reaching_error`` and
+  ``raised``):
   the target's image vector (uL, vL, uR, vR) is looked at once. If the gripper is out of view
   (the parked posture hides it) the arm is lifted (shoulder up, elbow down by
   ``ControllerConfig.raise_deg``) and moved to a fixed ready posture, the middle of the
@@ -162,7 +163,7 @@ class BroydenServo:
         return True
 
     def run(self, target: list[float]) -> dict[str, Any]:
-        from noviced.skills import reaching_error
+        from noviced.skills import raised, reaching_error
         cfg = self.robot.config
         q = [float(v) for v in self.robot.arm_joints3()]
         s = self._gripper()
@@ -170,7 +171,7 @@ class BroydenServo:
                                "lift_move": False}
         if s is None and self.ready and self.robot.posture_allowed(self.ready):
             # Out of view: lift first (as the reach arrives, never sweeping low across the table), then ready.
-            lifted = [q[0], q[1] + cfg.raise_deg, q[2] - cfg.raise_deg]
+            lifted = raised(q, cfg.raise_deg)
             if self.robot.posture_allowed(lifted):
                 self._move(lifted)
             q = [float(v) for v in self.ready]
@@ -179,7 +180,7 @@ class BroydenServo:
             s = self._gripper()
         elif s is not None and self.hover_px > 0:
             # Seen, maybe low at the target: lift before exploring, so the probes do not push it.
-            lifted = [q[0], q[1] + cfg.raise_deg, q[2] - cfg.raise_deg]
+            lifted = raised(q, cfg.raise_deg)
             if self.robot.posture_allowed(lifted):
                 self._move(lifted)
                 seen = self._gripper()
@@ -431,6 +432,7 @@ def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str
               rough_joints: list[float] | None, labels: dict[str, Any]) -> dict[str, Any]:
     from bench.common import acknowledge_stop, take_collisions
     from drivers import DriverError
+    from noviced.skills import raised
     from noviced.training import target_vector
     started = time.monotonic()
     run = _blank(method=SERVO, start=start, **labels)
@@ -441,8 +443,7 @@ def run_servo(session: Any, meter: Meter, place: tuple[float, float], start: str
         if rough_joints is None:
             run["reason"] = "no rough start (NOVICE's reach refused)"
             return run
-        rotor, shoulder, elbow = rough_joints
-        above = [rotor, shoulder + robot.config.raise_deg, elbow - robot.config.raise_deg]
+        above = raised(rough_joints, robot.config.raise_deg)
         stopped = robot.set_arm_until_contact(above) if robot.posture_allowed(above) else None
         if stopped is None:
             stopped = robot.set_arm_until_contact(list(rough_joints))

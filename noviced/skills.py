@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,6 +41,14 @@ class Result:
     ok: bool
     reason: str = ""
     data: dict[str, Any] = field(default_factory=dict)
+
+
+def raised(joints: Sequence[float], lift_deg: float) -> list[float]:
+    """A posture (rotor, shoulder, elbow) after the raise move by ``lift_deg``: the shoulder up
+    and the elbow down by as much, so the forearm keeps its direction and the wrist rule keeps
+    the gripper pointing down (the move that lifts a grasped target and that a reach arrives by)."""
+    rotor, shoulder, elbow = joints
+    return [rotor, shoulder + lift_deg, elbow - lift_deg]
 
 
 def reaching_error(gripper: list[float], desired: list[float]) -> float:
@@ -279,9 +288,7 @@ class Skills:
         self.robot.arm.open_gripper()
         # Arrive from above: first the posture raised (the same joint move that lifts a grasped
         # target), then down onto the target, so the open fingers never sweep into it sideways.
-        rotor, shoulder, elbow = joints
-        lift = self.robot.config.raise_deg
-        above = [rotor, shoulder + lift, elbow - lift]
+        above = raised(joints, self.robot.config.raise_deg)
         data: dict[str, Any] = {"target_px": target}
         stopped = None
         if self.robot.posture_allowed(above):
@@ -566,9 +573,7 @@ class Skills:
     def _clear_of_contact(self, stopped: list[float]) -> list[float]:
         """A posture lifted clear of where a collision stop left the arm (a part of the raise
         move, which keeps the gripper pointing down): about 15 mm up at the gripper."""
-        rotor, shoulder, elbow = stopped
-        lift = CONTACT_LIFT_FRACTION * self.robot.config.raise_deg
-        return [rotor, shoulder + lift, elbow - lift]
+        return raised(stopped, CONTACT_LIFT_FRACTION * self.robot.config.raise_deg)
 
     def _back_from_contact(self, stopped: list[float], to: list[float]) -> None:
         """From where a collision stop left the arm: lifted clear first, then to ``to``."""
@@ -599,12 +604,12 @@ class Skills:
         # Less where the wrist's limit stops the forearm turning up so far; the shoulder move
         # (the forearm keeping its direction) where it cannot turn up at all.
         candidates = [[rotor, shoulder, elbow + cfg.lift_deg * f] for f in (1.0, 0.75, 0.5)]
-        candidates.append([rotor, shoulder + cfg.raise_deg, elbow - cfg.raise_deg])
-        raised = next((c for c in candidates if self.robot.posture_allowed(c)), None)
-        if raised is None:
+        candidates.append(raised([rotor, shoulder, elbow], cfg.raise_deg))
+        lifted = next((c for c in candidates if self.robot.posture_allowed(c)), None)
+        if lifted is None:
             return Result("raise", False, "no lift within the arm's joint limits",
                           {"joints_deg": [rotor, shoulder, elbow]})
-        self.robot.set_arm(raised)
+        self.robot.set_arm(lifted)
         if before is None:
             return Result("raise", True)
         after = self.robot.look()
