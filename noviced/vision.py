@@ -656,9 +656,11 @@ def _pad_centre(image: np.ndarray, pad: _Blob, colour: HsvRange) -> _PadOutline:
     half = len(columns) // 2
     u = columns.astype(float)
     trim = min(_PAD_EDGE_COLUMNS_LEFT_OUT, half - 2)
-    a_left, b_left = np.polyfit(u[trim:half], middles[trim:half], 1)
-    a_right, b_right = np.polyfit(u[len(u) - half:len(u) - trim], middles[len(u) - half:len(u) - trim], 1)
-    v = (a_left * left + b_left + a_right * right + b_right) / 2.0
+    at_left = _least_squares(u[trim:half], middles[trim:half])
+    at_right = _least_squares(u[len(u) - half:len(u) - trim], middles[len(u) - half:len(u) - trim])
+    if at_left is None or at_right is None:  # a guard: distinct columns always spread
+        return _PadOutline(pad.u, pad.v, pad.x0 - 0.5, pad.x1 + 0.5)
+    v = (at_left[0] + at_left[1] * left + at_right[0] + at_right[1] * right) / 2.0
     return _PadOutline(x0 + (left + right) / 2.0, y0 + float(v), x0 + left, x0 + right)
 
 
