@@ -228,10 +228,10 @@ def run(quick: bool, out_dir: Path, store: Path) -> dict[str, Any]:
                     place = tuple(placements[region]["table_mm"])
                     for method, reacher, adjust in methods:
                         t0, r0 = time.monotonic(), session.rig.clock.now()
-                        trial = {"condition": condition, "method": method, "region": region, "motions": 1,
+                        # An adjusted run's motions are counted as its adjusting steps and probes.
+                        trial = {"condition": condition, "method": method, "region": region,
+                                 **({} if adjust else {"motions": 1}),
                                  **reach_once(session, skills, reacher, place, adjust=adjust)}
-                        if adjust:
-                            del trial["motions"]  # the reach's and each step's: counted as steps and probes
                         trial["wall_s"] = round(time.monotonic() - t0, 1)
                         trial["robot_s"] = round(session.rig.clock.now() - r0, 1)
                         trials.append(trial)
